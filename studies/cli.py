@@ -1,0 +1,99 @@
+"""The ``mpc-bridge`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+__all__ = ["main", "build_parser"]
+
+
+def _parse_override(text: str) -> tuple[str, Any]:
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"--set expects KEY=VALUE, got {text!r}")
+    key, raw = text.split("=", 1)
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError:
+        value = raw
+    return key.strip(), value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``mpc-bridge`` (sub-commands ``train``, ``study``, ``demo``)."""
+    from learned_mpc.run import ALGOS
+
+    parser = argparse.ArgumentParser(prog="mpc-bridge", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    tr = sub.add_parser("train", help="train one agent and write eval.csv, episodes.csv, config.json")
+    tr.add_argument("--env", required=True, help="gymnasium id, e.g. CartPole-v1")
+    tr.add_argument("--algo", required=True, choices=ALGOS)
+    tr.add_argument("--horizon", type=int, default=None, help="model horizon N (or n of n-step TD)")
+    tr.add_argument("--model", choices=("separate", "joint"), default="separate")
+    tr.add_argument("--buffer-size", type=int, default=None)
+    budget = tr.add_mutually_exclusive_group()
+    budget.add_argument("--steps", type=int, default=None, help="budget in env steps")
+    budget.add_argument("--episodes", type=int, default=None, help="budget in episodes")
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--preset", choices=("paper", "tuned"), default="tuned")
+    tr.add_argument("--quick", action="store_true", help="small budget and networks (minutes)")
+    tr.add_argument("--eval-every", type=int, default=None)
+    tr.add_argument("--eval-episodes", type=int, default=None)
+    tr.add_argument("--set", dest="overrides", action="append", type=_parse_override, default=[],
+                    metavar="KEY=VALUE", help="override a config field (repeatable; VALUE is JSON or text)")
+    tr.add_argument("--no-progress", action="store_true")
+    tr.add_argument("--no-resume", action="store_true", help="start afresh even if a checkpoint exists")
+    tr.add_argument("--out", required=True, help="run folder")
+
+    st = sub.add_parser("study", help="run a study (grid of runs) and write results.csv, summary.md, PNGs")
+    st.add_argument("name")
+    st.add_argument("--quick", action="store_true")
+    st.add_argument("--seeds", type=int, default=None)
+    st.add_argument("--workers", type=int, default=None)
+    st.add_argument("--backend", choices=("local", "ray"), default="local")
+    st.add_argument("--address", default=None, help="Ray cluster address (with --backend ray)")
+    st.add_argument("--out", required=True)
+
+    de = sub.add_parser("demo", help="the README's main job: classical MPC next to MPC-RL, on local files")
+    de.add_argument("--out", default="runs/demo")
+    de.add_argument("--seed", type=int, default=0)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``mpc-bridge`` console script."""
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "train":
+            from learned_mpc.run import TrainOptions, train
+
+            options = TrainOptions(
+                env_id=args.env, algo=args.algo, out=args.out, horizon=args.horizon, model=args.model,
+                buffer_size=args.buffer_size, steps=args.steps, episodes=args.episodes, seed=args.seed,
+                preset=args.preset, quick=args.quick, eval_every=args.eval_every,
+                eval_episodes=args.eval_episodes, overrides=dict(args.overrides),
+                progress=not args.no_progress, resume=not args.no_resume,
+            )
+            summary = train(options)
+            print(json.dumps(summary, indent=2, sort_keys=True, default=str))
+        elif args.command == "study":
+            from studies.runner import run_study
+
+            run_study(args.name, out=args.out, quick=args.quick, seeds=args.seeds, workers=args.workers,
+                      backend=args.backend, address=args.address)
+        elif args.command == "demo":
+            from studies.demo import run_demo
+
+            run_demo(out=args.out, seed=args.seed)
+    except (ValueError, TypeError) as exc:
+        print(f"mpc-bridge {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
