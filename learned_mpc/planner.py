@@ -1,0 +1,481 @@
+"""equ8 as a controller: a decision-time planner over a learned (or given) model.
+
+:class:`LearnedMPC` chooses, at every control step, the action sequence ``a_{0:N}`` that maximises
+
+``J(a) = sum_{k=0}^{N-1} gamma^k R(s_k, a_k) + gamma^N V(s_N)``,  ``s_{k+1} = f(s_k, a_k)``, ``s_0 = obs``,
+
+the objective of the paper's equ8 with the exponents taken relative to the decision time (SPEC section 5).
+``f``, ``R`` and ``V`` are batched torch callables: a learned model and critic from :mod:`learned_mpc`, or
+exact functions (e.g. the linear-quadratic problem of :mod:`mpc_bridge`, where the planner must reproduce
+equ6). The terminal value is either a state value ``V(s)`` or, with ``terminal_policy=pi``, a critic
+``Q(s, a)`` evaluated at ``Q(s_N, pi(s_N))``.
+
+The optimiser is a batched sampling method, the cross-entropy method (``"cem"``) or model-predictive path
+integral control (``"mppi"``): every iteration draws ``samples`` action sequences around a Gaussian, rolls
+them all through the model with one call per horizon step, and refits the Gaussian. It is warm-started
+from the previous step's plan shifted by one step and from the plan of an actor ``proposal(s) -> a`` rolled
+through the model; action bounds of the ``gymnasium.spaces.Box`` are enforced by clipping every sample.
+The first action of the best plan evaluated is applied (receding horizon); the compute time of every
+``act`` call is recorded in ``last_solve_time`` and ``solve_times``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from mpc_bridge.checks import as_vector, check_choice, check_positive, reject_unknown
+
+__all__ = ["LearnedMPC", "PlannerConfig", "PlanResult", "METHODS", "plan_returns"]
+
+METHODS = ("cem", "mppi")
+_DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+TorchFn = Callable[..., torch.Tensor]
+
+
+@dataclass
+class PlannerConfig:
+    """Settings of the sampling optimiser of :class:`LearnedMPC` (validated on construction)."""
+
+    samples: int = 256
+    """Action sequences drawn per iteration (>= 2); all are rolled out in one batch."""
+    elites: int = 32
+    """CEM: number of best sequences the Gaussian is refitted to (1 <= elites <= samples). Unused by MPPI."""
+    iterations: int = 6
+    """Refits of the sampling distribution per control step (>= 1)."""
+    temperature: float = 1.0
+    """MPPI: temperature ``lambda`` of the weights ``exp((J - max J) / lambda)``, in reward units (> 0)."""
+    noise_std: float | np.ndarray | None = None
+    """Initial sampling std per action dimension, in action units (scalar or shape ``(m,)``, > 0). ``None``:
+    a quarter of the action range ``(high - low) / 4``, which needs a bounded action space."""
+    min_std: float = 1e-6
+    """Floor of the sampling std, as a fraction of ``noise_std`` (>= 0), so that the search never freezes."""
+    momentum: float = 0.0
+    """Weight of the old mean in the mean update, ``mean <- momentum mean + (1 - momentum) new`` (0 <= m < 1)."""
+    dtype: str = "float32"
+    """Torch dtype of the rollouts: one of ``"float32"`` (learned nets) or ``"float64"`` (exact models)."""
+    device: str = "cpu"
+    """Torch device of the rollouts (the callables must accept tensors there), e.g. ``"cpu"`` or ``"cuda"``."""
+
+    def __post_init__(self) -> None:
+        check_positive("samples", self.samples, integer=True)
+        if self.samples < 2:
+            raise ValueError(f"samples must be >= 2, got {self.samples}")
+        check_positive("elites", self.elites, integer=True)
+        if self.elites > self.samples:
+            raise ValueError(f"elites must be <= samples ({self.samples}), got {self.elites}")
+        check_positive("iterations", self.iterations, integer=True)
+        check_positive("temperature", self.temperature)
+        if self.noise_std is not None:
+            std = np.asarray(self.noise_std, dtype=float) if _numeric(self.noise_std) else None
+            if std is None or std.ndim > 1 or not np.all(np.isfinite(std)) or np.any(std <= 0):
+                raise ValueError(
+                    "noise_std must be None, a positive number or a 1-D array of positive numbers, "
+                    f"got {self.noise_std!r}"
+                )
+        check_positive("min_std", self.min_std, strict=False)
+        check_positive("momentum", self.momentum, strict=False)
+        if self.momentum >= 1:
+            raise ValueError(f"momentum must be in [0, 1), got {self.momentum!r}")
+        check_choice("dtype", self.dtype, tuple(_DTYPES))
+        try:
+            torch.device(self.device)
+        except (RuntimeError, TypeError) as exc:
+            raise ValueError(
+                f"device must be a torch device string such as 'cpu' or 'cuda', got {self.device!r}"
+            ) from exc
+
+
+def _numeric(value: Any) -> bool:
+    try:
+        np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+@dataclass
+class PlanResult:
+    """What one planning step produced (also kept as :attr:`LearnedMPC.last_result`)."""
+
+    action: np.ndarray
+    """First action of the best plan, shape ``(m,)``, in the action space's dtype."""
+    plan: np.ndarray
+    """The best plan found, shape ``(N, m)``."""
+    value: float
+    """Its objective ``J`` (predicted discounted reward plus discounted terminal value)."""
+    solve_time: float
+    """Wall-clock seconds the step took (warm start, all iterations, bookkeeping)."""
+    evaluations: int
+    """Action sequences rolled out in this step."""
+
+
+def plan_returns(
+    dynamics: TorchFn,
+    reward: TorchFn,
+    terminal_value: TorchFn,
+    s0: torch.Tensor,
+    plans: torch.Tensor,
+    gamma: float = 1.0,
+    *,
+    terminal_policy: TorchFn | None = None,
+    termination: TorchFn | None = None,
+) -> torch.Tensor:
+    """Objective of equ8 for a batch of action sequences, with one model call per horizon step.
+
+    Parameters
+    ----------
+    dynamics : callable
+        ``dynamics(s, a) -> s'`` on batches, ``(B, n), (B, m) -> (B, n)``.
+    reward : callable
+        ``reward(s, a) -> r`` on batches, ``(B, n), (B, m) -> (B,)`` (a ``(B, 1)`` result is accepted).
+    terminal_value : callable
+        ``terminal_value(s) -> V`` with shape ``(B,)``; with ``terminal_policy`` it is a critic called as
+        ``terminal_value(s, terminal_policy(s))``.
+    s0 : torch.Tensor
+        Initial state, shape ``(n,)`` (shared by all sequences) or ``(B, n)``.
+    plans : torch.Tensor
+        Action sequences, shape ``(B, N, m)``, time-major within each sequence.
+    gamma : float, default 1.0
+        Discount factor in ``[0, 1]``.
+    terminal_policy : callable, optional
+        ``pi(s) -> a`` on batches; the terminal value becomes ``Q(s_N, pi(s_N))``.
+    termination : callable, optional
+        ``termination(s, a, s') -> done`` on batches (bool, ``(B,)``): once a step is terminal, later
+        rewards and the terminal value are dropped (the reward of the terminal step itself counts).
+
+    Returns
+    -------
+    torch.Tensor
+        ``J`` for every sequence, shape ``(B,)``; non-finite values (a diverging model) become ``-inf``.
+    """
+    if plans.ndim != 3:
+        raise ValueError(f"plans must have shape (B, N, m), got {tuple(plans.shape)}")
+    batch, horizon, _ = plans.shape
+    s = s0.expand(batch, -1) if s0.ndim == 1 else s0
+    if s.ndim != 2 or s.shape[0] != batch:
+        raise ValueError(f"s0 must have shape (n,) or ({batch}, n), got {tuple(s0.shape)}")
+    total = torch.zeros(batch, dtype=plans.dtype, device=plans.device)
+    alive = torch.ones(batch, dtype=torch.bool, device=plans.device)
+    discount = 1.0
+    for k in range(horizon):
+        a = plans[:, k, :]
+        s_next = _batch(dynamics(s, a), (batch, s.shape[1]), "dynamics")
+        r = _batch(reward(s, a), (batch,), "reward")
+        total = total + discount * torch.where(alive, r, torch.zeros_like(r))
+        if termination is not None:
+            done = _batch(termination(s, a, s_next), (batch,), "termination").to(torch.bool)
+            alive = alive & ~done
+        s = s_next
+        discount *= gamma
+    if terminal_policy is not None:
+        a_n = _batch(terminal_policy(s), (batch, plans.shape[2]), "terminal_policy")
+        v = _batch(terminal_value(s, a_n), (batch,), "terminal_value")
+    else:
+        v = _batch(terminal_value(s), (batch,), "terminal_value")
+    total = total + discount * torch.where(alive, v, torch.zeros_like(v))
+    return torch.where(torch.isfinite(total), total, torch.full_like(total, -torch.inf))
+
+
+def _batch(value: Any, shape: tuple[int, ...], name: str) -> torch.Tensor:
+    """Check (and, for a trailing unit axis, squeeze) the batched output of a user callable."""
+    if not isinstance(value, torch.Tensor):
+        raise ValueError(f"{name} must return a torch.Tensor, got {type(value).__name__}")
+    if tuple(value.shape) != shape:
+        if value.numel() == int(np.prod(shape)) and value.ndim == len(shape) + 1 and value.shape[-1] == 1:
+            value = value.reshape(shape)
+        else:
+            raise ValueError(f"{name} must return shape {shape} for this batch, got {tuple(value.shape)}")
+    return value
+
+
+class LearnedMPC:
+    """equ8 solved at decision time: sampling-based MPC over a learned or given model.
+
+    Parameters
+    ----------
+    dynamics : callable
+        Prediction model ``dynamics(s, a) -> s'`` on batched torch tensors, ``(B, n), (B, m) -> (B, n)``.
+    reward : callable
+        Stage reward ``reward(s, a) -> r``, ``(B, n), (B, m) -> (B,)``.
+    terminal_value : callable
+        Terminal value ``terminal_value(s) -> V``, ``(B, n) -> (B,)``; with ``terminal_policy`` a critic
+        ``Q(s, a)``, ``(B, n), (B, m) -> (B,)``, evaluated at ``Q(s_N, terminal_policy(s_N))``.
+    horizon : int
+        Planning horizon N (>= 1): the number of actions optimised.
+    action_space : gymnasium.spaces.Box
+        The env's action space: its shape ``(m,)`` and bounds (which may be infinite if ``noise_std`` is
+        given). Samples are clipped to the bounds; actions are returned in its dtype.
+    gamma : float, default 1.0
+        Discount factor of equ8, in ``[0, 1]``.
+    method : {"cem", "mppi"}, default "cem"
+        Sampling optimiser: cross-entropy method (refit to the ``elites`` best) or MPPI (exponentially
+        weighted average of all samples at ``temperature``).
+    proposal : callable, optional
+        Actor ``pi(s) -> a`` on batches, ``(B, n) -> (B, m)``: its plan, rolled through the model, warm-starts
+        every step (next to the shifted previous plan).
+    terminal_policy : callable, optional
+        Policy for the terminal critic, ``Q(s_N, terminal_policy(s_N))`` (the DDPG bootstrap of equ12).
+    termination : callable, optional
+        Known termination function ``termination(s, a, s') -> done`` (bool, ``(B,)``); rewards and the
+        terminal value after a terminal step are dropped.
+    seed : int, optional
+        Seed of the sampling noise; same seed, same actions. :meth:`reset` can reseed.
+    config : PlannerConfig, optional
+        Optimiser settings; individual fields may also be given as keywords (they override ``config``).
+    **settings
+        Fields of :class:`PlannerConfig`: ``samples``, ``elites``, ``iterations``, ``temperature``,
+        ``noise_std``, ``min_std``, ``momentum``, ``dtype``, ``device``. Others raise ``TypeError``.
+
+    Attributes
+    ----------
+    last_solve_time : float or None
+        Seconds the last :meth:`act` took.
+    solve_times : list of float
+        Seconds of every :meth:`act` call since construction (not cleared by :meth:`reset`).
+    last_result : PlanResult or None
+        The last step's action, best plan, objective and number of evaluated sequences.
+
+    Notes
+    -----
+    Implements :class:`mpc_bridge.Controller`. On a linear-quadratic problem with the true model, reward
+    ``-(s'Gs + a'Ea)``, ``gamma = 1`` and terminal value ``-s'Ps`` with ``P`` the DARE solution, the
+    objective is a concave quadratic whose maximiser's first action is equ6's (``-K s``); the tests check
+    the planner reaches it (see ``tests/test_planner_lq.py`` for the tolerance and sample counts).
+    """
+
+    def __init__(
+        self,
+        dynamics: TorchFn,
+        reward: TorchFn,
+        terminal_value: TorchFn,
+        horizon: int,
+        action_space: gym.spaces.Box,
+        *,
+        gamma: float = 1.0,
+        method: str = "cem",
+        proposal: TorchFn | None = None,
+        terminal_policy: TorchFn | None = None,
+        termination: TorchFn | None = None,
+        seed: int | None = None,
+        config: PlannerConfig | None = None,
+        **settings: Any,
+    ) -> None:
+        reject_unknown("LearnedMPC", settings, [f.name for f in fields(PlannerConfig)])
+        for name, fn in (("dynamics", dynamics), ("reward", reward), ("terminal_value", terminal_value)):
+            if not callable(fn):
+                raise ValueError(f"{name} must be callable (batched torch tensors in and out), got {fn!r}")
+        for name, fn in (("proposal", proposal), ("terminal_policy", terminal_policy), ("termination", termination)):
+            if fn is not None and not callable(fn):
+                raise ValueError(f"{name} must be None or callable, got {fn!r}")
+        check_positive("horizon", horizon, integer=True)
+        if not isinstance(action_space, gym.spaces.Box) or len(action_space.shape) != 1:
+            raise ValueError(
+                f"action_space must be a 1-D gymnasium.spaces.Box (continuous actions), got {action_space!r}"
+            )
+        if isinstance(gamma, bool) or not isinstance(gamma, (int, float, np.floating)) or not 0 <= gamma <= 1:
+            raise ValueError(f"gamma must be a number in [0, 1], got {gamma!r}")
+        check_choice("method", method, METHODS)
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+            raise ValueError(f"seed must be None or a non-negative integer, got {seed!r}")
+        if config is not None and not isinstance(config, PlannerConfig):
+            raise ValueError(f"config must be a PlannerConfig or None, got {type(config).__name__}")
+        base = {f.name: getattr(config, f.name) for f in fields(PlannerConfig)} if config is not None else {}
+        self.config = PlannerConfig(**{**base, **settings})
+
+        self.dynamics, self.reward, self.terminal_value = dynamics, reward, terminal_value
+        self.proposal, self.terminal_policy, self.termination = proposal, terminal_policy, termination
+        self.horizon = int(horizon)
+        self.gamma = float(gamma)
+        self.method = method
+        self.action_space = action_space
+        self._dtype = _DTYPES[self.config.dtype]
+        self._device = torch.device(self.config.device)
+
+        m = action_space.shape[0]
+        low = np.asarray(action_space.low, dtype=float)
+        high = np.asarray(action_space.high, dtype=float)
+        if self.config.noise_std is None:
+            if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
+                raise ValueError("noise_std must be given when the action space has infinite bounds")
+            std = (high - low) / 4.0
+        else:
+            std = as_vector("noise_std", self.config.noise_std, m)
+        if np.any(std <= 0):
+            raise ValueError("noise_std must be > 0 in every action dimension (the action range is empty?)")
+        center = np.where(np.isfinite(low) & np.isfinite(high), 0.5 * (low + high), 0.0)
+        center = np.clip(center, low, high)
+        self._low = self._tensor(low)
+        self._high = self._tensor(high)
+        self._std0 = self._tensor(std)
+        self._center = self._tensor(center)
+        self._generator = torch.Generator(device=self._device)
+        self._seed = seed
+        self._generator.manual_seed(seed if seed is not None else int(np.random.SeedSequence().entropy % 2**63))
+        self._plan: torch.Tensor | None = None
+        self.last_solve_time: float | None = None
+        self.solve_times: list[float] = []
+        self.last_result: PlanResult | None = None
+
+    # ------------------------------------------------------------------ Controller protocol
+    def reset(self, seed: int | None = None) -> None:
+        """Forget the shifted plan; reseed the sampling noise when ``seed`` is given.
+
+        Parameters
+        ----------
+        seed : int, optional
+            New seed of the sampling noise; ``None`` keeps the current random stream.
+        """
+        if seed is not None:
+            if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+                raise ValueError(f"seed must be None or a non-negative integer, got {seed!r}")
+            self._seed = int(seed)
+            self._generator.manual_seed(int(seed))
+        self._plan = None
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Plan from ``obs`` and return the first action of the best plan.
+
+        Parameters
+        ----------
+        obs : numpy.ndarray
+            The current state, shape ``(n,)``, in the units the model takes.
+
+        Returns
+        -------
+        numpy.ndarray
+            The action, shape ``(m,)``, in the action space's dtype, inside its bounds.
+        """
+        return self.plan(obs).action
+
+    # ------------------------------------------------------------------ planning
+    def plan(self, obs: np.ndarray) -> PlanResult:
+        """Solve equ8 from ``obs`` (one receding-horizon step) and return the full result.
+
+        Parameters
+        ----------
+        obs : numpy.ndarray
+            The current state, shape ``(n,)``.
+
+        Returns
+        -------
+        PlanResult
+            First action, best plan, its objective, solve time and number of evaluated sequences.
+        """
+        start = time.perf_counter()
+        obs_arr = np.asarray(obs, dtype=float)
+        if obs_arr.ndim != 1 or not np.all(np.isfinite(obs_arr)):
+            raise ValueError(f"obs must be a finite 1-D array (one state), got shape {obs_arr.shape}")
+        with torch.no_grad():
+            s0 = self._tensor(obs_arr)
+            best_plan, best_value, evaluations = self._optimise(s0)
+        self._plan = best_plan
+        action = best_plan[0].cpu().numpy().astype(self.action_space.dtype)
+        action = np.clip(action, self.action_space.low, self.action_space.high)
+        elapsed = time.perf_counter() - start
+        self.last_solve_time = elapsed
+        self.solve_times.append(elapsed)
+        self.last_result = PlanResult(
+            action=action,
+            plan=best_plan.cpu().numpy(),
+            value=float(best_value),
+            solve_time=elapsed,
+            evaluations=evaluations,
+        )
+        return self.last_result
+
+    def _tensor(self, x: np.ndarray) -> torch.Tensor:
+        return torch.as_tensor(np.asarray(x, dtype=float), dtype=self._dtype, device=self._device)
+
+    def _clip(self, plans: torch.Tensor) -> torch.Tensor:
+        return torch.maximum(torch.minimum(plans, self._high), self._low)
+
+    def _returns(self, s0: torch.Tensor, plans: torch.Tensor) -> torch.Tensor:
+        return plan_returns(
+            self.dynamics,
+            self.reward,
+            self.terminal_value,
+            s0,
+            plans,
+            self.gamma,
+            terminal_policy=self.terminal_policy,
+            termination=self.termination,
+        )
+
+    def _warm_starts(self, s0: torch.Tensor) -> list[torch.Tensor]:
+        """Candidate plans: the shifted previous plan and the actor's plan rolled through the model."""
+        n_act = self._std0.shape[0]
+        candidates = []
+        actor_plan = None
+        if self.proposal is not None:
+            s = s0.unsqueeze(0)
+            steps = []
+            for _ in range(self.horizon):
+                a = self._clip(_batch(self.proposal(s), (1, n_act), "proposal").to(self._dtype))
+                steps.append(a[0])
+                s = _batch(self.dynamics(s, a), (1, s0.shape[0]), "dynamics")
+            actor_plan = torch.stack(steps)
+        if self._plan is not None:
+            tail = actor_plan[-1:] if actor_plan is not None else self._plan[-1:]
+            candidates.append(torch.cat([self._plan[1:], tail], dim=0))
+        if actor_plan is not None:
+            candidates.append(actor_plan)
+        if not candidates:
+            candidates.append(self._center.expand(self.horizon, n_act).clone())
+        return candidates
+
+    def _optimise(self, s0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, int]:
+        cfg = self.config
+        cands = torch.stack(self._warm_starts(s0))
+        cand_values = self._returns(s0, cands)
+        evaluations = cands.shape[0]
+        best_idx = int(torch.argmax(cand_values))
+        best_plan, best_value = cands[best_idx], cand_values[best_idx]
+        mean = best_plan.clone()
+        std = self._std0.expand_as(mean).clone()
+        floor = cfg.min_std * self._std0
+        n_steps, n_act = mean.shape
+        for _ in range(cfg.iterations):
+            noise = torch.randn(
+                cfg.samples, n_steps, n_act, generator=self._generator, dtype=self._dtype, device=self._device
+            )
+            samples = self._clip(mean + std * noise)
+            samples[0] = mean  # the current mean is always a candidate: the search never loses it
+            values = self._returns(s0, samples)
+            evaluations += cfg.samples
+            top = int(torch.argmax(values))
+            if values[top] > best_value:
+                best_plan, best_value = samples[top].clone(), values[top]
+            if self.method == "cem":
+                idx = torch.topk(values, cfg.elites).indices
+                chosen = samples[idx]
+                weights = torch.full((cfg.elites,), 1.0 / cfg.elites, dtype=self._dtype, device=self._device)
+            else:
+                finite = torch.isfinite(values)
+                logits = torch.where(finite, (values - values[top]) / cfg.temperature, -torch.inf)
+                weights = torch.softmax(logits, dim=0)
+                chosen = samples
+            if not torch.isfinite(values[top]):
+                continue  # every sample diverged: keep the distribution, draw again
+            new_mean = torch.einsum("b,bnm->nm", weights, chosen)
+            new_std = torch.sqrt(torch.einsum("b,bnm->nm", weights, (chosen - new_mean) ** 2))
+            mean = self._clip(cfg.momentum * mean + (1.0 - cfg.momentum) * new_mean)
+            std = torch.maximum(new_std, floor)
+        final = self._returns(s0, mean.unsqueeze(0))
+        evaluations += 1
+        if final[0] > best_value:
+            best_plan, best_value = mean, final[0]
+        return best_plan, best_value, evaluations
+
+    def __repr__(self) -> str:
+        return (
+            f"LearnedMPC(horizon={self.horizon}, method={self.method!r}, gamma={self.gamma}, "
+            f"samples={self.config.samples}, iterations={self.config.iterations})"
+        )
