@@ -1,0 +1,255 @@
+"""Known model of gymnasium's ``Pendulum-v1``.
+
+State ``x = (theta, theta_dot)``, ``theta = 0`` upright, not normalised (the env keeps the raw angle); the
+observation is ``(cos theta, sin theta, theta_dot)`` (:func:`obs_to_state` inverts it with ``atan2``). The input
+is the torque ``u``, clipped by the env to ``[-2, 2]``; the speed is clipped to ``[-8, 8]``.
+
+Constants: ``g = 10``, ``m = 1``, ``l = 1``, ``dt = 0.05``. The env's update is semi-implicit Euler::
+
+    theta_dot' = clip(theta_dot + (3 g / (2 l) sin theta + 3 / (m l^2) u) dt, -8, 8)
+    theta'     = theta + theta_dot' dt
+
+with reward ``-(angle_normalize(theta)^2 + 0.1 theta_dot^2 + 0.001 u^2)`` (of the state before the step and the
+clipped torque). Functions accept numpy (batched) and CasADi inputs like :mod:`mpc_bridge.dynamics.cartpole`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from mpc_bridge.dynamics import _ops
+
+__all__ = [
+    "GRAVITY",
+    "MASS",
+    "LENGTH",
+    "DT",
+    "MAX_TORQUE",
+    "MAX_SPEED",
+    "STATE_DIM",
+    "INPUT_DIM",
+    "angle_normalize",
+    "dynamics",
+    "step",
+    "reward",
+    "obs_to_state",
+    "state_to_obs",
+    "casadi_functions",
+    "linearize",
+    "upright",
+]
+
+GRAVITY = 10.0
+"""Gravity in m/s^2 (Pendulum-v1's default ``g``)."""
+MASS = 1.0
+"""Pendulum mass in kg."""
+LENGTH = 1.0
+"""Pendulum length in m."""
+DT = 0.05
+"""Sample time in s."""
+MAX_TORQUE = 2.0
+"""Torque bound in N m (the env clips to it)."""
+MAX_SPEED = 8.0
+"""Angular speed bound in rad/s (the env clips to it)."""
+STATE_DIM = 2
+"""State dimension."""
+INPUT_DIM = 1
+"""Input dimension (torque)."""
+
+
+def angle_normalize(theta: Any) -> Any:
+    """Wrap an angle to ``[-pi, pi)``, as the env's ``angle_normalize`` (numpy or CasADi).
+
+    Parameters
+    ----------
+    theta : array_like or casadi expression
+        Angle(s) in rad.
+
+    Returns
+    -------
+    numpy.ndarray or casadi expression
+        ``((theta + pi) mod 2 pi) - pi``.
+    """
+    if _ops.is_casadi(theta):
+        return theta + np.pi - 2 * np.pi * ca.floor((theta + np.pi) / (2 * np.pi)) - np.pi
+    return ((np.asarray(theta, dtype=float) + np.pi) % (2 * np.pi)) - np.pi
+
+
+def _accel(theta: Any, u: Any, cas: bool) -> Any:
+    return 3 * GRAVITY / (2 * LENGTH) * _ops.sin(theta, cas) + 3.0 / (MASS * LENGTH**2) * u
+
+
+def dynamics(x: Any, u: Any) -> Any:
+    """Continuous-time model ``d(theta, theta_dot)/dt = (theta_dot, 3g/(2l) sin theta + 3/(m l^2) u)``.
+
+    No clipping (the torque and speed limits are the env's discrete-time rules, see :func:`step`).
+
+    Parameters
+    ----------
+    x : array_like or casadi expression
+        State ``(2,)`` or batch ``(..., 2)``.
+    u : array_like or casadi expression
+        Torque: scalar, ``(1,)`` or ``(..., 1)``.
+
+    Returns
+    -------
+    numpy.ndarray or casadi expression
+        Time derivative, shape of ``x`` (CasADi: a 2x1 column).
+    """
+    cas = _ops.is_casadi(x, u)
+    (theta, theta_dot), _ = _ops.split("x", x, STATE_DIM, cas)
+    (torque,), _ = _ops.split("u", u, INPUT_DIM, cas)
+    return _ops.stack([theta_dot, _accel(theta, torque, cas)], cas)
+
+
+def step(x: Any, u: Any, *, clip: bool = True) -> Any:
+    """The env's exact discrete step.
+
+    Parameters
+    ----------
+    x : array_like or casadi expression
+        State ``(2,)`` or batch ``(..., 2)``.
+    u : array_like or casadi expression
+        Torque: scalar, ``(1,)`` or ``(..., 1)``.
+    clip : bool, default True
+        Apply the env's torque and speed clipping. ``False`` gives the smooth model an MPC linearises
+        (identical whenever ``|u| <= 2`` and the new speed stays within ``[-8, 8]``).
+
+    Returns
+    -------
+    numpy.ndarray or casadi expression
+        Next state ``(theta', theta_dot')``, shape of ``x``.
+    """
+    cas = _ops.is_casadi(x, u)
+    (theta, theta_dot), _ = _ops.split("x", x, STATE_DIM, cas)
+    (torque,), _ = _ops.split("u", u, INPUT_DIM, cas)
+    if clip:
+        torque = _ops.clip(torque, -MAX_TORQUE, MAX_TORQUE, cas)
+    new_theta_dot = theta_dot + _accel(theta, torque, cas) * DT
+    if clip:
+        new_theta_dot = _ops.clip(new_theta_dot, -MAX_SPEED, MAX_SPEED, cas)
+    return _ops.stack([theta + new_theta_dot * DT, new_theta_dot], cas)
+
+
+def reward(x: Any, u: Any) -> Any:
+    """The env's reward ``-(angle_normalize(theta)^2 + 0.1 theta_dot^2 + 0.001 u^2)``, ``u`` clipped.
+
+    Parameters
+    ----------
+    x : array_like or casadi expression
+        State before the step ``(2,)`` or batch ``(..., 2)``.
+    u : array_like or casadi expression
+        Torque: scalar, ``(1,)`` or ``(..., 1)`` (clipped to ``[-2, 2]`` as the env does).
+
+    Returns
+    -------
+    float or numpy.ndarray or casadi expression
+        The reward (numpy: shape ``x.shape[:-1]``).
+    """
+    cas = _ops.is_casadi(x, u)
+    (theta, theta_dot), _ = _ops.split("x", x, STATE_DIM, cas)
+    (torque,), _ = _ops.split("u", u, INPUT_DIM, cas)
+    torque = _ops.clip(torque, -MAX_TORQUE, MAX_TORQUE, cas)
+    r = -(angle_normalize(theta) ** 2 + 0.1 * theta_dot**2 + 0.001 * torque**2)
+    if not cas and np.ndim(r) == 0:
+        return float(r)
+    return r
+
+
+def obs_to_state(obs: Any) -> np.ndarray:
+    """Observation ``(cos theta, sin theta, theta_dot)`` to state ``(theta, theta_dot)``, theta in ``(-pi, pi]``.
+
+    Parameters
+    ----------
+    obs : array_like
+        Observation ``(3,)`` or batch ``(..., 3)``.
+
+    Returns
+    -------
+    numpy.ndarray
+        State ``(2,)`` or ``(..., 2)``, float64.
+    """
+    (c, s, w), _ = _ops.split("obs", obs, 3, False)
+    return np.stack([np.arctan2(s, c), w], axis=-1)
+
+
+def state_to_obs(x: Any) -> np.ndarray:
+    """State ``(theta, theta_dot)`` to the env's float32 observation ``(cos theta, sin theta, theta_dot)``.
+
+    Parameters
+    ----------
+    x : array_like
+        State ``(2,)`` or batch ``(..., 2)``.
+
+    Returns
+    -------
+    numpy.ndarray
+        Observation, float32.
+    """
+    (theta, w), _ = _ops.split("x", x, STATE_DIM, False)
+    return np.stack([np.cos(theta), np.sin(theta), w], axis=-1).astype(np.float32)
+
+
+def upright() -> tuple[np.ndarray, np.ndarray]:
+    """The upright equilibrium ``(x_eq, u_eq) = ((0, 0), 0)``."""
+    return np.zeros(STATE_DIM), np.zeros(INPUT_DIM)
+
+
+def casadi_functions(*, clip: bool = False) -> dict[str, ca.Function]:
+    """CasADi functions of the model.
+
+    Parameters
+    ----------
+    clip : bool, default False
+        Include the env's torque/speed clipping in ``"F"`` (non-smooth; an MPC usually wants the smooth
+        model and the torque bound as a constraint).
+
+    Returns
+    -------
+    dict
+        ``"f"`` continuous ``f(x, u)``, ``"F"`` discrete step, ``"A"``/``"B"`` Jacobians of ``F``,
+        ``"Ac"``/``"Bc"`` of ``f``, ``"r"`` the reward.
+    """
+    x = ca.SX.sym("x", STATE_DIM)
+    u = ca.SX.sym("u", INPUT_DIM)
+    xdot = dynamics(x, u)
+    xn = step(x, u, clip=clip)
+    return {
+        "f": ca.Function("pendulum_f", [x, u], [xdot], ["x", "u"], ["xdot"]),
+        "F": ca.Function("pendulum_F", [x, u], [xn], ["x", "u"], ["x_next"]),
+        "A": ca.Function("pendulum_A", [x, u], [ca.jacobian(xn, x)], ["x", "u"], ["A"]),
+        "B": ca.Function("pendulum_B", [x, u], [ca.jacobian(xn, u)], ["x", "u"], ["B"]),
+        "Ac": ca.Function("pendulum_Ac", [x, u], [ca.jacobian(xdot, x)], ["x", "u"], ["Ac"]),
+        "Bc": ca.Function("pendulum_Bc", [x, u], [ca.jacobian(xdot, u)], ["x", "u"], ["Bc"]),
+        "r": ca.Function("pendulum_r", [x, u], [reward(x, u)], ["x", "u"], ["r"]),
+    }
+
+
+def linearize(x0: Any = None, u0: Any = None, *, discrete: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Jacobians ``(A, B)`` of the smooth (unclipped) model at ``(x0, u0)`` by CasADi AD.
+
+    Parameters
+    ----------
+    x0 : array_like, optional
+        Linearisation state ``(2,)``; default upright ``(0, 0)``.
+    u0 : array_like, optional
+        Linearisation torque; default 0.
+    discrete : bool, default True
+        True: of the env's step; False: of the continuous-time ``f``.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        ``A`` ``(2, 2)`` and ``B`` ``(2, 1)``. Upright and discrete:
+        ``A = [[1 + 15 dt^2, dt], [15 dt, 1]]``, ``B = [[3 dt^2], [3 dt]]``.
+    """
+    from mpc_bridge.checks import as_vector
+
+    x0 = np.zeros(STATE_DIM) if x0 is None else as_vector("x0", x0, STATE_DIM)
+    u0 = np.zeros(INPUT_DIM) if u0 is None else as_vector("u0", np.reshape(u0, -1), INPUT_DIM)
+    fns = casadi_functions(clip=False)
+    a, b = ("A", "B") if discrete else ("Ac", "Bc")
+    return np.array(fns[a](x0, u0), dtype=float), np.array(fns[b](x0, u0), dtype=float)
