@@ -1,0 +1,16 @@
+"""The built-in studies, registered with :mod:`studies.runner` on import.
+
+Each study module defines its grid (full and ``--quick`` presets) and registers one :class:`Study`.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+__all__ = ["STUDY_MODULES"]
+
+#: Modules that register a study when imported.
+STUDY_MODULES: tuple[str, ...] = ()
+
+for _name in STUDY_MODULES:
+    importlib.import_module(_name)
