@@ -1,0 +1,304 @@
+"""QP backends: OSQP (sparse, set up once), DAQP (condensed dense) and CasADi's conic interface.
+
+Each backend takes a :class:`linear_mpc.qp.QPData` at construction and exposes ``solve() -> Outcome`` and
+``reset()``. They read the current vectors (and, when ``QPData.matrix_version`` moved, the matrix values)
+from the ``QPData`` on every call.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.linalg as sla
+
+from linear_mpc.qp import QPData
+
+__all__ = ["Outcome", "OSQPBackend", "DAQPBackend", "CasadiBackend", "make_backend", "SOLVERS", "OSQP_DEFAULTS"]
+
+SOLVERS = ("osqp", "daqp", "casadi")
+
+#: OSQP settings used by default: tight enough that every backend agrees to 1e-4 (OSQP's own eps=1e-3 is not).
+OSQP_DEFAULTS: dict[str, Any] = {
+    "eps_abs": 1e-6,
+    "eps_rel": 1e-6,
+    "eps_prim_inf": 1e-7,
+    "eps_dual_inf": 1e-7,
+    "max_iter": 20000,
+    "polishing": True,
+    "warm_starting": True,
+    "verbose": False,
+}
+
+
+@dataclass
+class Outcome:
+    """What a backend returns from one solve.
+
+    Attributes
+    ----------
+    z : numpy.ndarray or None
+        The stacked solution ``[x, u, slacks]`` (None when there is none).
+    kind : str
+        ``"solved"``, ``"infeasible"`` or ``"failed"``.
+    status : str
+        The solver's own status text.
+    iterations : int
+        Solver iterations.
+    objective : float or None
+        ``1/2 z'Hz + q'z`` at ``z`` when the solver reports it (else None).
+    """
+
+    z: np.ndarray | None
+    kind: str
+    status: str
+    iterations: int
+    objective: float | None = None
+
+
+class OSQPBackend:
+    """Sparse QP on OSQP: set up once; per solve update ``q, l, u`` (and ``Ax`` after an LTV change); warm start.
+
+    Parameters
+    ----------
+    qp : QPData
+        The problem data.
+    options : dict, optional
+        OSQP settings overriding :data:`OSQP_DEFAULTS`.
+    """
+
+    name = "osqp"
+
+    def __init__(self, qp: QPData, options: dict[str, Any] | None = None) -> None:
+        import osqp
+
+        self.qp = qp
+        self.settings = {**OSQP_DEFAULTS, **(options or {})}
+        self.prob = osqp.OSQP()
+        self.prob.setup(qp.H_triu, qp.q, qp.A, qp.l, qp.u, **self.settings)
+        self._version = qp.matrix_version
+        self._solved = osqp.SolverStatus.OSQP_SOLVED
+        self._infeasible = (
+            osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE,
+            osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE,
+        )
+
+    def solve(self) -> Outcome:
+        """Update the vectors (and matrix values when changed), solve, and classify the status."""
+        qp = self.qp
+        if qp.matrix_version != self._version:
+            self.prob.update(Ax=qp.A.data)
+            self._version = qp.matrix_version
+        self.prob.update(q=qp.q, l=qp.l, u=qp.u)
+        res = self.prob.solve(raise_error=False)
+        info = res.info
+        if info.status_val == self._solved:
+            return Outcome(res.x, "solved", info.status, int(info.iter), float(info.obj_val))
+        kind = "infeasible" if info.status_val in self._infeasible else "failed"
+        return Outcome(None, kind, info.status, int(info.iter))
+
+    def reset(self) -> None:
+        """Forget the warm start (zero primal and dual iterates)."""
+        self.prob.warm_start(x=np.zeros(self.qp.nz), y=np.zeros(self.qp.n_con))
+
+
+_DAQP_FLAGS = {
+    1: "optimal",
+    2: "soft optimal",
+    -1: "infeasible",
+    -2: "cycling",
+    -3: "unbounded",
+    -4: "iteration limit",
+    -5: "nonconvex",
+    -6: "overdetermined initial active set",
+}
+
+
+class DAQPBackend:
+    """Condensed dense QP on DAQP: the states are eliminated, ``x = X0(x0, c) + M w`` with ``w = [u, slacks]``.
+
+    For an LTI problem the condensed Hessian and constraint matrices are computed once; per solve only
+    the linear term and the bounds are formed (a few small matrix-vector products). After a change of
+    matrix values (LTV, time-varying polytopic rows) the problem is condensed again.
+
+    Parameters
+    ----------
+    qp : QPData
+        The problem data.
+    options : dict, optional
+        Settings passed to ``daqp.solve`` (e.g. ``primal_tol``, ``iter_limit``).
+    """
+
+    name = "daqp"
+
+    def __init__(self, qp: QPData, options: dict[str, Any] | None = None) -> None:
+        import daqp
+
+        self._daqp_solve = daqp.solve
+        self.qp = qp
+        self.options = dict(options or {})
+        nX, nz = qp.nX, qp.nz
+        self.nW = nz - nX
+        # rows that touch the states: the state box and the polytopic rows
+        self.g_rows = np.r_[np.arange(qp.rows_x.start, qp.rows_x.stop), np.arange(qp.rows_c.start, qp.rows_c.stop)]
+        # simple bounds on w: inputs (box) and slacks (>= 0)
+        lw = np.full(self.nW, -np.inf)
+        uw = np.full(self.nW, np.inf)
+        iu = qp.iu[:, qp.u_comp] - nX
+        lw[iu] = np.broadcast_to(qp.u_min[qp.u_comp], iu.shape)
+        uw[iu] = np.broadcast_to(qp.u_max[qp.u_comp], iu.shape)
+        lw[qp.nU :] = 0.0
+        self.lw, self.uw = lw, uw
+        self.sense = np.zeros(self.nW + len(self.g_rows), dtype=np.int32)
+        self.H_X = qp.H[:nX, :nX].toarray()
+        self.H_W = qp.H[nX:, nX:].toarray()
+        self._condense()
+
+    def _condense(self) -> None:
+        qp = self.qp
+        nX, n_eq, n = qp.nX, qp.n_eq, qp.n
+        A = qp.A
+        Aeq = A[:n_eq].toarray()
+        T = sla.solve_triangular(Aeq[:, :nX], np.eye(nX), lower=True, unit_diagonal=True)
+        M = -T @ Aeq[:, nX:]
+        Ag = A[self.g_rows].toarray()
+        AgX, AgW = Ag[:, :nX], Ag[:, nX:]
+        self.T0, self.Tc = np.ascontiguousarray(T[:, :n]), np.ascontiguousarray(T[:, n:])
+        self.M = M
+        self.Mt = np.ascontiguousarray(M.T)
+        self.K = self.Mt @ self.H_X
+        self.Hc = np.ascontiguousarray(self.Mt @ self.H_X @ M + self.H_W)
+        self.Hc = 0.5 * (self.Hc + self.Hc.T)
+        self.Ac = np.ascontiguousarray(AgX @ M + AgW)
+        self.O = AgX @ T
+        self.O0, self.Oc = np.ascontiguousarray(self.O[:, :n]), np.ascontiguousarray(self.O[:, n:])
+        self._version = qp.matrix_version
+
+    def solve(self) -> Outcome:
+        """Form the condensed linear term and bounds, solve with DAQP, and expand the states."""
+        qp = self.qp
+        if qp.matrix_version != self._version:
+            self._condense()
+        n, nX = qp.n, qp.nX
+        x0 = qp.l[:n]
+        X0 = self.T0 @ x0
+        off = self.O0 @ x0
+        c = qp.l[n : qp.n_eq]
+        if c.any():
+            X0 = X0 + self.Tc @ c
+            off = off + self.Oc @ c
+        q = qp.q
+        f = self.K @ X0 + self.Mt @ q[:nX] + q[nX:]
+        g = self.g_rows
+        bu = np.concatenate((self.uw, qp.u[g] - off))
+        bl = np.concatenate((self.lw, qp.l[g] - off))
+        w, fval, flag, info = self._daqp_solve(self.Hc, f, self.Ac, bu, bl, self.sense, **self.options)
+        status = _DAQP_FLAGS.get(int(flag), f"exitflag {flag}")
+        it = int(info.get("iterations", 0))
+        if flag in (1, 2):
+            z = np.concatenate((X0 + self.M @ w, w))
+            return Outcome(z, "solved", status, it)
+        return Outcome(None, "infeasible" if flag == -1 else "failed", status, it)
+
+    def reset(self) -> None:
+        """DAQP is solved cold every time: nothing to forget."""
+
+
+def _casadi_sparsity(M):
+    import casadi as ca
+
+    M = M.tocsc()
+    M.sort_indices()
+    return ca.Sparsity(M.shape[0], M.shape[1], M.indptr.tolist(), M.indices.tolist())
+
+
+class CasadiBackend:
+    """Sparse QP through CasADi's ``conic`` interface, with a selectable plugin.
+
+    Parameters
+    ----------
+    qp : QPData
+        The problem data.
+    plugin : str, default "osqp"
+        A conic plugin CasADi has (``casadi.has_conic``): ``"osqp"``, ``"hpipm"``, ``"daqp"``,
+        ``"qpoases"`` (prints a licence banner), ``"proxqp"``, ``"qrqp"``, ...
+    options : dict, optional
+        Options passed to ``casadi.conic`` (merged over the defaults chosen for the plugin).
+    """
+
+    name = "casadi"
+
+    def __init__(self, qp: QPData, plugin: str = "osqp", options: dict[str, Any] | None = None) -> None:
+        import casadi as ca
+
+        if not isinstance(plugin, str) or not ca.has_conic(plugin):
+            raise ValueError(f"plugin must be a conic plugin that casadi has (e.g. 'osqp', 'hpipm', 'daqp'), got {plugin!r}")
+        self.qp, self.plugin = qp, plugin
+        self.ca = ca
+        self.H_sp = _casadi_sparsity(qp.H)
+        self.A_sp = _casadi_sparsity(qp.A)
+        defaults: dict[str, Any] = {"error_on_fail": False}
+        if plugin == "osqp":
+            defaults["osqp"] = {
+                "eps_abs": 1e-7,
+                "eps_rel": 1e-7,
+                "eps_prim_inf": 1e-8,
+                "max_iter": 40000,
+                "polish": True,
+                "verbose": False,
+            }
+            defaults["warm_start_primal"] = True
+        elif plugin == "qpoases":
+            defaults["printLevel"] = "none"
+        elif plugin == "qrqp":
+            defaults["print_iter"] = False
+            defaults["print_header"] = False
+        elif plugin == "hpipm":
+            defaults["hpipm"] = {"iter_max": 200, "res_g_max": 1e-10, "res_b_max": 1e-10, "res_d_max": 1e-10,
+                                 "res_m_max": 1e-10}
+        opts = {**defaults, **(options or {})}
+        self.solver = ca.conic("linear_mpc", plugin, {"h": self.H_sp, "a": self.A_sp}, opts)
+        self.H_dm = ca.DM(self.H_sp, qp.H.data)
+        self._set_A()
+        self._z = None
+
+    def _set_A(self) -> None:
+        self.A_dm = self.ca.DM(self.A_sp, self.qp.A.data)
+        self._version = self.qp.matrix_version
+
+    def solve(self) -> Outcome:
+        """Solve with the current data and map the plugin's status."""
+        qp = self.qp
+        if qp.matrix_version != self._version:
+            self._set_A()
+        args = {"h": self.H_dm, "a": self.A_dm, "g": qp.q, "lba": qp.l, "uba": qp.u}
+        if self._z is not None:
+            args["x0"] = self._z
+        sol = self.solver(**args)
+        st = self.solver.stats()
+        status = str(st.get("return_status", "unknown"))
+        it = int(st.get("iter_count", st.get("n_iter", 0)) or 0)
+        if st.get("success", False):
+            z = np.asarray(sol["x"]).ravel()
+            self._z = z
+            return Outcome(z, "solved", status, it, float(sol["cost"]))
+        low = status.lower()
+        dual = "dual" in low
+        kind = "infeasible" if ("infeas" in low and not dual) else "failed"
+        return Outcome(None, kind, status, it)
+
+    def reset(self) -> None:
+        """Forget the warm start."""
+        self._z = None
+
+
+def make_backend(name: str, qp: QPData, options: dict[str, Any] | None = None, plugin: str | None = None):
+    """Create the backend ``name`` (one of :data:`SOLVERS`) for ``qp``."""
+    if name == "osqp":
+        return OSQPBackend(qp, options)
+    if name == "daqp":
+        return DAQPBackend(qp, options)
+    if name == "casadi":
+        return CasadiBackend(qp, plugin or "osqp", options)
+    raise ValueError(f"solver must be one of {list(SOLVERS)}, got {name!r}")

@@ -1,0 +1,48 @@
+"""python-control interface: an MPC as a discrete-time ``NonlinearIOSystem``."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+__all__ = ["create_mpc_iosystem"]
+
+
+def create_mpc_iosystem(mpc: Any, *, dt: float | bool | None = None, name: str | None = None):
+    """Wrap an MPC controller as a discrete-time ``control.NonlinearIOSystem``.
+
+    The system has no states; its input is the plant state ``x`` (n) and its output the MPC's first input
+    ``u_0`` (m), computed by ``mpc.control(x)``. Close a loop with ``control.feedback(plant, ctrl, sign=1)``
+    (plant input = reference + controller output, the plant's output being its full state) and simulate it
+    with ``control.input_output_response``, as with python-control's own ``create_mpc_iosystem``.
+
+    Parameters
+    ----------
+    mpc : LinearMPC or any controller with ``control(x)``, ``n``, ``m`` and ``dt``
+        The controller.
+    dt : float or True, optional
+        Timebase; defaults to the controller's (``True`` when unknown).
+    name : str, optional
+        System name.
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+    """
+    import control
+
+    n, m = int(mpc.n), int(mpc.m)
+    timebase = mpc.dt if dt is None else dt
+
+    def updfcn(t, x, u, params):
+        return np.zeros(0)
+
+    def outfcn(t, x, u, params):
+        return mpc.control(np.asarray(u, dtype=float).reshape(n))
+
+    kwargs = {"inputs": [f"x[{i}]" for i in range(n)], "outputs": [f"u[{j}]" for j in range(m)], "states": 0,
+              "dt": timebase}
+    if name is not None:
+        kwargs["name"] = name
+    return control.NonlinearIOSystem(updfcn, outfcn, **kwargs)

@@ -1,0 +1,562 @@
+"""``LinearMPC``: equ5 / equ6 on a linear (LTI or LTV, affine) model, with box, soft and polytopic constraints."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from linear_mpc.backends import SOLVERS, make_backend
+from linear_mpc.diagnose import diagnose_infeasibility
+from linear_mpc.errors import MPCError, SolverError
+from linear_mpc.models import as_discrete_model
+from linear_mpc.qp import QPData
+from mpc_bridge.checks import (
+    as_array,
+    check_choice,
+    check_positive,
+    check_positive_definite,
+    check_symmetric_psd,
+    reject_unknown,
+)
+
+__all__ = ["LinearMPC", "MPCResult", "dare_terminal", "is_stabilizable"]
+
+FALLBACKS = (None, "hold", "shift")
+
+
+@dataclass
+class MPCResult:
+    """The outcome of one :meth:`LinearMPC.solve`.
+
+    Attributes
+    ----------
+    u : numpy.ndarray, shape (N, m)
+        Planned inputs ``u_0 .. u_{N-1}``.
+    x : numpy.ndarray, shape (N+1, n)
+        Predicted states ``x_0 .. x_N`` (``x_0`` is the given initial state).
+    cost : float
+        The objective in the project's convention, ``sum_{k<N} (x_k - r_k)'G(x_k - r_k) + (u_k - r^u_k)'E(u_k - r^u_k)
+        + (x_N - r_N)'P(x_N - r_N)`` (no 1/2), plus the input-rate and slack penalties when those are on. With no
+        references it is exactly ``J`` of equ5/equ6.
+    status : str
+        The solver's status text (``"solved"`` for OSQP, ``"optimal"`` for DAQP, CasADi's return status).
+    solve_time : float
+        Wall-clock seconds of the whole ``solve`` call (data update, solve and read-out).
+    iterations : int
+        Solver iterations.
+    slack_x : numpy.ndarray or None, shape (N, n)
+        Slack of the soft state bounds at steps 1..N (row k-1 for step k; zero for hard components);
+        None when no state bound is soft.
+    slack_c : numpy.ndarray or None, shape (N+1, p)
+        Slack of the soft polytopic rows; None when they are hard or absent.
+    solver : str
+        Backend name.
+    fallback : str or None
+        ``"hold"`` or ``"shift"`` when the solve failed and the opt-in fallback produced this plan, else None.
+    error : str or None
+        The failure message when ``fallback`` is set.
+    """
+
+    u: np.ndarray
+    x: np.ndarray
+    cost: float
+    status: str
+    solve_time: float
+    iterations: int
+    slack_x: np.ndarray | None = None
+    slack_c: np.ndarray | None = None
+    solver: str = ""
+    fallback: str | None = None
+    error: str | None = None
+
+
+def is_stabilizable(A: np.ndarray, B: np.ndarray, tol: float = 1e-9) -> bool:
+    """PBH test: ``rank [A - lambda I, B] = n`` for every eigenvalue with ``|lambda| >= 1``.
+
+    Parameters
+    ----------
+    A : numpy.ndarray, shape (n, n)
+        State matrix (discrete time).
+    B : numpy.ndarray, shape (n, m)
+        Input matrix.
+    tol : float, default 1e-9
+        Relative rank tolerance.
+
+    Returns
+    -------
+    bool
+        Whether (A, B) is stabilisable.
+    """
+    n = A.shape[0]
+    for lam in np.linalg.eigvals(A):
+        if abs(lam) >= 1 - 1e-12:
+            M = np.hstack([A - lam * np.eye(n), B])
+            s = np.linalg.svd(M, compute_uv=False)
+            if s[-1] <= tol * max(1.0, s[0]):
+                return False
+    return True
+
+
+def dare_terminal(A: np.ndarray, B: np.ndarray, G: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """The DARE solution ``X`` of ``(A, B, G, E)`` via ``control.dare`` (which returns ``(X, L, G)``).
+
+    Parameters
+    ----------
+    A, B : numpy.ndarray
+        Discrete dynamics.
+    G, E : numpy.ndarray
+        State and input weights.
+
+    Returns
+    -------
+    numpy.ndarray
+        The stabilising solution ``P`` (symmetrised).
+
+    Raises
+    ------
+    ValueError
+        When (A, B) is not stabilisable or the DARE has no stabilising solution.
+    """
+    if not is_stabilizable(A, B):
+        raise ValueError("P='dare' needs a stabilisable (A, B): some unstable mode is not reachable from the inputs")
+    import control
+
+    try:
+        X, _, _ = control.dare(A, B, G, E)
+    except Exception as exc:  # python-control raises ControlArgument / LinAlgError variants
+        raise ValueError(f"P='dare': the DARE of (A, B, G, E) has no stabilising solution ({exc})") from exc
+    X = np.asarray(X, dtype=float)
+    return 0.5 * (X + X.T)
+
+
+def _bound(name: str, value: Any, size: int, default: float) -> np.ndarray:
+    if value is None:
+        return np.full(size, default)
+    arr = np.asarray(value, dtype=float) if np.ndim(value) else np.full(size, float(value))
+    arr = as_array(name, arr, shape=(size,), finite=False)
+    if np.any(np.isnan(arr)):
+        raise ValueError(f"{name} must not contain NaN (use -inf/inf for no bound)")
+    return arr
+
+
+def _seq(name: str, value: Any, steps: int, shape: tuple[int, ...], finite: bool = True) -> np.ndarray:
+    """A per-stage array: either one ``shape`` value (broadcast) or ``(steps, *shape)``."""
+    arr = np.asarray(value, dtype=float) if not isinstance(value, np.ndarray) else value.astype(float, copy=False)
+    if arr.shape == shape:
+        arr = np.broadcast_to(arr, (steps, *shape))
+    want = "(" + ", ".join(str(s) for s in (steps, *shape)) + ")"
+    if arr.shape != (steps, *shape):
+        single = "(" + ", ".join(str(s) for s in shape) + ")"
+        raise ValueError(f"{name} must have shape {single} or {want}, got {arr.shape}")
+    if finite and not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must have finite entries (no NaN or inf)")
+    if not finite and np.any(np.isnan(arr)):
+        raise ValueError(f"{name} must not contain NaN")
+    return arr
+
+
+class LinearMPC:
+    """Linear MPC, equ5 (``P=None``) and equ6 (``P`` an array or ``"dare"``), on OSQP, DAQP or CasADi.
+
+    Solves ``min sum_{k=0}^{N-1} (x_k'G x_k + u_k'E u_k) + x_N'P x_N`` subject to
+    ``x_{k+1} = A_k x_k + B_k u_k + c_k``, ``x_0 = x0``, the box bounds (states at steps 1..N, inputs at
+    0..N-1), optional polytopic rows and soft state bounds. The cost convention has no 1/2 on every backend.
+
+    Parameters
+    ----------
+    model : control.StateSpace or tuple (A, B)
+        A discrete ``StateSpace`` is used as is; a continuous one needs ``dt`` and is discretised exactly
+        (ZOH, :func:`linear_mpc.discretize`); a tuple holds discrete-time ``(A, B)``.
+    G : array_like, shape (n, n)
+        Stage state weight, symmetric PSD. Alias ``Q``.
+    E : array_like, shape (m, m)
+        Stage input weight, symmetric PD. Alias ``R``.
+    horizon : int
+        Prediction horizon ``N >= 1``.
+    P : None, array_like (n, n) or "dare", optional
+        Terminal weight: None is equ5 (no terminal cost), an array is equ6, ``"dare"`` is the DARE solution
+        of ``(A, B, G, E)`` (needs a stabilisable ``(A, B)``).
+    x_min, x_max : array_like (n,) or float, optional
+        State bounds on ``x_1 .. x_N`` (``-inf``/``inf`` entries: no bound). ``x_0`` is the measurement and is
+        never constrained.
+    u_min, u_max : array_like (m,) or float, optional
+        Input bounds on ``u_0 .. u_{N-1}`` (always hard).
+    solver : {"osqp", "daqp", "casadi"}, default "osqp"
+        Backend: sparse OSQP set up once; condensed dense DAQP; CasADi's ``conic`` (``plugin`` selects).
+    **options
+        Keyword-only extras:
+
+        ``Q``, ``R`` : aliases of ``G``, ``E`` (give one of each pair).
+        ``dt`` : float, sample time for a continuous ``StateSpace`` (also the timebase of :meth:`to_iosystem`).
+        ``soft_x`` : bool or bool array (n,), which state bounds are soft (default False).
+        ``slack_weights`` : (l1, l2), penalty ``l1 s + l2 s^2`` per slack (default (1e3, 1e2)).
+        ``x_ref`` : (n,) or (N+1, n) default state reference; ``u_ref`` : (m,) or (N, m) input reference.
+        ``rate_weight`` : (m, m) PSD, or a scalar/(m,) diagonal; adds ``sum_k du_k' R_d du_k`` with
+        ``du_0 = u_0 - u_prev``.
+        ``constraints`` : ``(C, D, lb, ub)`` polytopic rows ``lb_k <= C_k x_k + D_k u_k <= ub_k``, k = 0..N
+        (``D`` for k < N), with ``C`` (p, n) or (N+1, p, n), ``D`` (p, m) or (N, p, m), ``lb``/``ub`` (p,)
+        or (N+1, p). ``p`` is fixed here; values may change per :meth:`solve`.
+        ``n_constraints`` : int, declare ``p`` without default values (rows inactive until given per solve).
+        ``soft_constraints`` : bool, soften the polytopic rows (same slack weights).
+        ``fallback`` : None, ``"hold"`` (repeat the last input) or ``"shift"`` (shift the last plan) on failure.
+        ``solver_options`` : dict of backend settings (OSQP settings, ``daqp.solve`` settings, ``casadi.conic``
+        options). ``plugin`` : str, the CasADi conic plugin (default ``"osqp"``).
+
+    Raises
+    ------
+    ValueError
+        Bad shapes, non-finite entries, G or P not symmetric PSD, E not PD, a lower bound above its upper
+        bound, ``P="dare"`` with a non-stabilisable ``(A, B)``, an unknown solver.
+    TypeError
+        Unknown keyword arguments.
+    """
+
+    _OPTIONS = (
+        "Q",
+        "R",
+        "dt",
+        "soft_x",
+        "slack_weights",
+        "x_ref",
+        "u_ref",
+        "rate_weight",
+        "constraints",
+        "n_constraints",
+        "soft_constraints",
+        "fallback",
+        "solver_options",
+        "plugin",
+    )
+
+    def __init__(
+        self,
+        model: Any,
+        G: Any = None,
+        E: Any = None,
+        horizon: int | None = None,
+        P: Any = None,
+        *,
+        x_min: Any = None,
+        x_max: Any = None,
+        u_min: Any = None,
+        u_max: Any = None,
+        solver: str = "osqp",
+        **options: Any,
+    ) -> None:
+        reject_unknown("LinearMPC", options, self._OPTIONS)
+        check_choice("solver", solver, SOLVERS)
+        A, B, self.dt = as_discrete_model(model, options.get("dt"))
+        n, m = B.shape
+        self.A, self.B, self.n, self.m = A, B, n, m
+        G = self._alias("G", G, "Q", options.get("Q"))
+        E = self._alias("E", E, "R", options.get("R"))
+        if horizon is None:
+            raise ValueError("horizon must be given: an integer N >= 1")
+        check_positive("horizon", horizon, integer=True)
+        self.N = N = int(horizon)
+        G = check_symmetric_psd("G", as_array("G", G, shape=(n, n)))
+        E = check_positive_definite("E", as_array("E", E, shape=(m, m)))
+        if P is None:
+            Pm = np.zeros((n, n))
+        elif isinstance(P, str):
+            if P != "dare":
+                raise ValueError(f"P must be None, an (n, n) array or 'dare', got {P!r}")
+            Pm = dare_terminal(A, B, G, E)
+        else:
+            Pm = check_symmetric_psd("P", as_array("P", P, shape=(n, n)))
+        self.G, self.E, self.P = G, E, Pm
+        self.terminal = "none" if P is None else ("dare" if isinstance(P, str) else "given")
+
+        self.x_min = _bound("x_min", x_min, n, -np.inf)
+        self.x_max = _bound("x_max", x_max, n, np.inf)
+        self.u_min = _bound("u_min", u_min, m, -np.inf)
+        self.u_max = _bound("u_max", u_max, m, np.inf)
+        for lo, hi, ln, hn in ((self.x_min, self.x_max, "x_min", "x_max"), (self.u_min, self.u_max, "u_min", "u_max")):
+            bad = np.flatnonzero(lo > hi)
+            if bad.size:
+                raise ValueError(f"{ln} must be <= {hn} elementwise; component {int(bad[0])} has "
+                                 f"{ln}={lo[bad[0]]} > {hn}={hi[bad[0]]}")
+
+        soft_x = options.get("soft_x", False)
+        if isinstance(soft_x, bool | np.bool_):
+            soft_mask = np.full(n, bool(soft_x))
+        else:
+            soft_mask = np.asarray(soft_x)
+            if soft_mask.shape != (n,) or soft_mask.dtype != bool:
+                raise ValueError(f"soft_x must be a bool or a bool array of shape ({n},), got {soft_x!r}")
+        sw = options.get("slack_weights", (1e3, 1e2))
+        sw = as_array("slack_weights", sw, shape=(2,))
+        if np.any(sw < 0) or (sw[0] == 0 and sw[1] == 0):
+            raise ValueError(f"slack_weights must be (l1, l2) with l1, l2 >= 0 and not both 0, got {tuple(sw)}")
+
+        rate = options.get("rate_weight")
+        if rate is not None:
+            if np.ndim(rate) == 0:
+                rate = float(rate) * np.eye(m)
+            elif np.ndim(rate) == 1:
+                rate = np.diag(as_array("rate_weight", rate, shape=(m,)))
+            rate = check_symmetric_psd("rate_weight", as_array("rate_weight", rate, shape=(m, m)))
+
+        constraints = options.get("constraints")
+        p = options.get("n_constraints")
+        if constraints is not None:
+            if not isinstance(constraints, tuple | list) or len(constraints) != 4:
+                raise ValueError("constraints must be a tuple (C, D, lb, ub)")
+            Cp = np.asarray(constraints[0], dtype=float)
+            if Cp.ndim not in (2, 3) or Cp.shape[-1] != n:
+                raise ValueError(f"constraints C must have shape (p, {n}) or ({N + 1}, p, {n}), got {Cp.shape}")
+            p_c = Cp.shape[-2]
+            if p is not None and p != p_c:
+                raise ValueError(f"n_constraints must match the rows of C ({p_c}), got {p}")
+            p = p_c
+        elif p is not None:
+            check_positive("n_constraints", p, integer=True)
+        p = int(p or 0)
+        self.p = p
+        soft_c = bool(options.get("soft_constraints", False))
+
+        fallback = options.get("fallback")
+        check_choice("fallback", fallback, FALLBACKS)
+        self.fallback = fallback
+        self.solver = solver
+
+        self.qp = QPData(A, B, G, E, Pm, N, self.x_min, self.x_max, self.u_min, self.u_max, soft_mask, p, soft_c,
+                         sw[0], sw[1], rate)
+        self.rate = rate
+        self._A_seq = np.broadcast_to(A, (N, n, n))
+        self._B_seq = np.broadcast_to(B, (N, n, m))
+        self._c_zero = np.zeros((N, n))
+        self._default_constraints = None
+        if constraints is not None:
+            self._default_constraints = self._parse_constraints(constraints)
+            self.qp.set_polytopic(*self._default_constraints)
+        self._x_ref0 = np.zeros((N + 1, n)) if options.get("x_ref") is None else self._ref("x_ref", options["x_ref"],
+                                                                                           N + 1, n)
+        self._u_ref0 = np.zeros((N, m)) if options.get("u_ref") is None else self._ref("u_ref", options["u_ref"], N, m)
+        self._refs_default = True
+        self.qp.set_refs(self._x_ref0, self._u_ref0, np.zeros(m))
+
+        t0 = time.perf_counter()
+        self.backend = make_backend(solver, self.qp, options.get("solver_options"), options.get("plugin"))
+        self.setup_time = time.perf_counter() - t0
+        self._u_last: np.ndarray | None = None
+        self._plan: np.ndarray | None = None
+
+    # -- helpers -----------------------------------------------------------------------------------
+    @staticmethod
+    def _alias(name, value, alias, alias_value):
+        if value is not None and alias_value is not None:
+            raise ValueError(f"give {name} or its alias {alias}, not both")
+        value = value if value is not None else alias_value
+        if value is None:
+            raise ValueError(f"{name} (alias {alias}) is required")
+        return value
+
+    @staticmethod
+    def _ref(name, value, steps, size):
+        arr = np.asarray(value, dtype=float)
+        if arr.shape == (size,):
+            arr = np.broadcast_to(arr, (steps, size))
+        if arr.shape != (steps, size):
+            raise ValueError(f"{name} must have shape ({size},) or ({steps}, {size}), got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name} must have finite entries (no NaN or inf)")
+        return np.array(arr)
+
+    def _parse_constraints(self, constraints):
+        N, n, m, p = self.N, self.n, self.m, self.p
+        if not isinstance(constraints, tuple | list) or len(constraints) != 4:
+            raise ValueError("constraints must be a tuple (C, D, lb, ub)")
+        C = _seq("constraints C", constraints[0], N + 1, (p, n))
+        D = _seq("constraints D", constraints[1], N, (p, m))
+        lb = _seq("constraints lb", constraints[2], N + 1, (p,), finite=False)
+        ub = _seq("constraints ub", constraints[3], N + 1, (p,), finite=False)
+        bad = np.argwhere(lb > ub)
+        if bad.size:
+            k, i = bad[0]
+            raise ValueError(f"constraints lb must be <= ub; row {i} at step {k} has lb={lb[k, i]} > ub={ub[k, i]}")
+        return C, D, lb, ub
+
+    # -- solving -----------------------------------------------------------------------------------
+    def solve(
+        self,
+        x0: Any,
+        *,
+        x_ref: Any = None,
+        u_ref: Any = None,
+        u_prev: Any = None,
+        dynamics: Any = None,
+        constraints: Any = None,
+    ) -> MPCResult:
+        """Solve the MPC problem from ``x0``.
+
+        Parameters
+        ----------
+        x0 : array_like, shape (n,)
+            Current state.
+        x_ref : array_like (n,) or (N+1, n), optional
+            State reference for this solve (default: the one given at construction, else 0).
+        u_ref : array_like (m,) or (N, m), optional
+            Input reference for this solve.
+        u_prev : array_like (m,), optional
+            Previous input for the input-rate penalty (default: the last planned first input, 0 at first).
+        dynamics : tuple, optional
+            ``(A_k, B_k)`` or ``(A_k, B_k, c_k)`` for ``x_{k+1} = A_k x_k + B_k u_k + c_k``; each either one
+            matrix/vector for all stages or a stack over k = 0..N-1 ((N, n, n), (N, n, m), (N, n)). The
+            matrices keep their sparsity (dense blocks): OSQP updates only values. Omitted: the model's (A, B).
+        constraints : tuple, optional
+            ``(C, D, lb, ub)`` values for the ``p`` polytopic rows declared at construction.
+
+        Returns
+        -------
+        MPCResult
+            The plan, its cost in the project's convention, status, timing and slacks.
+
+        Raises
+        ------
+        InfeasibleError
+            The problem is infeasible; the message names the bound, step and component where it can.
+        SolverError
+            The solver stopped early (iteration limit, numerical trouble), with its status.
+        ValueError
+            Bad input.
+        """
+        t0 = time.perf_counter()
+        qp = self.qp
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape != (self.n,):
+            x0 = x0.reshape(-1) if x0.size == self.n else x0
+            if x0.shape != (self.n,):
+                raise ValueError(f"x0 must have shape ({self.n},), got {np.shape(x0)}")
+        if not np.isfinite(x0).all():
+            raise ValueError("x0 must have finite entries (no NaN or inf)")
+        qp.set_x0(x0)
+        if dynamics is not None:
+            if not isinstance(dynamics, tuple | list) or len(dynamics) not in (2, 3):
+                raise ValueError("dynamics must be a tuple (A_k, B_k) or (A_k, B_k, c_k)")
+            As = _seq("dynamics A", dynamics[0], self.N, (self.n, self.n))
+            Bs = _seq("dynamics B", dynamics[1], self.N, (self.n, self.m))
+            cs = self._c_zero if len(dynamics) == 2 or dynamics[2] is None else _seq("dynamics c", dynamics[2],
+                                                                                       self.N, (self.n,))
+            qp.set_dynamics(As, Bs, cs)
+        if constraints is not None:
+            if self.p == 0:
+                raise ValueError("constraints given to solve() but none declared: pass constraints= or "
+                                 "n_constraints= to LinearMPC")
+            qp.set_polytopic(*self._parse_constraints(constraints))
+        if x_ref is not None or u_ref is not None or self.rate is not None or not self._refs_default:
+            xr = self._x_ref0 if x_ref is None else self._ref("x_ref", x_ref, self.N + 1, self.n)
+            ur = self._u_ref0 if u_ref is None else self._ref("u_ref", u_ref, self.N, self.m)
+            if u_prev is not None:
+                up = as_array("u_prev", u_prev, shape=(self.m,))
+            else:
+                up = self._u_last if self._u_last is not None else np.zeros(self.m)
+            qp.set_refs(xr, ur, up)
+            self._refs_default = x_ref is None and u_ref is None and self.rate is None
+        out = self.backend.solve()
+        if out.kind != "solved":
+            exc: MPCError
+            if out.kind == "infeasible":
+                exc = diagnose_infeasibility(qp, out.status)
+            else:
+                exc = SolverError(f"the {self.solver} solver stopped without a solution: status {out.status!r} "
+                                  f"after {out.iterations} iterations", out.status)
+            return self._fallback(exc, x0, out, t0)
+        x, u, sx, sc = qp.split(out.z)
+        x = x.copy()
+        x[0] = x0
+        cost = out.objective + qp.const if out.objective is not None else qp.objective(out.z)
+        self._plan = u
+        self._u_last = u[0]
+        return MPCResult(u, x, cost, out.status, time.perf_counter() - t0, out.iterations, sx, sc, self.solver)
+
+    def _fallback(self, exc: MPCError, x0: np.ndarray, out, t0: float) -> MPCResult:
+        if self.fallback is None or self._plan is None:
+            raise exc
+        if self.fallback == "hold":
+            u = np.tile(self._u_last, (self.N, 1))
+        else:
+            u = np.vstack([self._plan[1:], self._plan[-1:]])
+        u = np.clip(u, self.u_min, self.u_max)
+        qp = self.qp
+        x = np.zeros((self.N + 1, self.n))
+        x[0] = x0
+        for k in range(self.N):
+            x[k + 1] = qp.A_seq[k] @ x[k] + qp.B_seq[k] @ u[k] + qp.c_seq[k]
+        z = np.zeros(qp.nz)
+        z[: qp.nX] = x.ravel()
+        z[qp.nX : qp.nX + qp.nU] = u.ravel()
+        cost = qp.objective(z)
+        self._plan = u
+        self._u_last = u[0]
+        return MPCResult(u, x, cost, out.status, time.perf_counter() - t0, out.iterations, None, None, self.solver,
+                         fallback=self.fallback, error=str(exc))
+
+    def control(self, x0: Any, **kwargs: Any) -> np.ndarray:
+        """The first planned input ``u_0`` for state ``x0`` (keywords as :meth:`solve`).
+
+        Parameters
+        ----------
+        x0 : array_like, shape (n,)
+            Current state.
+        **kwargs
+            ``x_ref``, ``u_ref``, ``u_prev``, ``dynamics``, ``constraints`` as in :meth:`solve`.
+
+        Returns
+        -------
+        numpy.ndarray, shape (m,)
+        """
+        reject_unknown("control", kwargs, ("x_ref", "u_ref", "u_prev", "dynamics", "constraints"))
+        return self.solve(x0, **kwargs).u[0].copy()
+
+    # -- Controller protocol -----------------------------------------------------------------------
+    def reset(self, seed: int | None = None) -> None:
+        """Forget the warm start, the last plan and the last input (``seed`` is unused: MPC is deterministic).
+
+        Parameters
+        ----------
+        seed : int, optional
+            Ignored; accepted for the :class:`mpc_bridge.Controller` protocol.
+        """
+        self.backend.reset()
+        self._u_last = None
+        self._plan = None
+
+    def act(self, obs: Any) -> np.ndarray:
+        """``control(obs)``: for environments whose observation is the state.
+
+        Parameters
+        ----------
+        obs : array_like, shape (n,)
+            The observation (the state).
+
+        Returns
+        -------
+        numpy.ndarray, shape (m,)
+        """
+        return self.control(obs)
+
+    @property
+    def last_plan(self) -> np.ndarray | None:
+        """The last plan ``u`` (N, m), or None after :meth:`reset`."""
+        return self._plan
+
+    def to_iosystem(self, **kwargs: Any):
+        """A discrete-time ``control.NonlinearIOSystem`` (input: state, output: ``u_0``); see
+        :func:`linear_mpc.iosys.create_mpc_iosystem`.
+
+        Parameters
+        ----------
+        **kwargs
+            Passed to :func:`linear_mpc.iosys.create_mpc_iosystem` (``dt``, ``name``).
+        """
+        from linear_mpc.iosys import create_mpc_iosystem
+
+        return create_mpc_iosystem(self, **kwargs)
+
+    def __repr__(self) -> str:
+        return (f"LinearMPC(n={self.n}, m={self.m}, horizon={self.N}, terminal={self.terminal!r}, "
+                f"solver={self.solver!r}, p={self.p})")

@@ -1,0 +1,2 @@
+__all__ = ['NonlinearMPC', 'SuccessiveLinearizationMPC']
+NonlinearMPC = SuccessiveLinearizationMPC = None
