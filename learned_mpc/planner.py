@@ -58,7 +58,8 @@ class PlannerConfig:
     min_std: float = 1e-6
     """Floor of the sampling std, as a fraction of ``noise_std`` (>= 0), so that the search never freezes."""
     momentum: float = 0.0
-    """Weight of the old mean in the mean update, ``mean <- momentum mean + (1 - momentum) new`` (0 <= m < 1)."""
+    """Weight of the old distribution in each refit, ``mean <- momentum mean + (1 - momentum) new`` and the same
+    for the std (0 <= momentum < 1); it slows the shrinking of the std so the search travels further."""
     dtype: str = "float32"
     """Torch dtype of the rollouts: one of ``"float32"`` (learned nets) or ``"float64"`` (exact models)."""
     device: str = "cpu"
@@ -310,8 +311,9 @@ class LearnedMPC:
             std = as_vector("noise_std", self.config.noise_std, m)
         if np.any(std <= 0):
             raise ValueError("noise_std must be > 0 in every action dimension (the action range is empty?)")
-        center = np.where(np.isfinite(low) & np.isfinite(high), 0.5 * (low + high), 0.0)
-        center = np.clip(center, low, high)
+        bounded = np.isfinite(low) & np.isfinite(high)
+        center = np.clip(np.where(bounded, 0.5 * (np.where(bounded, low, 0.0) + np.where(bounded, high, 0.0)), 0.0),
+                         low, high)
         self._low = self._tensor(low)
         self._high = self._tensor(high)
         self._std0 = self._tensor(std)
@@ -465,9 +467,10 @@ class LearnedMPC:
             if not torch.isfinite(values[top]):
                 continue  # every sample diverged: keep the distribution, draw again
             new_mean = torch.einsum("b,bnm->nm", weights, chosen)
-            new_std = torch.sqrt(torch.einsum("b,bnm->nm", weights, (chosen - new_mean) ** 2))
             mean = self._clip(cfg.momentum * mean + (1.0 - cfg.momentum) * new_mean)
-            std = torch.maximum(new_std, floor)
+            if self.method == "cem":  # MPPI keeps its sampling covariance (the path-integral update)
+                new_std = torch.sqrt(torch.einsum("b,bnm->nm", weights, (chosen - new_mean) ** 2))
+                std = torch.maximum(cfg.momentum * std + (1.0 - cfg.momentum) * new_std, floor)
         final = self._returns(s0, mean.unsqueeze(0))
         evaluations += 1
         if final[0] > best_value:
