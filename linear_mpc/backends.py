@@ -233,7 +233,9 @@ class CasadiBackend:
         import casadi as ca
 
         if not isinstance(plugin, str) or not ca.has_conic(plugin):
-            raise ValueError(f"plugin must be a conic plugin that casadi has (e.g. 'osqp', 'hpipm', 'daqp'), got {plugin!r}")
+            raise ValueError(
+                f"plugin must be a conic plugin that casadi has (e.g. 'osqp', 'hpipm', 'daqp'), got {plugin!r}"
+            )
         self.qp, self.plugin = qp, plugin
         self.ca = ca
         self.H_sp = _casadi_sparsity(qp.H)
