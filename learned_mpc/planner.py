@@ -94,6 +94,10 @@ class PlannerConfig:
             ) from exc
 
 
+PLANNER_FIELDS = tuple(f.name for f in fields(PlannerConfig))
+"""Names of the :class:`PlannerConfig` settings that :class:`LearnedMPC` accepts as keywords."""
+
+
 def _numeric(value: Any) -> bool:
     try:
         np.asarray(value, dtype=float)
@@ -120,7 +124,7 @@ class PlanResult:
 
 def plan_returns(
     dynamics: TorchFn,
-    reward: TorchFn,
+    reward: TorchFn | None,
     terminal_value: TorchFn,
     s0: torch.Tensor,
     plans: torch.Tensor,
@@ -134,8 +138,9 @@ def plan_returns(
     Parameters
     ----------
     dynamics : callable
-        ``dynamics(s, a) -> s'`` on batches, ``(B, n), (B, m) -> (B, n)``.
-    reward : callable
+        ``dynamics(s, a) -> s'`` on batches, ``(B, n), (B, m) -> (B, n)``; with ``reward=None`` a joint model
+        ``dynamics(s, a) -> (s', r)`` (one call per step, e.g. a :class:`learned_mpc.models.DynamicsModel`).
+    reward : callable or None
         ``reward(s, a) -> r`` on batches, ``(B, n), (B, m) -> (B,)`` (a ``(B, 1)`` result is accepted).
     terminal_value : callable
         ``terminal_value(s) -> V`` with shape ``(B,)``; with ``terminal_policy`` it is a critic called as
@@ -149,8 +154,9 @@ def plan_returns(
     terminal_policy : callable, optional
         ``pi(s) -> a`` on batches; the terminal value becomes ``Q(s_N, pi(s_N))``.
     termination : callable, optional
-        ``termination(s, a, s') -> done`` on batches (bool, ``(B,)``): once a step is terminal, later
-        rewards and the terminal value are dropped (the reward of the terminal step itself counts).
+        ``termination(s') -> done`` on batches of next states (bool, ``(B,)``), the convention of
+        :mod:`learned_mpc.termination`: once a step is terminal, later rewards and the terminal value are
+        dropped (the reward of the terminal step itself counts).
 
     Returns
     -------
@@ -168,11 +174,18 @@ def plan_returns(
     discount = 1.0
     for k in range(horizon):
         a = plans[:, k, :]
-        s_next = _batch(dynamics(s, a), (batch, s.shape[1]), "dynamics")
-        r = _batch(reward(s, a), (batch,), "reward")
+        if reward is None:
+            out = dynamics(s, a)
+            if not isinstance(out, tuple) or len(out) != 2:
+                raise ValueError("with reward=None, dynamics must return a pair (next_states, rewards)")
+            s_next, r = out
+        else:
+            s_next, r = dynamics(s, a), reward(s, a)
+        s_next = _batch(s_next, (batch, s.shape[1]), "dynamics")
+        r = _batch(r, (batch,), "reward")
         total = total + discount * torch.where(alive, r, torch.zeros_like(r))
         if termination is not None:
-            done = _batch(termination(s, a, s_next), (batch,), "termination").to(torch.bool)
+            done = _batch(termination(s_next), (batch,), "termination").to(torch.bool)
             alive = alive & ~done
         s = s_next
         discount *= gamma
@@ -203,9 +216,10 @@ class LearnedMPC:
     Parameters
     ----------
     dynamics : callable
-        Prediction model ``dynamics(s, a) -> s'`` on batched torch tensors, ``(B, n), (B, m) -> (B, n)``.
-    reward : callable
-        Stage reward ``reward(s, a) -> r``, ``(B, n), (B, m) -> (B,)``.
+        Prediction model ``dynamics(s, a) -> s'`` on batched torch tensors, ``(B, n), (B, m) -> (B, n)``;
+        with ``reward=None`` a joint model ``dynamics(s, a) -> (s', r)``.
+    reward : callable or None
+        Stage reward ``reward(s, a) -> r``, ``(B, n), (B, m) -> (B,)``; ``None`` when ``dynamics`` returns it.
     terminal_value : callable
         Terminal value ``terminal_value(s) -> V``, ``(B, n) -> (B,)``; with ``terminal_policy`` a critic
         ``Q(s, a)``, ``(B, n), (B, m) -> (B,)``, evaluated at ``Q(s_N, terminal_policy(s_N))``.
@@ -225,8 +239,9 @@ class LearnedMPC:
     terminal_policy : callable, optional
         Policy for the terminal critic, ``Q(s_N, terminal_policy(s_N))`` (the DDPG bootstrap of equ12).
     termination : callable, optional
-        Known termination function ``termination(s, a, s') -> done`` (bool, ``(B,)``); rewards and the
-        terminal value after a terminal step are dropped.
+        Known termination function of the next state, ``termination(s') -> done`` (bool, ``(B,)``), as
+        :func:`learned_mpc.termination.termination_for` returns; rewards and the terminal value after a
+        terminal step are dropped.
     seed : int, optional
         Seed of the sampling noise; same seed, same actions. :meth:`reset` can reseed.
     config : PlannerConfig, optional
@@ -255,7 +270,7 @@ class LearnedMPC:
     def __init__(
         self,
         dynamics: TorchFn,
-        reward: TorchFn,
+        reward: TorchFn | None,
         terminal_value: TorchFn,
         horizon: int,
         action_space: gym.spaces.Box,
@@ -269,10 +284,12 @@ class LearnedMPC:
         config: PlannerConfig | None = None,
         **settings: Any,
     ) -> None:
-        reject_unknown("LearnedMPC", settings, [f.name for f in fields(PlannerConfig)])
-        for name, fn in (("dynamics", dynamics), ("reward", reward), ("terminal_value", terminal_value)):
+        reject_unknown("LearnedMPC", settings, PLANNER_FIELDS)
+        for name, fn in (("dynamics", dynamics), ("terminal_value", terminal_value)):
             if not callable(fn):
                 raise ValueError(f"{name} must be callable (batched torch tensors in and out), got {fn!r}")
+        if reward is not None and not callable(reward):
+            raise ValueError(f"reward must be callable or None (dynamics returns (s', r)), got {reward!r}")
         for name, fn in (("proposal", proposal), ("terminal_policy", terminal_policy), ("termination", termination)):
             if fn is not None and not callable(fn):
                 raise ValueError(f"{name} must be None or callable, got {fn!r}")
@@ -325,6 +342,101 @@ class LearnedMPC:
         self.last_solve_time: float | None = None
         self.solve_times: list[float] = []
         self.last_result: PlanResult | None = None
+
+    # ------------------------------------------------------------------ trained agents
+    @classmethod
+    def from_agent(
+        cls,
+        agent: Any,
+        horizon: int,
+        action_space: gym.spaces.Box | None = None,
+        *,
+        gamma: float | None = None,
+        warm_start: bool = True,
+        **kwargs: Any,
+    ) -> LearnedMPC:
+        """A planner over a trained DDPG-MPC agent's learned model, reward and critic.
+
+        The prediction model and stage reward are the agent's learned ``model(s, a) -> (s', r)`` (one call per
+        horizon step), the terminal value is its critic at its actor, ``Q(s_N, pi(s_N))`` (the bootstrap of
+        equ12), and the actor's plan warm-starts every step. Terminations in the rollout use the agent's known
+        termination function, or its learned termination head (``logit > 0``) when it has one instead.
+
+        Parameters
+        ----------
+        agent : learned_mpc.agents.ddpg.DDPGAgent
+            A continuous-action agent with a learned model (``use_model=True``): it needs ``model``,
+            ``actor`` and ``critic``.
+        horizon : int
+            Planning horizon N.
+        action_space : gymnasium.spaces.Box, optional
+            The env's action space; default a float32 Box on the agent's ``low`` and ``high``.
+        gamma : float, optional
+            Discount of equ8; default the agent's ``config.gamma``.
+        warm_start : bool, default True
+            Use the actor as the proposal (warm start).
+        **kwargs
+            Further :class:`LearnedMPC` keywords (``method``, ``seed``, ``config`` and
+            :class:`PlannerConfig` fields).
+
+        Returns
+        -------
+        LearnedMPC
+        """
+        for name in ("model", "actor", "critic"):
+            if getattr(agent, name, None) is None:
+                raise ValueError(
+                    f"agent must have a learned model, an actor and a critic (a DDPG-MPC agent); it has no {name}"
+                )
+        if getattr(agent, "discrete", False):
+            raise ValueError("agent must act in a continuous (Box) action space; the planner samples real actions")
+        reject_unknown("LearnedMPC.from_agent", kwargs, ["method", "seed", "config", *PLANNER_FIELDS])
+        if action_space is None:
+            action_space = gym.spaces.Box(np.asarray(agent.low, np.float32), np.asarray(agent.high, np.float32),
+                                          dtype=np.float32)
+        if gamma is None:
+            gamma = float(agent.config.gamma)
+        model = agent.model
+        learner = getattr(agent, "learner", None)
+        termination = getattr(learner, "termination_fn", None)
+        dynamics: TorchFn = model
+        if termination is None and getattr(model, "term_net", None) is not None:
+            last: dict[str, torch.Tensor] = {}
+
+            def dynamics(s: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+                last["done"] = model.termination_logit(s, a) > 0
+                return model(s, a)
+
+            def termination(s_next: torch.Tensor) -> torch.Tensor:
+                return last["done"]  # the head of the transition dynamics() just predicted
+
+        return cls(dynamics, None, agent.critic, horizon, action_space, gamma=gamma,
+                   proposal=agent.actor if warm_start else None, terminal_policy=agent.actor,
+                   termination=termination, **kwargs)
+
+    @classmethod
+    def from_checkpoint(cls, run_dir: Any, horizon: int, action_space: gym.spaces.Box | None = None,
+                        **kwargs: Any) -> LearnedMPC:
+        """A planner over the agent saved in a training run folder (``mpc-bridge train --out DIR``).
+
+        Parameters
+        ----------
+        run_dir : str or pathlib.Path
+            The run folder; the agent is loaded with :func:`learned_mpc.training.load_agent`.
+        horizon : int
+            Planning horizon N.
+        action_space : gymnasium.spaces.Box, optional
+            The env's action space (default from the agent's bounds).
+        **kwargs
+            Keywords of :meth:`from_agent`.
+
+        Returns
+        -------
+        LearnedMPC
+        """
+        from learned_mpc.training import load_agent
+
+        return cls.from_agent(load_agent(run_dir), horizon, action_space, **kwargs)
 
     # ------------------------------------------------------------------ Controller protocol
     def reset(self, seed: int | None = None) -> None:
@@ -422,7 +534,8 @@ class LearnedMPC:
             for _ in range(self.horizon):
                 a = self._clip(_batch(self.proposal(s), (1, n_act), "proposal").to(self._dtype))
                 steps.append(a[0])
-                s = _batch(self.dynamics(s, a), (1, s0.shape[0]), "dynamics")
+                out = self.dynamics(s, a)
+                s = _batch(out[0] if self.reward is None else out, (1, s0.shape[0]), "dynamics")
             actor_plan = torch.stack(steps)
         if self._plan is not None:
             tail = actor_plan[-1:] if actor_plan is not None else self._plan[-1:]

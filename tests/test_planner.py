@@ -50,7 +50,7 @@ def test_plan_returns_terminal_critic_and_termination():
     def pi(s):
         return torch.full((s.shape[0], 1), 0.5, dtype=s.dtype)
 
-    def done(s, a, s_next):
+    def done(s_next):
         return s_next[:, 0] > 1.5
 
     J = plan_returns(integ_dynamics, ones, crit, s0, plans, 0.5, terminal_policy=pi, termination=done)
