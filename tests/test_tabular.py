@@ -1,0 +1,334 @@
+"""Tabular suite: targets against hand-computed values, model discipline, settings, learning on Cliff Walking."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from learned_mpc.tabular import (
+    DynaMPC,
+    DynaQ,
+    NStepTD,
+    QLearning,
+    TabularConfig,
+    TabularModel,
+    TabularRun,
+    UnvisitedPairError,
+    episodes_to_threshold,
+    model_target,
+    preset_config,
+    run_tabular,
+)
+
+# --- the N-step planning target (equ12, tabular) -------------------------------------------------------------
+# A 1 x 5 corridor, states 0..4, actions 0 = left, 1 = right; 4 is terminal. Rewards -1 per step, +10 on
+# entering 4. gamma = 0.5 so every number below is exact in binary.
+LEFT, RIGHT = 0, 1
+
+
+def corridor_model(skip=()):
+    model = TabularModel(5, 2)
+    for s in range(4):
+        if (s, RIGHT) not in skip:
+            model.update(s, RIGHT, 10.0 if s == 3 else -1.0, s + 1, s + 1 == 4)
+    for s in range(1, 4):
+        if (s, LEFT) not in skip:
+            model.update(s, LEFT, -1.0, s - 1, False)
+    return model
+
+
+def corridor_q():
+    q = np.zeros((5, 2))
+    q[:, RIGHT] = [0.0, 2.0, 3.0, 4.0, 0.0]  # greedy is right everywhere
+    q[:, LEFT] = [0.0, 1.0, 1.0, 1.0, 0.0]
+    return q
+
+
+def test_model_target_full_horizon_hand_computed():
+    model, q = corridor_model(), corridor_q()
+    # from (0, right): 0 -> 1 -> 2 -> 3, three rewards of -1, bootstrap 0.5^3 * max Q(3) = 0.125 * 4
+    target, steps = model_target(q, model, 0, RIGHT, horizon=3, gamma=0.5)
+    assert steps == 3
+    assert target == -1 - 0.5 - 0.25 + 0.125 * 4.0
+    assert model.lookups == 3
+
+
+def test_model_target_stops_at_terminal_without_bootstrap():
+    model, q = corridor_model(), corridor_q()
+    q[4] = 100.0  # must not be used: 4 is terminal
+    target, steps = model_target(q, model, 0, RIGHT, horizon=6, gamma=0.5)
+    assert steps == 4
+    assert target == -1 - 0.5 - 0.25 + 0.125 * 10.0
+
+
+def test_model_target_stops_at_unvisited_pair_and_bootstraps_there():
+    model, q = corridor_model(skip={(2, RIGHT)}), corridor_q()
+    # greedy at 2 is right, which was never observed: stop at state 2, bootstrap 0.25 * max Q(2) = 0.25 * 3
+    target, steps = model_target(q, model, 0, RIGHT, horizon=4, gamma=0.5)
+    assert steps == 2
+    assert target == -1 - 0.5 + 0.25 * 3.0
+    assert model.lookups == 2  # (0, right) and (1, right); (2, right) was not read
+
+
+def test_model_target_n1_is_one_step_q_target_and_first_step_can_be_real():
+    model, q = corridor_model(), corridor_q()
+    assert model_target(q, model, 1, LEFT, horizon=1, gamma=0.5) == (-1 + 0.5 * q[0].max(), 1)
+    # a real first step replaces the model's outcome of (s, a) and is not a look-up
+    lookups = model.lookups
+    target, steps = model_target(q, model, 0, RIGHT, horizon=2, gamma=0.5, first=(5.0, 1, False))
+    assert (target, steps) == (5.0 + 0.5 * -1.0 + 0.25 * 3.0, 2)
+    assert model.lookups == lookups + 1
+
+
+def test_model_target_on_cliff_walking_transitions():
+    # Real CliffWalking-v1 steps from the start 36: up -> 24, right -> 25, right -> 26, each reward -1.
+    env = gym.make("CliffWalking-v1")
+    s, _ = env.reset(seed=0)
+    model = TabularModel(48, 4)
+    for a in (0, 1, 1):
+        s2, r, term, trunc, _ = env.step(a)
+        model.update(s, a, r, s2, term)
+        s = s2
+    assert model.pairs == [(36, 0), (24, 1), (25, 1)]
+    q = np.zeros((48, 4))
+    q[24, 1] = q[25, 1] = 0.5  # greedy right on the visited route
+    q[26] = [-3.0, -2.0, -4.0, -5.0]
+    target, steps = model_target(q, model, 36, 0, horizon=6, gamma=0.9)
+    # 36 -up-> 24 -right-> 25 -right-> 26, then greedy at 26 is right (index 1), unvisited: bootstrap there
+    assert steps == 3
+    assert target == pytest.approx(-1 - 0.9 - 0.81 + 0.729 * -2.0, abs=1e-12)
+
+
+def test_lookup_of_unvisited_pair_raises():
+    model = TabularModel(5, 2)
+    model.update(0, RIGHT, -1.0, 1, False)
+    assert model.lookup(0, RIGHT) == (-1.0, 1, False)
+    with pytest.raises(UnvisitedPairError, match=r"s=0, a=0"):
+        model.lookup(0, LEFT)
+
+
+class RecordingModel(TabularModel):
+    """Records, for every outcome read, whether the pair had been observed at that moment."""
+
+    def __init__(self, *args):
+        super().__init__(*args)
+        self.reads = []
+
+    def lookup(self, s, a):
+        self.reads.append(bool(self.visited[s, a]))
+        return super().lookup(s, a)
+
+
+def test_planning_never_reads_an_unvisited_pair():
+    config = preset_config("dyna-mpc", horizon=6, n_planning=10)
+    run = TabularRun(config, seed=3)
+    run.agent.model = RecordingModel(48, 4)
+    steps_before = []
+    for _ in range(20):
+        row = run.run_episode()
+        steps_before.append(row["model_lookups"] / (row["length"] * (config.n_planning + 1)))
+    reads = run.agent.model.reads
+    assert len(reads) == run.agent.model_lookups > 0
+    assert all(reads)
+    # the early rollouts really were cut at unvisited pairs (otherwise every update would read ~N pairs)
+    assert steps_before[0] < config.horizon - 1
+
+
+# --- n-step TD against hand-computed returns -------------------------------------------------------------------
+def drive(agent, start, transitions):
+    """Feed (r, s_next, terminated, truncated) steps to an agent; return the actions it chose."""
+    actions = [agent.start(start)]
+    for r, s_next, term, trunc in transitions:
+        actions.append(agent.step(r, s_next, term, trunc))
+    return actions
+
+
+def test_n_step_q_learning_hand_computed_terminated_and_truncated():
+    config = TabularConfig("n-step-td", horizon=2, alpha=1.0, gamma=0.5, epsilon=0.0)
+    agent = NStepTD(config, 5, 2, np.random.default_rng(0))
+    agent.q[:] = 0.0
+    agent.q[3] = [8.0, 6.0]
+    steps = [(1.0, 1, False, False), (2.0, 2, False, False), (4.0, 3, True, False)]
+    acts = drive(agent, 0, steps)
+    assert acts[-1] is None
+    a0, a1, a2 = acts[:3]
+    assert agent.q[0, a0] == 1 + 0.5 * 2 + 0.25 * 0.0  # max Q(2) = 0 when the update was made
+    assert agent.q[1, a1] == 2 + 0.5 * 4  # terminal: no bootstrap from Q(3)
+    assert agent.q[2, a2] == 4
+    assert agent.value_updates == 3
+
+    agent = NStepTD(config, 5, 2, np.random.default_rng(0))
+    agent.q[3] = [8.0, 6.0]
+    acts = drive(agent, 0, [(1.0, 1, False, False), (2.0, 2, False, False), (4.0, 3, False, True)])
+    a0, a1, a2 = acts[:3]
+    assert agent.q[1, a1] == 2 + 0.5 * 4 + 0.25 * 8.0  # truncated: bootstrap with max Q(3)
+    assert agent.q[2, a2] == 4 + 0.5 * 8.0
+
+
+def test_n_step_sarsa_bootstraps_on_the_behaviour_action():
+    config = TabularConfig("n-step-td", horizon=2, alpha=1.0, gamma=0.5, epsilon=0.0, sarsa=True)
+    agent = NStepTD(config, 5, 2, np.random.default_rng(0))
+    agent.q[2] = [7.0, 3.0]  # greedy (epsilon 0) action at 2 is 0
+    acts = drive(agent, 0, [(1.0, 1, False, False), (2.0, 2, False, False)])
+    assert acts[2] == 0
+    assert agent.q[0, acts[0]] == 1 + 0.5 * 2 + 0.25 * 7.0
+
+
+def test_tree_backup_cuts_the_sum_at_a_non_greedy_action():
+    config = TabularConfig("n-step-td", horizon=3, alpha=1.0, gamma=0.5, epsilon=0.0, tree_backup=True)
+    agent = NStepTD(config, 6, 2, np.random.default_rng(0))
+    agent.q[1] = [2.0, 2.0]
+    agent.q[2] = [5.0, 9.0]
+    a0 = agent.start(0)
+    agent.step(1.0, 1, False, False)
+    agent._actions[1] = 0  # tied at 1: greedy either way
+    agent.step(2.0, 2, False, False)
+    agent._actions[2] = 0  # non-greedy at 2 (Q(2,0) = 5 < 9): the target stops at s_2
+    agent.step(4.0, 3, False, False)
+    assert agent.q[0, a0] == 1 + 0.5 * 2 + 0.25 * 9.0
+
+
+@pytest.mark.parametrize(("pair", "kwargs"), [
+    (("n-step-td", "q-learning"), {"horizon": 1, "epsilon": 0.01}),
+    (("dyna-mpc", "dyna-q"), {"horizon": 1}),
+])
+def test_n_equals_one_reduces_exactly(pair, kwargs):
+    a = run_tabular(preset_config(pair[0], **kwargs), episodes=40, seed=5)
+    b = run_tabular(preset_config(pair[1]), episodes=40, seed=5)
+    np.testing.assert_array_equal(a.agent.q, b.agent.q)
+    assert a.episode_rows == b.episode_rows
+
+
+# --- compute accounting ---------------------------------------------------------------------------------------
+def test_compute_accounting_per_real_step():
+    ql = run_tabular(preset_config("q-learning"), episodes=5, seed=0)
+    assert ql.agent.value_updates == ql.total_steps and ql.agent.model_lookups == 0
+    dq = run_tabular(preset_config("dyna-q", n_planning=7), episodes=5, seed=0)
+    assert dq.agent.value_updates == 8 * dq.total_steps
+    assert dq.agent.model_lookups == 7 * dq.total_steps  # the real update reads the real transition
+    dm = run_tabular(preset_config("dyna-mpc", horizon=3, n_planning=7), episodes=5, seed=0)
+    assert dm.agent.value_updates == 8 * dm.total_steps
+    assert 7 * dm.total_steps <= dm.agent.model_lookups <= (7 * 3 + 2) * dm.total_steps
+    rows = dm.episode_rows
+    assert sum(r["model_lookups"] for r in rows) == rows[-1]["cumulative_model_lookups"] == dm.agent.model_lookups
+    assert all(r["value_updates_per_step"] == 8 for r in rows)
+
+
+# --- settings -------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"algo": "n-step-td", "horizon": 0}, "horizon must be > 0"),
+    ({"algo": "dyna-mpc", "horizon": -2}, "horizon must be > 0"),
+    ({"algo": "n-step-td", "horizon": 2.5}, "horizon must be an integer"),
+    ({"algo": "q-learning", "alpha": 0.0}, r"alpha must be in \(0, 1\]"),
+    ({"algo": "q-learning", "alpha": 1.5}, r"alpha must be in \(0, 1\]"),
+    ({"algo": "dyna-q", "alpha": -0.1}, r"alpha must be in \(0, 1\]"),
+    ({"algo": "q-learning", "gamma": 1.1}, r"gamma must be in \[0, 1\]"),
+    ({"algo": "q-learning", "epsilon": -0.5}, r"epsilon must be in \[0, 1\]"),
+    ({"algo": "q-learning", "horizon": 3}, "horizon must be 1"),
+    ({"algo": "q-learning", "n_planning": 5}, "n_planning must be 0"),
+    ({"algo": "dyna-q", "n_planning": -1}, "n_planning must be >= 0"),
+    ({"algo": "dyna-q", "sarsa": True}, "sarsa=True applies to n-step-td"),
+    ({"algo": "sarsa"}, "algo must be one of"),
+    ({"algo": "q-learning", "eval_max_steps": 0}, "eval_max_steps must be > 0"),
+])
+def test_bad_settings_raise_clear_errors(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        TabularConfig(**kwargs)
+
+
+def test_presets_and_unknown_fields():
+    paper = preset_config("dyna-mpc", "paper")
+    assert (paper.alpha, paper.gamma, paper.epsilon, paper.n_planning, paper.horizon) == (0.1, 0.9, 0.01, 20, 2)
+    assert preset_config("n-step-td", "paper").epsilon == 0.1
+    assert preset_config("n-step-td", "tuned").epsilon == 0.01
+    assert TabularConfig("q-learning", alpha=1.0).alpha == 1.0  # alpha = 1 is allowed
+    with pytest.raises(TypeError, match="n_plannig"):
+        preset_config("dyna-q", n_plannig=3)
+    with pytest.raises(ValueError, match="preset must be one of"):
+        preset_config("dyna-q", "best")
+
+
+def test_non_discrete_env_is_rejected():
+    with pytest.raises(ValueError, match="Discrete observation"):
+        TabularRun(preset_config("q-learning"), env_id="CartPole-v1")
+
+
+# --- evaluation and thresholds ---------------------------------------------------------------------------------
+def test_greedy_evaluation_is_capped():
+    # All-zero Q: the greedy action is 0 (up) everywhere, so the walker climbs to the top wall and stays there.
+    run = TabularRun(preset_config("q-learning", eval_max_steps=7), seed=0)
+    assert run.evaluate() == (-7.0, 0.0)
+    run.agent.q[:] = 0.0
+    run.agent.q[36, 0] = run.agent.q[24:35, 1] = run.agent.q[35, 2] = 1.0  # the optimal route
+    run.config.eval_max_steps = 100
+    assert run.evaluate() == (-13.0, 0.0)
+
+
+def test_episodes_to_threshold_needs_the_threshold_to_hold():
+    assert episodes_to_threshold([-20, -13, -15, -13, -13]) == 4
+    assert episodes_to_threshold([-13, -13]) == 1
+    assert episodes_to_threshold([-13, -20]) is None
+    assert episodes_to_threshold([]) is None
+
+
+def test_training_truncation_is_not_termination():
+    run = run_tabular(preset_config("q-learning", max_episode_steps=5), episodes=4, seed=0)
+    assert all(r["length"] <= 5 for r in run.episode_rows)
+    assert not any(r["terminated"] for r in run.episode_rows if r["length"] == 5)
+    budget = run_tabular(preset_config("dyna-q"), steps=123, seed=0)
+    assert budget.total_steps == 123
+
+
+def test_same_seed_same_rows_other_seed_other_rows():
+    a = run_tabular(preset_config("dyna-mpc", horizon=3), episodes=15, seed=11)
+    b = run_tabular(preset_config("dyna-mpc", horizon=3), episodes=15, seed=11)
+    c = run_tabular(preset_config("dyna-mpc", horizon=3), episodes=15, seed=12)
+    assert a.episode_rows == b.episode_rows and a.eval_rows == b.eval_rows
+    assert a.episode_rows != c.episode_rows
+
+
+# --- learning on Cliff Walking ---------------------------------------------------------------------------------
+@pytest.mark.parametrize(("algo", "kwargs", "episodes"), [
+    ("q-learning", {}, 500),
+    ("n-step-td", {"horizon": 3, "epsilon": 0.1, "alpha": 0.5, "tree_backup": True}, 1500),
+    ("dyna-q", {}, 150),
+    ("dyna-mpc", {"horizon": 2}, 150),
+    ("dyna-mpc", {"horizon": 3}, 150),
+    ("dyna-mpc", {"horizon": 6}, 150),
+])
+def test_greedy_policy_reaches_the_optimal_return(algo, kwargs, episodes):
+    run = run_tabular(preset_config(algo, **kwargs), episodes=episodes, seed=1)
+    returns = run.eval_returns()
+    assert returns[0] < -13  # it starts far from optimal ...
+    assert episodes_to_threshold(returns) is not None  # ... and ends holding -13
+    # the greedy route of the learned table is the 13-step optimum: up, 11 x right, down
+    env = gym.make("CliffWalking-v1")
+    s, _ = env.reset(seed=0)
+    route = []
+    for _ in range(13):
+        a = run.agent.act(s)
+        route.append(a)
+        s, r, term, trunc, _ = env.step(a)
+    assert term and route == [0] + [1] * 11 + [2]
+
+
+def test_dyna_mpc_n2_needs_fewer_episodes_than_q_learning_over_10_seeds():
+    def to_threshold(algo, **kwargs):
+        return [episodes_to_threshold(run_tabular(preset_config(algo, **kwargs), episodes=500, seed=s).eval_returns())
+                for s in range(10)]
+
+    mpc = to_threshold("dyna-mpc", horizon=2)
+    ql = to_threshold("q-learning")
+    assert None not in mpc and None not in ql, (mpc, ql)
+    assert np.median(mpc) < np.median(ql)
+    assert max(mpc) < min(ql), (mpc, ql)  # not only the median: every seed
+
+
+def test_agents_implement_the_controller_protocol():
+    from mpc_bridge.controller import Controller
+
+    for cls, algo in ((QLearning, "q-learning"), (NStepTD, "n-step-td"), (DynaQ, "dyna-q"), (DynaMPC, "dyna-mpc")):
+        agent = cls(preset_config(algo), 48, 4, np.random.default_rng(0))
+        assert isinstance(agent, Controller)
+        agent.q[36] = [0.0, 0.0, 0.0, 1.0]
+        assert agent.act(36) == 3
+        agent.reset(seed=1)
