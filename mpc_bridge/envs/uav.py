@@ -67,6 +67,7 @@ __all__ = [
     "uav_reward",
     "is_terminal",
     "is_terminal_positions",
+    "positions_from_obs",
     "episode_success",
     "plot_paths",
 ]
@@ -187,14 +188,49 @@ def is_terminal_positions(
     return bool(done) if done.ndim == 0 else done
 
 
+def positions_from_obs(obs: np.ndarray, config: UAVConfig | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Recover the UAV position, obstacle centre and obstacle velocity from observations.
+
+    ``p_u = p_e - obs[3:6]`` and ``v_o = obs[6:9]`` are exact. equ18 loses the sign of ``d_ou - R`` (3-D
+    distance): the two readings of ``w = obs[0:3]``, distance ``R + |w|`` along ``w`` or ``R - |w|`` against it,
+    are told apart by the known altitude difference ``z_o - z_u``; when that cannot tell (UAV exactly at the
+    obstacle height) the outside reading is taken.
+
+    Parameters
+    ----------
+    obs : array_like
+        ``(..., 9)`` or ``(..., 12)`` observations.
+    config : UAVConfig, optional
+        Geometry; the default configuration when omitted.
+
+    Returns
+    -------
+    uav_position, obstacle_position, obstacle_velocity : numpy.ndarray
+        Each ``(..., 3)``.
+    """
+    config = UAVConfig() if config is None else config
+    s = np.asarray(obs, dtype=float)
+    if s.ndim == 0 or s.shape[-1] not in (9, 12):
+        raise ValueError(f"obs must have shape (..., 9) or (..., 12), got {s.shape}")
+    R = config.collision_radius
+    p = np.asarray(config.goal) - s[..., 3:6]
+    w = s[..., 0:3]
+    a = np.linalg.norm(w, axis=-1)
+    unit = w / np.maximum(a, 1e-300)[..., None]
+    out = unit * (R + a)[..., None]
+    inside = -unit * (R - a)[..., None]
+    dz_true = config.obstacle_height - p[..., 2]
+    use_inside = (a < R) & (np.abs(inside[..., 2] - dz_true) < np.abs(out[..., 2] - dz_true))
+    rel = np.where(use_inside[..., None], inside, out)
+    return p, p + rel, s[..., 6:9].copy()
+
+
 def is_terminal(obs: np.ndarray, config: UAVConfig | None = None) -> np.ndarray | bool:
     """Known termination function on observations (for model rollouts): arrival, and collision if configured.
 
-    Arrival is exact (``d_eu = |obs[3:6]|``). For collision the obstacle offset is recovered from equ18,
-    which loses the sign of ``d_ou - R``: the two readings (3-D distance ``R + |w|`` along ``w = obs[0:3]``, or
-    ``R - |w|`` against it) are told apart by the known altitude difference ``z_o - z_u`` (``z_u`` from
-    ``obs[5]``); when that cannot tell (UAV exactly at the obstacle height) the outside reading is taken.
-    Use :func:`is_terminal_positions` for an exact test.
+    Arrival is exact (``d_eu = |obs[3:6]|``). Collision uses :func:`positions_from_obs`, exact unless the UAV is
+    exactly at the obstacle's height (equ18 loses the sign of ``d_ou - R``); :func:`is_terminal_positions` is
+    exact always.
 
     Parameters
     ----------
@@ -208,24 +244,8 @@ def is_terminal(obs: np.ndarray, config: UAVConfig | None = None) -> np.ndarray 
     bool or numpy.ndarray of bool
     """
     config = UAVConfig() if config is None else config
-    s = np.asarray(obs, dtype=float)
-    if s.ndim == 0 or s.shape[-1] not in (9, 12):
-        raise ValueError(f"obs must have shape (..., 9) or (..., 12), got {s.shape}")
-    done = np.linalg.norm(s[..., 3:6], axis=-1) < config.arrival_distance
-    if config.collision_terminates:
-        R = config.collision_radius
-        w = s[..., 0:3]
-        a = np.linalg.norm(w, axis=-1)
-        unit = w / np.maximum(a, 1e-300)[..., None]
-        out = unit * (R + a)[..., None]
-        inside = -unit * (R - a)[..., None]
-        dz_true = config.obstacle_height - (config.goal[2] - s[..., 5])
-        use_inside = (a < R) & (np.abs(inside[..., 2] - dz_true) < np.abs(out[..., 2] - dz_true))
-        rel = np.where(use_inside[..., None], inside, out)
-        if config.obstacle_shape == "cylinder":
-            rel = rel[..., :2]
-        done = done | (np.linalg.norm(rel, axis=-1) < R)
-    return bool(done) if done.ndim == 0 else done
+    p, o, _ = positions_from_obs(obs, config)
+    return is_terminal_positions(p, o, config)
 
 
 def episode_success(infos: Sequence[Mapping[str, Any]]) -> bool:
