@@ -122,12 +122,18 @@ class DAQPBackend:
     the linear term and the bounds are formed (a few small matrix-vector products). After a change of
     matrix values (LTV, time-varying polytopic rows) the problem is condensed again.
 
+    An open-loop unstable model makes the condensed Hessian ill-conditioned (it grows like
+    ``rho(A)^(2N)``); the backend then condenses the *pre-stabilised* problem ``u_k = -K x_k + v_k`` with
+    ``K`` the LQR gain of the nominal ``(A, B, G + 1e-6 I, E)``, which is exact (a change of variables) and
+    well conditioned; the input bounds become general rows.
+
     Parameters
     ----------
     qp : QPData
         The problem data.
     options : dict, optional
-        Settings passed to ``daqp.solve`` (e.g. ``primal_tol``, ``iter_limit``).
+        Settings passed to ``daqp.solve`` (e.g. ``primal_tol``, ``iter_limit``), plus ``prestabilize``:
+        ``"auto"`` (default: when the spectral radius of ``A`` exceeds 1), True or False.
     """
 
     name = "daqp"
@@ -138,41 +144,74 @@ class DAQPBackend:
         self._daqp_solve = daqp.solve
         self.qp = qp
         self.options = dict(options or {})
+        pre = self.options.pop("prestabilize", "auto")
+        if pre not in ("auto", True, False):
+            raise ValueError(f"solver_options['prestabilize'] must be 'auto', True or False, got {pre!r}")
+        A0, B0 = qp.A_seq[0], qp.B_seq[0]
+        if pre == "auto":
+            pre = bool(np.max(np.abs(np.linalg.eigvals(A0))) > 1.0 + 1e-9)
+        self.K = self._lqr_gain(A0, B0) if pre else None
         nX, nz = qp.nX, qp.nz
         self.nW = nz - nX
-        # rows that touch the states: the state box and the polytopic rows
-        self.g_rows = np.r_[np.arange(qp.rows_x.start, qp.rows_x.stop), np.arange(qp.rows_c.start, qp.rows_c.stop)]
-        # simple bounds on w: inputs (box) and slacks (>= 0)
+        rx = np.arange(qp.rows_x.start, qp.rows_x.stop)
+        ru = np.arange(qp.rows_u.start, qp.rows_u.stop)
+        rc = np.arange(qp.rows_c.start, qp.rows_c.stop)
         lw = np.full(self.nW, -np.inf)
         uw = np.full(self.nW, np.inf)
-        iu = qp.iu[:, qp.u_comp] - nX
-        lw[iu] = np.broadcast_to(qp.u_min[qp.u_comp], iu.shape)
-        uw[iu] = np.broadcast_to(qp.u_max[qp.u_comp], iu.shape)
-        lw[qp.nU :] = 0.0
+        lw[qp.nU :] = 0.0  # slacks >= 0
+        if self.K is None:
+            # simple bounds on w: inputs (box) and slacks
+            self.g_rows = np.r_[rx, rc]
+            iu = qp.iu[:, qp.u_comp] - nX
+            lw[iu] = np.broadcast_to(qp.u_min[qp.u_comp], iu.shape)
+            uw[iu] = np.broadcast_to(qp.u_max[qp.u_comp], iu.shape)
+        else:
+            self.g_rows = np.r_[rx, ru, rc]
         self.lw, self.uw = lw, uw
         self.sense = np.zeros(self.nW + len(self.g_rows), dtype=np.int32)
-        self.H_X = qp.H[:nX, :nX].toarray()
-        self.H_W = qp.H[nX:, nX:].toarray()
         self._condense()
 
+    @staticmethod
+    def _lqr_gain(A: np.ndarray, B: np.ndarray) -> np.ndarray | None:
+        n, m = B.shape
+        try:
+            X = sla.solve_discrete_are(A, B, np.eye(n), np.eye(m))
+        except (np.linalg.LinAlgError, ValueError):
+            return None
+        return np.linalg.solve(np.eye(m) + B.T @ X @ B, B.T @ X @ A)
+
     def _condense(self) -> None:
+        import scipy.sparse as sps
+
         qp = self.qp
-        nX, n_eq, n = qp.nX, qp.n_eq, qp.n
-        A = qp.A
+        nX, n_eq, n, N = qp.nX, qp.n_eq, qp.n, qp.N
+        A, H = qp.A, qp.H
+        if self.K is not None:
+            # z = Tz z', z' = [X, V, S]: U = V - Kbar X
+            rows = qp.iu.reshape(N, qp.m, 1).repeat(n, axis=2)
+            cols = qp.ix[:N].reshape(N, 1, n).repeat(qp.m, axis=1)
+            vals = -np.broadcast_to(self.K, (N, qp.m, n))
+            Tz = sps.eye(qp.nz, format="csc") + sps.csc_matrix(
+                (vals.ravel(), (rows.ravel(), cols.ravel())), shape=(qp.nz, qp.nz)
+            )
+            A = (A @ Tz).tocsr()
+            H = (Tz.T @ H @ Tz).tocsc()
         Aeq = A[:n_eq].toarray()
         T = sla.solve_triangular(Aeq[:, :nX], np.eye(nX), lower=True, unit_diagonal=True)
         M = -T @ Aeq[:, nX:]
+        Hd = H.toarray()
+        HXX, HXW, HWW = Hd[:nX, :nX], Hd[:nX, nX:], Hd[nX:, nX:]
         Ag = A[self.g_rows].toarray()
         AgX, AgW = Ag[:, :nX], Ag[:, nX:]
         self.T0, self.Tc = np.ascontiguousarray(T[:, :n]), np.ascontiguousarray(T[:, n:])
         self.M = M
         self.Mt = np.ascontiguousarray(M.T)
-        self.K = self.Mt @ self.H_X
-        self.Hc = np.ascontiguousarray(self.Mt @ self.H_X @ M + self.H_W)
-        self.Hc = 0.5 * (self.Hc + self.Hc.T)
+        self.Kx = np.ascontiguousarray(self.Mt @ HXX + HXW.T)
+        Hc = self.Kx @ M + self.Mt @ HXW + HWW
+        self.Hc = np.ascontiguousarray(0.5 * (Hc + Hc.T))
         self.Ac = np.ascontiguousarray(AgX @ M + AgW)
-        self.O = AgX @ T
-        self.O0, self.Oc = np.ascontiguousarray(self.O[:, :n]), np.ascontiguousarray(self.O[:, n:])
+        O = AgX @ T
+        self.O0, self.Oc = np.ascontiguousarray(O[:, :n]), np.ascontiguousarray(O[:, n:])
         self._version = qp.matrix_version
 
     def solve(self) -> Outcome:
@@ -189,7 +228,11 @@ class DAQPBackend:
             X0 = X0 + self.Tc @ c
             off = off + self.Oc @ c
         q = qp.q
-        f = self.K @ X0 + self.Mt @ q[:nX] + q[nX:]
+        qX = q[:nX]
+        if self.K is not None:
+            qX = qX.copy()
+            qX[: qp.N * n] -= (q[nX : nX + qp.nU].reshape(qp.N, qp.m) @ self.K).ravel()
+        f = self.Kx @ X0 + self.Mt @ qX + q[nX:]
         g = self.g_rows
         bu = np.concatenate((self.uw, qp.u[g] - off))
         bl = np.concatenate((self.lw, qp.l[g] - off))
@@ -197,12 +240,21 @@ class DAQPBackend:
         status = _DAQP_FLAGS.get(int(flag), f"exitflag {flag}")
         it = int(info.get("iterations", 0))
         if flag in (1, 2):
-            z = np.concatenate((X0 + self.M @ w, w))
-            return Outcome(z, "solved", status, it)
+            X = X0 + self.M @ w
+            if self.K is not None:
+                w = w.copy()
+                w[: qp.nU] -= (X[: qp.N * n].reshape(qp.N, n) @ self.K.T).ravel()
+            return Outcome(np.concatenate((X, w)), "solved", status, it)
         return Outcome(None, "infeasible" if flag == -1 else "failed", status, it)
 
     def reset(self) -> None:
         """DAQP is solved cold every time: nothing to forget."""
+
+
+_UNSUPPORTED_PLUGINS = {
+    "hpipm": "CasADi's HPIPM interface needs the stage-interleaved OCP variable ordering and structure options, "
+    "which this stacked layout does not have",
+}
 
 
 def _casadi_sparsity(M):
@@ -221,8 +273,10 @@ class CasadiBackend:
     qp : QPData
         The problem data.
     plugin : str, default "osqp"
-        A conic plugin CasADi has (``casadi.has_conic``): ``"osqp"``, ``"hpipm"``, ``"daqp"``,
-        ``"qpoases"`` (prints a licence banner), ``"proxqp"``, ``"qrqp"``, ...
+        A conic plugin CasADi has (``casadi.has_conic``): ``"osqp"``, ``"daqp"``, ``"proxqp"``, ``"qrqp"``,
+        ``"qpoases"`` (prints a licence banner), ... (``"daqp"`` through CasADi needs a positive definite sparse
+        Hessian: use ``solver="daqp"`` instead, which condenses). ``"hpipm"`` is refused (it needs the stage-interleaved
+        OCP layout).
     options : dict, optional
         Options passed to ``casadi.conic`` (merged over the defaults chosen for the plugin).
     """
@@ -236,6 +290,9 @@ class CasadiBackend:
             raise ValueError(
                 f"plugin must be a conic plugin that casadi has (e.g. 'osqp', 'hpipm', 'daqp'), got {plugin!r}"
             )
+        if plugin in _UNSUPPORTED_PLUGINS:
+            raise ValueError(f"plugin {plugin!r} is not supported: {_UNSUPPORTED_PLUGINS[plugin]}; "
+                             "use 'osqp', 'daqp', 'proxqp', 'qrqp' or 'qpoases'")
         self.qp, self.plugin = qp, plugin
         self.ca = ca
         self.H_sp = _casadi_sparsity(qp.H)
@@ -251,14 +308,13 @@ class CasadiBackend:
                 "verbose": False,
             }
             defaults["warm_start_primal"] = True
+        elif plugin == "proxqp":
+            defaults["proxqp"] = {"eps_abs": 1e-9, "eps_rel": 0.0, "max_iter": 10000}
         elif plugin == "qpoases":
             defaults["printLevel"] = "none"
         elif plugin == "qrqp":
             defaults["print_iter"] = False
             defaults["print_header"] = False
-        elif plugin == "hpipm":
-            defaults["hpipm"] = {"iter_max": 200, "res_g_max": 1e-10, "res_b_max": 1e-10, "res_d_max": 1e-10,
-                                 "res_m_max": 1e-10}
         opts = {**defaults, **(options or {})}
         self.solver = ca.conic("linear_mpc", plugin, {"h": self.H_sp, "a": self.A_sp}, opts)
         self.H_dm = ca.DM(self.H_sp, qp.H.data)
