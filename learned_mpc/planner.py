@@ -170,7 +170,7 @@ def plan_returns(
     if s.ndim != 2 or s.shape[0] != batch:
         raise ValueError(f"s0 must have shape (n,) or ({batch}, n), got {tuple(s0.shape)}")
     total = torch.zeros(batch, dtype=plans.dtype, device=plans.device)
-    alive = torch.ones(batch, dtype=torch.bool, device=plans.device)
+    alive = None  # (B,) bool once a termination function has been consulted
     discount = 1.0
     for k in range(horizon):
         a = plans[:, k, :]
@@ -183,10 +183,10 @@ def plan_returns(
             s_next, r = dynamics(s, a), reward(s, a)
         s_next = _batch(s_next, (batch, s.shape[1]), "dynamics")
         r = _batch(r, (batch,), "reward")
-        total = total + discount * torch.where(alive, r, torch.zeros_like(r))
+        total = total + discount * (r if alive is None else torch.where(alive, r, torch.zeros_like(r)))
         if termination is not None:
             done = _batch(termination(s_next), (batch,), "termination").to(torch.bool)
-            alive = alive & ~done
+            alive = ~done if alive is None else alive & ~done
         s = s_next
         discount *= gamma
     if terminal_policy is not None:
@@ -194,7 +194,7 @@ def plan_returns(
         v = _batch(terminal_value(s, a_n), (batch,), "terminal_value")
     else:
         v = _batch(terminal_value(s), (batch,), "terminal_value")
-    total = total + discount * torch.where(alive, v, torch.zeros_like(v))
+    total = total + discount * (v if alive is None else torch.where(alive, v, torch.zeros_like(v)))
     return torch.where(torch.isfinite(total), total, torch.full_like(total, -torch.inf))
 
 
