@@ -1,0 +1,174 @@
+"""Infeasibility (typed, naming the bound), solver failures, the opt-in fallback, soft bounds, bad input."""
+
+import control
+import numpy as np
+import pytest
+
+import linear_mpc as L
+
+SOLVERS = ["osqp", "daqp", "casadi"]
+A = np.array([[1.0, 1.0], [0.0, 1.0]])
+B = np.array([[0.5], [1.0]])
+
+
+def di(solver="osqp", **kw):
+    """Double integrator (position, velocity), |u| <= 1, position <= 1."""
+    kw.setdefault("x_max", [1.0, np.inf])
+    return L.LinearMPC((A, B), np.eye(2), np.eye(1), 5, "dare", u_min=-1.0, u_max=1.0, solver=solver, **kw)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_infeasible_names_bound_step_and_component(solver):
+    mpc = di(solver)
+    # position 0.9 and speed 2: x_1[0] >= 0.9 + 2 - 0.5 = 2.4 > 1 whatever the input
+    with pytest.raises(L.InfeasibleError) as info:
+        mpc.solve([0.9, 2.0])
+    err = info.value
+    assert (err.bound, err.step, err.component) == ("x_max", 1, 0)
+    assert err.violation == pytest.approx(1.4, abs=1e-4)
+    assert "x_max[0]" in str(err) and "step 1" in str(err)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_infeasible_lower_bound_later_step(solver):
+    # speed must stay >= 0 from step 1 on; from speed -2.5 two full-throttle steps give -1.5, -0.5 ... step 1..2 fail
+    mpc = L.LinearMPC((A, B), np.eye(2), np.eye(1), 5, u_min=-1.0, u_max=1.0, x_min=[-np.inf, -1.0], solver=solver)
+    with pytest.raises(L.InfeasibleError) as info:
+        mpc.solve([0.0, -2.5])
+    assert (info.value.bound, info.value.step, info.value.component) == ("x_min", 1, 1)
+    assert info.value.violation == pytest.approx(0.5, abs=1e-4)
+
+
+def test_infeasible_polytopic_row_named():
+    C = np.array([[0.0, 0.0], [1.0, 0.0]])
+    D = np.zeros((2, 1))
+    lb = np.array([-np.inf, -np.inf])
+    ub = np.array([np.inf, 0.5])
+    mpc = L.LinearMPC((A, B), np.eye(2), np.eye(1), 4, u_min=-1, u_max=1, constraints=(C, D, lb, ub))
+    with pytest.raises(L.InfeasibleError) as info:
+        mpc.solve([0.0, 2.0])  # x_1[0] >= 2 - 0.5 = 1.5 > 0.5 (row 1 at step 1); step 0 holds (0 <= 0.5)
+    assert (info.value.bound, info.value.step, info.value.component) == ("ub", 1, 1)
+
+
+def test_solver_stopping_early_raises_with_status():
+    mpc = di("osqp", solver_options={"max_iter": 1, "polishing": False})
+    with pytest.raises(L.SolverError) as info:
+        mpc.solve([0.0, 0.5])
+    assert "maximum iterations" in info.value.status
+    assert not isinstance(info.value, L.InfeasibleError)
+
+
+@pytest.mark.parametrize("mode", ["hold", "shift"])
+def test_fallback_is_opt_in_and_reported(mode):
+    mpc = di(fallback=mode)
+    ok = mpc.solve([0.0, 0.5])
+    assert ok.fallback is None
+    bad = mpc.solve([0.9, 2.0])
+    assert bad.fallback == mode and "x_max[0]" in bad.error
+    expected = np.tile(ok.u[0], (5, 1)) if mode == "hold" else np.vstack([ok.u[1:], ok.u[-1:]])
+    np.testing.assert_allclose(bad.u, expected)
+    np.testing.assert_allclose(bad.x[1], A @ [0.9, 2.0] + B @ bad.u[0])
+    with pytest.raises(L.InfeasibleError):
+        di().solve([0.9, 2.0])  # without fallback it raises
+    mpc.reset()
+    with pytest.raises(L.InfeasibleError):
+        mpc.solve([0.9, 2.0])  # after reset there is no plan to fall back on
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_soft_bounds_slack_positive_exactly_when_hard_is_infeasible(solver):
+    hard = di(solver)
+    soft = di(solver, soft_x=True, slack_weights=(1e3, 1e2))
+    rng = np.random.default_rng(0)
+    n_inf = 0
+    for _ in range(12):
+        x0 = np.array([rng.uniform(-1, 1), rng.uniform(-1, 3)])
+        try:
+            hard.solve(x0)
+            feasible = True
+        except L.InfeasibleError:
+            feasible = False
+            n_inf += 1
+        r = soft.solve(x0)
+        assert r.slack_x.shape == (5, 2)
+        if feasible:
+            assert r.slack_x.max() <= 1e-5
+        else:
+            assert r.slack_x.max() > 1e-3
+        # inputs are never softened
+        assert np.all(np.abs(r.u) <= 1 + 1e-6)
+    assert 0 < n_inf < 12
+
+
+def test_soft_slack_equals_unavoidable_violation():
+    soft = di(soft_x=True, slack_weights=(1e4, 1.0))
+    r = soft.solve([0.9, 2.0])
+    assert r.slack_x[0, 0] == pytest.approx(1.4, abs=1e-3)  # x_1[0] = 2.4 at best
+    assert r.slack_x[:, 1].max() == 0.0  # velocity has no bound, so no slack
+
+
+BAD = [
+    (dict(G=np.array([[1.0, 1.0], [0.0, 1.0]])), "G must be symmetric"),
+    (dict(G=-np.eye(2)), "G must be positive semidefinite"),
+    (dict(G=np.eye(3)), r"G must have shape \(2, 2\)"),
+    (dict(E=np.zeros((1, 1))), "E must be positive definite"),
+    (dict(E=np.eye(2)), r"E must have shape \(1, 1\)"),
+    (dict(P=np.ones((2, 2)) - 2 * np.eye(2)), "P must be positive semidefinite"),
+    (dict(P="lyap"), "P must be None"),
+    (dict(horizon=0), "horizon must be > 0"),
+    (dict(horizon=2.5), "horizon must be an integer"),
+    (dict(x_min=[2.0, 0.0], x_max=[1.0, 1.0]), "x_min must be <= x_max"),
+    (dict(u_min=1.0, u_max=-1.0), "u_min must be <= u_max"),
+    (dict(x_min=[0.0, 0.0, 0.0]), r"x_min must have shape \(2,?\)"),
+    (dict(u_max=[np.nan]), "u_max must not contain NaN"),
+    (dict(model=(np.array([[1.0, np.nan], [0, 1]]), B)), "A must have finite entries"),
+    (dict(model=(np.ones((2, 3)), B)), "A must be square"),
+    (dict(model=(A, np.ones((3, 1)))), r"B must have shape \(2, any\)"),
+    (dict(model="plant"), "model must be a control.StateSpace or a tuple"),
+    (dict(solver="gurobi"), "solver must be one of"),
+    (dict(fallback="retry"), "fallback must be one of"),
+    (dict(soft_x=[1, 0]), "soft_x must be a bool"),
+]
+
+
+@pytest.mark.parametrize("change,message", BAD, ids=[m for _, m in BAD])
+def test_bad_input_raises_value_error_naming_argument(change, message):
+    kw = dict(model=(A, B), G=np.eye(2), E=np.eye(1), horizon=3, P=None)
+    kw.update(change)
+    with pytest.raises(ValueError, match=message):
+        L.LinearMPC(kw.pop("model"), kw.pop("G"), kw.pop("E"), kw.pop("horizon"), kw.pop("P"), **kw)
+
+
+def test_dare_on_unstabilisable_pair_raises():
+    An = np.diag([2.0, 0.5])
+    Bn = np.array([[0.0], [1.0]])  # the unstable mode 2.0 is not reachable
+    with pytest.raises(ValueError, match="stabilisable"):
+        L.LinearMPC((An, Bn), np.eye(2), np.eye(1), 5, "dare")
+    L.LinearMPC((An, Bn), np.eye(2), np.eye(1), 5)  # fine without the DARE
+
+
+def test_bad_solve_arguments():
+    mpc = di()
+    with pytest.raises(ValueError, match=r"x0 must have shape \(2,\)"):
+        mpc.solve([1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match="x0 must have finite"):
+        mpc.solve([np.inf, 0.0])
+    with pytest.raises(ValueError, match=r"dynamics A must have shape \(2, 2\) or \(5, 2, 2\)"):
+        mpc.solve([0.0, 0.0], dynamics=(np.eye(3), B))
+    with pytest.raises(ValueError, match=r"x_ref must have shape \(2,\) or \(6, 2\)"):
+        mpc.solve([0.0, 0.0], x_ref=np.zeros((5, 2)))
+    with pytest.raises(ValueError, match="none declared"):
+        mpc.solve([0.0, 0.0], constraints=(np.zeros((1, 2)), np.zeros((1, 1)), [0.0], [1.0]))
+    with pytest.raises(TypeError, match="unexpected keyword"):
+        L.LinearMPC((A, B), np.eye(2), np.eye(1), 3, x_mn=0.0)
+    with pytest.raises(TypeError):
+        mpc.solve([0.0, 0.0], xref=[0.0, 0.0])
+    with pytest.raises(ValueError, match="plugin"):
+        L.LinearMPC((A, B), np.eye(2), np.eye(1), 3, solver="casadi", plugin="nonexistent")
+
+
+def test_statespace_with_unknown_timebase_is_accepted_and_continuous_needs_dt():
+    sys_true = control.ss(A, B, np.eye(2), 0, True)
+    assert L.LinearMPC(sys_true, np.eye(2), np.eye(1), 3).dt is True
+    with pytest.raises(ValueError, match="dt must equal"):
+        L.LinearMPC(control.ss(A, B, np.eye(2), 0, 0.1), np.eye(2), np.eye(1), 3, dt=0.2)
