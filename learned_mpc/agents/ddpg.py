@@ -86,7 +86,7 @@ class Actor(nn.Module):
         super().__init__()
         self.net = mlp(obs_dim, hidden, len(low))
         self.register_buffer("centre", torch.as_tensor((high + low) / 2, dtype=torch.float32))
-        self.register_buffer("half", torch.as_tensor((high - low) / 2, dtype=torch.float32))
+        self.register_buffer("half_range", torch.as_tensor((high - low) / 2, dtype=torch.float32))
 
     def forward(self, s: torch.Tensor) -> torch.Tensor:
         """Actions for a batch of states ``(B, n) -> (B, m)``.
@@ -96,7 +96,7 @@ class Actor(nn.Module):
         s : torch.Tensor
             States.
         """
-        return self.centre + self.half * torch.tanh(self.net(s))
+        return self.centre + self.half_range * torch.tanh(self.net(s))
 
 
 class Critic(nn.Module):
@@ -234,7 +234,7 @@ class DDPGAgent:
         cfg = self.config
         a = self.actor(states)
         if cfg.imagined_noise > 0:
-            half = self.actor.half
+            half = self.actor.half_range
             eps = torch.randn(a.shape, generator=self.generator) * (cfg.imagined_noise * half)
             c = cfg.imagined_noise_clip * half
             a = torch.max(torch.min(a + torch.max(torch.min(eps, c), -c), self._high_t), self._low_t)
