@@ -16,6 +16,7 @@ from mpc_bridge.envs.uav import (
     is_terminal,
     is_terminal_positions,
     observe,
+    positions_from_obs,
     uav_reward,
 )
 
@@ -126,6 +127,10 @@ def test_observation_and_reward_recomputed_from_info(collision_terminates):
             )
             assert is_terminal_positions(info["uav_position"], info["obstacle_position"], c) == term
             assert is_terminal(obs, c) == term
+            if abs(info["uav_position"][2] - c.obstacle_height) > 1e-6:  # else equ18 cannot tell inside/outside
+                rec = positions_from_obs(obs, c)
+                for got, key in zip(rec, ("uav_position", "obstacle_position", "obstacle_velocity")):
+                    np.testing.assert_allclose(got, info[key], atol=1e-9)
         if collision_terminates and steps[-1][5]["collision"]:
             assert steps[-1][3] and not steps[-1][4]
     assert all(v > 0 for v in seen.values()), seen  # every reward branch was exercised
