@@ -83,15 +83,16 @@ def lq_callables(problem, dtype):
 
 
 def run_loop(env, ctrl, reference, x0s, steps):
-    """Closed loop from each initial state; returns (step times, max action error, total return)."""
-    times, errs, total = [], [], 0.0
+    """Closed loop from each initial state; returns (wall times, CPU times, max action error, total return)."""
+    times, cpu, errs, total = [], [], [], 0.0
     for i, x0 in enumerate(x0s):
         obs, _ = env.reset(seed=i, options={"state": x0})
         ctrl.reset(seed=i)
         for _ in range(steps):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             a = ctrl.act(obs)
             times.append(time.perf_counter() - t0)
+            cpu.append(time.thread_time() - c0)
             if reference is not None:
                 ref = reference.control(obs)
                 errs.append(np.max(np.abs(a - ref)) / max(1.0, np.max(np.abs(ref))))
@@ -99,7 +100,7 @@ def run_loop(env, ctrl, reference, x0s, steps):
             total += r
             if terminated or truncated:
                 break
-    return np.array(times), (max(errs) if errs else 0.0), total
+    return np.array(times), np.array(cpu), (max(errs) if errs else 0.0), total
 
 
 def main(argv=None) -> int:
@@ -141,13 +142,14 @@ def main(argv=None) -> int:
             base_t, base_ret = None, None
             for cname, ctrl in ctrls.items():
                 ref = None if cname == "LinearMPC daqp" else ref_mpc
-                times, err, ret = run_loop(env, ctrl, ref, x0s, args.steps)
-                med, p90 = np.median(times), np.quantile(times, 0.9)
+                times, cpu, err, ret = run_loop(env, ctrl, ref, x0s, args.steps)
+                med, p90, cmed = np.median(times), np.quantile(times, 0.9), np.median(cpu)
                 if base_t is None:
-                    base_t, base_ret = med, ret
-                rows.append((pname, N, cname, med * 1e3, p90 * 1e3, med / base_t, err, ret / base_ret))
+                    base_t, base_c, base_ret = med, cmed, ret
+                rows.append((pname, N, cname, med * 1e3, p90 * 1e3, cmed * 1e3, cmed / base_c, err, ret / base_ret))
                 print(f"{pname:30s} N={N:3d} {cname:45s} median {med * 1e3:8.3f} ms  p90 {p90 * 1e3:8.3f} ms  "
-                      f"x{med / base_t:8.1f}  err {err:.1e}  return/daqp {ret / base_ret:.5f}", flush=True)
+                      f"cpu {cmed * 1e3:8.3f} ms  x{cmed / base_c:8.1f}  err {err:.1e}  "
+                      f"return/daqp {ret / base_ret:.5f}", flush=True)
         env.close()
 
     if args.quick:
@@ -161,15 +163,17 @@ def main(argv=None) -> int:
         "",
         f"Closed loop on `mpc_bridge/LinearQuadratic-v0`, |u| <= bound, DARE terminal weight, {args.starts} "
         f"initial states x {args.steps} steps per row. The planner uses the true model, reward and terminal "
-        "value `-s'Ps`. Time: wall time of one `act` call. `x daqp`: median over DAQP's median. `err`: largest "
+        "value `-s'Ps`. Time: wall and CPU (thread) time of one `act` call; `x daqp`: median CPU time over "
+        "DAQP's. `err`: largest "
         "first-action error against DAQP at the same states, `|a - a_mpc|_inf / max(1, |a_mpc|_inf)`. "
         "`return`: closed-loop return over DAQP's (1 = equal, > 1 = worse, returns are negative).",
         "",
-        "| problem | N | controller | median ms | p90 ms | x daqp | err | return / daqp |",
-        "|---|---|---|---|---|---|---|---|",
+        "| problem | N | controller | wall median ms | wall p90 ms | CPU median ms | x daqp (CPU) | err "
+        "| return / daqp |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
-    for p, N, c, med, p90, ratio, err, rr in rows:
-        lines.append(f"| {p} | {N} | {c} | {med:.3f} | {p90:.3f} | {ratio:.1f} | {err:.1e} | {rr:.5f} |")
+    for p, N, c, med, p90, cmed, ratio, err, rr in rows:
+        lines.append(f"| {p} | {N} | {c} | {med:.3f} | {p90:.3f} | {cmed:.3f} | {ratio:.1f} | {err:.1e} | {rr:.5f} |")
     update_section("planner_timing", "\n".join(lines))
     return 0
 

@@ -255,7 +255,9 @@ class LearnedMPC:
     last_solve_time : float or None
         Seconds the last :meth:`act` took.
     solve_times : list of float
-        Seconds of every :meth:`act` call since construction (not cleared by :meth:`reset`).
+        Wall-clock seconds of every :meth:`act` call since construction (not cleared by :meth:`reset`).
+    cpu_times : list of float
+        CPU seconds of the calling thread in every :meth:`act` call (robust to a loaded, shared machine).
     last_result : PlanResult or None
         The last step's action, best plan, objective and number of evaluated sequences.
 
@@ -341,6 +343,7 @@ class LearnedMPC:
         self._plan: torch.Tensor | None = None
         self.last_solve_time: float | None = None
         self.solve_times: list[float] = []
+        self.cpu_times: list[float] = []
         self.last_result: PlanResult | None = None
 
     # ------------------------------------------------------------------ trained agents
@@ -483,7 +486,7 @@ class LearnedMPC:
         PlanResult
             First action, best plan, its objective, solve time and number of evaluated sequences.
         """
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.thread_time()
         obs_arr = np.asarray(obs, dtype=float)
         if obs_arr.ndim != 1 or not np.all(np.isfinite(obs_arr)):
             raise ValueError(f"obs must be a finite 1-D array (one state), got shape {obs_arr.shape}")
@@ -496,6 +499,7 @@ class LearnedMPC:
         elapsed = time.perf_counter() - start
         self.last_solve_time = elapsed
         self.solve_times.append(elapsed)
+        self.cpu_times.append(time.thread_time() - cpu_start)
         self.last_result = PlanResult(
             action=action,
             plan=best_plan.cpu().numpy(),

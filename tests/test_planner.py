@@ -156,6 +156,7 @@ def test_controller_protocol_and_solve_times():
     p.reset()
     p.act(np.array([0.5]))
     assert len(p.solve_times) == 4 and all(t > 0 for t in p.solve_times)
+    assert len(p.cpu_times) == 4 and all(t >= 0 for t in p.cpu_times)
     assert p.last_solve_time == p.solve_times[-1] == p.last_result.solve_time
     # one warm-start candidate, 2 iterations of 8 samples and the final mean
     assert p.last_result.evaluations == 1 + 2 * 8 + 1
