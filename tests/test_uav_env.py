@@ -78,6 +78,11 @@ def test_ten_metre_preset():
         assert math.isclose(getattr(c, name), base * s), name
     # an explicit value beats the preset
     assert UAVConfig(preset="10m", v0=2.0).v0 == 2.0
+    # the paper's test obstacle circles the corridor midpoint at the scaled radius and speed
+    env = gym.make(ID, preset="10m")
+    _, info = env.reset(options={"scenario": "test"})
+    np.testing.assert_allclose(info["obstacle_position"], (5.0 + 0.6 * s, 6.0, 5.25))
+    np.testing.assert_allclose(info["obstacle_velocity"], (0.0, 0.3 * s, 0.0), atol=1e-12)
 
 
 def _check_step(c, prev_info, obs, r, term, info, heading=None):
@@ -303,3 +308,27 @@ def test_render_and_plot():
     with pytest.raises(ValueError, match="paths"):
         plot_paths([np.zeros((4, 2))], "test")
     env.close()
+
+
+def test_sphere_uses_3d_distances():
+    # an obstacle centred 1.2 m above the flight height: the infinitely tall cylinder is hit, the sphere is not
+    hits = {}
+    for shape in ("cylinder", "sphere"):
+        env = gym.make(ID, action_mode="velocity", obstacle_shape=shape)
+        c = env.unwrapped.config
+        high = UAVScenario("static", "high", start=c.start, centre=(0.0, 0.0), height=2.0)
+        steps = rollout(env, lambda o: np.array([1.0, 0.0, 0.0]), options={"scenario": high})
+        hits[shape] = sum(s[5]["collision"] for s in steps)
+        for *_, info in steps[1:]:
+            d = np.linalg.norm(info["obstacle_position"] - info["uav_position"])
+            dh = np.linalg.norm((info["obstacle_position"] - info["uav_position"])[:2])
+            assert math.isclose(info["clearance"] + 0.3, d if shape == "sphere" else dh, abs_tol=1e-12)
+    assert hits["cylinder"] > 0 and hits["sphere"] == 0
+
+
+def test_reset_and_step_info_have_the_same_keys():
+    env = gym.make(ID)
+    _, info0 = env.reset(seed=1)
+    info1 = env.step(np.zeros(3))[4]
+    assert set(info0) == set(info1) and INFO_KEYS <= set(info0)
+    assert info0["collision"] is False and info0["reached_goal"] is False

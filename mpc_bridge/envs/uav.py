@@ -303,6 +303,7 @@ class UAVObstacleEnv(gym.Env):
             raise ValueError(f"render_mode must be one of [None, 'rgb_array'], got {render_mode!r}")
         self.config = config
         self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": 1.0 / config.dt}
         c = config
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
         d_es = math.dist(c.start, c.goal)
