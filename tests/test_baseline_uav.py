@@ -108,3 +108,18 @@ def test_path_metrics_by_hand():
     m = path_metrics(pos, np.array([0.5, 0.2, 0.3]), 0.4, True)
     assert m == {"path_length": 6.0, "time_to_goal": pytest.approx(0.8), "min_clearance": 0.2}
     assert np.isnan(path_metrics(pos, np.ones(3), 0.4, False)["time_to_goal"])
+
+
+def test_constant_and_random_action_baselines():
+    from studies.baselines.uav import ConstantAction, RandomAction, constant_action_success
+
+    r0 = constant_action_success(ConstantAction(np.zeros(3)), n_train=40)
+    assert r0["eval"] == 20 and r0["test"] == 1.0 and r0["train"] >= 0.85 and r0["test_min_clearance"] > 0
+    rnd = constant_action_success(RandomAction(0), n_train=40)
+    assert rnd["train"] < r0["train"] and rnd["eval"] < 20
+    a, b = RandomAction(), RandomAction()
+    a.reset(seed=3)
+    b.reset(seed=3)
+    np.testing.assert_array_equal(a.act(None), b.act(None))
+    with pytest.raises(ValueError, match="action"):
+        ConstantAction([0.0, 2.0, 0.0])

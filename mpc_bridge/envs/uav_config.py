@@ -115,7 +115,8 @@ class UAVConfig:
     collision_terminates: bool = False
     """End the episode at the first collision step, adding ``-r_t`` to its reward."""
     heading_in_obs: bool = False
-    """Append the unit previous displacement to the 9-D state of equ18 (12-D observation)."""
+    """Append the unit previous displacement to the 9-D state of equ18 (12-D observation; zero at reset; after
+    a step with no horizontal displacement it keeps the last reference direction the kinematic limits use)."""
     r_a: float = 1.0
     """Constant collision penalty of equ20."""
     r_c: float = 3.0

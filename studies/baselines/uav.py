@@ -29,7 +29,15 @@ from linear_mpc import LinearMPC, MPCError
 from mpc_bridge.checks import check_choice, check_positive, reject_unknown
 from mpc_bridge.envs.uav import UAVConfig, obstacle_state, positions_from_obs
 
-__all__ = ["UAVMPCSettings", "UAVKeepOutMPC", "evaluate_uav_baseline", "path_metrics"]
+__all__ = [
+    "UAVMPCSettings",
+    "UAVKeepOutMPC",
+    "ConstantAction",
+    "RandomAction",
+    "evaluate_uav_baseline",
+    "constant_action_success",
+    "path_metrics",
+]
 
 PREDICTORS = ("scenario", "constant_velocity")
 
@@ -299,19 +307,162 @@ def _clearances(path: np.ndarray, env: Any) -> np.ndarray:
     return np.linalg.norm(path[:, :2] - pos[:, :2], axis=1) - env.config.collision_radius
 
 
-def main() -> None:  # pragma: no cover - a report script
-    """Print the baseline's table on the 20 evaluation scenarios and the test obstacle."""
+class ConstantAction:
+    """The same action at every step (a ``Controller``): the best constant action is the UAV's bar to beat.
+
+    Parameters
+    ----------
+    action : array_like, shape (3,)
+        The action, in [-1, 1]^3.
+    """
+
+    def __init__(self, action: Any) -> None:
+        a = np.asarray(action, dtype=float)
+        if a.shape != (3,) or not np.all(np.isfinite(a)) or np.any(np.abs(a) > 1):
+            raise ValueError(f"action must be 3 finite numbers in [-1, 1], got {action!r}")
+        self.action = a
+
+    def reset(self, seed: int | None = None) -> None:
+        """Nothing to forget.
+
+        Parameters
+        ----------
+        seed : int, optional
+            Ignored.
+        """
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """The constant action.
+
+        Parameters
+        ----------
+        obs : numpy.ndarray
+            Ignored.
+
+        Returns
+        -------
+        numpy.ndarray
+        """
+        return self.action.copy()
+
+
+class RandomAction:
+    """Uniform random actions in [-1, 1]^3 (a ``Controller``), seeded by :meth:`reset`.
+
+    Parameters
+    ----------
+    seed : int, default 0
+        Seed used until :meth:`reset` gives another.
+    """
+
+    def __init__(self, seed: int = 0) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, seed: int | None = None) -> None:
+        """Reseed (when ``seed`` is given).
+
+        Parameters
+        ----------
+        seed : int, optional
+            New seed.
+        """
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """A uniform random action.
+
+        Parameters
+        ----------
+        obs : numpy.ndarray
+            Ignored.
+
+        Returns
+        -------
+        numpy.ndarray
+        """
+        return self.rng.uniform(-1.0, 1.0, 3)
+
+
+def constant_action_success(
+    controller: Any, n_train: int = 300, n_eval: int = 20, seed: int = 0, **env_overrides: Any
+) -> dict[str, float]:
+    """Success rates of a controller over training resets, the evaluation list and the test obstacle.
+
+    Parameters
+    ----------
+    controller : Controller
+        E.g. :class:`ConstantAction` or :class:`RandomAction`.
+    n_train : int, default 300
+        Training resets (seeded by the harness from ``seed``).
+    n_eval : int, default 20
+        Evaluation scenarios ``0 .. n_eval-1``.
+    seed : int, default 0
+        Harness seed of the training resets.
+    **env_overrides
+        ``UAVConfig`` fields.
+
+    Returns
+    -------
+    dict
+        ``train`` (rate), ``eval`` (count of successes), ``test`` (1.0 or 0.0), ``train_return`` (mean),
+        ``eval_return`` (mean), ``test_min_clearance`` (m).
+    """
+    from mpc_bridge.evaluation import evaluate
+
+    env = gym.make("mpc_bridge/UAVObstacle-v0", **env_overrides)
+    train = evaluate(controller, env, episodes=n_train, seed=seed)
+    ev = evaluate(controller, env, episodes=n_eval, options=[{"scenario": k} for k in range(n_eval)])
+    test = evaluate(controller, env, episodes=1, options={"scenario": "test"})
+    clear = _clearances(env.unwrapped.path, env.unwrapped)
+    env.close()
+    return {
+        "train": float(np.mean(train.success)),
+        "eval": float(np.sum(ev.success)),
+        "test": float(test.success[0]),
+        "train_return": float(np.mean(train.returns)),
+        "eval_return": float(np.mean(ev.returns)),
+        "test_min_clearance": float(np.min(clear)),
+    }
+
+
+def main(argv: list[str] | None = None) -> None:  # pragma: no cover - a report script
+    """Print the baseline tables.
+
+    ``python -m studies.baselines.uav [scenario|constant_velocity]`` flies the MPC on the 20 evaluation
+    scenarios and the test obstacle; ``python -m studies.baselines.uav constant [n_train]`` measures the
+    constant actions 0 and 1 and random actions (ifds mode).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Arguments (default ``sys.argv[1:]``).
+    """
     import sys
 
-    predictor = sys.argv[1] if len(sys.argv) > 1 else "scenario"
-    rows = evaluate_uav_baseline(settings=UAVMPCSettings(predictor=predictor))
+    args = sys.argv[1:] if argv is None else argv
+    mode = args[0] if args else "scenario"
+    if mode == "constant":
+        n_train = int(args[1]) if len(args) > 1 else 300
+        for name, ctrl in [("action 0", ConstantAction(np.zeros(3))), ("action 1", ConstantAction(np.ones(3))),
+                           ("random", RandomAction(0))]:
+            r = constant_action_success(ctrl, n_train=n_train)
+            print(f"{name}: train {r['train']:.3f} ({n_train} resets, return {r['train_return']:.2f}), "
+                  f"eval {r['eval']:.0f}/20 (return {r['eval_return']:.2f}), test {'ok' if r['test'] else 'fail'} "
+                  f"(min clearance {r['test_min_clearance']:.3f} m)")
+        return
+    rows = evaluate_uav_baseline(settings=UAVMPCSettings(predictor=mode))
     keys = ["scenario", "success", "collisions", "steps", "path_length", "time_to_goal", "min_clearance",
             "median_step_ms", "fallbacks"]  # fmt: skip
     print("| " + " | ".join(keys) + " |")
     for r in rows:
         print("| " + " | ".join(f"{r[k]:.3f}" if isinstance(r[k], float) else str(r[k]) for k in keys) + " |")
     ok = [r for r in rows if r["scenario"] != "test"]
-    print(f"success {sum(r['success'] for r in ok)}/{len(ok)} evaluation, test {rows[-1]['success']}")
+    good = [r for r in rows if r["success"]]
+    print(f"success {sum(r['success'] for r in ok)}/{len(ok)} evaluation, test {rows[-1]['success']}; "
+          f"over successful flights: path length {np.mean([r['path_length'] for r in good]):.3f} m mean, "
+          f"time to goal {np.mean([r['time_to_goal'] for r in good]):.2f} s mean, "
+          f"min clearance {min(r['min_clearance'] for r in rows):.3f} m (worst flight)")
 
 
 if __name__ == "__main__":  # pragma: no cover
