@@ -81,7 +81,7 @@ def test_horizon_one_picks_the_one_step_optimum():
 
 def test_actions_stay_inside_the_bounds():
     # The reward grows with the action, so the optimum is the upper bound of each dimension.
-    box = gym.spaces.Box(np.array([-2.0, -0.5]), np.array([2.0, 0.3]), dtype=np.float32)
+    box = gym.spaces.Box(np.array([-2.0, -0.5], np.float32), np.array([2.0, 0.3], np.float32), dtype=np.float32)
     p = LearnedMPC(lambda s, a: s, lambda s, a: a.sum(1), zero_value, 4, box, seed=1, iterations=15)
     a = p.act(np.zeros(3))
     assert a.dtype == np.float32
