@@ -430,8 +430,9 @@ def main(argv: list[str] | None = None) -> None:  # pragma: no cover - a report 
     """Print the baseline tables.
 
     ``python -m studies.baselines.uav [scenario|constant_velocity]`` flies the MPC on the 20 evaluation
-    scenarios and the test obstacle; ``python -m studies.baselines.uav constant [n_train]`` measures the
-    constant actions 0 and 1 and random actions (ifds mode).
+    scenarios and the test obstacle; ``python -m studies.baselines.uav train [predictor] [n]`` on ``n`` training
+    resets; ``python -m studies.baselines.uav constant [n_train]`` measures the constant actions 0 and 1 and
+    random actions (ifds mode).
 
     Parameters
     ----------
@@ -442,6 +443,20 @@ def main(argv: list[str] | None = None) -> None:  # pragma: no cover - a report 
 
     args = sys.argv[1:] if argv is None else argv
     mode = args[0] if args else "scenario"
+    if mode == "train":
+        from mpc_bridge.evaluation import evaluate
+
+        predictor = args[1] if len(args) > 1 else "scenario"
+        n = int(args[2]) if len(args) > 2 else 300
+        env = gym.make("mpc_bridge/UAVObstacle-v0", action_mode="velocity")
+        ctrl = UAVKeepOutMPC(env=env, predictor=predictor)
+        res = evaluate(ctrl, env, episodes=n, seed=0)
+        s = res.summary()
+        print(f"MPC ({predictor}) on {n} training resets: success {s['success_rate']:.3f}, episodes with a collision "
+              f"{s['episodes_with_collision']}, return {s['return_mean']:.2f}, compute median "
+              f"{s['compute_ms_median']:.2f} ms / p95 {s['compute_ms_p95']:.2f} ms per step, "
+              f"fallbacks {ctrl.fallbacks}")
+        return
     if mode == "constant":
         n_train = int(args[1]) if len(args) > 1 else 300
         for name, ctrl in [("action 0", ConstantAction(np.zeros(3))), ("action 1", ConstantAction(np.ones(3))),
