@@ -332,3 +332,12 @@ def test_agents_implement_the_controller_protocol():
         agent.q[36] = [0.0, 0.0, 0.0, 1.0]
         assert agent.act(36) == 3
         agent.reset(seed=1)
+
+
+def test_evaluation_every_k_episodes_maps_the_threshold_to_episodes():
+    every = run_tabular(preset_config("dyna-mpc", horizon=3, eval_every=5), episodes=60, seed=4)
+    assert [r["episode"] for r in every.eval_rows] == list(range(5, 61, 5))
+    full = run_tabular(preset_config("dyna-mpc", horizon=3), episodes=60, seed=4)
+    assert every.eval_returns() == full.eval_returns()[4::5]  # evaluation does not disturb training
+    index = episodes_to_threshold(every.eval_returns())
+    assert index is not None and every.episodes_to_threshold() == 5 * index

@@ -132,17 +132,45 @@ class TabularAgent:
 
     # -- policies ---------------------------------------------------------------------------------------
     def act(self, obs: int) -> int:
-        """Greedy action ``argmax_a Q(obs, a)`` (lowest index on ties)."""
+        """Greedy action ``argmax_a Q(obs, a)`` (lowest index on ties).
+
+        Parameters
+        ----------
+        obs : int
+            The state.
+
+        Returns
+        -------
+        int
+            The greedy action.
+        """
         return int(self.q[int(obs)].argmax())
 
     def reset(self, seed: int | None = None) -> None:
-        """Forget the current episode; a ``seed`` replaces the generator with ``default_rng(seed)``."""
+        """Forget the current episode.
+
+        Parameters
+        ----------
+        seed : int, optional
+            If given, the generator is replaced with ``numpy.random.default_rng(seed)``.
+        """
         if seed is not None:
             self.rng = np.random.default_rng(seed)
         self._s = self._a = None
 
     def explore(self, s: int) -> int:
-        """ε-greedy behaviour action at ``s`` (greedy ties broken uniformly at random)."""
+        """ε-greedy behaviour action (greedy ties broken uniformly at random).
+
+        Parameters
+        ----------
+        s : int
+            The state.
+
+        Returns
+        -------
+        int
+            A uniformly random action with probability ε, else a greedy one.
+        """
         rng = self.rng
         if self.config.epsilon > 0 and rng.random() < self.config.epsilon:
             return int(rng.integers(self.n_actions))

@@ -65,7 +65,18 @@ class TabularModel:
         self.terminated[s, a] = terminated
 
     def is_visited(self, s: int, a: int) -> bool:
-        """Whether ``(s, a)`` has been observed (a visit-table check, not counted as a look-up)."""
+        """Whether ``(s, a)`` has been observed (a visit-table check, not counted as a look-up).
+
+        Parameters
+        ----------
+        s, a : int
+            The state and action.
+
+        Returns
+        -------
+        bool
+            True once :meth:`update` has recorded the pair.
+        """
         return bool(self.visited[s, a])
 
     def lookup(self, s: int, a: int) -> tuple[float, int, bool]:
@@ -98,7 +109,13 @@ class TabularModel:
                 "pairs": list(self.pairs), "lookups": self.lookups}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore the contents saved by :meth:`state_dict`."""
+        """Restore the contents saved by :meth:`state_dict`.
+
+        Parameters
+        ----------
+        state : dict
+            A dict returned by :meth:`state_dict`.
+        """
         self.reward = np.array(state["reward"], dtype=float)
         self.next_state = np.array(state["next_state"], dtype=np.int64)
         self.terminated = np.array(state["terminated"], dtype=bool)

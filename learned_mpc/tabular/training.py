@@ -204,7 +204,20 @@ class TabularRun:
         return row
 
     def done(self, episodes: int | None, steps: int | None) -> bool:
-        """Whether the budget (``episodes`` or ``steps``) is spent."""
+        """Whether the budget is spent.
+
+        Parameters
+        ----------
+        episodes : int or None
+            Budget in episodes (used when given).
+        steps : int or None
+            Budget in real steps (used when ``episodes`` is None).
+
+        Returns
+        -------
+        bool
+            True once the run has used its budget.
+        """
         if episodes is not None:
             return self.episode >= episodes
         return self.total_steps >= steps
@@ -212,6 +225,23 @@ class TabularRun:
     def eval_returns(self) -> list[float]:
         """Greedy evaluation returns so far, in order."""
         return [row["eval_return_mean"] for row in self.eval_rows]
+
+    def episodes_to_threshold(self, threshold: float = CLIFF_OPTIMAL_RETURN) -> int | None:
+        """The training episode after which the greedy return holds at or above ``threshold``.
+
+        Parameters
+        ----------
+        threshold : float, default -13
+            The threshold.
+
+        Returns
+        -------
+        int or None
+            The episode number of the first evaluation from which the threshold holds to the end (see
+            :func:`episodes_to_threshold`; with ``eval_every > 1`` evaluations fall every few episodes), or None.
+        """
+        index = episodes_to_threshold(self.eval_returns(), threshold)
+        return None if index is None else int(self.eval_rows[index - 1]["episode"])
 
     # -- checkpoints ------------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
@@ -227,7 +257,13 @@ class TabularRun:
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore a state saved by :meth:`state_dict`."""
+        """Restore a state saved by :meth:`state_dict`.
+
+        Parameters
+        ----------
+        state : dict
+            A dict returned by :meth:`state_dict` (of a run with the same settings, env and seed).
+        """
         agent = self.agent
         agent.q[...] = state["q"]
         agent.value_updates = int(state["value_updates"])
@@ -417,8 +453,7 @@ def train_tabular(options: TrainOptions, *, callback: Callable[[TabularRun, dict
         "episodes": run.episode, "steps": run.total_steps,
         "final_eval_return": returns[-1] if returns else None,
         "mean_eval_return": float(np.mean(returns)) if returns else None,
-        "episodes_to_threshold": (episodes_to_threshold(returns) if options.env_id.startswith("CliffWalking")
-                                  else None),
+        "episodes_to_threshold": run.episodes_to_threshold() if options.env_id.startswith("CliffWalking") else None,
         "threshold": CLIFF_OPTIMAL_RETURN if options.env_id.startswith("CliffWalking") else None,
         "value_updates": run.agent.value_updates, "model_lookups": run.agent.model_lookups,
         "value_updates_per_step": run.agent.value_updates / max(run.total_steps, 1),
