@@ -142,3 +142,19 @@ def test_bad_shapes():
         pendulum.obs_to_state(np.zeros(2))
     with pytest.raises(ValueError, match="x0 must have shape"):
         cartpole.linearize(np.zeros(2))
+
+
+def test_pendulum_observation_coordinate_step_matches_env():
+    env = gym.make("Pendulum-v1").unwrapped
+    env.reset(seed=0)
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        x = rng.uniform([-np.pi, -8.0], [np.pi, 8.0])
+        u = rng.uniform(-3.0, 3.0, size=1)
+        env.state = x.copy()
+        env.step(u)
+        z = np.array([np.cos(x[0]), np.sin(x[0]), x[1]])
+        expect = np.array([np.cos(env.state[0]), np.sin(env.state[0]), env.state[1]])
+        np.testing.assert_allclose(pendulum.step_obs(z, u), expect, rtol=0, atol=1e-12)
+    sym = pendulum.step_obs(ca.SX.sym("z", 3), ca.SX.sym("u"), clip=False)
+    assert sym.shape == (3, 1)

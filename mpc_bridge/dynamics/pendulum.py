@@ -35,6 +35,7 @@ __all__ = [
     "dynamics",
     "step",
     "reward",
+    "step_obs",
     "obs_to_state",
     "state_to_obs",
     "casadi_functions",
@@ -132,6 +133,40 @@ def step(x: Any, u: Any, *, clip: bool = True) -> Any:
     if clip:
         new_theta_dot = _ops.clip(new_theta_dot, -MAX_SPEED, MAX_SPEED, cas)
     return _ops.stack([theta + new_theta_dot * DT, new_theta_dot], cas)
+
+
+def step_obs(z: Any, u: Any, *, clip: bool = True) -> Any:
+    """The env's exact step in observation coordinates ``z = (cos theta, sin theta, theta_dot)``.
+
+    With ``delta = theta_dot' dt`` the new angle is ``theta + delta``, so ``cos`` and ``sin`` rotate by ``delta``:
+    ``(c', s') = (c cos delta - s sin delta, s cos delta + c sin delta)``. This model has no angle wrap-around,
+    and a quadratic cost ``(c - 1)^2 + s^2 = 2 (1 - cos theta)`` about ``z_ref = (1, 0, 0)`` is smooth and periodic
+    (``~ theta^2`` near upright), which is what a swing-up MPC wants.
+
+    Parameters
+    ----------
+    z : array_like or casadi expression
+        Observation-coordinate state ``(3,)`` or batch ``(..., 3)``.
+    u : array_like or casadi expression
+        Torque: scalar, ``(1,)`` or ``(..., 1)``.
+    clip : bool, default True
+        Apply the env's torque and speed clipping.
+
+    Returns
+    -------
+    numpy.ndarray or casadi expression
+        Next ``(cos theta', sin theta', theta_dot')``, shape of ``z``.
+    """
+    cas = _ops.is_casadi(z, u)
+    (c, s, w), _ = _ops.split("z", z, 3, cas)
+    (torque,), _ = _ops.split("u", u, INPUT_DIM, cas)
+    if clip:
+        torque = _ops.clip(torque, -MAX_TORQUE, MAX_TORQUE, cas)
+    new_w = w + (3 * GRAVITY / (2 * LENGTH) * s + 3.0 / (MASS * LENGTH**2) * torque) * DT
+    if clip:
+        new_w = _ops.clip(new_w, -MAX_SPEED, MAX_SPEED, cas)
+    cd, sd = _ops.cos(new_w * DT, cas), _ops.sin(new_w * DT, cas)
+    return _ops.stack([c * cd - s * sd, s * cd + c * sd, new_w], cas)
 
 
 def reward(x: Any, u: Any) -> Any:

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from linear_mpc import LinearMPC, NonlinearMPC, SuccessiveLinearizationMPC
+from linear_mpc import LinearMPC, MPCError, NonlinearMPC, SuccessiveLinearizationMPC
 from mpc_bridge.adapters import ClipToBox, PolicyController
 from mpc_bridge.checks import check_choice, check_positive, reject_unknown
 from mpc_bridge.dynamics import pendulum
@@ -75,6 +75,8 @@ class PendulumMPCSettings:
     """Constant-torque initial guesses of :class:`MultiStartMPC` at the start of an episode."""
     iterations: int = 1
     """Linearise-solve iterations per step of the successive-linearisation MPC."""
+    restart_every: int | None = None
+    """:class:`MultiStartMPC` re-runs its candidates every this many steps (None: only at an episode's start)."""
     solver: str = "osqp"
     """QP backend of LinearMPC / SuccessiveLinearizationMPC: ``"osqp"``, ``"daqp"`` or ``"casadi"``."""
 
@@ -84,6 +86,8 @@ class PendulumMPCSettings:
         check_positive("speed_weight", self.speed_weight, strict=False)
         check_positive("input_weight", self.input_weight)
         check_positive("iterations", self.iterations, integer=True)
+        if self.restart_every is not None:
+            check_positive("restart_every", self.restart_every, integer=True)
         g = np.asarray(self.guesses, dtype=float)
         if g.ndim != 1 or g.size == 0 or np.any(np.abs(g) > pendulum.MAX_TORQUE) or not np.all(np.isfinite(g)):
             raise ValueError(f"guesses must be a non-empty tuple of torques in [-2, 2], got {self.guesses!r}")
@@ -185,7 +189,11 @@ def plan_cost(z0: np.ndarray, u: np.ndarray, G: np.ndarray, E: np.ndarray, P: np
 
 
 class MultiStartMPC:
-    """Start each episode from several MPC candidates and keep the one whose first plan costs least.
+    """Run several MPC candidates from different initial guesses and follow the one whose plan costs least.
+
+    At the first step of an episode (and every ``restart_every`` steps, if given) every candidate is reset,
+    primed and solved from the current state; the active candidate (if any) instead continues from its own warm
+    start. Each plan is scored by ``cost_fn`` and the best candidate drives the system until the next restart.
 
     Parameters
     ----------
@@ -194,12 +202,25 @@ class MultiStartMPC:
     cost_fn : callable
         ``cost_fn(x, u_plan) -> float``, the score of a plan (lower is better).
     prime : sequence of callables, optional
-        ``prime[i](candidate, x)`` is called after ``reset`` and before the scored solve of candidate ``i`` at the
-        first step of an episode (e.g. a solve from a chosen initial guess).
+        ``prime[i](candidate, x)`` is called after ``reset`` and before the scored solve of candidate ``i`` (e.g. a
+        solve from a chosen initial guess).
     obs_to_state : callable, optional
         Observation to the candidates' state; default a float64 copy.
     action_map : callable, optional
         Planned input to env action; default identity.
+    restart_every : int, optional
+        Re-run the candidates every this many steps (``None``: only at the first step).
+
+    Attributes
+    ----------
+    active : int or None
+        Index of the candidate in use.
+    switches : int
+        How often a restart changed the active candidate (episodes' first choices not counted).
+    fallbacks : int
+        Steps whose plan came from a solver's opt-in fallback (``result.fallback`` set).
+    failures : int
+        Candidate solves that raised :class:`linear_mpc.MPCError` at a restart (that candidate sat the round out).
     """
 
     def __init__(
@@ -209,6 +230,7 @@ class MultiStartMPC:
         prime: Sequence[Callable[[Any, np.ndarray], Any] | None] | None = None,
         obs_to_state: Callable[[Any], np.ndarray] | None = None,
         action_map: Callable[[Any], Any] | None = None,
+        restart_every: int | None = None,
     ) -> None:
         if len(candidates) == 0:
             raise ValueError("candidates must hold at least one MPC")
@@ -217,10 +239,16 @@ class MultiStartMPC:
         self.prime = list(prime) if prime is not None else [None] * len(self.candidates)
         if len(self.prime) != len(self.candidates):
             raise ValueError(f"prime must have one entry per candidate ({len(self.candidates)}), got {len(self.prime)}")
+        if restart_every is not None:
+            check_positive("restart_every", restart_every, integer=True)
+        self.restart_every = restart_every
         self.obs_to_state = obs_to_state
         self.action_map = action_map
         self.active: int | None = None
-        self.scores: list[float] = []
+        self.switches = 0
+        self.fallbacks = 0
+        self.failures = 0
+        self._k = 0
 
     def reset(self, seed: int | None = None) -> None:
         """Forget the chosen candidate and every warm start.
@@ -231,12 +259,12 @@ class MultiStartMPC:
             Ignored (the controllers are deterministic).
         """
         self.active = None
-        self.scores = []
+        self._k = 0
         for c in self.candidates:
             c.reset()
 
     def act(self, obs: Any) -> Any:
-        """The first input of the active candidate's plan (chosen at the episode's first step).
+        """The first input of the best candidate's plan.
 
         Parameters
         ----------
@@ -249,20 +277,36 @@ class MultiStartMPC:
             The action.
         """
         x = np.array(obs, dtype=float) if self.obs_to_state is None else self.obs_to_state(obs)
-        if self.active is None:
-            plans = []
-            for c, p in zip(self.candidates, self.prime):
-                c.reset()
-                if p is not None:
-                    p(c, x)
-                res = c.solve(x)
-                plans.append(res.u)
-                self.scores.append(float(self.cost_fn(x, res.u)))
-            self.active = int(np.argmin(self.scores))
-            u = plans[self.active][0]
+        restart = self.active is None or (self.restart_every is not None and self._k % self.restart_every == 0)
+        if restart:
+            results, scores = [], []
+            for i, (c, p) in enumerate(zip(self.candidates, self.prime)):
+                try:
+                    if i != self.active:
+                        c.reset()
+                        if p is not None:
+                            p(c, x)
+                    res = c.solve(x)
+                except MPCError as exc:  # a candidate that cannot solve from here is out of this round
+                    results.append(exc)
+                    scores.append(np.inf)
+                    self.failures += 1
+                    continue
+                results.append(res)
+                scores.append(float(self.cost_fn(x, res.u)))
+            if not np.isfinite(scores).any():
+                raise results[0]
+            best = int(np.argmin(scores))
+            if self.active is not None and best != self.active:
+                self.switches += 1
+            self.active = best
+            res = results[best]
         else:
-            u = self.candidates[self.active].solve(x).u[0]
-        u = np.array(u, dtype=float)
+            res = self.candidates[self.active].solve(x)
+        self._k += 1
+        if getattr(res, "fallback", None):
+            self.fallbacks += 1
+        u = np.array(res.u[0], dtype=float)
         return u if self.action_map is None else self.action_map(u)
 
 
@@ -305,10 +349,11 @@ def make_swingup_slmpc(settings: PendulumMPCSettings | None = None) -> MultiStar
             u_max=pendulum.MAX_TORQUE,
             iterations=s.iterations,
             solver=s.solver,
+            fallback="shift",
         )
         for g in s.guesses
     ]
-    return MultiStartMPC(cands, _scorer(s), action_map=_torque_map())
+    return MultiStartMPC(cands, _scorer(s), action_map=_torque_map(), restart_every=s.restart_every)
 
 
 def make_swingup_nmpc(settings: PendulumMPCSettings | None = None) -> MultiStartMPC:
@@ -337,7 +382,7 @@ def make_swingup_nmpc(settings: PendulumMPCSettings | None = None) -> MultiStart
         for _ in s.guesses
     ]
     prime = [(lambda c, x, g=g: c.solve(x, u_ref=[g])) for g in s.guesses]
-    return MultiStartMPC(cands, _scorer(s), prime=prime, action_map=_torque_map())
+    return MultiStartMPC(cands, _scorer(s), prime=prime, action_map=_torque_map(), restart_every=s.restart_every)
 
 
 def upright_at_end(episode: EpisodeRecord, *, angle: float = 0.1, speed: float = 0.5) -> bool:
