@@ -128,3 +128,27 @@ def test_from_agent_rejects_agents_without_a_model():
         LearnedMPC.from_agent(agent, 3)
     with pytest.raises(TypeError, match="unexpected keyword argument"):
         LearnedMPC.from_agent(_agent(), 3, proposal=None)
+
+
+def test_from_checkpoint_loads_a_training_run(tmp_path):
+    # A real (tiny) `mpc-bridge train` run folder: the planner rebuilds the agent from agent.pt and plans over
+    # exactly its nets (the objective of its plan recomputed by hand with the loaded agent).
+    from learned_mpc.run import TrainOptions, train
+    from learned_mpc.training import load_agent
+
+    run = tmp_path / "run"
+    train(TrainOptions(env_id="Pendulum-v1", algo="ddpg-mpc", horizon=2, steps=200, seed=0, out=run, quick=True,
+                       eval_every=1000, eval_episodes=1, progress=False))
+    env = gym.make("Pendulum-v1")
+    planner = LearnedMPC.from_checkpoint(run, 2, env.action_space, seed=0, samples=16, elites=4, iterations=2)
+    agent = load_agent(run)
+    obs, _ = env.reset(seed=1)
+    a = planner.act(obs)
+    assert env.action_space.contains(a)
+    plan = torch.as_tensor(planner.last_result.plan, dtype=torch.float32)[None]
+    with torch.no_grad():
+        value = plan_returns(agent.model, None, agent.critic, torch.as_tensor(obs), plan, agent.config.gamma,
+                             terminal_policy=agent.actor)
+    assert planner.last_result.value == pytest.approx(value.item(), rel=1e-5, abs=1e-5)
+    with pytest.raises(ValueError, match="neither agent.pt nor checkpoint.pt"):
+        LearnedMPC.from_checkpoint(tmp_path / "missing", 2)
