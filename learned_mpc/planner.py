@@ -11,12 +11,17 @@ equ6). The terminal value is either a state value ``V(s)`` or, with ``terminal_p
 ``Q(s, a)`` evaluated at ``Q(s_N, pi(s_N))``.
 
 The optimiser is a batched sampling method, the cross-entropy method (``"cem"``) or model-predictive path
-integral control (``"mppi"``): every iteration draws ``samples`` action sequences around a Gaussian, rolls
-them all through the model with one call per horizon step, and refits the Gaussian. It is warm-started
+integral control (``"mppi"``): every iteration draws ``samples`` action sequences around a diagonal Gaussian,
+rolls them all through the model with one call per horizon step, and refits it (CEM: mean and std to the
+``elites`` best; MPPI: the mean as the ``exp(J / temperature)``-weighted average, the std fixed). It is warm-started
 from the previous step's plan shifted by one step and from the plan of an actor ``proposal(s) -> a`` rolled
 through the model; action bounds of the ``gymnasium.spaces.Box`` are enforced by clipping every sample.
 The first action of the best plan evaluated is applied (receding horizon); the compute time of every
-``act`` call is recorded in ``last_solve_time`` and ``solve_times``.
+``act`` call is recorded in ``last_solve_time``, ``solve_times`` (wall clock) and ``cpu_times``.
+
+A diagonal Gaussian converges slowly on badly conditioned objectives (long horizons over unstable
+dynamics): on an LQ problem whose condensed Hessian has condition number 279 CEM stalled near 3e-2 relative
+first-action error, against 1e-5 at condition numbers up to about 20 (see ``tests/test_planner_lq.py``).
 """
 
 from __future__ import annotations
@@ -53,8 +58,9 @@ class PlannerConfig:
     temperature: float = 1.0
     """MPPI: temperature ``lambda`` of the weights ``exp((J - max J) / lambda)``, in reward units (> 0)."""
     noise_std: float | np.ndarray | None = None
-    """Initial sampling std per action dimension, in action units (scalar or shape ``(m,)``, > 0). ``None``:
-    a quarter of the action range ``(high - low) / 4``, which needs a bounded action space."""
+    """Sampling std per action dimension at the start of every step (CEM; MPPI keeps it), in action units
+    (scalar or shape ``(m,)``, > 0). ``None``: a quarter of the action range ``(high - low) / 4``, which needs a
+    bounded action space."""
     min_std: float = 1e-6
     """Floor of the sampling std, as a fraction of ``noise_std`` (>= 0), so that the search never freezes."""
     momentum: float = 0.0
