@@ -219,6 +219,8 @@ class MultiStartMPC:
         How often a restart changed the active candidate (episodes' first choices not counted).
     fallbacks : int
         Steps whose plan came from a solver's opt-in fallback (``result.fallback`` set).
+    last_scores : list of float
+        The candidates' scores at the last restart (``inf`` for a failed solve).
     failures : int
         Candidate solves that raised :class:`linear_mpc.MPCError` at a restart (that candidate sat the round out).
     """
@@ -248,6 +250,7 @@ class MultiStartMPC:
         self.switches = 0
         self.fallbacks = 0
         self.failures = 0
+        self.last_scores: list[float] = []
         self._k = 0
 
     def reset(self, seed: int | None = None) -> None:
@@ -296,6 +299,7 @@ class MultiStartMPC:
                 scores.append(float(self.cost_fn(x, res.u)))
             if not np.isfinite(scores).any():
                 raise results[0]
+            self.last_scores = scores
             best = int(np.argmin(scores))
             if self.active is not None and best != self.active:
                 self.switches += 1
