@@ -287,16 +287,34 @@ def test_same_seed_same_rows_other_seed_other_rows():
 
 
 # --- learning on Cliff Walking ---------------------------------------------------------------------------------
-@pytest.mark.parametrize(("algo", "kwargs", "episodes"), [
-    ("q-learning", {}, 500),
-    ("n-step-td", {"horizon": 3, "epsilon": 0.1, "alpha": 0.5, "tree_backup": True}, 1500),
-    ("dyna-q", {}, 150),
-    ("dyna-mpc", {"horizon": 2}, 150),
-    ("dyna-mpc", {"horizon": 3}, 150),
-    ("dyna-mpc", {"horizon": 6}, 150),
+def optimal_q(gamma=0.9):
+    """Q* of CliffWalking-v1 by value iteration on the env's own transition table (an independent truth)."""
+    P = gym.make("CliffWalking-v1").unwrapped.P
+    q = np.zeros((48, 4))
+    for _ in range(200):
+        for s in range(48):
+            for a in range(4):
+                (_, s2, r, term), = P[s][a]
+                q[s, a] = r + (0.0 if term else gamma * q[s2].max())
+    return q
+
+
+OPTIMAL_ROUTE_STATES = [36, *range(24, 36)]
+
+
+@pytest.mark.parametrize(("algo", "kwargs", "episodes", "values_tol"), [
+    ("q-learning", {}, 500, 1e-6),
+    ("n-step-td", {"horizon": 3, "epsilon": 0.1, "alpha": 0.5, "tree_backup": True}, 1500, None),
+    ("dyna-q", {}, 150, 1e-6),
+    ("dyna-mpc", {"horizon": 2}, 150, 1e-6),
+    ("dyna-mpc", {"horizon": 3}, 150, 1e-6),
+    ("dyna-mpc", {"horizon": 6}, 150, 1e-6),
 ])
-def test_greedy_policy_reaches_the_optimal_return(algo, kwargs, episodes):
+def test_greedy_policy_reaches_the_optimal_return(algo, kwargs, episodes, values_tol):
     run = run_tabular(preset_config(algo, **kwargs), episodes=episodes, seed=1)
+    if values_tol is not None:  # the values along the optimal route are the optimal values
+        route = OPTIMAL_ROUTE_STATES
+        np.testing.assert_allclose(run.agent.q.max(axis=1)[route], optimal_q().max(axis=1)[route], atol=values_tol)
     returns = run.eval_returns()
     assert returns[0] < -13  # it starts far from optimal ...
     assert episodes_to_threshold(returns) is not None  # ... and ends holding -13
