@@ -75,22 +75,35 @@ class OSQPBackend:
 
         self.qp = qp
         self.settings = {**OSQP_DEFAULTS, **(options or {})}
-        self.prob = osqp.OSQP()
-        self.prob.setup(qp.H_triu, qp.q, qp.A, qp.l, qp.u, **self.settings)
-        self._version = qp.matrix_version
+        self._osqp = osqp
+        self._setup()
         self._solved = osqp.SolverStatus.OSQP_SOLVED
         self._infeasible = (
             osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE,
             osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE,
         )
 
+    def _setup(self) -> None:
+        qp = self.qp
+        self.prob = self._osqp.OSQP()
+        self.prob.setup(qp.H_triu, qp.q, qp.A, qp.l, qp.u, **self.settings)
+        self._version = qp.matrix_version
+        self._structure = qp.structure_version
+        self._q_version = qp.q_version
+
     def solve(self) -> Outcome:
         """Update the vectors (and matrix values when changed), solve, and classify the status."""
         qp = self.qp
+        if qp.structure_version != self._structure:
+            self._setup()  # the sparsity pattern grew (LTV nonzeros outside the model's pattern)
         if qp.matrix_version != self._version:
             self.prob.update(Ax=qp.A.data)
             self._version = qp.matrix_version
-        self.prob.update(q=qp.q, l=qp.l, u=qp.u)
+        if qp.q_version != self._q_version:
+            self.prob.update(q=qp.q, l=qp.l, u=qp.u)
+            self._q_version = qp.q_version
+        else:
+            self.prob.update(l=qp.l, u=qp.u)
         res = self.prob.solve(raise_error=False)
         info = res.info
         if info.status_val == self._solved:
@@ -296,7 +309,6 @@ class CasadiBackend:
         self.qp, self.plugin = qp, plugin
         self.ca = ca
         self.H_sp = _casadi_sparsity(qp.H)
-        self.A_sp = _casadi_sparsity(qp.A)
         defaults: dict[str, Any] = {"error_on_fail": False}
         if plugin == "osqp":
             defaults["osqp"] = {
@@ -315,11 +327,16 @@ class CasadiBackend:
         elif plugin == "qrqp":
             defaults["print_iter"] = False
             defaults["print_header"] = False
-        opts = {**defaults, **(options or {})}
-        self.solver = ca.conic("linear_mpc", plugin, {"h": self.H_sp, "a": self.A_sp}, opts)
+        self.opts = {**defaults, **(options or {})}
         self.H_dm = ca.DM(self.H_sp, qp.H.data)
-        self._set_A()
+        self._build()
         self._z = None
+
+    def _build(self) -> None:
+        self.A_sp = _casadi_sparsity(self.qp.A)
+        self.solver = self.ca.conic("linear_mpc", self.plugin, {"h": self.H_sp, "a": self.A_sp}, self.opts)
+        self._structure = self.qp.structure_version
+        self._set_A()
 
     def _set_A(self) -> None:
         self.A_dm = self.ca.DM(self.A_sp, self.qp.A.data)
@@ -328,7 +345,9 @@ class CasadiBackend:
     def solve(self) -> Outcome:
         """Solve with the current data and map the plugin's status."""
         qp = self.qp
-        if qp.matrix_version != self._version:
+        if qp.structure_version != self._structure:
+            self._build()
+        elif qp.matrix_version != self._version:
             self._set_A()
         args = {"h": self.H_dm, "a": self.A_dm, "g": qp.q, "lba": qp.l, "uba": qp.u}
         if self._z is not None:

@@ -229,6 +229,7 @@ class LinearMPC:
         "fallback",
         "solver_options",
         "plugin",
+        "dynamics_sparsity",
     )
 
     def __init__(
@@ -323,8 +324,10 @@ class LinearMPC:
         self.fallback = fallback
         self.solver = solver
 
+        sparsity = options.get("dynamics_sparsity", "model")
+        check_choice("dynamics_sparsity", sparsity, ("model", "dense"))
         self.qp = QPData(A, B, G, E, Pm, N, self.x_min, self.x_max, self.u_min, self.u_max, soft_mask, p, soft_c,
-                         sw[0], sw[1], rate)
+                         sw[0], sw[1], rate, dense=sparsity == "dense")
         self.rate = rate
         self._A_seq = np.broadcast_to(A, (N, n, n))
         self._B_seq = np.broadcast_to(B, (N, n, m))

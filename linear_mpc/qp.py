@@ -64,8 +64,13 @@ class QPData:
         with ``u_{-1} = u_prev``.
     """
 
-    def __init__(self, A, B, G, E, P, N, x_min, x_max, u_min, u_max, soft_x, p, soft_c, slack_l1, slack_l2, rate):
+    def __init__(self, A, B, G, E, P, N, x_min, x_max, u_min, u_max, soft_x, p, soft_c, slack_l1, slack_l2, rate,
+                 dense: bool = False):
         n, m = B.shape
+        # sparsity pattern of the dynamics blocks: the model's nonzeros (grown on demand), or dense
+        self.mask_A = np.ones((n, n), bool) if dense else (A != 0)
+        self.mask_B = np.ones((n, m), bool) if dense else (B != 0)
+        self.structure_version = 0
         self.n, self.m, self.N, self.p = n, m, N, p
         self.G, self.E, self.P, self.rate = G, E, P, rate
         self.slack_l1, self.slack_l2 = float(slack_l1), float(slack_l2)
@@ -86,6 +91,41 @@ class QPData:
         self.isx = nX + nU + np.arange(nsx).reshape(N, len(self.soft_comp))
         self.isc = nX + nU + nsx + np.arange(nsc).reshape(N + 1, p) if self.soft_c else np.zeros((0, p), int)
 
+        self._assemble(np.broadcast_to(A, (N, n, n)), np.broadcast_to(B, (N, n, m)))
+
+        # Hessian (1/2 z'Hz) and the constant parts of q
+        Hx = sp.block_diag([2 * G] * N + [2 * P])
+        Hu = sp.block_diag([2 * E] * N)
+        if rate is not None:
+            Dm = sp.eye(N) - sp.eye(N, k=-1)
+            Hu = Hu + 2 * sp.kron(Dm.T @ Dm, sp.csr_matrix(rate))
+        Hs = 2 * self.slack_l2 * sp.eye(nsx + nsc)
+        self.H = sp.block_diag([Hx, Hu, Hs], format="csc")
+        self.H.sort_indices()
+        self.H_triu = sp.triu(self.H, format="csc")
+        self.q = np.zeros(nz)
+        self.q[nX + nU :] = self.slack_l1
+        self.q_version = 0  # bumped whenever q changes
+        self.const = 0.0
+
+        self.A_seq = np.broadcast_to(A, (N, n, n)).copy()
+        self.B_seq = np.broadcast_to(B, (N, n, m)).copy()
+        self.c_seq = np.zeros((N, n))
+        self.C_seq = np.zeros((N + 1, p, n))
+        self.D_seq = np.zeros((N, p, m))
+        self.lb_seq = np.full((N + 1, p), -np.inf)
+        self.ub_seq = np.full((N + 1, p), np.inf)
+        self.matrix_version = 0  # bumped whenever A's values change
+        self.x_ref = np.zeros((N + 1, n))
+        self.u_ref = np.zeros((N, m))
+        self.u_prev = np.zeros(m)
+        self.refs_zero = True
+
+    def _assemble(self, A_seq: np.ndarray, B_seq: np.ndarray) -> None:
+        """Build the constraint matrix, bounds and value slots for the current sparsity pattern."""
+        n, m, N, p = self.n, self.m, self.N, self.p
+        x_min, x_max, u_min, u_max = self.x_min, self.x_max, self.u_min, self.u_max
+        nz, nX, nU, nsx, nsc = self.nz, self.nX, self.nU, self.nsx, self.nsc
         rows, cols, vals = [], [], []
         lo, hi = [], []
         self.labels: list[tuple[slice, RowLabel]] = []
@@ -96,22 +136,24 @@ class QPData:
             cols.append(np.asarray(cc, dtype=np.int64).ravel())
             vals.append(np.asarray(vv, dtype=float).ravel())
 
-        def block(r0, rws, cls, M):
-            """Dense block M at rows r0 + rws (vector) and columns cls (vector); returns its value slots."""
+        def block(r0, rws, cls, M, mask=None):
+            """Block M at rows r0 + rws and columns cls (entries where ``mask``); returns its value slots."""
             start = sum(len(v) for v in vals)
             rr, cc = np.meshgrid(r0 + np.asarray(rws), np.asarray(cls), indexing="ij")
+            if mask is not None:
+                rr, cc, M = rr[mask], cc[mask], np.asarray(M)[mask]
             add(rr, cc, M)
             return np.arange(start, start + rr.size)
 
         # 1. dynamics
         add(np.arange(n), self.ix[0], np.ones(n))
-        self.slot_A = np.zeros((N, n * n), dtype=np.int64)
-        self.slot_B = np.zeros((N, n * m), dtype=np.int64)
+        self.slot_A = np.zeros((N, int(self.mask_A.sum())), dtype=np.int64)
+        self.slot_B = np.zeros((N, int(self.mask_B.sum())), dtype=np.int64)
         for k in range(N):
             r0 = n + k * n
             add(r0 + np.arange(n), self.ix[k + 1], np.ones(n))
-            self.slot_A[k] = block(r0, np.arange(n), self.ix[k], -A)
-            self.slot_B[k] = block(r0, np.arange(n), self.iu[k], -B)
+            self.slot_A[k] = block(r0, np.arange(n), self.ix[k], -A_seq[k], self.mask_A)
+            self.slot_B[k] = block(r0, np.arange(n), self.iu[k], -B_seq[k], self.mask_B)
         r = n * (N + 1)
         self.n_eq = r
         lo.append(np.zeros(r))
@@ -227,32 +269,6 @@ class QPData:
         self.u = np.concatenate([np.asarray(v, float) for v in hi])
         self.l0, self.u0 = self.l.copy(), self.u.copy()
 
-        # Hessian (1/2 z'Hz) and the constant parts of q
-        Hx = sp.block_diag([2 * G] * N + [2 * P])
-        Hu = sp.block_diag([2 * E] * N)
-        if rate is not None:
-            Dm = sp.eye(N) - sp.eye(N, k=-1)
-            Hu = Hu + 2 * sp.kron(Dm.T @ Dm, sp.csr_matrix(rate))
-        Hs = 2 * self.slack_l2 * sp.eye(nsx + nsc)
-        self.H = sp.block_diag([Hx, Hu, Hs], format="csc")
-        self.H.sort_indices()
-        self.H_triu = sp.triu(self.H, format="csc")
-        self.q = np.zeros(nz)
-        self.q[nX + nU :] = self.slack_l1
-        self.const = 0.0
-
-        self.A_seq = np.broadcast_to(A, (N, n, n)).copy()
-        self.B_seq = np.broadcast_to(B, (N, n, m)).copy()
-        self.c_seq = np.zeros((N, n))
-        self.C_seq = np.zeros((N + 1, p, n))
-        self.D_seq = np.zeros((N, p, m))
-        self.lb_seq = np.full((N + 1, p), -np.inf)
-        self.ub_seq = np.full((N + 1, p), np.inf)
-        self.matrix_version = 0  # bumped whenever A's values change
-        self.x_ref = np.zeros((N + 1, n))
-        self.u_ref = np.zeros((N, m))
-        self.u_prev = np.zeros(m)
-        self.refs_zero = True
 
     # -- updates -----------------------------------------------------------------------------------
     def set_x0(self, x0: np.ndarray) -> None:
@@ -266,8 +282,19 @@ class QPData:
         if not (np.array_equal(A_seq, self.A_seq) and np.array_equal(B_seq, self.B_seq)):
             self.A_seq[...] = A_seq
             self.B_seq[...] = B_seq
-            self.vals[self.slot_A] = -self.A_seq.reshape(self.N, -1)
-            self.vals[self.slot_B] = -self.B_seq.reshape(self.N, -1)
+            grow_A = np.any(self.A_seq[:, ~self.mask_A])
+            grow_B = np.any(self.B_seq[:, ~self.mask_B])
+            if grow_A or grow_B:
+                # new nonzeros outside the pattern: grow it (once) and rebuild the matrix structure
+                self.mask_A |= np.any(self.A_seq != 0, axis=0)
+                self.mask_B |= np.any(self.B_seq != 0, axis=0)
+                l_now, u_now = self.l.copy(), self.u.copy()
+                self._assemble(self.A_seq, self.B_seq)
+                self.l[:], self.u[:] = l_now, u_now
+                self._write_polytopic_values()
+                self.structure_version += 1
+            self.vals[self.slot_A] = -self.A_seq[:, self.mask_A]
+            self.vals[self.slot_B] = -self.B_seq[:, self.mask_B]
             self._refresh_A()
         self.c_seq[...] = c_seq
         n = self.n
@@ -281,13 +308,7 @@ class QPData:
         if not (np.array_equal(C_seq, self.C_seq) and np.array_equal(D_seq, self.D_seq)):
             self.C_seq[...] = C_seq
             self.D_seq[...] = D_seq
-            self.vals[self.slot_C] = self.C_seq.reshape(self.N + 1, -1)
-            self.vals[self.slot_D] = self.D_seq.reshape(self.N, -1)
-            if self.soft_c:
-                for k, (sc, sd) in self._dup_C.items():
-                    self.vals[sc] = self.C_seq[k].ravel()
-                    if sd is not None:
-                        self.vals[sd] = self.D_seq[k].ravel()
+            self._write_polytopic_values()
             self._refresh_A()
         self.lb_seq[...] = lb_seq
         self.ub_seq[...] = ub_seq
@@ -297,6 +318,17 @@ class QPData:
         else:
             self.l[self.c_lo_rows] = self.lb_seq
             self.u[self.c_lo_rows] = self.ub_seq
+
+    def _write_polytopic_values(self) -> None:
+        if self.p == 0:
+            return
+        self.vals[self.slot_C] = self.C_seq.reshape(self.N + 1, -1)
+        self.vals[self.slot_D] = self.D_seq.reshape(self.N, -1)
+        if self.soft_c:
+            for k, (sc, sd) in self._dup_C.items():
+                self.vals[sc] = self.C_seq[k].ravel()
+                if sd is not None:
+                    self.vals[sd] = self.D_seq[k].ravel()
 
     def _refresh_A(self) -> None:
         self.A.data[:] = self.vals[self.perm]
@@ -320,6 +352,7 @@ class QPData:
         self.q[nX : nX + nU] = qu.ravel()
         self.const = const
         self.refs_zero = False
+        self.q_version += 1
 
     # -- read-out ----------------------------------------------------------------------------------
     def objective(self, z: np.ndarray) -> float:

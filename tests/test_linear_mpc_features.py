@@ -115,3 +115,26 @@ def test_result_fields_and_timing():
         assert r.solve_time > 0 and isinstance(r.status, str) and isinstance(r.iterations, int)
         np.testing.assert_allclose(mpc.control([1.0, 0.0]), r.u[0], atol=1e-7)
         assert mpc.setup_time > 0
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_ltv_nonzeros_outside_model_pattern_grow_the_structure(solver):
+    A = np.diag([1.0, 0.9])  # sparse pattern: no off-diagonal entries
+    B = np.array([[0.0], [1.0]])
+    sparse = L.LinearMPC((A, B), np.eye(2), np.eye(1), 4, np.eye(2), u_min=-1, u_max=1, solver=solver)
+    dense = L.LinearMPC((A, B), np.eye(2), np.eye(1), 4, np.eye(2), u_min=-1, u_max=1, solver=solver,
+                        dynamics_sparsity="dense")
+    assert sparse.qp.A.nnz < dense.qp.A.nnz
+    x0 = np.array([1.0, -0.5])
+    np.testing.assert_allclose(sparse.solve(x0).u, dense.solve(x0).u, atol=1e-6)
+    A2 = np.array([[1.0, 0.1], [0.0, 1.0]])
+    B2 = np.array([[0.05], [0.1]])
+    r1 = sparse.solve(x0, dynamics=(A2, B2))
+    assert sparse.qp.structure_version == 1  # pattern grew once
+    r2 = dense.solve(x0, dynamics=(A2, B2))
+    assert dense.qp.structure_version == 0
+    np.testing.assert_allclose(r1.u, r2.u, atol=1e-6)
+    np.testing.assert_allclose(r1.x[1:], r1.x[:-1] @ A2.T + r1.u @ B2.T, atol=1e-6)
+    # back to the model's own matrices: same pattern, values only
+    np.testing.assert_allclose(sparse.solve(x0, dynamics=(A, B)).u, dense.solve(x0, dynamics=(A, B)).u, atol=1e-6)
+    assert sparse.qp.structure_version == 1
