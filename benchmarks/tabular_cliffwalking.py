@@ -49,7 +49,18 @@ METHODS: list[tuple[str, str, str, str, dict[str, Any]]] = [
 
 
 def run_one(task: tuple[int, str, str, dict[str, Any], int, int]) -> dict[str, Any]:
-    """Run one (method, seed) and return its measurements."""
+    """Run one (method, seed) and return its measurements.
+
+    Parameters
+    ----------
+    task : tuple
+        ``(method index, algo, preset, overrides, seed, episodes)``.
+
+    Returns
+    -------
+    dict
+        Episodes to the threshold (holding and first), greedy returns, compute per step and to the threshold.
+    """
     index, algo, preset, overrides, seed, episodes = task
     start = time.perf_counter()
     run = run_tabular(preset_config(algo, preset, **overrides), episodes=episodes, seed=seed)
@@ -90,7 +101,18 @@ def _fmt_range(values: list[float | None]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the comparison and write the ``tabular_cliffwalking`` section of RESULTS.md."""
+    """Run the comparison and write the ``tabular_cliffwalking`` section of RESULTS.md.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Command-line arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status.
+    """
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--episodes", type=int, default=500)

@@ -424,6 +424,7 @@ def train_tabular(options: TrainOptions, *, callback: Callable[[TabularRun, dict
             run.load_state_dict(pickle.load(fh))
 
     def save() -> None:
+        """Write the CSVs so far and the checkpoint, each atomically."""
         write_csv(paths["eval.csv"], run.eval_rows, EVAL_COLUMNS)
         write_csv(paths["episodes.csv"], run.episode_rows, EPISODE_COLUMNS)
         data = pickle.dumps(run.state_dict(), protocol=pickle.HIGHEST_PROTOCOL)
