@@ -48,6 +48,35 @@ METHODS: list[tuple[str, str, str, str, dict[str, Any]]] = [
 ]
 
 
+def optimal_q(gamma: float = 0.9) -> np.ndarray:
+    """Q* of CliffWalking-v1 by value iteration on the env's own transition table.
+
+    Parameters
+    ----------
+    gamma : float, default 0.9
+        Discount factor.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(48, 4)`` optimal action values.
+    """
+    import gymnasium as gym
+
+    table = gym.make("CliffWalking-v1").unwrapped.P
+    q = np.zeros((48, 4))
+    for _ in range(300):
+        for s in range(48):
+            for a in range(4):
+                (_, s_next, r, terminated), = table[s][a]
+                q[s, a] = r + (0.0 if terminated else gamma * q[s_next].max())
+    return q
+
+
+EDGE = (np.arange(24, 35), 1)
+"""The cliff edge: (row 2, columns 0..10) with action right, the optimal route's pairs."""
+
+
 def run_one(task: tuple[int, str, str, dict[str, Any], int, int]) -> dict[str, Any]:
     """Run one (method, seed) and return its measurements.
 
@@ -77,6 +106,7 @@ def run_one(task: tuple[int, str, str, dict[str, Any], int, int]) -> dict[str, A
         "steps_to_hold": at["step"] if at else None,
         "updates_to_hold": at["cumulative_value_updates"] if at else None,
         "lookups_to_hold": at["cumulative_model_lookups"] if at else None,
+        "edge_bias": float(np.mean(run.agent.q[EDGE] - optimal_q(run.config.gamma)[EDGE])),
         "wall_s": wall,
     }
 
@@ -149,12 +179,14 @@ def main(argv: list[str] | None = None) -> int:
         "'to hold' columns are medians of the real steps, value updates and model look-ups (thousands) spent "
         "until the threshold holds. Dyna-MPC's planning target is equ12 on the tabular model (stops at unvisited "
         "pairs and at the goal); n-step TD is n-step Q-learning (n = 1 is Q-learning, with ε 0.1 here); tree "
-        "backup is its off-policy-correct form.",
+        "backup is its off-policy-correct form. **Edge Q − Q*** = mean over the cliff-edge pairs of the optimal "
+        "route (row 2, columns 0-10, action right) of the final Q minus Q* (value iteration on the env's own "
+        "transition table), median over seeds: negative = the route along the edge is undervalued.",
         "",
         "| group | method | holds -13: median | range | reached | first -13: median | final greedy return "
         "| mean greedy return | updates/step | look-ups/step | steps to hold | updates to hold (k) "
-        "| look-ups to hold (k) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| look-ups to hold (k) | edge Q − Q* |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for i, (group, label, *_rest) in enumerate(METHODS):
         rows = sorted((r for r in results if r["index"] == i), key=lambda r: r["seed"])
@@ -167,7 +199,8 @@ def main(argv: list[str] | None = None) -> int:
             f"{np.mean([r['lookups_per_step'] for r in rows]):.1f} | "
             f"{_fmt_median([r['steps_to_hold'] for r in rows])} | "
             f"{_fmt_median([r['updates_to_hold'] for r in rows], scale=1e3, digits=1)} | "
-            f"{_fmt_median([r['lookups_to_hold'] for r in rows], scale=1e3, digits=1)} |"
+            f"{_fmt_median([r['lookups_to_hold'] for r in rows], scale=1e3, digits=1)} | "
+            f"{np.median([r['edge_bias'] for r in rows]):.2f} |"
         )
     markdown = "\n".join(lines) + "\n"
     print(markdown)
