@@ -13,27 +13,18 @@ Constraint rows, in order:
 4. polytopic rows ``lb_k <= C_k x_k + D_k u_k <= ub_k``, k = 0..N (no ``u_N``: ``D`` has N stages);
 5. slack nonnegativity.
 
-The matrix blocks ``A_k, B_k, C_k, D_k`` are stored densely (fixed sparsity), so an LTV update changes only
-values: ``Ax = vals[perm]``.
+The dynamics blocks ``A_k, B_k`` store the nonzeros of the model's ``(A, B)`` (or every entry, ``dense=True``);
+the polytopic blocks ``C_k, D_k`` are dense. An LTV update inside the pattern changes only values
+(``Ax = vals[perm]``); one with nonzeros outside it grows the pattern once and bumps ``structure_version``, and the
+backends set up again.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["QPData", "RowLabel"]
-
-
-@dataclass(frozen=True)
-class RowLabel:
-    """What a block of inequality rows constrains (used to name an infeasible bound)."""
-
-    kind: str  # "x" (state box), "u" (input box), "c" (polytopic)
-    step: np.ndarray  # prediction step of each row
-    comp: np.ndarray  # component (state/input index or polytopic row index)
+__all__ = ["QPData"]
 
 
 class QPData:
@@ -128,7 +119,6 @@ class QPData:
         nz, nX, nU, nsx, nsc = self.nz, self.nX, self.nU, self.nsx, self.nsc
         rows, cols, vals = [], [], []
         lo, hi = [], []
-        self.labels: list[tuple[slice, RowLabel]] = []
         r = 0
 
         def add(rr, cc, vv):
@@ -161,32 +151,24 @@ class QPData:
 
         # 2. state box on x_1..x_N
         r_start = r
-        steps, comps = [], []
         for k in range(1, N + 1):
             for i in self.hard_comp:
                 add([r], [self.ix[k, i]], [1.0])
                 lo.append([x_min[i]])
                 hi.append([x_max[i]])
-                steps.append(k)
-                comps.append(i)
                 r += 1
             for j, i in enumerate(self.soft_comp):
                 if np.isfinite(x_min[i]):
                     add([r, r], [self.ix[k, i], self.isx[k - 1, j]], [1.0, 1.0])
                     lo.append([x_min[i]])
                     hi.append([np.inf])
-                    steps.append(k)
-                    comps.append(i)
                     r += 1
                 if np.isfinite(x_max[i]):
                     add([r, r], [self.ix[k, i], self.isx[k - 1, j]], [1.0, -1.0])
                     lo.append([-np.inf])
                     hi.append([x_max[i]])
-                    steps.append(k)
-                    comps.append(i)
                     r += 1
         self.rows_x = slice(r_start, r)
-        self.labels.append((self.rows_x, RowLabel("x", np.array(steps, int), np.array(comps, int))))
 
         # 3. input box
         r_start = r
@@ -198,12 +180,6 @@ class QPData:
                 hi.append(u_max[self.u_comp])
                 r += nuc
         self.rows_u = slice(r_start, r)
-        self.labels.append(
-            (
-                self.rows_u,
-                RowLabel("u", np.repeat(np.arange(N), nuc), np.tile(self.u_comp, N)),
-            )
-        )
 
         # 4. polytopic rows
         r_start = r
@@ -236,16 +212,6 @@ class QPData:
                     hi.append(np.full(p, np.inf))
                     r += p
         self.rows_c = slice(r_start, r)
-        self.labels.append(
-            (
-                self.rows_c,
-                RowLabel(
-                    "c",
-                    np.repeat(np.arange(N + 1), p * (2 if self.soft_c else 1)),
-                    np.tile(np.arange(p), (N + 1) * (2 if self.soft_c else 1)),
-                ),
-            )
-        )
 
         # 5. slack >= 0
         r_start = r
