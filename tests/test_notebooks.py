@@ -1,0 +1,116 @@
+"""The teaching notebooks execute top to bottom, are stored without outputs, and print what they teach.
+
+Each notebook in ``notebooks/`` is run with nbclient on the ``python3`` kernel in a fresh temporary working
+directory, with ``MPLBACKEND=Agg`` and one torch thread, and fails on any cell error. Besides "runs without
+error", each notebook's printed numbers are checked against the fact it teaches (LQR = MPC with the DARE
+terminal weight, backends agree, equ8 = equ6 on the LQ problem, equ12 by hand = library, ...), so a notebook
+that silently stops showing its point fails too.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from pathlib import Path
+
+import pytest
+
+nbformat = pytest.importorskip("nbformat")
+nbclient = pytest.importorskip("nbclient")
+
+NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
+CELL_TIMEOUT = 60
+"""Seconds one cell may run."""
+NOTEBOOK_BUDGET = 20.0
+"""Seconds a notebook should take on the project's 2-core machine (reported, checked loosely below)."""
+
+EXPECTED = sorted(p.name for p in NOTEBOOKS.glob("*.ipynb"))
+
+
+def _floats(pattern: str, text: str) -> list[float]:
+    return [float(m) for m in re.findall(pattern, text)]
+
+
+def _check_01(text: str) -> None:
+    # equ6 with P = DARE gives -K x0 for every horizon, equ5 does not at short horizons
+    rows = re.findall(r"^\s*(\d+)\s+([-+]\d\.\d+)\s+(\S+)\s+([-+]\d\.\d+)\s+(\S+)$", text, re.M)
+    assert len(rows) == 6, text
+    assert all(float(r[2]) < 1e-9 for r in rows)
+    assert float(rows[0][4]) > 0.1
+    assert _floats(r"max deviation from the LQR trajectory = (\S+)", text)[0] < 1e-6
+
+
+def _check_02(text: str) -> None:
+    assert all(v < 1e-4 for v in _floats(r"max \|u_\w+ - u_daqp\| = (\S+)", text))
+    assert text.count("bound=x_max step=1 component=0 violation=1.6500") == 3
+
+
+def _check_03(text: str) -> None:
+    errs = _floats(r"\|a - u\|=(\S+)", text)
+    assert errs and max(errs) < 1e-3, text
+
+
+def _check_04(text: str) -> None:
+    m = re.search(r"max \|library - by hand\| over valid entries = (\S+)\s+masks equal: (\w+)", text)
+    assert m and float(m[1]) < 1e-12 and m[2] == "True"
+    m = re.search(r"equ11 library = (\S+)\s+by hand = (\S+)", text)
+    assert m and float(m[1]) == pytest.approx(float(m[2]))
+    assert "gradient is finite (NaN entry masked): True" in text
+    assert "N=1 targets: [5.5, 1.0]" in text
+
+
+def _check_05(text: str) -> None:
+    m = re.search(r"model_target = (\S+) over (\d+) reward terms;\s+by hand = (\S+) over (\d+)", text)
+    assert m and float(m[1]) == pytest.approx(float(m[3])) and m[2] == m[4]
+
+
+def _check_06(text: str) -> None:
+    assert _floats(r"max \|obs - equ18 by hand\| = (\S+)", text)[0] < 1e-9
+    m = re.search(r"reward (\S+)\s+equ20/equ21 by hand (\S+)", text)
+    assert m and float(m[1]) == pytest.approx(float(m[2]), abs=1e-9)
+    assert re.search(r"keep-out LinearMPC \(velocity\)\s+success=True\s+steps=\d+\s+return=\S+\s+collisions=0", text)
+
+
+CHECKS = {"01": _check_01, "02": _check_02, "03": _check_03, "04": _check_04, "05": _check_05, "06": _check_06}
+
+
+def test_there_are_notebooks_and_each_has_a_check():
+    assert len(EXPECTED) >= 4
+    assert all(name[:2] in CHECKS for name in EXPECTED)
+
+
+@pytest.mark.parametrize("name", EXPECTED)
+def test_notebook_is_saved_without_outputs(name):
+    nb = nbformat.read(NOTEBOOKS / name, as_version=4)
+    nbformat.validate(nb)
+    assert nb.nbformat == 4
+    assert nb.metadata.get("kernelspec", {}).get("name") == "python3"
+    assert nb.cells[0].cell_type == "markdown" and nb.cells[0].source.startswith("# ")
+    for cell in nb.cells:
+        if cell.cell_type == "code":
+            assert cell.outputs == [] and cell.execution_count is None, f"{name}: clear outputs before committing"
+
+
+@pytest.mark.parametrize("name", EXPECTED)
+def test_notebook_executes_top_to_bottom(name, tmp_path, monkeypatch):
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    monkeypatch.setenv("PYTHONHASHSEED", "0")
+    nb = nbformat.read(NOTEBOOKS / name, as_version=4)
+    client = nbclient.NotebookClient(
+        nb, timeout=CELL_TIMEOUT, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}
+    )
+    t0 = time.perf_counter()
+    client.execute()  # raises CellExecutionError on the first failing cell
+    elapsed = time.perf_counter() - t0
+    text = "".join(
+        out.get("text", "")
+        for cell in nb.cells
+        if cell.cell_type == "code"
+        for out in cell.outputs
+        if out.output_type == "stream" and out.name == "stdout"
+    )
+    CHECKS[name[:2]](text)
+    # Loose bound: the budget is 20 s on an idle 2-core machine; a shared, loaded one may take up to 3x.
+    assert elapsed < 3 * NOTEBOOK_BUDGET, f"{name} took {elapsed:.1f} s (budget {NOTEBOOK_BUDGET} s)"
+    print(f"{name}: {elapsed:.1f} s")  # shown with -s / -rA
