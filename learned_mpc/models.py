@@ -20,7 +20,7 @@ from torch import nn
 
 from mpc_bridge.checks import check_choice, check_positive
 
-__all__ = ["mlp", "DynamicsModel"]
+__all__ = ["mlp", "adam", "DynamicsModel"]
 
 _STD_FLOOR = 1e-4
 
@@ -46,6 +46,23 @@ def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, activation: type[nn.Mo
         last = int(h)
     layers.append(nn.Linear(last, out_dim))
     return nn.Sequential(*layers)
+
+
+def adam(params, lr: float) -> torch.optim.Adam:
+    """Adam with the fused CPU kernel (one op per step instead of a Python loop over parameters).
+
+    Parameters
+    ----------
+    params : iterable of torch.nn.Parameter
+        Parameters to optimise.
+    lr : float
+        Learning rate.
+    """
+    params = list(params)
+    try:
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except (RuntimeError, TypeError):  # pragma: no cover - builds without the fused kernel
+        return torch.optim.Adam(params, lr=lr)
 
 
 class DynamicsModel(nn.Module):

@@ -117,7 +117,7 @@ _DDPG = {
 }
 _DDPG[("generic", "paper")] = _DDPG[("generic", "tuned")]
 
-_QUICK_AGENT = dict(hidden=(64, 64), model_hidden=(64, 64), actor_hidden=None, gate_every=100, ramp_updates=500)
+_QUICK_AGENT = dict(hidden=(64, 64), model_hidden=(64, 64), actor_hidden=None, batch_size=64, gate_every=100)
 _QUICK_RUN = dict(steps=4000, eval_every=1000, eval_episodes=3, checkpoint_every=1000)
 
 

@@ -17,7 +17,7 @@ from typing import Any
 import torch
 
 from learned_mpc.buffer import ReplayBuffer
-from learned_mpc.models import DynamicsModel
+from learned_mpc.models import DynamicsModel, adam
 from learned_mpc.termination import TerminationFn
 from mpc_bridge.checks import check_choice, check_positive
 
@@ -62,7 +62,7 @@ class AgentConfig:
     """Fraction of buffer slots held out from model training, for the gate."""
     validation_batch: int = 1024
     """Held-out transitions per gate measurement."""
-    ramp_updates: int = 1000
+    ramp_updates: int = 3000
     """After the gate opens, the imagined terms' weight ramps linearly from 0 to 1 over this many updates
     (and the step-0 target blends from the one-step to the N-step target); 0 switches at once."""
     rollout_start: str = "real"
@@ -215,7 +215,7 @@ class ModelLearner:
         self.termination_fn = None if learned else termination_fn
         self.model = DynamicsModel(obs_dim, action_dim, discrete, config.model, config.model_hidden, config.lam,
                                    learn_termination=learned)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.model_lr)
+        self.optimizer = adam(self.model.parameters(), config.model_lr)
         self.updates = 0
         self.gate_open = False
         self.opened_at = 0

@@ -23,7 +23,7 @@ from torch import nn
 from learned_mpc.agents.common import AgentConfig, ModelLearner, check_sizes, linear_schedule, soft_update
 from learned_mpc.agents.dqn import Targets
 from learned_mpc.buffer import ReplayBuffer
-from learned_mpc.models import mlp
+from learned_mpc.models import adam, mlp
 from learned_mpc.targets import multistep_loss, multistep_targets
 from learned_mpc.termination import TerminationFn
 from mpc_bridge.checks import check_positive
@@ -160,8 +160,8 @@ class DDPGAgent:
         self.critic = Critic(self.obs_dim, self.action_dim, config.hidden)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr)
-        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=config.critic_lr)
+        self.actor_optimizer = adam(self.actor.parameters(), config.actor_lr)
+        self.critic_optimizer = adam(self.critic.parameters(), config.critic_lr)
         self.learner = (ModelLearner(config, self.obs_dim, self.action_dim, False, termination_fn)
                         if config.use_model else None)
         self.model = self.learner.model if self.learner else None

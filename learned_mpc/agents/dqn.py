@@ -19,7 +19,7 @@ import torch
 
 from learned_mpc.agents.common import AgentConfig, ModelLearner, hard_update, linear_schedule, soft_update
 from learned_mpc.buffer import ReplayBuffer
-from learned_mpc.models import mlp
+from learned_mpc.models import adam, mlp
 from learned_mpc.targets import multistep_loss, multistep_targets
 from learned_mpc.termination import TerminationFn
 from mpc_bridge.checks import check_positive
@@ -101,7 +101,7 @@ class DQNAgent:
         torch.manual_seed(seed)
         self.q = mlp(self.obs_dim, config.hidden, self.n_actions)
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
-        self.optimizer = torch.optim.Adam(self.q.parameters(), lr=config.lr)
+        self.optimizer = adam(self.q.parameters(), config.lr)
         self.learner = (ModelLearner(config, self.obs_dim, self.n_actions, True, termination_fn)
                         if config.use_model else None)
         self.model = self.learner.model if self.learner else None

@@ -1,0 +1,225 @@
+"""Env steps to a deterministic evaluation return threshold: our baselines, our MPC variants and Stable-Baselines3.
+
+Pendulum-v1 (threshold -200): our DDPG and DDPG-MPC N = 2, 3 (tuned preset: [400, 300], batch 256,
+noise 0.1, learning from 1000, buffer 200k; and the MPC variants with a 5k buffer), SB3 DDPG and TD3 (the
+same settings). CartPole-v1 (threshold 475): our DQN and DQN-MPC N = 2, 3 (RL Zoo settings: [256, 256],
+lr 2.3e-3, 128 updates every 256 steps, target every 10 updates, buffer 100k; and the MPC variants with a
+5k buffer) and SB3 DQN with the RL Zoo settings. Every run evaluates the greedy policy every ``--eval-every`` steps over
+``--eval-episodes`` episodes with the same reset seeds for every method. Reported per method: median
+and range of the steps to the first evaluation at or above the threshold (runs that never reach it
+count as never), the number of seeds reaching it, the mean evaluation return over the run and the final
+one.
+
+Each finished run is appended to ``--log`` (JSON lines) and skipped when the script is rerun, so an
+interrupted benchmark resumes.
+
+    python benchmarks/sample_efficiency.py --full                    # the full protocol (5 seeds, 20k / 50k)
+    python benchmarks/sample_efficiency.py --seeds 3 --pendulum-steps 10000 --cartpole-steps 30000
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _results import machine_line, update_section  # noqa: E402
+
+THRESHOLD = {"Pendulum-v1": -200.0, "CartPole-v1": 475.0}
+
+
+class _SB3Policy:
+    def __init__(self, model) -> None:
+        self.model = model
+
+    def act(self, obs):
+        return self.model.predict(obs, deterministic=True)[0]
+
+
+def run_ours(env_id: str, algo: str, horizon: int | None, buffer: int | None, steps: int, seed: int,
+             eval_every: int, eval_episodes: int, extra: dict) -> list[tuple[int, float]]:
+    """Our run with the tuned preset; returns the (step, eval return) curve."""
+    from learned_mpc.run import TrainOptions, train
+    from mpc_bridge.io import read_csv
+
+    with tempfile.TemporaryDirectory() as tmp:
+        s = train(TrainOptions(env_id=env_id, algo=algo, out=Path(tmp) / "run", horizon=horizon, buffer_size=buffer,
+                               steps=steps, seed=seed, eval_every=eval_every, eval_episodes=eval_episodes,
+                               progress=False, overrides=dict(extra)))
+        return [(int(r["step"]), float(r["eval_return_mean"])) for r in read_csv(s["eval_csv"])]
+
+
+def run_sb3(env_id: str, algo: str, steps: int, seed: int, eval_every: int, eval_episodes: int) -> list:
+    """A Stable-Baselines3 run evaluated with our evaluation function (same reset seeds)."""
+    import gymnasium as gym
+    from stable_baselines3 import DDPG, DQN, TD3
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    from learned_mpc.training import evaluate
+
+    eval_env = gym.make(env_id)
+    curve: list[tuple[int, float]] = []
+
+    class Eval(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps % eval_every == 0:
+                curve.append((self.num_timesteps, evaluate(_SB3Policy(self.model), eval_env, eval_episodes, seed)[0]))
+            return True
+
+    env = gym.make(env_id)
+    if algo == "dqn":
+        model = DQN("MlpPolicy", env, learning_rate=2.3e-3, batch_size=64, buffer_size=100_000, learning_starts=1000,
+                    gamma=0.99, target_update_interval=10, train_freq=256, gradient_steps=128,
+                    exploration_fraction=0.16, exploration_final_eps=0.04, policy_kwargs={"net_arch": [256, 256]},
+                    seed=seed, device="cpu", verbose=0)
+    else:
+        cls = DDPG if algo == "ddpg" else TD3
+        model = cls("MlpPolicy", env, learning_rate=1e-3, buffer_size=200_000, learning_starts=1000, batch_size=256,
+                    tau=0.005, gamma=0.98, train_freq=1, gradient_steps=1,
+                    action_noise=NormalActionNoise(np.zeros(1), 0.1 * np.ones(1)),
+                    policy_kwargs={"net_arch": [400, 300]}, seed=seed, device="cpu", verbose=0)
+    curve.append((0, evaluate(_SB3Policy(model), eval_env, eval_episodes, seed)[0]))
+    model.learn(steps, callback=Eval())
+    return curve
+
+
+def methods(pendulum_steps: int, cartpole_steps: int) -> list[dict]:
+    """The method grid: (label, env, runner arguments)."""
+    eps_decay = max(0, int(0.16 * cartpole_steps) - 1000)  # RL Zoo: exploration over 16% of the run
+    cp = {"eps_decay_steps": eps_decay}
+    grid = [
+        dict(label="ours DDPG", env="Pendulum-v1", kind="ours", algo="ddpg", horizon=None, buffer=None),
+        dict(label="ours DDPG-MPC N=2", env="Pendulum-v1", kind="ours", algo="ddpg-mpc", horizon=2, buffer=None),
+        dict(label="ours DDPG-MPC N=3", env="Pendulum-v1", kind="ours", algo="ddpg-mpc", horizon=3, buffer=None),
+        dict(label="ours DDPG-MPC N=2 buffer 5k", env="Pendulum-v1", kind="ours", algo="ddpg-mpc", horizon=2,
+             buffer=5000),
+        dict(label="ours DDPG-MPC N=3 buffer 5k", env="Pendulum-v1", kind="ours", algo="ddpg-mpc", horizon=3,
+             buffer=5000),
+        dict(label="SB3 DDPG", env="Pendulum-v1", kind="sb3", algo="ddpg"),
+        dict(label="SB3 TD3", env="Pendulum-v1", kind="sb3", algo="td3"),
+        dict(label="ours DQN", env="CartPole-v1", kind="ours", algo="dqn", horizon=None, buffer=None, extra=cp),
+        dict(label="ours DQN-MPC N=2", env="CartPole-v1", kind="ours", algo="dqn-mpc", horizon=2, buffer=None,
+             extra=cp),
+        dict(label="ours DQN-MPC N=3", env="CartPole-v1", kind="ours", algo="dqn-mpc", horizon=3, buffer=None,
+             extra=cp),
+        dict(label="ours DQN-MPC N=2 buffer 5k", env="CartPole-v1", kind="ours", algo="dqn-mpc", horizon=2,
+             buffer=5000, extra=cp),
+        dict(label="ours DQN-MPC N=3 buffer 5k", env="CartPole-v1", kind="ours", algo="dqn-mpc", horizon=3,
+             buffer=5000, extra=cp),
+        dict(label="SB3 DQN", env="CartPole-v1", kind="sb3", algo="dqn"),
+    ]
+    for m in grid:
+        m["steps"] = pendulum_steps if m["env"] == "Pendulum-v1" else cartpole_steps
+    return grid
+
+
+def steps_to(curve: list, threshold: float) -> int | None:
+    """First evaluation step at or above the threshold, or None."""
+    return next((s for s, r in curve if r >= threshold), None)
+
+
+def summarise(records: list[dict], grid: list[dict]) -> str:
+    """The markdown table of the records."""
+    lines = ["| env | method | seeds | reached | steps to threshold: median [min, max] | mean eval over run | "
+             "final eval (median) |", "|---|---|---|---|---|---|---|"]
+    for m in grid:
+        rs = [r for r in records if r["label"] == m["label"] and r["env"] == m["env"]]
+        if not rs:
+            continue
+        th = THRESHOLD[m["env"]]
+        hits = [steps_to(r["curve"], th) for r in rs]
+        keyed = sorted(h if h is not None else float("inf") for h in hits)
+        med = statistics.median(keyed)
+        reached = [h for h in hits if h is not None]
+        rng = f"[{min(reached)}, {max(reached) if len(reached) == len(hits) else 'never'}]" if reached else "-"
+        med_s = "never" if med == float("inf") else f"{med:.0f}"
+        auc = statistics.mean(statistics.mean(v for _, v in r["curve"]) for r in rs)
+        final = statistics.median(r["curve"][-1][1] for r in rs)
+        lines.append(f"| {m['env']} | {m['label']} | {len(rs)} | {len(reached)}/{len(rs)} | {med_s} {rng} | "
+                     f"{auc:.1f} | {final:.1f} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run (or resume) the benchmark and write its section of ``benchmarks/RESULTS.md``."""
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--full", action="store_true", help="the full protocol: 5 seeds, 20k / 50k steps")
+    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--pendulum-steps", type=int, default=10_000)
+    parser.add_argument("--cartpole-steps", type=int, default=30_000)
+    parser.add_argument("--pendulum-eval-every", type=int, default=1000)
+    parser.add_argument("--cartpole-eval-every", type=int, default=2000)
+    parser.add_argument("--eval-episodes", type=int, default=5)
+    parser.add_argument("--only", default=None, help="comma-separated method labels to run (default all)")
+    parser.add_argument("--env", choices=("Pendulum-v1", "CartPole-v1"), default=None, help="run one env only")
+    parser.add_argument("--log", default=str(Path(__file__).resolve().parent / "sample_efficiency.jsonl"))
+    parser.add_argument("--no-write", action="store_true")
+    args = parser.parse_args(argv)
+    if args.full:
+        args.seeds, args.pendulum_steps, args.cartpole_steps = 5, 20_000, 50_000
+    torch.set_num_threads(1)
+    grid = methods(args.pendulum_steps, args.cartpole_steps)
+    if args.env:
+        grid = [m for m in grid if m["env"] == args.env]
+    if args.only:
+        wanted = {s.strip() for s in args.only.split(",")}
+        grid = [m for m in grid if m["label"] in wanted]
+    log = Path(args.log)
+    records = [json.loads(line) for line in log.read_text().splitlines()] if log.exists() else []
+    done = {(r["label"], r["env"], r["seed"], r["steps"]) for r in records}
+    for seed in range(args.seeds):  # seeds outermost: a cut-short run still has every method at low seeds
+        for m in grid:
+            key = (m["label"], m["env"], seed, m["steps"])
+            if key in done:
+                continue
+            ev_every = args.pendulum_eval_every if m["env"] == "Pendulum-v1" else args.cartpole_eval_every
+            t0 = time.perf_counter()
+            if m["kind"] == "ours":
+                curve = run_ours(m["env"], m["algo"], m["horizon"], m["buffer"], m["steps"], seed, ev_every,
+                                 args.eval_episodes, m.get("extra", {}))
+            else:
+                curve = run_sb3(m["env"], m["algo"], m["steps"], seed, ev_every, args.eval_episodes)
+            rec = {"label": m["label"], "env": m["env"], "seed": seed, "steps": m["steps"], "curve": curve,
+                   "wall_time": time.perf_counter() - t0}
+            records.append(rec)
+            with open(log, "a") as fh:
+                fh.write(json.dumps(rec) + "\n")
+            print(json.dumps({k: rec[k] for k in ("label", "seed", "wall_time")},), "->",
+                  steps_to(curve, THRESHOLD[m["env"]]), flush=True)
+    full_grid = methods(args.pendulum_steps, args.cartpole_steps)
+    current = [r for r in records if r["steps"] == (args.pendulum_steps if r["env"] == "Pendulum-v1"
+                                                     else args.cartpole_steps)]
+    text = "\n".join([
+        "## Sample efficiency (Pendulum-v1 to -200, CartPole-v1 to 475)",
+        "",
+        f"`python benchmarks/sample_efficiency.py --seeds {args.seeds} --pendulum-steps {args.pendulum_steps} "
+        f"--cartpole-steps {args.cartpole_steps}`; {machine_line()}.",
+        "",
+        f"Step caps: Pendulum {args.pendulum_steps}, CartPole {args.cartpole_steps} (the full protocol, `--full`, "
+        f"is 5 seeds, 20k / 50k). Deterministic evaluation every {args.pendulum_eval_every} (Pendulum) / "
+        f"{args.cartpole_eval_every} (CartPole) steps over {args.eval_episodes} episodes, the same reset seeds for "
+        "every method. 'never' = not reached within the cap; a median over seeds that include 'never' counts "
+        "them as infinitely late. Under these caps the preset buffers (200k Pendulum, 100k CartPole) never fill, "
+        "so halving them changes nothing (the runs would be identical); the '5k buffer' rows test the paper's "
+        "claim in a regime where the buffer binds (the paper's MPC buffer, half of its 10k baseline buffer).",
+        "",
+        summarise(current, full_grid),
+    ])
+    print(text)
+    if not args.no_write:
+        update_section("sample_efficiency", text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
