@@ -1,7 +1,8 @@
 """Benchmark: linear MPC backends against a raw OSQP loop, CVXPY with a Parameter and do-mpc.
 
 Problems: the OSQP documentation's quadcopter at N = 10 and N = 30, and the 4-state cart-pole (inverted
-pendulum, CartPole-v1 constants, linearised upright, |F| <= 10 N) at N = 20. For each, a closed loop on the
+pendulum, CartPole-v1 constants, linearised upright, |F| <= 10 N, |x| <= 2.4, |theta| <= 0.21, P = DARE) at
+N = 20, from theta = 0.1. For each, a closed loop on the
 nominal model is generated once with an exactly solved QP (OSQP at eps 1e-10 with polishing, checked
 against DAQP's active-set solution); every method then computes its first input at the same states in the
 same order (so warm starts see a real closed-loop sequence). Calls are interleaved method by method at each
@@ -44,7 +45,7 @@ def problem(name: str) -> dict:
         d["x_ref"] = d["x_ref"]
     else:
         d = cartpole()
-        d["P"] = d["G"].copy()
+        d["P"] = L.dare_terminal(d["A"], d["B"], d["G"], d["E"])  # a stabilising terminal cost
         d["x_ref"] = np.zeros(4)
     return d
 

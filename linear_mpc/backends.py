@@ -131,8 +131,9 @@ _DAQP_FLAGS = {
 class DAQPBackend:
     """Condensed dense QP on DAQP: the states are eliminated, ``x = X0(x0, c) + M w`` with ``w = [u, slacks]``.
 
-    For an LTI problem the condensed Hessian and constraint matrices are computed once; per solve only
-    the linear term and the bounds are formed (a few small matrix-vector products). After a change of
+    For an LTI problem the condensed Hessian and constraint matrices are computed once (and one DAQP workspace
+    is set up); per solve only the linear term and the bounds are formed (a few small matrix-vector products)
+    and updated in the workspace. After a change of
     matrix values (LTV, time-varying polytopic rows) the problem is condensed again.
 
     An open-loop unstable model makes the condensed Hessian ill-conditioned (it grows like
@@ -145,8 +146,10 @@ class DAQPBackend:
     qp : QPData
         The problem data.
     options : dict, optional
-        Settings passed to ``daqp.solve`` (e.g. ``primal_tol``, ``iter_limit``), plus ``prestabilize``:
-        ``"auto"`` (default: when the spectral radius of ``A`` exceeds 1), True or False.
+        DAQP settings (e.g. ``primal_tol``, ``iter_limit``), plus ``prestabilize``: ``"auto"`` (default: when
+        the spectral radius of ``A`` exceeds 1), True or False; and ``warm_start`` (default True: one
+        ``daqp.Model`` workspace is set up and only ``f`` and the bounds are updated per solve, starting from
+        the last active set).
     """
 
     name = "daqp"
@@ -154,10 +157,11 @@ class DAQPBackend:
     def __init__(self, qp: QPData, options: dict[str, Any] | None = None) -> None:
         import daqp
 
-        self._daqp_solve = daqp.solve
+        self._daqp = daqp
         self.qp = qp
         self.options = dict(options or {})
         pre = self.options.pop("prestabilize", "auto")
+        self.warm = bool(self.options.pop("warm_start", True))
         if pre not in ("auto", True, False):
             raise ValueError(f"solver_options['prestabilize'] must be 'auto', True or False, got {pre!r}")
         A0, B0 = qp.A_seq[0], qp.B_seq[0]
@@ -226,6 +230,7 @@ class DAQPBackend:
         O = AgX @ T
         self.O0, self.Oc = np.ascontiguousarray(O[:, :n]), np.ascontiguousarray(O[:, n:])
         self._version = qp.matrix_version
+        self._model = None  # a daqp.Model is set up at the next solve
 
     def solve(self) -> Outcome:
         """Form the condensed linear term and bounds, solve with DAQP, and expand the states."""
@@ -249,7 +254,14 @@ class DAQPBackend:
         g = self.g_rows
         bu = np.concatenate((self.uw, qp.u[g] - off))
         bl = np.concatenate((self.lw, qp.l[g] - off))
-        w, fval, flag, info = self._daqp_solve(self.Hc, f, self.Ac, bu, bl, self.sense, **self.options)
+        if self._model is None or not self.warm:
+            self._model = self._daqp.Model()
+            if self.options:
+                self._model.settings = self.options
+            self._model.setup(self.Hc, f, self.Ac, bu, bl, self.sense)
+        else:
+            self._model.update(f=f, bupper=bu, blower=bl)  # keeps the last active set: a warm start
+        w, fval, flag, info = self._model.solve()
         status = _DAQP_FLAGS.get(int(flag), f"exitflag {flag}")
         it = int(info.get("iterations", 0))
         if flag in (1, 2):
@@ -258,10 +270,12 @@ class DAQPBackend:
                 w = w.copy()
                 w[: qp.nU] -= (X[: qp.N * n].reshape(qp.N, n) @ self.K.T).ravel()
             return Outcome(np.concatenate((X, w)), "solved", status, it)
+        self._model = None  # start cold after a failure
         return Outcome(None, "infeasible" if flag == -1 else "failed", status, it)
 
     def reset(self) -> None:
-        """DAQP is solved cold every time: nothing to forget."""
+        """Forget the warm start (the next solve sets the DAQP workspace up again)."""
+        self._model = None
 
 
 _UNSUPPORTED_PLUGINS = {

@@ -92,6 +92,7 @@ class QPData:
             Hu = Hu + 2 * sp.kron(Dm.T @ Dm, sp.csr_matrix(rate))
         Hs = 2 * self.slack_l2 * sp.eye(nsx + nsc)
         self.H = sp.block_diag([Hx, Hu, Hs], format="csc")
+        self.H.eliminate_zeros()  # dense weight blocks would otherwise store their zeros (and slow OSQP down)
         self.H.sort_indices()
         self.H_triu = sp.triu(self.H, format="csc")
         self.q = np.zeros(nz)
