@@ -46,8 +46,16 @@ def _check_02(text: str) -> None:
 
 
 def _check_03(text: str) -> None:
+    # Bellman: max_a Q*(s, a) = V*(s) and the grid argmax is -Ks; the env's discounted return of -Ks is V*(s0)
+    bellman = re.findall(r"argmax_grid Q\* = (\S+)\s+-Ks = (\S+)\s+max Q\* = (\S+)\s+V\*\(s\) = (\S+)", text)
+    assert len(bellman) == 2
+    for arg, ks, qmax, v in bellman:
+        assert float(arg) == pytest.approx(float(ks), abs=1e-3) and float(qmax) == pytest.approx(float(v), abs=1e-5)
+    m = re.search(r"discounted return over \d+ steps = (\S+)\s+V\*\(s0\) = (\S+)", text)
+    assert m and float(m[1]) == pytest.approx(float(m[2]), abs=1e-5)
+    # equ8 on the true model picks equ6's first action, to the planner's tolerance
     errs = _floats(r"\|a - u\|=(\S+)", text)
-    assert errs and max(errs) < 1e-3, text
+    assert len(errs) == 4 and max(errs) < 1e-3, text
 
 
 def _check_04(text: str) -> None:
@@ -60,6 +68,11 @@ def _check_04(text: str) -> None:
 
 
 def _check_05(text: str) -> None:
+    rows = dict(re.findall(r"^(Q-learning|Dyna-Q|Dyna-MPC N=3)\s+(.*)$", text, re.M))
+    assert set(rows) == {"Q-learning", "Dyna-Q", "Dyna-MPC N=3"}
+    assert rows["Q-learning"].endswith(" 1.0") and rows["Dyna-Q"].endswith(" 21.0")  # compute accounting
+    assert rows["Dyna-MPC N=3"].endswith(" 21.0")
+    assert float(rows["Dyna-MPC N=3"].split()[1]) == -13.0  # every seed greedy-optimal after 120 episodes
     m = re.search(r"model_target = (\S+) over (\d+) reward terms;\s+by hand = (\S+) over (\d+)", text)
     assert m and float(m[1]) == pytest.approx(float(m[3])) and m[2] == m[4]
 
@@ -68,7 +81,8 @@ def _check_06(text: str) -> None:
     assert _floats(r"max \|obs - equ18 by hand\| = (\S+)", text)[0] < 1e-9
     m = re.search(r"reward (\S+)\s+equ20/equ21 by hand (\S+)", text)
     assert m and float(m[1]) == pytest.approx(float(m[2]), abs=1e-9)
-    assert re.search(r"keep-out LinearMPC \(velocity\)\s+success=True\s+steps=\d+\s+return=\S+\s+collisions=0", text)
+    for label in (r"constant action 0 \(ifds\)", r"keep-out LinearMPC \(velocity\)"):  # both fly the test obstacle
+        assert re.search(label + r"\s+success=True\s+steps=\d+\s+return=\S+\s+collisions=0", text), label
 
 
 CHECKS = {"01": _check_01, "02": _check_02, "03": _check_03, "04": _check_04, "05": _check_05, "06": _check_06}
