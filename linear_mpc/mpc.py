@@ -332,10 +332,12 @@ class LinearMPC:
         self._A_seq = np.broadcast_to(A, (N, n, n))
         self._B_seq = np.broadcast_to(B, (N, n, m))
         self._c_zero = np.zeros((N, n))
-        self._default_constraints = None
+        self._custom_dynamics = self._custom_constraints = False
+        self._constraints0 = (np.zeros((N + 1, p, n)), np.zeros((N, p, m)), np.full((N + 1, p), -np.inf),
+                              np.full((N + 1, p), np.inf))  # declared rows without values are inactive
         if constraints is not None:
-            self._default_constraints = self._parse_constraints(constraints)
-            self.qp.set_polytopic(*self._default_constraints)
+            self._constraints0 = self._parse_constraints(constraints)
+            self.qp.set_polytopic(*self._constraints0)
         self._x_ref0 = np.zeros((N + 1, n)) if options.get("x_ref") is None else self._ref("x_ref", options["x_ref"],
                                                                                            N + 1, n)
         self._u_ref0 = np.zeros((N, m)) if options.get("u_ref") is None else self._ref("u_ref", options["u_ref"], N, m)
@@ -409,9 +411,11 @@ class LinearMPC:
         dynamics : tuple, optional
             ``(A_k, B_k)`` or ``(A_k, B_k, c_k)`` for ``x_{k+1} = A_k x_k + B_k u_k + c_k``; each either one
             matrix/vector for all stages or a stack over k = 0..N-1 ((N, n, n), (N, n, m), (N, n)). The
-            matrices keep their sparsity (dense blocks): OSQP updates only values. Omitted: the model's (A, B).
+            matrices keep the QP's sparsity pattern: OSQP updates only values. Omitted: the model's own
+            ``(A, B)`` and ``c = 0`` (per-solve dynamics do not carry over to the next solve).
         constraints : tuple, optional
-            ``(C, D, lb, ub)`` values for the ``p`` polytopic rows declared at construction.
+            ``(C, D, lb, ub)`` values for the ``p`` polytopic rows declared at construction, for this solve
+            (omitted: the values given at construction; rows declared by ``n_constraints`` alone are inactive).
 
         Returns
         -------
@@ -445,11 +449,19 @@ class LinearMPC:
             cs = self._c_zero if len(dynamics) == 2 or dynamics[2] is None else _seq("dynamics c", dynamics[2],
                                                                                        self.N, (self.n,))
             qp.set_dynamics(As, Bs, cs)
+            self._custom_dynamics = True
+        elif self._custom_dynamics:
+            qp.set_dynamics(self._A_seq, self._B_seq, self._c_zero)  # back to the model's own (A, B)
+            self._custom_dynamics = False
         if constraints is not None:
             if self.p == 0:
                 raise ValueError("constraints given to solve() but none declared: pass constraints= or "
                                  "n_constraints= to LinearMPC")
             qp.set_polytopic(*self._parse_constraints(constraints))
+            self._custom_constraints = True
+        elif self._custom_constraints:
+            qp.set_polytopic(*self._constraints0)  # back to the values given at construction
+            self._custom_constraints = False
         if x_ref is not None or u_ref is not None or self.rate is not None or not self._refs_default:
             xr = self._x_ref0 if x_ref is None else self._ref("x_ref", x_ref, self.N + 1, self.n)
             ur = self._u_ref0 if u_ref is None else self._ref("u_ref", u_ref, self.N, self.m)

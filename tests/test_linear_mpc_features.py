@@ -138,3 +138,16 @@ def test_ltv_nonzeros_outside_model_pattern_grow_the_structure(solver):
     # back to the model's own matrices: same pattern, values only
     np.testing.assert_allclose(sparse.solve(x0, dynamics=(A, B)).u, dense.solve(x0, dynamics=(A, B)).u, atol=1e-6)
     assert sparse.qp.structure_version == 1
+
+
+def test_per_solve_dynamics_and_constraints_do_not_carry_over():
+    A = np.array([[1.0, 0.1], [0.0, 1.0]])
+    B = np.array([[0.005], [0.1]])
+    C, D = np.array([[1.0, 0.0]]), np.zeros((1, 1))
+    mpc = L.LinearMPC((A, B), np.eye(2), np.eye(1), 6, "dare", n_constraints=1)
+    fresh = L.LinearMPC((A, B), np.eye(2), np.eye(1), 6, "dare")
+    x0 = np.array([1.0, 0.0])
+    base = fresh.solve(x0).u
+    r = mpc.solve(x0, dynamics=(2 * A, B, np.ones(2)), constraints=(C, D, [-np.inf], [1.05]))
+    assert not np.allclose(r.u, base, atol=1e-3)
+    np.testing.assert_allclose(mpc.solve(x0).u, base, atol=1e-6)  # model dynamics, inactive rows again
