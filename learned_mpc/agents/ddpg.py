@@ -318,10 +318,12 @@ class DDPGAgent:
             torch.nn.utils.clip_grad_norm_(self.critic.parameters(), cfg.max_grad_norm)
         self.critic_optimizer.step()
 
+        self.critic.requires_grad_(False)  # the actor's gradient needs no critic weight gradients
         actor_loss = -self.critic(b["obs"], self.actor(b["obs"])).mean()
         self.actor_optimizer.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_optimizer.step()
+        self.critic.requires_grad_(True)
 
         soft_update(self.critic_target, self.critic, cfg.tau)
         soft_update(self.actor_target, self.actor, cfg.tau)
