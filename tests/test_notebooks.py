@@ -100,6 +100,8 @@ def test_notebook_is_saved_without_outputs(name):
     assert nb.nbformat == 4
     assert nb.metadata.get("kernelspec", {}).get("name") == "python3"
     assert nb.cells[0].cell_type == "markdown" and nb.cells[0].source.startswith("# ")
+    prose = "".join(c.source for c in nb.cells if c.cell_type == "markdown")
+    assert re.search(r"equ\d+", prose), f"{name}: cite the paper's equations by label (equ5, equ12, ...)"
     for cell in nb.cells:
         if cell.cell_type == "code":
             assert cell.outputs == [] and cell.execution_count is None, f"{name}: clear outputs before committing"
