@@ -148,6 +148,6 @@ def test_per_solve_dynamics_and_constraints_do_not_carry_over():
     fresh = L.LinearMPC((A, B), np.eye(2), np.eye(1), 6, "dare")
     x0 = np.array([1.0, 0.0])
     base = fresh.solve(x0).u
-    r = mpc.solve(x0, dynamics=(2 * A, B, np.ones(2)), constraints=(C, D, [-np.inf], [1.05]))
+    r = mpc.solve(x0, dynamics=(1.01 * A, B, [0.0, 0.05]), constraints=(C, D, [-np.inf], [1.05]))
     assert not np.allclose(r.u, base, atol=1e-3)
     np.testing.assert_allclose(mpc.solve(x0).u, base, atol=1e-6)  # model dynamics, inactive rows again
