@@ -197,8 +197,13 @@ class DQNAgent:
             return self.td_targets(b)
         ro = self.learner.rollout(b, self.greedy, N)
         B = ro.rewards.shape[0]
+        y1 = None
         if cfg.target_mode == "multistep":
-            v = self.q_target(ro.states[:, N]).max(1).values
+            if w < 1.0:  # one target-network call for the bootstrap and the ramp's one-step target
+                v, v1 = self.q_target(torch.cat([ro.states[:, N], b["next_obs"]])).max(1).values.split(B)
+                y1 = multistep_targets(b["rewards"][:, None], v1, cfg.gamma, b["terminated"][:, None])[0][:, 0]
+            else:
+                v = self.q_target(ro.states[:, N]).max(1).values
             y, valid = multistep_targets(ro.rewards, v, cfg.gamma, ro.terminated)
             gamma = cfg.gamma
         else:  # as-coded: a one-step TD target per step, unit weights; step 0 bootstraps on the real s_{k+1}
@@ -207,9 +212,9 @@ class DQNAgent:
             y = ro.rewards + cfg.gamma * (~ro.terminated) * v
             valid = multistep_targets(ro.rewards, v[:, -1], cfg.gamma, ro.terminated)[1]
             gamma = 1.0
+            y1 = y[:, 0].clone()  # step 0 of the as-coded target is already the one-step TD target
         weights = None
         if w < 1.0:  # ramp in after the gate opens: blend step 0 from the TD target, scale imagined terms
-            y1 = self.td_targets(b).y[:, 0]
             y[:, 0] = (1.0 - w) * y1 + w * y[:, 0]
             weights = torch.full((N,), w)
             weights[0] = 1.0
