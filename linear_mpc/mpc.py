@@ -474,8 +474,11 @@ class LinearMPC:
         out = self.backend.solve()
         if out.kind != "solved":
             exc: MPCError
-            if out.kind == "infeasible":
-                exc = diagnose_infeasibility(qp, out.status)
+            diag = diagnose_infeasibility(qp, out.status)
+            if out.kind == "infeasible" or diag.bound is not None:
+                # a solver that stops early on a problem the relaxed diagnosis proves infeasible is reported
+                # as infeasible (OSQP can hit its iteration limit instead of detecting infeasibility)
+                exc = diag
             else:
                 exc = SolverError(f"the {self.solver} solver stopped without a solution: status {out.status!r} "
                                   f"after {out.iterations} iterations", out.status)

@@ -172,3 +172,12 @@ def test_statespace_with_unknown_timebase_is_accepted_and_continuous_needs_dt():
     assert L.LinearMPC(sys_true, np.eye(2), np.eye(1), 3).dt is True
     with pytest.raises(ValueError, match="dt must equal"):
         L.LinearMPC(control.ss(A, B, np.eye(2), 0, 0.1), np.eye(2), np.eye(1), 3, dt=0.2)
+
+
+def test_iteration_limit_on_an_infeasible_problem_is_reported_as_infeasible():
+    # OSQP stops at its iteration limit before it can certify infeasibility; the diagnosis still proves it
+    mpc = di("osqp", solver_options={"max_iter": 3, "polishing": False})
+    with pytest.raises(L.InfeasibleError) as info:
+        mpc.solve([0.9, 2.0])
+    assert info.value.status == "maximum iterations reached"
+    assert (info.value.bound, info.value.step, info.value.component) == ("x_max", 1, 0)
