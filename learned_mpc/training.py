@@ -242,11 +242,11 @@ def train_deep(options: TrainOptions, *, _stop_after_checkpoints: int | None = N
 
     def checkpoint() -> None:
         state["wall_time"] = time.perf_counter() - start_wall
+        state["last_checkpoint"] = state["step"]
+        _write_csvs(out, state)
         _save(ckpt_path, {"format": _FORMAT, "algo": algo, "env_id": env_id, "agent": agent.state_dict(),
                           "buffer": buffer.state_dict(), "rng": rng.bit_generator.state,
                           "torch_rng": torch.get_rng_state(), "state": state})
-        _write_csvs(out, state)
-        state["last_checkpoint"] = state["step"]
 
     total = run.steps if run.steps is not None else run.episodes
     from tqdm import tqdm

@@ -73,6 +73,8 @@ def test_episode_budget_and_loaded_agent(tmp_path):
     s2, r = agent.model.dynamics(obs, torch.tensor([0, 1, 1])), agent.model.reward(obs, torch.tensor([0, 1, 1]))
     assert s2.shape == (3, 4) and r.shape == (3,)
     assert agent.actor is None and agent.critic(obs).shape == (3, 2)
+    torch.testing.assert_close(agent.value(obs), agent.critic(obs).max(1).values)
+    assert isinstance(agent.act(np.zeros(4)), int)
 
 
 def _eval_returns(summary):

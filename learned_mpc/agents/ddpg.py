@@ -223,6 +223,16 @@ class DDPGAgent:
         a = self.act(obs) + self.noise_scale(step) * half * rng.standard_normal(self.action_dim)
         return np.clip(a, self.low, self.high)
 
+    def value(self, states: torch.Tensor) -> torch.Tensor:
+        """Batched state value ``V(s) = Q(s, pi(s))``, ``(B, n) -> (B,)`` (a planner's terminal value).
+
+        Parameters
+        ----------
+        states : torch.Tensor
+            ``(B, n)`` states.
+        """
+        return self.critic(states, self.actor(states))
+
     def imagined_policy(self, states: torch.Tensor) -> torch.Tensor:
         """Imagined actions: the online actor plus clipped smoothing noise, within the bounds.
 

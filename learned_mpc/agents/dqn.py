@@ -158,6 +158,16 @@ class DQNAgent:
             return int(rng.integers(self.n_actions))
         return self.act(obs)
 
+    def value(self, states: torch.Tensor) -> torch.Tensor:
+        """Batched state value ``V(s) = max_a Q(s, a)``, ``(B, n) -> (B,)`` (a planner's terminal value).
+
+        Parameters
+        ----------
+        states : torch.Tensor
+            ``(B, n)`` states.
+        """
+        return self.q(states).max(1).values
+
     def greedy(self, states: torch.Tensor) -> torch.Tensor:
         """Batched greedy policy of the online network (the imagined actions).
 
