@@ -127,3 +127,26 @@ def test_successive_linearisation_continuous_model_with_rk4():
     for _ in range(60):
         x = np.array(sl.F(x, sl.act(x))).ravel()
     assert np.abs(x).max() < 1e-3
+
+
+def test_nonlinear_controllers_errors_and_protocol():
+    kw = dict(n=2, m=1, u_min=-2.0, u_max=2.0)
+    nm = L.NonlinearMPC(pendulum_step, np.eye(2), np.eye(1), 5, x_min=[0.5, -np.inf], **kw)
+    sl = L.SuccessiveLinearizationMPC(pendulum_step, np.eye(2), np.eye(1), 5, x_min=[0.5, -np.inf], **kw)
+    assert isinstance(nm, mpc_bridge.Controller) and isinstance(sl, mpc_bridge.Controller)
+    # from theta = 0 at rest, theta_1 = (15 sin 0 + 3 u) dt^2 <= 0.015 < 0.5: infeasible at step 1
+    with pytest.raises(L.InfeasibleError):
+        nm.solve([0.0, 0.0])
+    with pytest.raises(L.InfeasibleError) as info:
+        sl.solve([0.0, 0.0])
+    assert (info.value.bound, info.value.step, info.value.component) == ("x_min", 1, 0)
+    with pytest.raises(ValueError, match="n and m"):
+        L.NonlinearMPC(pendulum_step, np.eye(2), np.eye(1), 5)
+    with pytest.raises(ValueError, match="f must be a casadi.Function or a callable"):
+        L.SuccessiveLinearizationMPC("pendulum", np.eye(2), np.eye(1), 5, n=2, m=1)
+    with pytest.raises(ValueError, match="f\\(x, u\\) must return 2 values"):
+        L.NonlinearMPC(lambda x, u: x[0], np.eye(2), np.eye(1), 5, n=2, m=1)
+    with pytest.raises(ValueError, match="dt is required"):
+        L.NonlinearMPC(pendulum_step, np.eye(2), np.eye(1), 5, n=2, m=1, continuous=True)
+    with pytest.raises(TypeError):
+        L.NonlinearMPC(pendulum_step, np.eye(2), np.eye(1), 5, n=2, m=1, soft_x=True)
