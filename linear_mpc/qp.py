@@ -53,10 +53,30 @@ class QPData:
     rate : numpy.ndarray or None
         Input-rate weight ``R_d`` (m, m); the cost gets ``sum_k (u_k - u_{k-1})' R_d (u_k - u_{k-1})``
         with ``u_{-1} = u_prev``.
+    dense : bool, default False
+        Store every entry of the dynamics blocks (else only the nonzeros of ``(A, B)``, grown on demand).
     """
 
-    def __init__(self, A, B, G, E, P, N, x_min, x_max, u_min, u_max, soft_x, p, soft_c, slack_l1, slack_l2, rate,
-                 dense: bool = False):
+    def __init__(
+        self,
+        A: np.ndarray,
+        B: np.ndarray,
+        G: np.ndarray,
+        E: np.ndarray,
+        P: np.ndarray,
+        N: int,
+        x_min: np.ndarray,
+        x_max: np.ndarray,
+        u_min: np.ndarray,
+        u_max: np.ndarray,
+        soft_x: np.ndarray,
+        p: int,
+        soft_c: bool,
+        slack_l1: float,
+        slack_l2: float,
+        rate: np.ndarray | None,
+        dense: bool = False,
+    ) -> None:
         n, m = B.shape
         # sparsity pattern of the dynamics blocks: the model's nonzeros (grown on demand), or dense
         self.mask_A = np.ones((n, n), bool) if dense else (A != 0)
