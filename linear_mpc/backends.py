@@ -229,8 +229,10 @@ class DAQPBackend:
         self.Ac = np.ascontiguousarray(AgX @ M + AgW)
         O = AgX @ T
         self.O0, self.Oc = np.ascontiguousarray(O[:, :n]), np.ascontiguousarray(O[:, n:])
+        self.F0, self.Fc = self.Kx @ self.T0, self.Kx @ self.Tc
         self._version = qp.matrix_version
         self._model = None  # a daqp.Model is set up at the next solve
+        self._cache_key = None
 
     def solve(self) -> Outcome:
         """Form the condensed linear term and bounds, solve with DAQP, and expand the states."""
@@ -239,21 +241,32 @@ class DAQPBackend:
             self._condense()
         n, nX = qp.n, qp.nX
         x0 = qp.l[:n]
+        key = (qp.q_version, qp.bounds_version, self._version)
+        if key != self._cache_key:
+            # parts that change only with the references, the polytopic bounds or the matrices
+            q = qp.q
+            qX = q[:nX]
+            if self.K is not None:
+                qX = qX.copy()
+                qX[: qp.N * n] -= (q[nX : nX + qp.nU].reshape(qp.N, qp.m) @ self.K).ravel()
+            self._f_const = self.Mt @ qX + q[nX:]
+            g = self.g_rows
+            self._ug, self._lg = qp.u[g], qp.l[g]
+            self._bu = np.concatenate((self.uw, self._ug))
+            self._bl = np.concatenate((self.lw, self._lg))
+            self._cache_key = key
         X0 = self.T0 @ x0
+        f = self.F0 @ x0 + self._f_const
         off = self.O0 @ x0
         c = qp.l[n : qp.n_eq]
         if c.any():
             X0 = X0 + self.Tc @ c
+            f = f + self.Fc @ c
             off = off + self.Oc @ c
-        q = qp.q
-        qX = q[:nX]
-        if self.K is not None:
-            qX = qX.copy()
-            qX[: qp.N * n] -= (q[nX : nX + qp.nU].reshape(qp.N, qp.m) @ self.K).ravel()
-        f = self.Kx @ X0 + self.Mt @ qX + q[nX:]
-        g = self.g_rows
-        bu = np.concatenate((self.uw, qp.u[g] - off))
-        bl = np.concatenate((self.lw, qp.l[g] - off))
+        nW = self.nW
+        bu, bl = self._bu, self._bl
+        np.subtract(self._ug, off, out=bu[nW:])
+        np.subtract(self._lg, off, out=bl[nW:])
         if self._model is None or not self.warm:
             self._model = self._daqp.Model()
             if self.options:

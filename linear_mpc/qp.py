@@ -118,6 +118,7 @@ class QPData:
         self.q = np.zeros(nz)
         self.q[nX + nU :] = self.slack_l1
         self.q_version = 0  # bumped whenever q changes
+        self.bounds_version = 0  # bumped whenever l/u change outside the x0 and c rows
         self.const = 0.0
 
         self.A_seq = np.broadcast_to(A, (N, n, n)).copy()
@@ -278,6 +279,7 @@ class QPData:
                 l_now, u_now = self.l.copy(), self.u.copy()
                 self._assemble(self.A_seq, self.B_seq)
                 self.l[:], self.u[:] = l_now, u_now
+                self.bounds_version += 1
                 self._write_polytopic_values()
                 self.structure_version += 1
             self.vals[self.slot_A] = -self.A_seq[:, self.mask_A]
@@ -299,6 +301,7 @@ class QPData:
             self._refresh_A()
         self.lb_seq[...] = lb_seq
         self.ub_seq[...] = ub_seq
+        self.bounds_version += 1
         if self.soft_c:
             self.l[self.c_lo_rows] = self.lb_seq
             self.u[self.c_hi_rows] = self.ub_seq
