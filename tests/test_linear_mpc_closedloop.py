@@ -150,3 +150,16 @@ def test_nonlinear_controllers_errors_and_protocol():
         L.NonlinearMPC(pendulum_step, np.eye(2), np.eye(1), 5, n=2, m=1, continuous=True)
     with pytest.raises(TypeError):
         L.NonlinearMPC(pendulum_step, np.eye(2), np.eye(1), 5, n=2, m=1, soft_x=True)
+
+
+@pytest.mark.parametrize("solver", ["daqp", "casadi"])
+def test_successive_linearisation_backends_agree(solver):
+    G, E = np.diag([1.0, 0.1]), np.array([[0.01]])
+    kw = dict(n=2, m=1, u_min=-2.0, u_max=2.0, x_min=[-0.5, -np.inf], x_max=[0.5, np.inf])
+    ref = L.SuccessiveLinearizationMPC(pendulum_step, G, E, 15, "dare", **kw)
+    other = L.SuccessiveLinearizationMPC(pendulum_step, G, E, 15, "dare", solver=solver, **kw)
+    x = np.array([0.3, -0.2])
+    for _ in range(5):  # along a closed loop: the LTV matrices change every step
+        a, b = ref.solve(x), other.solve(x)
+        np.testing.assert_allclose(b.u, a.u, atol=1e-4)
+        x = np.array(ref.F(x, a.u[0])).ravel()
