@@ -398,7 +398,23 @@ class CasadiBackend:
 
 
 def make_backend(name: str, qp: QPData, options: dict[str, Any] | None = None, plugin: str | None = None):
-    """Create the backend ``name`` (one of :data:`SOLVERS`) for ``qp``."""
+    """Create the backend ``name`` for ``qp``.
+
+    Parameters
+    ----------
+    name : {"osqp", "daqp", "casadi"}
+        Backend.
+    qp : QPData
+        Problem data.
+    options : dict, optional
+        Backend settings.
+    plugin : str, optional
+        CasADi conic plugin (``"casadi"`` only; default ``"osqp"``).
+
+    Returns
+    -------
+    OSQPBackend, DAQPBackend or CasadiBackend
+    """
     if name == "osqp":
         return OSQPBackend(qp, options)
     if name == "daqp":

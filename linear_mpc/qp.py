@@ -260,13 +260,29 @@ class QPData:
 
     # -- updates -----------------------------------------------------------------------------------
     def set_x0(self, x0: np.ndarray) -> None:
-        """Write the initial state into the equality rows."""
+        """Write the initial state into the equality rows.
+
+        Parameters
+        ----------
+        x0 : numpy.ndarray, shape (n,)
+            Initial state.
+        """
         n = self.n
         self.l[:n] = x0
         self.u[:n] = x0
 
     def set_dynamics(self, A_seq: np.ndarray, B_seq: np.ndarray, c_seq: np.ndarray) -> None:
-        """Set ``(A_k, B_k, c_k)``, k = 0..N-1 (arrays (N, n, n), (N, n, m), (N, n))."""
+        """Set the LTV affine dynamics ``x_{k+1} = A_k x_k + B_k u_k + c_k``, k = 0..N-1.
+
+        Parameters
+        ----------
+        A_seq : numpy.ndarray, shape (N, n, n)
+            State matrices.
+        B_seq : numpy.ndarray, shape (N, n, m)
+            Input matrices.
+        c_seq : numpy.ndarray, shape (N, n)
+            Affine terms.
+        """
         if not (np.array_equal(A_seq, self.A_seq) and np.array_equal(B_seq, self.B_seq)):
             self.A_seq[...] = A_seq
             self.B_seq[...] = B_seq
@@ -291,7 +307,17 @@ class QPData:
         self.u[n : self.n_eq] = self.c_seq.ravel()
 
     def set_polytopic(self, C_seq, D_seq, lb_seq, ub_seq) -> None:
-        """Set the polytopic rows' matrices (N+1, p, n), (N, p, m) and bounds (N+1, p)."""
+        """Set the polytopic rows ``lb_k <= C_k x_k + D_k u_k <= ub_k``.
+
+        Parameters
+        ----------
+        C_seq : numpy.ndarray, shape (N+1, p, n)
+            State coefficients, k = 0..N.
+        D_seq : numpy.ndarray, shape (N, p, m)
+            Input coefficients, k = 0..N-1.
+        lb_seq, ub_seq : numpy.ndarray, shape (N+1, p)
+            Bounds (``-inf``/``inf`` for none).
+        """
         if self.p == 0:
             return
         if not (np.array_equal(C_seq, self.C_seq) and np.array_equal(D_seq, self.D_seq)):
@@ -325,7 +351,17 @@ class QPData:
         self.matrix_version += 1
 
     def set_refs(self, x_ref: np.ndarray, u_ref: np.ndarray, u_prev: np.ndarray) -> None:
-        """Set references (N+1, n), (N, m) and the previous input (m,); rebuild ``q`` and the constant."""
+        """Set the references and the previous input; rebuild ``q`` and the constant of the cost.
+
+        Parameters
+        ----------
+        x_ref : numpy.ndarray, shape (N+1, n)
+            State reference.
+        u_ref : numpy.ndarray, shape (N, m)
+            Input reference.
+        u_prev : numpy.ndarray, shape (m,)
+            Previous input (used by the rate penalty).
+        """
         self.x_ref, self.u_ref, self.u_prev = x_ref, u_ref, u_prev
         N, nX, nU = self.N, self.nX, self.nU
         qx = -2.0 * (x_ref[:N] @ self.G)
@@ -346,11 +382,23 @@ class QPData:
 
     # -- read-out ----------------------------------------------------------------------------------
     def objective(self, z: np.ndarray) -> float:
-        """The cost in the project's convention at ``z`` (``1/2 z'Hz + q'z + const``)."""
+        """The cost in the project's convention at ``z`` (``1/2 z'Hz + q'z + const``).
+
+        Parameters
+        ----------
+        z : numpy.ndarray, shape (nz,)
+            Stacked decision vector.
+        """
         return float(0.5 * z @ (self.H @ z) + self.q @ z + self.const)
 
     def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
-        """``(x (N+1, n), u (N, m), state slacks (N, n) or None, polytopic slacks (N+1, p) or None)``."""
+        """Split ``z`` into ``(x (N+1, n), u (N, m), state slacks (N, n) or None, polytopic slacks (N+1, p) or None)``.
+
+        Parameters
+        ----------
+        z : numpy.ndarray, shape (nz,)
+            Stacked decision vector.
+        """
         x = z[: self.nX].reshape(self.N + 1, self.n)
         u = z[self.nX : self.nX + self.nU].reshape(self.N, self.m)
         sx = sc = None
