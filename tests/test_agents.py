@@ -171,3 +171,25 @@ def test_updates_change_parameters_and_report_losses():
     clone.load_state_dict(state)
     x = torch.randn(5, 3)
     torch.testing.assert_close(clone.actor(x), agent.actor(x))
+
+
+def test_known_terminations_of_the_project_envs():
+    import mpc_bridge  # noqa: F401
+    from mpc_bridge.envs.uav import is_terminal
+
+    obs = np.random.default_rng(0).normal(size=(400, 9)) * 0.08
+    for collide in (False, True):
+        env = gym.make("mpc_bridge/UAVObstacle-v0", collision_terminates=collide)
+        fn = termination_for("mpc_bridge/UAVObstacle-v0", env)
+        ref = is_terminal(obs, env.unwrapped.config)
+        assert ref.any() and not ref.all()
+        np.testing.assert_array_equal(fn(torch.tensor(obs, dtype=torch.float32)).numpy(), ref)
+    lq = dict(A=[[1.0, 0.0], [0.0, 1.0]], B=[[1.0], [0.0]], G=np.eye(2), E=[[1.0]])
+    assert termination_for("mpc_bridge/LinearQuadratic-v0", gym.make("mpc_bridge/LinearQuadratic-v0", **lq))(
+        torch.full((3, 2), 1e6)).tolist() == [False] * 3
+    env = gym.make("mpc_bridge/LinearQuadratic-v0", x_min=-1.0, x_max=1.0, **lq)
+    fn = termination_for("mpc_bridge/LinearQuadratic-v0", env)
+    env.reset(seed=0, options={"state": np.array([0.5, 0.0])})
+    for a, expect in ((0.2, False), (0.5, True)):  # 0.7 stays inside, 1.2 leaves the box
+        nxt, _, terminated, _, _ = env.step(np.array([a]))
+        assert terminated == expect == bool(fn(torch.tensor(nxt[None], dtype=torch.float32))[0])
