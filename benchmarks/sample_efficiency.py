@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import statistics
 import sys
 import tempfile
@@ -202,8 +203,8 @@ def main(argv: list[str] | None = None) -> int:
     text = "\n".join([
         "## Sample efficiency (Pendulum-v1 to -200, CartPole-v1 to 475)",
         "",
-        f"`python benchmarks/sample_efficiency.py --seeds {args.seeds} --pendulum-steps {args.pendulum_steps} "
-        f"--cartpole-steps {args.cartpole_steps}`; {machine_line()}.",
+        "`python benchmarks/sample_efficiency.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+        + f"`; {machine_line()}.",
         "",
         f"Step caps: Pendulum {args.pendulum_steps}, CartPole {args.cartpole_steps} (the full protocol, `--full`, "
         f"is 5 seeds, 20k / 50k). Deterministic evaluation every {args.pendulum_eval_every} (Pendulum) / "
