@@ -5,9 +5,11 @@ pendulum, CartPole-v1 constants, linearised upright, |F| <= 10 N, |x| <= 2.4, |t
 N = 20, from theta = 0.1. For each, a closed loop on the
 nominal model is generated once with an exactly solved QP (OSQP at eps 1e-10 with polishing, checked
 against DAQP's active-set solution); every method then computes its first input at the same states in the
-same order (so warm starts see a real closed-loop sequence). Calls are interleaved method by method at each
-step, so machine noise hits all methods alike. Reported: set-up time, median and p95 per-step time, and the
-largest deviation of the first input from the exact one.
+same order (so warm starts see a real closed-loop sequence). The steps are split into 4 rounds; in each round
+every method runs its block of consecutive steps (hot caches, as in a real loop), the method order rotating
+from round to round so that machine noise hits all methods alike (do-mpc, slow, runs the first
+``dompc_steps / 4`` steps of each round). Reported: set-up time, median and p95 per-step time, and the largest
+deviation of the first input from the exact one.
 
 Run by hand (never in tests)::
 
@@ -194,7 +196,7 @@ def exact_loop(d: dict, N: int, steps: int) -> tuple[np.ndarray, np.ndarray]:
     return np.array(xs), np.array(us)
 
 
-def run_case(name: str, N: int, steps: int, dompc_steps: int) -> list[dict]:
+def run_case(name: str, N: int, steps: int, dompc_steps: int, rounds: int = 4) -> list[dict]:
     d = problem(name)
     xs, us_exact = exact_loop(d, N, steps)
     makers = {
@@ -212,14 +214,20 @@ def run_case(name: str, N: int, steps: int, dompc_steps: int) -> list[dict]:
         setup[key] = time.perf_counter() - t0
     times = {k: [] for k in methods}
     err = dict.fromkeys(methods, 0.0)
-    for k, x in enumerate(xs):
-        for key, f in methods.items():
-            if key.startswith("do-mpc") and k >= dompc_steps:
-                continue
-            t0 = time.perf_counter()
-            u = f(x)
-            times[key].append(time.perf_counter() - t0)
-            err[key] = max(err[key], float(np.abs(np.asarray(u) - us_exact[k]).max()))
+    # rounds of consecutive steps per method (a controller runs with hot caches), the method order rotated
+    # from round to round so that slow phases of a shared machine hit every method alike
+    keys = list(methods)
+    bounds = np.linspace(0, len(xs), rounds + 1).astype(int)
+    for r in range(rounds):
+        for key in keys[r % len(keys):] + keys[: r % len(keys)]:
+            f = methods[key]
+            for k in range(bounds[r], bounds[r + 1]):
+                if key.startswith("do-mpc") and k >= bounds[r] + dompc_steps // rounds:
+                    break
+                t0 = time.perf_counter()
+                u = f(xs[k])
+                times[key].append(time.perf_counter() - t0)
+                err[key] = max(err[key], float(np.abs(np.asarray(u) - us_exact[k]).max()))
     rows = []
     for key in methods:
         t = np.array(times[key])
@@ -247,9 +255,10 @@ def main(argv: list[str] | None = None) -> int:
         "",
         f"Command: `{cmd}`",
         f"Machine: {machine_line()}. OSQP settings for our backend, the raw loop and CVXPY: eps_abs = eps_rel = 1e-6,",
-        "polishing on. Same closed-loop states for every method; `max |u0 - u0*|` is against an exact QP solution",
-        "(OSQP eps 1e-10 + polish, agreeing with DAQP's active set to 1e-6). Times per control step (wall clock,",
-        "including each method's Python overhead).",
+        "polishing on. Same closed-loop states for every method, in 4 rounds of consecutive steps per method (order",
+        "rotated per round); do-mpc is timed on the first steps of each round. `max |u0 - u0*|` is against an exact",
+        "QP solution (OSQP eps 1e-10 + polish, agreeing with DAQP's active set to 1e-6). Times per control step",
+        "(wall clock, including each method's Python overhead).",
         "",
         "| problem | method | set-up ms | median ms | p95 ms | max abs(u0 - u0*) | steps |",
         "|---|---|---:|---:|---:|---:|---:|",
