@@ -20,7 +20,9 @@ Three controllers from :mod:`linear_mpc`, all on the known model :mod:`mpc_bridg
 A swing-up from rest at the bottom is a non-convex problem whose local optima differ by the direction and
 number of pumps. :class:`MultiStartMPC` therefore starts every episode from several initial input guesses
 (constant torques ``-2, 0, 2`` by default), scores each plan by the true nonlinear cost of its rollout and keeps
-the best candidate for the rest of the episode (each candidate warm-starts itself from its shifted plan).
+the best candidate (each candidate warm-starts itself from its shifted plan); every ``restart_every`` steps (20 by
+default) the other candidates are restarted from the current state and may take over. Successive linearisation
+stays local all the same: it can settle on holding the pendulum below the horizontal at full torque.
 
 Run ``python -m studies.baselines.measure`` for the 100-episode numbers.
 """
@@ -75,8 +77,11 @@ class PendulumMPCSettings:
     """Constant-torque initial guesses of :class:`MultiStartMPC` at the start of an episode."""
     iterations: int = 1
     """Linearise-solve iterations per step of the successive-linearisation MPC."""
-    restart_every: int | None = None
-    """:class:`MultiStartMPC` re-runs its candidates every this many steps (None: only at an episode's start)."""
+    restart_every: int | None = 20
+    """:class:`MultiStartMPC` re-runs its candidates every this many steps (None: only at an episode's start).
+
+    Every 20 steps (1 s) rescues the NMPC from plans that hold the pendulum below the horizontal with full torque
+    (measured on 100 episodes: 3 such stalls without restarts)."""
     solver: str = "osqp"
     """QP backend of LinearMPC / SuccessiveLinearizationMPC: ``"osqp"``, ``"daqp"`` or ``"casadi"``."""
 
