@@ -37,11 +37,12 @@ def test_nmpc_swings_up_from_the_env_distribution():
     assert np.all(res.returns > zero_torque(3) + 500)
 
 
-def test_slmpc_swing_up_runs_and_beats_zero_torque():
+def test_slmpc_swings_up_from_the_env_distribution():
     res = evaluate_pendulum_baseline("slmpc-swingup", episodes=3, seed=0)
-    # successive linearisation is local: it can stall near the bottom (measured: 2 of these 3 swing up)
-    assert res.summary()["success_rate"] >= 1 / 3
-    assert np.all(res.returns >= zero_torque(3) - 1.0)
+    # measured -371, -259, -125 on these starts; successive linearisation is local and can stall elsewhere
+    assert res.summary()["success_rate"] == 1.0
+    assert res.returns.mean() > -400
+    assert np.all(res.returns > zero_torque(3) + 500)
 
 
 def test_multistart_keeps_the_cheapest_candidate():

@@ -66,7 +66,10 @@ class PendulumMPCSettings:
     """Settings of the Pendulum MPCs (validated on construction)."""
 
     horizon: int = 60
-    """Prediction horizon ``N`` (steps of 0.05 s); a swing-up needs about 3 s."""
+    """Prediction horizon ``N`` of the NMPC (steps of 0.05 s); a swing-up needs about 3 s."""
+    sl_horizon: int = 30
+    """Horizon of the successive-linearisation MPC: one linearisation along a 3 s plan is poor, and 1.5 s does
+    better (measured on 8 starts: mean return -191 at 30 against -467 at 60 and -827 at 20)."""
     angle_weight: float = 1.0
     """Weight on ``theta^2`` (upright MPC) or on ``(cos theta - 1)^2 + sin^2 theta`` (swing-up MPCs)."""
     speed_weight: float = 0.1
@@ -87,6 +90,7 @@ class PendulumMPCSettings:
 
     def __post_init__(self) -> None:
         check_positive("horizon", self.horizon, integer=True)
+        check_positive("sl_horizon", self.sl_horizon, integer=True)
         check_positive("angle_weight", self.angle_weight)
         check_positive("speed_weight", self.speed_weight, strict=False)
         check_positive("input_weight", self.input_weight)
@@ -347,7 +351,7 @@ def make_swingup_slmpc(settings: PendulumMPCSettings | None = None) -> MultiStar
             _z_model,
             G3,
             E,
-            s.horizon,
+            s.sl_horizon,
             P3,
             n=3,
             m=1,
