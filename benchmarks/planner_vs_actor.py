@@ -4,7 +4,7 @@ For each seed a DDPG-MPC checkpoint (``mpc-bridge train --env Pendulum-v1 --algo
 trained if its run folder has none, then evaluated twice with :func:`mpc_bridge.evaluation.evaluate` on the
 same episode seeds: the actor alone, and :meth:`learned_mpc.planner.LearnedMPC.from_checkpoint`, which plans
 over the agent's learned model and reward with terminal value ``Q(s_N, pi(s_N))`` and the actor as warm start.
-A planner with the exact Pendulum model (no terminal value) is a reference row.
+A planner with the exact Pendulum model (N = 20, CEM 256x5, no terminal value) is a reference row.
 
 Run (trains the missing checkpoints one after the other, then writes the "planner_vs_actor" section)::
 
@@ -90,12 +90,15 @@ def main(argv=None) -> int:
             print(f"trained seed {seed} in {time.perf_counter() - t0:.0f} s", flush=True)
         agent = load_agent(run_dir)
         results = {"actor": evaluate(PolicyController(agent), ENV, args.episodes, args.eval_seed, label="actor")}
+        cpu = {"actor": float("nan")}
         for N in args.horizons:
             planner = LearnedMPC.from_checkpoint(run_dir, N, seed=seed, **settings)
             results[f"planner N={N}"] = evaluate(planner, ENV, args.episodes, args.eval_seed, label=f"planner N={N}")
+            cpu[f"planner N={N}"] = 1e3 * float(np.median(planner.cpu_times))
         row = {"seed": seed}
         for name, res in results.items():
             s = res.summary()
+            s["cpu_ms_median"] = cpu[name]
             row[name] = s
             pooled.setdefault(name, []).append(res.returns)
             print(f"seed {seed} {name:14s} return {_fmt(s):>16s}  compute {s['compute_ms_median']:.2f} ms/step",
@@ -107,10 +110,12 @@ def main(argv=None) -> int:
         import gymnasium as gym
 
         space = gym.make(ENV).action_space
-        exact = LearnedMPC(pendulum_step, None, lambda s: torch.zeros(s.shape[0]), 10, space, seed=0, samples=128,
-                           elites=16, iterations=4)
+        exact = LearnedMPC(pendulum_step, None, lambda s: torch.zeros(s.shape[0]), 20, space, seed=0, samples=256,
+                           elites=32, iterations=5)
         reference = evaluate(exact, ENV, args.episodes, args.eval_seed, label="exact").summary()
-        print(f"exact-model planner N=10: {_fmt(reference)}  compute {reference['compute_ms_median']:.2f} ms/step")
+        reference["cpu_ms_median"] = 1e3 * float(np.median(exact.cpu_times))
+        print(f"exact-model planner N=20: {_fmt(reference)}  compute {reference['compute_ms_median']:.2f} ms/step, "
+              f"CPU {reference['cpu_ms_median']:.2f} ms/step")
 
     names = list(pooled)
     overall = {}
@@ -118,7 +123,8 @@ def main(argv=None) -> int:
         means = np.array([row[name]["return_mean"] for row in per_seed])
         allr = np.concatenate(pooled[name])
         ms = np.median([row[name]["compute_ms_median"] for row in per_seed])
-        overall[name] = (means.mean(), means.std(), allr.mean(), allr.std(), ms)
+        cms = np.median([row[name]["cpu_ms_median"] for row in per_seed])
+        overall[name] = (means.mean(), means.std(), allr.mean(), allr.std(), ms, cms)
         print(f"overall {name:14s} mean of seed means {means.mean():.1f} ± {means.std():.1f} (across seeds); "
               f"all {allr.size} episodes {allr.mean():.1f} ± {allr.std():.1f}; compute {ms:.2f} ms/step")
     if args.quick:
@@ -147,10 +153,13 @@ def main(argv=None) -> int:
                  + " | ".join(f"{overall[n][0]:.1f} ± {overall[n][1]:.1f}" for n in names) + " |")
     lines.append(f"| all {len(per_seed) * args.episodes} episodes | "
                  + " | ".join(f"{overall[n][2]:.1f} ± {overall[n][3]:.1f}" for n in names) + " |")
-    lines.append("| compute ms/step (median) | " + " | ".join(f"{overall[n][4]:.2f}" for n in names) + " |")
+    lines.append("| wall ms/step (median, harness) | " + " | ".join(f"{overall[n][4]:.2f}" for n in names) + " |")
+    lines.append("| CPU ms/step (median, planner's thread) | "
+                 + " | ".join("-" if np.isnan(overall[n][5]) else f"{overall[n][5]:.2f}" for n in names) + " |")
     if reference is not None:
-        lines += ["", f"Reference: the planner with the exact Pendulum model (N = 10, CEM 128x4, no terminal value) "
-                      f"on the same episodes: {_fmt(reference)}, {reference['compute_ms_median']:.2f} ms/step."]
+        lines += ["", f"Reference: the planner with the exact Pendulum model (N = 20, CEM 256x5, no terminal value) "
+                      f"on the same episodes: {_fmt(reference)}, {reference['compute_ms_median']:.2f} ms/step wall, "
+                      f"{reference['cpu_ms_median']:.2f} ms/step CPU."]
     update_section("planner_vs_actor", "\n".join(lines))
     return 0
 
