@@ -272,21 +272,31 @@ class LQProblem:
             raise ValueError(f"terminal must be one of ['value'], got {terminal!r}")
         A, B, G, E, P = self.A, self.B, self.G, self.E, self.discounted_dare()
 
-        def _mat(M: np.ndarray, like: Any) -> Any:
-            if _is_torch(like):
+        cache: dict[tuple, Any] = {}  # torch copies of the matrices, one per (name, dtype, device)
+
+        def _mat(name: str, M: np.ndarray, like: Any) -> Any:
+            key = (name, like.dtype, like.device)
+            if key not in cache:
                 import torch
 
-                return torch.as_tensor(M, dtype=like.dtype, device=like.device)
-            return M
+                cache[key] = torch.as_tensor(M, dtype=like.dtype, device=like.device)
+            return cache[key]
+
+        def _quad(name: str, M: np.ndarray, x: Any) -> Any:
+            if _is_torch(x):
+                return ((x @ _mat(name, M, x)) * x).sum(-1)
+            return quadratic_form(M, x)
 
         def dynamics(s: Any, a: Any) -> Any:
-            return s @ _mat(A, s).T + a @ _mat(B, a).T
+            if _is_torch(s):
+                return s @ _mat("A", A, s).T + a @ _mat("B", B, a).T
+            return s @ A.T + a @ B.T
 
         def reward(s: Any, a: Any) -> Any:
-            return -(quadratic_form(G, s) + quadratic_form(E, a))
+            return -(_quad("G", G, s) + _quad("E", E, a))
 
         def terminal_value(s: Any) -> Any:
-            return -quadratic_form(P, s)
+            return -_quad("P", P, s)
 
         return dynamics, reward, terminal_value
 
