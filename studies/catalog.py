@@ -10,7 +10,7 @@ import importlib
 __all__ = ["STUDY_MODULES"]
 
 #: Modules that register a study when imported.
-STUDY_MODULES: tuple[str, ...] = ()
+STUDY_MODULES: tuple[str, ...] = ("studies.paper_cliffwalking",)
 
 for _name in STUDY_MODULES:
     importlib.import_module(_name)

@@ -118,8 +118,12 @@ def _plot(rows: list[dict[str, Any]], env: str, path: Path, x: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.2))
-    for key, seeds in sorted(_runs([r for r in rows if r["env"] == env]).items(), key=lambda kv: str(kv[0])):
+    fig, ax = plt.subplots(figsize=(7.5, 4.4))
+    groups = sorted(_runs([r for r in rows if r["env"] == env]).items(), key=lambda kv: str(kv[0]))
+    varying = [i for i in range(1, len(GROUP)) if len({k[i] for k, _ in groups}) > 1]
+    colors = plt.get_cmap("tab20")
+    lows = []
+    for j, (key, seeds) in enumerate(groups):
         xs = sorted({r[x] for rs in seeds.values() for r in rs})
         curves = []
         for rs in seeds.values():
@@ -127,9 +131,16 @@ def _plot(rows: list[dict[str, Any]], env: str, path: Path, x: str) -> None:
             curves.append([m.get(v, np.nan) for v in xs])
         c = np.array(curves, dtype=float)
         mean, std = np.nanmean(c, axis=0), np.nanstd(c, axis=0)
-        label = " ".join(f"{k}={v}" for k, v in zip(GROUP[1:], key[1:]) if v not in ("", None))
-        ax.plot(xs, mean, label=f"{label} (n={len(curves)})")
-        ax.fill_between(xs, mean - std, mean + std, alpha=0.15)
+        lows.append(np.nanpercentile(mean, 5))
+        label = " ".join(str(key[i]) if GROUP[i] == "method" else f"{GROUP[i]}={key[i]}" for i in varying)
+        ax.plot(xs, mean, color=colors(j % 20), lw=1.3, label=f"{label or key[1]} (n={len(curves)})")
+        ax.fill_between(xs, mean - std, mean + std, color=colors(j % 20), alpha=0.12, lw=0)
+    if lows:  # frame the means, not the first evaluations' spread
+        top = max(r["eval_return"] for r in rows if r["env"] == env)
+        bottom = min(lows)
+        ax.set_ylim(bottom - 0.1 * (top - bottom + 1e-9), top + 0.1 * (top - bottom + 1e-9))
+    if x == "episode":
+        ax.set_xscale("log")
     ax.set_xlabel("env steps" if x == "step" else "episodes")
     ax.set_ylabel("evaluation return")
     ax.set_title(env)

@@ -76,3 +76,19 @@ def test_ray_backend_matches_local(tmp_path):
         ray.shutdown()
     local_folder = run_study("test-cliff-ray", out=tmp_path / "local", workers=1)
     assert (ray_folder / "results.csv").read_bytes() == (local_folder / "results.csv").read_bytes()
+
+
+def test_paper_cliffwalking_quick_study_via_cli(tmp_path):
+    from studies.cli import main
+
+    args = ["study", "paper-cliffwalking", "--quick", "--seeds", "1", "--workers", "2", "--out", str(tmp_path)]
+    assert main(args) == 0
+    folder = tmp_path / "paper-cliffwalking"
+    rows = read_csv(folder / "results.csv")
+    methods = {r["method"] for r in rows}
+    assert {"n-step-td n=1", "n-step-td n=6", "dyna-q", "dyna-q 40 planning", "dyna-mpc N=2", "dyna-mpc N=6"} <= methods
+    assert len(rows) == 11 * 60  # 11 methods x 1 seed x a greedy evaluation after each of 60 episodes
+    # Dyna-MPC N=6 holds the optimum within the quick budget (10-seed median: episode 8)
+    final = {r["method"]: float(r["eval_return"]) for r in rows if r["episode"] == "60"}
+    assert final["dyna-mpc N=6"] == -13.0
+    assert (folder / "summary.md").exists() and (folder / "CliffWalking-v1.png").exists()
