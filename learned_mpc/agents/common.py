@@ -12,16 +12,18 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch
 
 from learned_mpc.buffer import ReplayBuffer
 from learned_mpc.models import DynamicsModel, adam
+from learned_mpc.targets import multistep_targets
 from learned_mpc.termination import TerminationFn
 from mpc_bridge.checks import check_choice, check_positive
 
-__all__ = ["AgentConfig", "ModelLearner", "Rollout", "soft_update", "hard_update", "linear_schedule"]
+__all__ = ["AgentConfig", "ModelLearner", "Rollout", "Targets", "td_targets", "model_targets", "soft_update",
+           "hard_update", "linear_schedule"]
 
 
 @dataclass
@@ -118,6 +120,22 @@ def _sizes(name: str, value: Any) -> tuple[int, ...]:
         raise ValueError(f"{name} must be a sequence of positive layer sizes, got {value!r}")
     return sizes
 
+
+class Targets(NamedTuple):
+    """What the critic regresses: ``Q(states[:, n], actions[:, n])`` on ``y[:, n]`` where ``valid``."""
+
+    states: torch.Tensor
+    """``(B, N, n)`` states."""
+    actions: torch.Tensor
+    """``(B, N)`` integer actions (DQN) or ``(B, N, m)`` (DDPG)."""
+    y: torch.Tensor
+    """``(B, N)`` targets."""
+    valid: torch.Tensor
+    """``(B, N)`` bool mask."""
+    gamma: float
+    """Discount of the per-step weights ``gamma^n`` (1.0 for the as-coded unit weights)."""
+    weights: torch.Tensor | None
+    """``(N,)`` extra factors (the ramp of the imagined terms), or ``None``."""
 
 def soft_update(target: torch.nn.Module, source: torch.nn.Module, tau: float) -> None:
     """Polyak update ``target <- (1 - tau) target + tau source`` (in place, one fused op per list).
@@ -355,3 +373,75 @@ def check_sizes(name: str, value: Sequence[int]) -> tuple[int, ...]:
         Layer sizes.
     """
     return _sizes(name, value)
+
+
+def td_targets(b: dict[str, torch.Tensor], bootstrap: Callable[[torch.Tensor], torch.Tensor], gamma: float) -> Targets:
+    """One-step TD targets (equ2): ``r + gamma (1 - terminated) V^-(s')``, as a horizon-1 :class:`Targets`.
+
+    Parameters
+    ----------
+    b : dict of torch.Tensor
+        A real minibatch.
+    bootstrap : callable
+        Target-network value ``V^-(s)`` on batched states, ``(B, n) -> (B,)``.
+    gamma : float
+        Discount factor.
+    """
+    y, valid = multistep_targets(b["rewards"][:, None], bootstrap(b["next_obs"]), gamma, b["terminated"][:, None])
+    return Targets(b["obs"][:, None], b["actions"][:, None], y, valid, gamma, None)
+
+
+def model_targets(
+    b: dict[str, torch.Tensor],
+    learner: ModelLearner,
+    policy: Callable[[torch.Tensor], torch.Tensor],
+    bootstrap: Callable[[torch.Tensor], torch.Tensor],
+    config: AgentConfig,
+) -> Targets:
+    """N-step model targets (equ12) while the gate is open; the one-step TD target otherwise.
+
+    Shared by DQN-MPC and DDPG-MPC, which differ only in ``policy`` (the imagined actions) and ``bootstrap``
+    (``max_a Q^-(s, a)`` or ``Q^-(s, pi^-(s))``). During the ramp after the gate opens, step 0 is blended
+    from the TD target and the imagined terms are weighted by the ramp.
+
+    Parameters
+    ----------
+    b : dict of torch.Tensor
+        A real minibatch.
+    learner : ModelLearner
+        The model, its gate and ramp, and the batched rollout.
+    policy : callable
+        Imagined policy on batched states.
+    bootstrap : callable
+        Target-network value on batched states, ``(B, n) -> (B,)``.
+    config : AgentConfig
+        ``horizon``, ``gamma`` and ``target_mode``.
+    """
+    N, gamma = config.horizon, config.gamma
+    w = learner.weight()
+    if w == 0.0 or N == 1:
+        return td_targets(b, bootstrap, gamma)
+    ro = learner.rollout(b, policy, N)
+    B = ro.rewards.shape[0]
+    y1 = None
+    if config.target_mode == "multistep":
+        if w < 1.0:  # one target-network call for the bootstrap and the ramp's one-step target
+            v, v1 = bootstrap(torch.cat([ro.states[:, N], b["next_obs"]])).split(B)
+            y1 = multistep_targets(b["rewards"][:, None], v1, gamma, b["terminated"][:, None])[0][:, 0]
+        else:
+            v = bootstrap(ro.states[:, N])
+        y, valid = multistep_targets(ro.rewards, v, gamma, ro.terminated)
+        loss_gamma = gamma
+    else:  # as-coded: a one-step TD target per step, unit weights; step 0 bootstraps on the real s_{k+1}
+        nxt = torch.cat([b["next_obs"][:, None], ro.states[:, 2:]], 1)
+        v = bootstrap(nxt.flatten(0, 1)).view(B, N)
+        y = ro.rewards + gamma * (~ro.terminated) * v
+        valid = multistep_targets(ro.rewards, v[:, -1], gamma, ro.terminated)[1]
+        loss_gamma = 1.0
+        y1 = y[:, 0].clone()  # step 0 of the as-coded target is already the one-step TD target
+    weights = None
+    if w < 1.0:  # ramp in after the gate opens: blend step 0 from the TD target, scale imagined terms
+        y[:, 0] = (1.0 - w) * y1 + w * y[:, 0]
+        weights = torch.full((N,), w)
+        weights[0] = 1.0
+    return Targets(ro.states[:, :N], ro.actions, y, valid, loss_gamma, weights)

@@ -20,11 +20,19 @@ import numpy as np
 import torch
 from torch import nn
 
-from learned_mpc.agents.common import AgentConfig, ModelLearner, check_sizes, linear_schedule, soft_update
-from learned_mpc.agents.dqn import Targets
+from learned_mpc.agents.common import (
+    AgentConfig,
+    ModelLearner,
+    Targets,
+    check_sizes,
+    linear_schedule,
+    model_targets,
+    soft_update,
+    td_targets,
+)
 from learned_mpc.buffer import ReplayBuffer
 from learned_mpc.models import adam, mlp
-from learned_mpc.targets import multistep_loss, multistep_targets
+from learned_mpc.targets import multistep_loss
 from learned_mpc.termination import TerminationFn
 from mpc_bridge.checks import check_positive
 
@@ -251,6 +259,16 @@ class DDPGAgent:
         return a
 
     # -- targets -------------------------------------------------------------------------------------------
+    def bootstrap(self, states: torch.Tensor) -> torch.Tensor:
+        """Target-network value ``Q^-(s, pi^-(s))`` of batched states, ``(B, n) -> (B,)``.
+
+        Parameters
+        ----------
+        states : torch.Tensor
+            ``(B, n)`` states.
+        """
+        return self.critic_target(states, self.actor_target(states))
+
     @torch.no_grad()
     def td_targets(self, b: dict[str, torch.Tensor]) -> Targets:
         """One-step TD targets: ``r + gamma (1 - terminated) Q^-(s', pi^-(s'))``.
@@ -260,50 +278,18 @@ class DDPGAgent:
         b : dict of torch.Tensor
             A real minibatch.
         """
-        s2 = b["next_obs"]
-        v = self.critic_target(s2, self.actor_target(s2))
-        y, valid = multistep_targets(b["rewards"][:, None], v, self.config.gamma, b["terminated"][:, None])
-        return Targets(b["obs"][:, None], b["actions"][:, None], y, valid, self.config.gamma, None)
+        return td_targets(b, self.bootstrap, self.config.gamma)
 
     @torch.no_grad()
     def model_targets(self, b: dict[str, torch.Tensor]) -> Targets:
-        """N-step model targets (equ12) while the gate is open; the TD target otherwise.
+        """N-step model targets (equ12) with the smoothed imagined policy while the gate is open; TD otherwise.
 
         Parameters
         ----------
         b : dict of torch.Tensor
             A real minibatch.
         """
-        cfg, N = self.config, self.config.horizon
-        w = self.learner.weight()
-        if w == 0.0 or N == 1:
-            return self.td_targets(b)
-        ro = self.learner.rollout(b, self.imagined_policy, N)
-        B = ro.rewards.shape[0]
-        y1 = None
-        if cfg.target_mode == "multistep":
-            sN = ro.states[:, N]
-            if w < 1.0:  # one target-network call for the bootstrap and the ramp's one-step target
-                both = torch.cat([sN, b["next_obs"]])
-                v, v1 = self.critic_target(both, self.actor_target(both)).split(B)
-                y1 = multistep_targets(b["rewards"][:, None], v1, cfg.gamma, b["terminated"][:, None])[0][:, 0]
-            else:
-                v = self.critic_target(sN, self.actor_target(sN))
-            y, valid = multistep_targets(ro.rewards, v, cfg.gamma, ro.terminated)
-            gamma = cfg.gamma
-        else:  # as-coded: a one-step TD target per step, unit weights; step 0 bootstraps on the real s_{k+1}
-            nxt = torch.cat([b["next_obs"][:, None], ro.states[:, 2:]], 1).flatten(0, 1)
-            v = self.critic_target(nxt, self.actor_target(nxt)).view(B, N)
-            y = ro.rewards + cfg.gamma * (~ro.terminated) * v
-            valid = multistep_targets(ro.rewards, v[:, -1], cfg.gamma, ro.terminated)[1]
-            gamma = 1.0
-            y1 = y[:, 0].clone()  # step 0 of the as-coded target is already the one-step TD target
-        weights = None
-        if w < 1.0:  # ramp in after the gate opens: blend step 0 from the TD target, scale imagined terms
-            y[:, 0] = (1.0 - w) * y1 + w * y[:, 0]
-            weights = torch.full((N,), w)
-            weights[0] = 1.0
-        return Targets(ro.states[:, :N], ro.actions, y, valid, gamma, weights)
+        return model_targets(b, self.learner, self.imagined_policy, self.bootstrap, self.config)
 
     # -- learning ------------------------------------------------------------------------------------------
     def update(self, buffer: ReplayBuffer) -> dict[str, float]:

@@ -12,15 +12,24 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 import torch
 
-from learned_mpc.agents.common import AgentConfig, ModelLearner, hard_update, linear_schedule, soft_update
+from learned_mpc.agents.common import (
+    AgentConfig,
+    ModelLearner,
+    Targets,
+    hard_update,
+    linear_schedule,
+    model_targets,
+    soft_update,
+    td_targets,
+)
 from learned_mpc.buffer import ReplayBuffer
 from learned_mpc.models import adam, mlp
-from learned_mpc.targets import multistep_loss, multistep_targets
+from learned_mpc.targets import multistep_loss
 from learned_mpc.termination import TerminationFn
 from mpc_bridge.checks import check_positive
 
@@ -54,23 +63,6 @@ class DQNConfig(AgentConfig):
         for name in ("eps_start", "eps_end"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
-
-
-class Targets(NamedTuple):
-    """What the critic regresses: ``Q(states[:, n], actions[:, n])`` on ``y[:, n]`` where ``valid``."""
-
-    states: torch.Tensor
-    """``(B, N, n)`` states."""
-    actions: torch.Tensor
-    """``(B, N)`` integer actions (DQN) or ``(B, N, m)`` (DDPG)."""
-    y: torch.Tensor
-    """``(B, N)`` targets."""
-    valid: torch.Tensor
-    """``(B, N)`` bool mask."""
-    gamma: float
-    """Discount of the per-step weights ``gamma^n`` (1.0 for the as-coded unit weights)."""
-    weights: torch.Tensor | None
-    """``(N,)`` extra factors (the ramp of the imagined terms), or ``None``."""
 
 
 class DQNAgent:
@@ -179,6 +171,16 @@ class DQNAgent:
         return self.q(states).argmax(1)
 
     # -- targets -------------------------------------------------------------------------------------------
+    def bootstrap(self, states: torch.Tensor) -> torch.Tensor:
+        """Target-network value ``max_a Q^-(s, a)`` of batched states, ``(B, n) -> (B,)``.
+
+        Parameters
+        ----------
+        states : torch.Tensor
+            ``(B, n)`` states.
+        """
+        return self.q_target(states).max(1).values
+
     @torch.no_grad()
     def td_targets(self, b: dict[str, torch.Tensor]) -> Targets:
         """One-step TD targets (equ2): ``r + gamma (1 - terminated) max_a Q^-(s', a)``.
@@ -188,47 +190,18 @@ class DQNAgent:
         b : dict of torch.Tensor
             A real minibatch.
         """
-        v = self.q_target(b["next_obs"]).max(1).values
-        y, valid = multistep_targets(b["rewards"][:, None], v, self.config.gamma, b["terminated"][:, None])
-        return Targets(b["obs"][:, None], b["actions"][:, None], y, valid, self.config.gamma, None)
+        return td_targets(b, self.bootstrap, self.config.gamma)
 
     @torch.no_grad()
     def model_targets(self, b: dict[str, torch.Tensor]) -> Targets:
-        """N-step model targets (equ12) while the gate is open; the TD target otherwise.
+        """N-step model targets (equ12) with greedy imagined actions while the gate is open; TD otherwise.
 
         Parameters
         ----------
         b : dict of torch.Tensor
             A real minibatch.
         """
-        cfg, N = self.config, self.config.horizon
-        w = self.learner.weight()
-        if w == 0.0 or N == 1:
-            return self.td_targets(b)
-        ro = self.learner.rollout(b, self.greedy, N)
-        B = ro.rewards.shape[0]
-        y1 = None
-        if cfg.target_mode == "multistep":
-            if w < 1.0:  # one target-network call for the bootstrap and the ramp's one-step target
-                v, v1 = self.q_target(torch.cat([ro.states[:, N], b["next_obs"]])).max(1).values.split(B)
-                y1 = multistep_targets(b["rewards"][:, None], v1, cfg.gamma, b["terminated"][:, None])[0][:, 0]
-            else:
-                v = self.q_target(ro.states[:, N]).max(1).values
-            y, valid = multistep_targets(ro.rewards, v, cfg.gamma, ro.terminated)
-            gamma = cfg.gamma
-        else:  # as-coded: a one-step TD target per step, unit weights; step 0 bootstraps on the real s_{k+1}
-            nxt = torch.cat([b["next_obs"][:, None], ro.states[:, 2:]], 1)
-            v = self.q_target(nxt.flatten(0, 1)).max(1).values.view(B, N)
-            y = ro.rewards + cfg.gamma * (~ro.terminated) * v
-            valid = multistep_targets(ro.rewards, v[:, -1], cfg.gamma, ro.terminated)[1]
-            gamma = 1.0
-            y1 = y[:, 0].clone()  # step 0 of the as-coded target is already the one-step TD target
-        weights = None
-        if w < 1.0:  # ramp in after the gate opens: blend step 0 from the TD target, scale imagined terms
-            y[:, 0] = (1.0 - w) * y1 + w * y[:, 0]
-            weights = torch.full((N,), w)
-            weights[0] = 1.0
-        return Targets(ro.states[:, :N], ro.actions, y, valid, gamma, weights)
+        return model_targets(b, self.learner, self.greedy, self.bootstrap, self.config)
 
     # -- learning ------------------------------------------------------------------------------------------
     def update(self, buffer: ReplayBuffer) -> dict[str, float]:
