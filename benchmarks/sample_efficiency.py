@@ -21,11 +21,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import shlex
 import statistics
 import sys
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -94,12 +96,26 @@ def run_sb3(env_id: str, algo: str, steps: int, seed: int, eval_every: int, eval
     return curve
 
 
+def run_job(m: dict, seed: int, eval_every: int, eval_episodes: int) -> dict:
+    """One (method, seed) run in a worker process; returns its log record."""
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    if m["kind"] == "ours":
+        curve = run_ours(m["env"], m["algo"], m["horizon"], m["buffer"], m["steps"], seed, eval_every,
+                         eval_episodes, m.get("extra", {}))
+    else:
+        curve = run_sb3(m["env"], m["algo"], m["steps"], seed, eval_every, eval_episodes)
+    return {"label": m["label"], "env": m["env"], "seed": seed, "steps": m["steps"], "eval_every": eval_every,
+            "curve": curve, "wall_time": time.perf_counter() - t0}
+
+
 def methods(pendulum_steps: int, cartpole_steps: int) -> list[dict]:
     """The method grid: (label, env, runner arguments)."""
     eps_decay = max(0, int(0.16 * cartpole_steps) - 1000)  # RL Zoo: exploration over 16% of the run
     cp = {"eps_decay_steps": eps_decay}
     grid = [
         dict(label="ours DDPG", env="Pendulum-v1", kind="ours", algo="ddpg", horizon=None, buffer=None),
+        dict(label="ours DDPG buffer 5k", env="Pendulum-v1", kind="ours", algo="ddpg", horizon=None, buffer=5000),
         dict(label="ours DDPG-MPC N=2", env="Pendulum-v1", kind="ours", algo="ddpg-mpc", horizon=2, buffer=None),
         dict(label="ours DDPG-MPC N=3", env="Pendulum-v1", kind="ours", algo="ddpg-mpc", horizon=3, buffer=None),
         dict(label="ours DDPG-MPC N=2 buffer 5k", env="Pendulum-v1", kind="ours", algo="ddpg-mpc", horizon=2,
@@ -109,6 +125,8 @@ def methods(pendulum_steps: int, cartpole_steps: int) -> list[dict]:
         dict(label="SB3 DDPG", env="Pendulum-v1", kind="sb3", algo="ddpg"),
         dict(label="SB3 TD3", env="Pendulum-v1", kind="sb3", algo="td3"),
         dict(label="ours DQN", env="CartPole-v1", kind="ours", algo="dqn", horizon=None, buffer=None, extra=cp),
+        dict(label="ours DQN buffer 5k", env="CartPole-v1", kind="ours", algo="dqn", horizon=None, buffer=5000,
+             extra=cp),
         dict(label="ours DQN-MPC N=2", env="CartPole-v1", kind="ours", algo="dqn-mpc", horizon=2, buffer=None,
              extra=cp),
         dict(label="ours DQN-MPC N=3", env="CartPole-v1", kind="ours", algo="dqn-mpc", horizon=3, buffer=None,
@@ -129,25 +147,48 @@ def steps_to(curve: list, threshold: float) -> int | None:
     return next((s for s, r in curve if r >= threshold), None)
 
 
+def _median_steps(rs: list[dict], threshold: float) -> float:
+    """Median over runs of the steps to the threshold, 'never' counted as infinitely late."""
+    return statistics.median(h if h is not None else float("inf") for h in (steps_to(r["curve"], threshold)
+                                                                             for r in rs))
+
+
+def _ratio(num: float, den: float) -> str:
+    if den == float("inf") or num == float("inf") or den == 0:
+        return "-"
+    return f"{num / den:.2f}x"
+
+
 def summarise(records: list[dict], grid: list[dict]) -> str:
-    """The markdown table of the records."""
-    lines = ["| env | method | seeds | reached | steps to threshold: median [min, max] | mean eval over run | "
-             "final eval (median) |", "|---|---|---|---|---|---|---|"]
+    """The markdown table of the records.
+
+    The two ratio columns divide a method's median steps to the threshold by our baseline's (DDPG on
+    Pendulum, DQN on CartPole): with the preset buffer, and with the same buffer as the row.
+    """
+    lines = ["| env | method | seeds | reached | steps to threshold: median [min, max] | vs our baseline | "
+             "vs our baseline, same buffer | mean eval over run | final eval (median) |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    by_label = {(m["label"], m["env"]): [r for r in records if r["label"] == m["label"] and r["env"] == m["env"]]
+                for m in grid}
     for m in grid:
-        rs = [r for r in records if r["label"] == m["label"] and r["env"] == m["env"]]
+        rs = by_label[(m["label"], m["env"])]
         if not rs:
             continue
         th = THRESHOLD[m["env"]]
         hits = [steps_to(r["curve"], th) for r in rs]
-        keyed = sorted(h if h is not None else float("inf") for h in hits)
-        med = statistics.median(keyed)
+        med = _median_steps(rs, th)
         reached = [h for h in hits if h is not None]
         rng = f"[{min(reached)}, {max(reached) if len(reached) == len(hits) else 'never'}]" if reached else "-"
         med_s = "never" if med == float("inf") else f"{med:.0f}"
+        base = "ours DDPG" if m["env"] == "Pendulum-v1" else "ours DQN"
+        ref = by_label.get((base, m["env"])) or []
+        ref_same = by_label.get((base + (" buffer 5k" if m.get("buffer") == 5000 else ""), m["env"])) or []
+        r1 = _ratio(med, _median_steps(ref, th)) if ref else "-"
+        r2 = _ratio(med, _median_steps(ref_same, th)) if ref_same else "-"
         auc = statistics.mean(statistics.mean(v for _, v in r["curve"]) for r in rs)
         final = statistics.median(r["curve"][-1][1] for r in rs)
         lines.append(f"| {m['env']} | {m['label']} | {len(rs)} | {len(reached)}/{len(rs)} | {med_s} {rng} | "
-                     f"{auc:.1f} | {final:.1f} |")
+                     f"{r1} | {r2} | {auc:.1f} | {final:.1f} |")
     return "\n".join(lines)
 
 
@@ -156,6 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--full", action="store_true", help="the full protocol: 5 seeds, 20k / 50k steps")
     parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--first-seed", type=int, default=0, help="seeds are first-seed .. first-seed + seeds - 1")
     parser.add_argument("--pendulum-steps", type=int, default=10_000)
     parser.add_argument("--cartpole-steps", type=int, default=30_000)
     parser.add_argument("--pendulum-eval-every", type=int, default=1000)
@@ -164,10 +206,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only", default=None, help="comma-separated method labels to run (default all)")
     parser.add_argument("--env", choices=("Pendulum-v1", "CartPole-v1"), default=None, help="run one env only")
     parser.add_argument("--log", default=str(Path(__file__).resolve().parent / "sample_efficiency.jsonl"))
+    parser.add_argument("--workers", type=int, default=1, help="runs in parallel (one torch thread each)")
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args(argv)
     if args.full:
         args.seeds, args.pendulum_steps, args.cartpole_steps = 5, 20_000, 50_000
+        args.pendulum_eval_every = 500
     torch.set_num_threads(1)
     grid = methods(args.pendulum_steps, args.cartpole_steps)
     if args.env:
@@ -178,41 +222,44 @@ def main(argv: list[str] | None = None) -> int:
     log = Path(args.log)
     records = [json.loads(line) for line in log.read_text().splitlines()] if log.exists() else []
     done = {(r["label"], r["env"], r["seed"], r["steps"]) for r in records}
-    for seed in range(args.seeds):  # seeds outermost: a cut-short run still has every method at low seeds
-        for m in grid:
-            key = (m["label"], m["env"], seed, m["steps"])
-            if key in done:
+    jobs = [(m, seed) for seed in range(args.first_seed, args.first_seed + args.seeds)
+            for m in grid if (m["label"], m["env"], seed, m["steps"]) not in done]  # seeds outermost
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=args.workers, mp_context=ctx) as pool:
+        futures = [pool.submit(run_job, m, seed, args.pendulum_eval_every if m["env"] == "Pendulum-v1"
+                               else args.cartpole_eval_every, args.eval_episodes) for m, seed in jobs]
+        for fut in as_completed(futures):
+            try:
+                rec = fut.result()
+            except Exception as exc:  # one failed run must not lose the others: report it, keep going
+                print(f"run failed: {exc!r}", file=sys.stderr, flush=True)
                 continue
-            ev_every = args.pendulum_eval_every if m["env"] == "Pendulum-v1" else args.cartpole_eval_every
-            t0 = time.perf_counter()
-            if m["kind"] == "ours":
-                curve = run_ours(m["env"], m["algo"], m["horizon"], m["buffer"], m["steps"], seed, ev_every,
-                                 args.eval_episodes, m.get("extra", {}))
-            else:
-                curve = run_sb3(m["env"], m["algo"], m["steps"], seed, ev_every, args.eval_episodes)
-            rec = {"label": m["label"], "env": m["env"], "seed": seed, "steps": m["steps"], "curve": curve,
-                   "wall_time": time.perf_counter() - t0}
             records.append(rec)
-            with open(log, "a") as fh:
+            with open(log, "a") as fh:  # one line per finished run: a rerun skips it
                 fh.write(json.dumps(rec) + "\n")
-            print(json.dumps({k: rec[k] for k in ("label", "seed", "wall_time")},), "->",
-                  steps_to(curve, THRESHOLD[m["env"]]), flush=True)
+            print(json.dumps({k: rec[k] for k in ("label", "seed", "wall_time")}), "->",
+                  steps_to(rec["curve"], THRESHOLD[rec["env"]]), flush=True)
     full_grid = methods(args.pendulum_steps, args.cartpole_steps)
-    current = [r for r in records if r["steps"] == (args.pendulum_steps if r["env"] == "Pendulum-v1"
-                                                     else args.cartpole_steps)]
+    seeds = set(range(args.first_seed, args.first_seed + args.seeds))
+    current = [r for r in records if r["seed"] in seeds and r["steps"] == (
+        args.pendulum_steps if r["env"] == "Pendulum-v1" else args.cartpole_steps)]
     text = "\n".join([
         "## Sample efficiency (Pendulum-v1 to -200, CartPole-v1 to 475)",
         "",
         "`python benchmarks/sample_efficiency.py " + shlex.join(sys.argv[1:] if argv is None else argv)
         + f"`; {machine_line()}.",
         "",
-        f"Step caps: Pendulum {args.pendulum_steps}, CartPole {args.cartpole_steps} (the full protocol, `--full`, "
-        f"is 5 seeds, 20k / 50k). Deterministic evaluation every {args.pendulum_eval_every} (Pendulum) / "
-        f"{args.cartpole_eval_every} (CartPole) steps over {args.eval_episodes} episodes, the same reset seeds for "
-        "every method. 'never' = not reached within the cap; a median over seeds that include 'never' counts "
-        "them as infinitely late. Under these caps the preset buffers (200k Pendulum, 100k CartPole) never fill, "
-        "so halving them changes nothing (the runs would be identical); the '5k buffer' rows test the paper's "
-        "claim in a regime where the buffer binds (the paper's MPC buffer, half of its 10k baseline buffer).",
+        f"Seeds {min(seeds)}-{max(seeds)}. Step caps: Pendulum {args.pendulum_steps}, CartPole {args.cartpole_steps} "
+        "(the full protocol, `--full`, is 5 seeds, 20k / 50k). Deterministic evaluation every "
+        f"{args.pendulum_eval_every} (Pendulum) / {args.cartpole_eval_every} (CartPole) steps over "
+        f"{args.eval_episodes} episodes, the same reset seeds for every method. 'never' = not reached within the "
+        "cap; a median over seeds that include 'never' counts them as infinitely late. Targets: the MPC "
+        "variants' median <= 0.7x our baseline's and <= SB3 TD3's (Pendulum) / SB3 DQN's (CartPole), also with "
+        "half the buffer. Under these caps the preset buffers (200k Pendulum, 100k CartPole) never wrap, so "
+        "halving them gives the identical run (sampling depends on the filled size only; "
+        "`tests/test_training.py::test_buffer_capacity_changes_nothing_until_the_buffer_fills`); the '5k buffer' "
+        "rows test the claim where the buffer binds (the paper's MPC buffer, half of its 10k baseline buffer), "
+        "next to our baselines with the same 5k buffer.",
         "",
         summarise(current, full_grid),
     ])

@@ -96,10 +96,13 @@ _DDPG = {
                                  critic_lr=3e-3, model_lr=3e-3, gamma=0.98, tau=0.005, batch_size=64,
                                  learning_starts=1000, buffer_size=10_000, exploration_noise=0.005),
                             0.5, dict(episodes=200, eval_every=1000, eval_episodes=10)),
-    # SB3 / RL Zoo DDPG on Pendulum-v1, learning starts 1000, noise 0.1 (the peer of the benchmarks).
+    # SB3 / RL Zoo DDPG on Pendulum-v1, learning starts 1000, noise 0.1 (the peer of the benchmarks). The
+    # model is accurate (validation error ~2e-3) at the first gate check, so the imagined terms ramp in over
+    # 500 updates, not 3000: over seeds 0-4 and 10-14 (6000 steps) DDPG-MPC N=2 then reaches -200 at a
+    # median 4000 steps instead of 6000 (benchmarks/RESULTS.md); a ramp of 0 collapsed one seed of five.
     ("pendulum", "tuned"): (dict(hidden=(400, 300), model_hidden=(128, 128), actor_lr=1e-3, critic_lr=1e-3,
                                  gamma=0.98, tau=0.005, batch_size=256, learning_starts=1000,
-                                 buffer_size=200_000, exploration_noise=0.1),
+                                 buffer_size=200_000, exploration_noise=0.1, ramp_updates=500),
                             1.0, dict(steps=20_000, eval_every=1000, eval_episodes=10)),
     ("humanoid", "paper"): (dict(actor_hidden=(256,), hidden=(256, 256, 128), model_hidden=(256, 256),
                                  actor_lr=1e-4, critic_lr=1e-3, gamma=0.99, tau=0.01, batch_size=128,
@@ -117,7 +120,10 @@ _DDPG = {
 }
 _DDPG[("generic", "paper")] = _DDPG[("generic", "tuned")]
 
-_QUICK_AGENT = dict(hidden=(64, 64), model_hidden=(64, 64), actor_hidden=None, batch_size=64, gate_every=100)
+# The quick nets keep the default 3000-update ramp: with 64-64 nets and batch 64 the 500-update ramp of the
+# tuned Pendulum preset collapsed seed 1 of tests/test_training.py's three (eval -1379 at 5000 steps).
+_QUICK_AGENT = dict(hidden=(64, 64), model_hidden=(64, 64), actor_hidden=None, batch_size=64, gate_every=100,
+                    ramp_updates=3000)
 _QUICK_RUN = dict(steps=4000, eval_every=1000, eval_episodes=3, checkpoint_every=1000)
 
 

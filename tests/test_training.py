@@ -139,3 +139,14 @@ def test_ddpg_mpc_gain_approaches_lqr_on_the_lq_env(tmp_path):
     truth = s @ torch.tensor(A).float().T + a @ torch.tensor(B).float().T
     assert float((s2 - truth).abs().max()) < 0.1
     assert float((r + (s * s).sum(1) + 0.1 * a[:, 0] ** 2).abs().mean()) < 0.1
+
+
+def test_buffer_capacity_changes_nothing_until_the_buffer_fills(tmp_path):
+    # The claim behind the sample-efficiency table: halving a preset buffer that never fills under the step
+    # cap gives the identical run; a capacity below the step count does change it.
+    big = train(_opts(tmp_path, "big", buffer_size=5000, steps=700))
+    half = train(_opts(tmp_path, "half", buffer_size=2500, steps=700))
+    assert _bytes(tmp_path / "big") == _bytes(tmp_path / "half")
+    assert big["final_eval_return"] == half["final_eval_return"]
+    train(_opts(tmp_path, "small", buffer_size=300, steps=700))
+    assert _bytes(tmp_path / "small")[1] != _bytes(tmp_path / "big")[1]
