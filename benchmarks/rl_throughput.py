@@ -75,6 +75,50 @@ def run_sb3(steps: int, seed: int) -> float:
     return (marks[-1][0] - marks[0][0]) / (marks[-1][1] - marks[0][1])
 
 
+def _mlp_gemms(dims: list[int], rows: int, weight_grads: bool, input_grad: bool, backward: bool) -> list:
+    """The (m, k, n) matrix products of one MLP pass on ``rows`` rows: the forward and, with ``backward``,
+    the weight gradients (``weight_grads``) and the input gradients (every layer but the first unless
+    ``input_grad``)."""
+    out = []
+    for i in range(1, len(dims)):
+        out.append((rows, dims[i - 1], dims[i]))
+        if backward and weight_grads:
+            out.append((dims[i], rows, dims[i - 1]))
+        if backward and (i > 1 or input_grad):
+            out.append((rows, dims[i], dims[i - 1]))
+    return out
+
+
+def update_gemms(horizon: int | None, obs: int = 3, act: int = 1, batch: int = 256,
+                 hidden: tuple = (400, 300), model_hidden: tuple = (128, 128)) -> list:
+    """Every matrix product of one env step of training (one update plus the acting forward pass)."""
+    actor, critic = [obs, *hidden, act], [obs + act, *hidden, 1]
+    n = horizon or 1
+    g = _mlp_gemms(actor, 1, False, False, False)  # acting
+    g += _mlp_gemms(actor, batch, False, False, False) + _mlp_gemms(critic, batch, False, False, False)  # bootstrap
+    g += _mlp_gemms(critic, batch * n, True, False, True)  # critic regression (B x N rows)
+    g += _mlp_gemms(actor, batch, True, False, True) + _mlp_gemms(critic, batch, False, True, True)  # actor loss
+    if horizon is not None:  # the model's training step and the N - 1 imagined steps
+        p_net, r_net = [obs + act, *model_hidden, obs], [obs + act, *model_hidden, 1]
+        g += _mlp_gemms(p_net, batch, True, False, True) + _mlp_gemms(r_net, batch, True, False, True)
+        for _ in range(n - 1):
+            g += _mlp_gemms(actor, batch, False, False, False)
+            g += _mlp_gemms(p_net, batch, False, False, False) + _mlp_gemms(r_net, batch, False, False, False)
+    return g
+
+
+def gemm_floor(horizon: int | None, repeats: int = 200) -> float:
+    """Steps/s if a step cost only its fp32 matrix products (timed here, one thread): the arithmetic bound."""
+    mats = [(torch.randn(m, k), torch.randn(k, n)) for m, k, n in update_gemms(horizon)]
+    for a, b in mats:
+        torch.mm(a, b)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        for a, b in mats:
+            torch.mm(a, b)
+    return repeats / (time.perf_counter() - t0)
+
+
 METHODS = {
     "ours DDPG": lambda steps, seed: run_ours("ddpg", None, steps, seed),
     "ours DDPG-MPC N=2": lambda steps, seed: run_ours("ddpg-mpc", 2, steps, seed),
@@ -96,6 +140,8 @@ def main(argv: list[str] | None = None) -> int:
         for name, fn in METHODS.items():
             rates[name].append(fn(args.steps, rep))
             print(json.dumps({"method": name, "repeat": rep, "steps_per_s": rates[name][-1]}), flush=True)
+    floors = {"ours DDPG": None, "ours DDPG-MPC N=2": 2, "ours DDPG-MPC N=3": 3}
+    floor = {name: statistics.median(gemm_floor(h) for _ in range(3)) for name, h in floors.items()}
     med = {name: statistics.median(v) for name, v in rates.items()}
     sb3 = med["SB3 DDPG"]
     lines = [
@@ -106,13 +152,18 @@ def main(argv: list[str] | None = None) -> int:
         "Env steps per second while training: actor/critic [400, 300], batch 256, one update per env step, one "
         f"torch thread, learning from step {START}; measured over {args.steps} steps after the first episode "
         "past learning starts; median of the repeats (methods interleaved). DDPG-MPC also trains a 128-128 model "
-        "at every update. Targets: our DDPG >= 1.5x SB3 DDPG, DDPG-MPC N = 2 >= 1.0x.",
+        "at every update. Targets: our DDPG >= 1.5x SB3 DDPG, DDPG-MPC N = 2 >= 1.0x. 'fp32 GEMM bound': the "
+        "steps/s if a step cost nothing but its matrix products (every forward, weight- and input-gradient "
+        "product of the update and the acting pass, timed alone in this run), the most any implementation of "
+        "the same arithmetic in fp32 on one thread can reach.",
         "",
-        "| method | steps/s (median) | all repeats | vs SB3 DDPG |",
-        "|---|---|---|---|",
+        "| method | steps/s (median) | all repeats | vs SB3 DDPG | fp32 GEMM bound (steps/s) | bound vs SB3 |",
+        "|---|---|---|---|---|---|",
     ]
     for name, v in rates.items():
-        lines.append(f"| {name} | {med[name]:.0f} | {', '.join(f'{x:.0f}' for x in v)} | {med[name] / sb3:.2f}x |")
+        fl = f"{floor[name]:.0f} | {floor[name] / sb3:.2f}x" if name in floor else "- | -"
+        lines.append(f"| {name} | {med[name]:.0f} | {', '.join(f'{x:.0f}' for x in v)} | {med[name] / sb3:.2f}x "
+                     f"| {fl} |")
     text = "\n".join(lines)
     print(text)
     if not args.no_write:
