@@ -1,19 +1,22 @@
 """Env steps to a deterministic evaluation return threshold: our baselines, our MPC variants and Stable-Baselines3.
 
 Pendulum-v1 (threshold -200): our DDPG and DDPG-MPC N = 2, 3 (tuned preset: [400, 300], batch 256,
-noise 0.1, learning from 1000, buffer 200k; and the MPC variants with a 5k buffer), SB3 DDPG and TD3 (the
+noise 0.1, learning from 1000, buffer 200k; and every one of them with a 5k buffer), SB3 DDPG and TD3 (the
 same settings). CartPole-v1 (threshold 475): our DQN and DQN-MPC N = 2, 3 (RL Zoo settings: [256, 256],
-lr 2.3e-3, 128 updates every 256 steps, target every 10 updates, buffer 100k; and the MPC variants with a
-5k buffer) and SB3 DQN with the RL Zoo settings. Every run evaluates the greedy policy every ``--eval-every`` steps over
+lr 2.3e-3, 128 updates every 256 steps, target every 10 updates, buffer 100k; and each with a 5k buffer) and
+SB3 DQN with the RL Zoo settings. Every run evaluates the greedy policy every ``--eval-every`` steps over
 ``--eval-episodes`` episodes with the same reset seeds for every method. Reported per method: median
 and range of the steps to the first evaluation at or above the threshold (runs that never reach it
 count as never), the number of seeds reaching it, the mean evaluation return over the run and the final
 one.
 
 Each finished run is appended to ``--log`` (JSON lines) and skipped when the script is rerun, so an
-interrupted benchmark resumes.
+interrupted benchmark resumes; ``--workers`` runs that many in parallel (one torch thread each).
+``sample_efficiency_reduced_caps.jsonl`` keeps the earlier reduced-cap runs (seeds 0-4, 6000 / 30000 steps,
+Pendulum eval every 1000, DDPG-MPC with the 3000-update ramp of the code before commit 2b110ec); tabulate them
+with ``--log benchmarks/sample_efficiency_reduced_caps.jsonl --pendulum-steps 6000 --only none --no-write``.
 
-    python benchmarks/sample_efficiency.py --full                    # the full protocol (5 seeds, 20k / 50k)
+    python benchmarks/sample_efficiency.py --full --first-seed 100 --workers 2   # the committed full protocol
     python benchmarks/sample_efficiency.py --seeds 3 --pendulum-steps 10000 --cartpole-steps 30000
 """
 
