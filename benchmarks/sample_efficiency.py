@@ -15,6 +15,8 @@ interrupted benchmark resumes; ``--workers`` runs that many in parallel (one tor
 ``sample_efficiency_reduced_caps.jsonl`` keeps the earlier reduced-cap runs (seeds 0-4, 6000 / 30000 steps,
 Pendulum eval every 1000, DDPG-MPC with the 3000-update ramp of the code before commit 2b110ec); tabulate them
 with ``--log benchmarks/sample_efficiency_reduced_caps.jsonl --pendulum-steps 6000 --only none --no-write``.
+``sample_efficiency_seeds0-4.jsonl`` holds our DQN and DQN-MPC N = 2 on CartPole under the full protocol on
+seeds 0-4 (``--seeds 5 --first-seed 0 --pendulum-steps 20000 --cartpole-steps 50000 --env CartPole-v1``).
 
     python benchmarks/sample_efficiency.py --full --first-seed 100 --workers 2   # the committed full protocol
     python benchmarks/sample_efficiency.py --seeds 3 --pendulum-steps 10000 --cartpole-steps 30000
