@@ -173,23 +173,25 @@ def summarise(records: list[dict], grid: list[dict]) -> str:
     lines = ["| env | method | seeds | reached | steps to threshold: median [min, max] | vs our baseline | "
              "vs our baseline, same buffer | mean eval over run | final eval (median) |",
              "|---|---|---|---|---|---|---|---|---|"]
-    by_label = {(m["label"], m["env"]): [r for r in records if r["label"] == m["label"] and r["env"] == m["env"]]
-                for m in grid}
+    runs = {id(m): [r for r in records if r["label"] == m["label"] and r["env"] == m["env"]] for m in grid}
+    median = {id(m): _median_steps(rs, THRESHOLD[m["env"]]) for m in grid if (rs := runs[id(m)])}
+
+    def baseline_ratio(m: dict, buffer: int | None) -> str:
+        """The row's median over that of our baseline (DDPG / DQN, same env) with ``buffer``."""
+        ref = next((b for b in grid if b["env"] == m["env"] and b["kind"] == "ours" and b["algo"] in ("ddpg", "dqn")
+                    and b["buffer"] == buffer and id(b) in median), None)
+        return _ratio(median[id(m)], median[id(ref)]) if ref is not None else "-"
+
     for m in grid:
-        rs = by_label[(m["label"], m["env"])]
+        rs = runs[id(m)]
         if not rs:
             continue
-        th = THRESHOLD[m["env"]]
-        hits = [steps_to(r["curve"], th) for r in rs]
-        med = _median_steps(rs, th)
+        hits = [steps_to(r["curve"], THRESHOLD[m["env"]]) for r in rs]
+        med = median[id(m)]
         reached = [h for h in hits if h is not None]
         rng = f"[{min(reached)}, {max(reached) if len(reached) == len(hits) else 'never'}]" if reached else "-"
         med_s = "never" if med == float("inf") else f"{med:.0f}"
-        base = "ours DDPG" if m["env"] == "Pendulum-v1" else "ours DQN"
-        ref = by_label.get((base, m["env"])) or []
-        ref_same = by_label.get((base + (" buffer 5k" if m.get("buffer") == 5000 else ""), m["env"])) or []
-        r1 = _ratio(med, _median_steps(ref, th)) if ref else "-"
-        r2 = _ratio(med, _median_steps(ref_same, th)) if ref_same else "-"
+        r1, r2 = baseline_ratio(m, None), baseline_ratio(m, m.get("buffer"))
         auc = statistics.mean(statistics.mean(v for _, v in r["curve"]) for r in rs)
         final = statistics.median(r["curve"][-1][1] for r in rs)
         lines.append(f"| {m['env']} | {m['label']} | {len(rs)} | {len(reached)}/{len(rs)} | {med_s} {rng} | "
