@@ -1,8 +1,30 @@
+"""The one metrics module (SPEC 8) against hand-computed values, scipy, and the SPEC 10 measured facts."""
+
+import json
 import math
+from itertools import product
+from pathlib import Path
 
+import numpy as np
 import pytest
+from scipy import stats
 
-from studies.metrics import curve_metrics, first_hold, first_reach
+from mpc_bridge import metrics
+from mpc_bridge.metrics import (
+    NEVER,
+    area_under_curve,
+    curve_metrics,
+    final_return,
+    first_hold,
+    first_reach,
+    iqm_interval,
+    normalised_auc,
+    probability_of_improvement,
+    seed_summary,
+    verdict,
+)
+
+CURVES = Path(__file__).resolve().parents[1] / "benchmarks" / "sample_efficiency.jsonl"
 
 
 def test_spike_is_not_convergence():
@@ -11,13 +33,106 @@ def test_spike_is_not_convergence():
     assert first_reach(steps, returns, 475) == 2
     assert first_hold(steps, returns, 475) == 4
     m = curve_metrics(steps, returns, 475)
-    assert m["auc"] == pytest.approx(sum(returns) / 6)
-    assert m["final"] == 500
+    assert m == {"first_reach": 2.0, "first_hold": 4.0, "auc": pytest.approx(2100 / 6), "final": 500.0}
 
 
-def test_never_and_unsorted():
+def test_never_is_nan_and_curves_are_sorted_first():
+    assert math.isnan(NEVER)
     assert math.isnan(first_reach([1, 2], [0, 1], 5))
     assert math.isnan(first_hold([1, 2, 3], [9, 9, 1], 5))  # ends below: does not hold
-    assert first_hold([3, 1, 2], [9, 0, 9], 5) == 2  # sorted by step first
+    assert math.isnan(first_hold([1, 2, 3], [9, math.nan, 9], 5)) is False
+    assert first_hold([1, 2, 3], [9, math.nan, 9], 5) == 3  # a failed (nan) evaluation counts as below
+    assert first_hold([3, 1, 2], [9, 0, 9], 5) == 2
+    assert first_hold([0, 10], [5, 5], 5) == 0  # at the threshold counts, from the first evaluation
+    assert math.isnan(area_under_curve([])) and math.isnan(final_return([]))
+    m = curve_metrics([0, 1], [1.0, 3.0], None)
+    assert math.isnan(m["first_hold"]) and m["auc"] == 2.0 and m["final"] == 3.0
+
+
+def test_bad_input_names_the_argument():
     with pytest.raises(ValueError, match="equal length"):
         first_reach([1, 2], [1], 0)
+    with pytest.raises(ValueError, match="threshold"):
+        first_hold([1], [1], math.nan)
+    with pytest.raises(ValueError, match="high must exceed low"):
+        normalised_auc([1], 0, 0)
+    with pytest.raises(ValueError, match="finite"):
+        iqm_interval({"a": [1.0, math.nan]})
+    with pytest.raises(ValueError, match="reps"):
+        iqm_interval({"a": [1.0, 2.0]}, reps=0)
+    with pytest.raises(ValueError, match="same number of tasks"):
+        probability_of_improvement(np.ones((3, 2)), np.ones((3, 1)))
+
+
+def test_seed_summary_counts_never_as_later_than_any_step():
+    s = seed_summary([4000, NEVER, 5000])
+    assert s == {"n": 3, "n_never": 1, "median": 5000.0, "min": 4000.0, "max": 5000.0}
+    assert math.isnan(seed_summary([NEVER, NEVER, 1000])["median"])  # most never: no median step
+    assert seed_summary([1000, 3000])["median"] == 2000.0
+    empty = seed_summary([])
+    assert empty["n"] == 0 and math.isnan(empty["median"]) and math.isnan(empty["min"])
+
+
+def test_iqm_point_is_the_25_percent_trimmed_mean():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=20)
+    (iqm, lo, hi), = iqm_interval({"x": x}).values()
+    assert iqm == pytest.approx(stats.trim_mean(x, 0.25))
+    assert lo < iqm < hi
+    assert iqm_interval({"x": x}, seed=3) == iqm_interval({"x": x}, seed=3)  # same seed, same interval
+
+
+def test_probability_of_improvement_is_the_pairwise_win_rate():
+    x = np.array([1.0, 3.0, 5.0, 7.0])
+    y = np.array([2.0, 4.0, 4.0])
+    wins = sum((a > b) + 0.5 * (a == b) for a, b in product(x, y)) / (x.size * y.size)
+    p, lo, hi = probability_of_improvement(x, y)
+    assert p == pytest.approx(wins)
+    assert 0.0 <= lo <= p <= hi <= 1.0
+    assert probability_of_improvement(y, y)[0] == 0.5
+
+
+def test_verdict():
+    assert verdict(0.1, 0.3, 0.0) == "agrees"
+    assert verdict(-0.1, 0.3, 0.0) == "inconclusive"
+    assert verdict(-0.3, -0.1, 0.0) == "disagrees"
+    assert verdict(0.5, 0.6, 0.7, greater=False) == "agrees"
+    with pytest.raises(ValueError, match="low must not exceed high"):
+        verdict(1, 0, 0)
+
+
+@pytest.mark.skipif(not CURVES.exists(), reason="committed sample-efficiency curves not present")
+def test_reproduces_the_spec_10_rliable_facts_from_the_committed_curves():
+    """SPEC 10 (measured 2026-12-15): IQM of the normalised AUC, Pendulum DDPG 0.764 [0.713, 0.786],
+    P(DDPG-MPC N=3 > DDPG) 0.80 [0.44, 1.00]; CartPole DQN 0.690 [0.669, 0.726], P(N=2 > DQN) 0.08 [0.00, 0.36]."""
+    runs = [json.loads(line) for line in CURVES.read_text().splitlines() if line.strip()]
+
+    def scores(env, label, low, high):
+        return np.array([normalised_auc([v for _, v in r["curve"]], low, high) for r in runs
+                         if r["env"] == env and r["label"] == label and r["seed"] >= 100])
+
+    ddpg, n3 = scores("Pendulum-v1", "ours DDPG", -1600, 0), scores("Pendulum-v1", "ours DDPG-MPC N=3", -1600, 0)
+    dqn, n2 = scores("CartPole-v1", "ours DQN", 0, 500), scores("CartPole-v1", "ours DQN-MPC N=2", 0, 500)
+    iqm = iqm_interval({"ddpg": ddpg, "dqn": dqn})
+    assert iqm["ddpg"] == pytest.approx((0.764, 0.713, 0.786), abs=6e-3)
+    assert iqm["dqn"] == pytest.approx((0.690, 0.669, 0.726), abs=6e-3)
+    # the points are exact; the interval ends of a 5-run bootstrap move by a few hundredths with its seed
+    p, lo, hi = probability_of_improvement(n3, ddpg)
+    assert p == pytest.approx(0.80) and (lo, hi) == pytest.approx((0.44, 1.00), abs=0.05)
+    p, lo, hi = probability_of_improvement(n2, dqn)
+    assert p == pytest.approx(0.08) and (lo, hi) == pytest.approx((0.00, 0.36), abs=0.05)
+
+
+def test_module_imports_without_rliable_loaded():
+    # rliable (and its arch/pandas stack) is imported lazily, only by the interval functions
+    src = Path(metrics.__file__).read_text()
+    assert "\nimport rliable" not in src and "\nfrom rliable" not in src
+
+
+def test_intervals_leave_the_global_numpy_generator_alone():
+    np.random.seed(7)  # noqa: NPY002 (the legacy global generator is what rliable reads)
+    expected = np.random.rand()  # noqa: NPY002
+    np.random.seed(7)  # noqa: NPY002
+    iqm_interval({"x": np.arange(10.0)})
+    probability_of_improvement(np.arange(5.0), np.arange(5.0) + 0.5)
+    assert np.random.rand() == expected  # noqa: NPY002
