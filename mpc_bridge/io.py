@@ -27,6 +27,16 @@ __all__ = [
 ]
 
 
+def _file_mode() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+_FILE_MODE = _file_mode()
+"""Permissions of the files written here: what ``open(path, "w")`` would give under the process's umask."""
+
+
 def atomic_write(path: str | os.PathLike, writer: Callable[[BinaryIO], None]) -> Path:
     """Write a file atomically.
 
@@ -47,6 +57,7 @@ def atomic_write(path: str | os.PathLike, writer: Callable[[BinaryIO], None]) ->
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, _FILE_MODE)  # mkstemp makes 0600; a result file gets the usual permissions
         with os.fdopen(fd, "wb") as fh:
             writer(fh)
             fh.flush()
