@@ -1,12 +1,34 @@
 """Environments of the toolkit, registered with gymnasium on import of :mod:`mpc_bridge`.
 
 Entry points are strings, so registering imports no environment module: each is imported by
-``gymnasium.make`` when first used.
+``gymnasium.make`` when first used. What the toolkit knows about each env id (family, known model,
+termination, success, constraints, step cap, threshold, parameter scaling) is its
+:class:`~mpc_bridge.envs.registry.EnvSpec` in :mod:`mpc_bridge.envs.registry`.
 """
 
 from __future__ import annotations
 
 import gymnasium as gym
+
+from mpc_bridge.envs.registry import (
+    EnvSpec,
+    env_spec,
+    find_env_spec,
+    make_env,
+    register_env_spec,
+    registered_env_ids,
+)
+
+__all__ = [
+    "ENV_IDS",
+    "EnvSpec",
+    "env_spec",
+    "find_env_spec",
+    "make_env",
+    "register_env_spec",
+    "register_envs",
+    "registered_env_ids",
+]
 
 ENV_IDS = {
     "mpc_bridge/UAVObstacle-v0": "mpc_bridge.envs.uav:UAVObstacleEnv",
@@ -23,7 +45,7 @@ _MAX_EPISODE_STEPS = {
 
 
 def register_envs() -> None:
-    """Register the project's environments with gymnasium (idempotent)."""
+    """Register the project's environments with gymnasium (idempotent); their specs are in the registry."""
     for env_id, entry_point in ENV_IDS.items():
         if env_id in gym.registry:
             continue
