@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from mpc_bridge.checks import check_choice, check_positive, reject_unknown
+from mpc_bridge.envs.registry import find_env_spec
 
 __all__ = ["RunSettings", "build_settings", "env_family", "DEFAULT_HORIZON"]
 
@@ -55,21 +56,20 @@ class RunSettings:
 
 
 def env_family(env_id: str) -> str:
-    """Which preset family an env id belongs to: cartpole, pendulum, humanoid, uav, lq or generic.
+    """Which preset family an env id belongs to: its registered spec's family, ``"generic"`` for an unregistered id.
 
     Parameters
     ----------
     env_id : str
-        Gymnasium id.
+        Gymnasium id (see :func:`mpc_bridge.envs.env_spec`).
+
+    Returns
+    -------
+    str
+        One of :data:`mpc_bridge.envs.registry.FAMILIES`.
     """
-    name = env_id.split(":")[-1]
-    if name.startswith("CartPole-") or name.startswith("mpc_bridge/CartPoleContinuous-"):
-        return "cartpole"
-    for prefix, family in (("Pendulum-", "pendulum"), ("Humanoid-", "humanoid"),
-                           ("mpc_bridge/UAVObstacle-", "uav"), ("mpc_bridge/LinearQuadratic-", "lq")):
-        if name.startswith(prefix):
-            return family
-    return "generic"
+    spec = find_env_spec(env_id)
+    return "generic" if spec is None else spec.family
 
 
 # (family, preset) -> (agent fields, MPC buffer factor, run fields). Missing families use "generic".

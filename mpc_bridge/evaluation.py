@@ -21,11 +21,13 @@ import numpy as np
 
 from mpc_bridge.checks import check_positive, reject_unknown
 from mpc_bridge.controller import Controller
+from mpc_bridge.envs.registry import find_env_spec
 
-__all__ = ["EpisodeRecord", "EvaluationResult", "evaluate", "episode_seed", "markdown_table", "DEFAULT_STEP_CAP"]
+__all__ = ["EpisodeRecord", "EvaluationResult", "evaluate", "episode_seed", "markdown_table", "DEFAULT_STEP_CAP",
+           "step_cap_for"]
 
 DEFAULT_STEP_CAP = 10_000
-"""Step cap used when ``max_steps`` is None and the env has no time limit of its own (e.g. CliffWalking)."""
+"""Step cap used when ``max_steps`` is None, the env id has no registered spec and the env has no time limit."""
 
 
 def episode_seed(seed: int, episode: int) -> int:
@@ -219,6 +221,7 @@ class EvaluationResult:
 
 
 def _has_time_limit(env: gym.Env) -> bool:
+    """Fallback for envs with no registered spec: a ``TimeLimit``, or an env-level ``max_steps`` attribute."""
     spec = getattr(env, "spec", None)
     if spec is not None and spec.max_episode_steps is not None:
         return True
@@ -226,6 +229,33 @@ def _has_time_limit(env: gym.Env) -> bool:
     if getattr(inner, "max_steps", None) is not None:
         return True
     return getattr(getattr(inner, "config", None), "max_steps", None) is not None
+
+
+def step_cap_for(env: gym.Env, env_id: str | None = None) -> int | None:
+    """The harness's default step cap of ``env`` (used when ``max_steps`` is not given).
+
+    Rule: an env id whose registered :class:`~mpc_bridge.envs.registry.EnvSpec` has a ``step_cap`` (envs with
+    no time limit: Cliff Walking's 100) takes it. Otherwise (a spec without a cap, or no spec) there is no cap
+    when the env has a ``TimeLimit`` or its own ``max_steps`` (attribute or ``config.max_steps``), else
+    :data:`DEFAULT_STEP_CAP`: so an env made without its time limit still cannot loop forever.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        The env.
+    env_id : str, optional
+        Its id (default ``env.spec.id`` when it has a spec).
+
+    Returns
+    -------
+    int or None
+    """
+    if env_id is None and getattr(env, "spec", None) is not None:
+        env_id = env.spec.id
+    spec = find_env_spec(env_id) if env_id is not None else None
+    if spec is not None and spec.step_cap is not None:
+        return spec.step_cap
+    return None if _has_time_limit(env) else DEFAULT_STEP_CAP
 
 
 def _violation_count(value: Any) -> int:
@@ -267,8 +297,9 @@ def evaluate(
     seed : int, default 0
         Evaluation seed; episode ``i`` uses ``episode_seed(seed, i)`` for the env and the controller.
     max_steps : int, optional
-        Step cap per episode (reaching it counts as truncation, ``capped=True``). Default: none when the env has
-        a time limit (a ``TimeLimit`` or its own ``max_steps``), else :data:`DEFAULT_STEP_CAP`.
+        Step cap per episode (reaching it counts as truncation, ``capped=True``). Default: :func:`step_cap_for`
+        (the registered spec's ``step_cap``, e.g. 100 for Cliff Walking and none for envs with a time limit; for
+        an id with no spec, none when the env has a time limit, else :data:`DEFAULT_STEP_CAP`).
     success_fn : callable, optional
         ``success_fn(record) -> bool`` on the finished :class:`EpisodeRecord`. Default: ``info["reached_goal"]``
         and no collision step, or ``info["is_success"]`` / ``info["success"]`` of the last step, else undefined.
@@ -319,7 +350,7 @@ def evaluate(
         if not isinstance(env, gym.Env):
             raise ValueError(f"env must be a gymnasium.Env or an env id, got {type(env).__name__}")
         env_id = env.spec.id if env.spec is not None else type(env.unwrapped).__name__
-    cap = max_steps if max_steps is not None else (None if _has_time_limit(env) else DEFAULT_STEP_CAP)
+    cap = max_steps if max_steps is not None else step_cap_for(env, env_id)
 
     records = []
     try:

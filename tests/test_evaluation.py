@@ -92,7 +92,7 @@ def test_step_cap_for_env_without_time_limit():
     assert all(e.capped and e.truncated and not e.terminated for e in res.episodes)
     assert res.summary()["capped"] == 2
     res = evaluate(Up(), env, episodes=1, seed=0)
-    assert res.lengths[0] == DEFAULT_STEP_CAP
+    assert res.lengths[0] == 100 != DEFAULT_STEP_CAP  # CliffWalking-v1: its registered step_cap (mpc_bridge.envs)
 
 
 def test_only_act_is_timed():
