@@ -14,7 +14,7 @@ $(BIN)/python:
 # torch goes in first, pinned, so that nothing pulls a multi-GB CUDA build.
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install -q "$(TORCH)"
-	$(BIN)/python -m pip install -q -e ".[dev,cluster,mujoco,bench]"
+	$(BIN)/python -m pip install -q -e ".[rl,dev,cluster,mujoco,bench]"
 	touch $(STAMP)
 
 install: $(STAMP)
