@@ -12,6 +12,7 @@ termination head ``(s, a) -> P(s' terminal)`` serves environments with no known 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -25,7 +26,14 @@ __all__ = ["mlp", "adam", "DynamicsModel"]
 _STD_FLOOR = 1e-4
 
 
-def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, activation: type[nn.Module] = nn.ReLU) -> nn.Sequential:
+def mlp(
+    in_dim: int,
+    hidden: Sequence[int],
+    out_dim: int,
+    activation: type[nn.Module] = nn.ReLU,
+    *,
+    generator: torch.Generator | None = None,
+) -> nn.Sequential:
     """A multi-layer perceptron ``in_dim -> hidden... -> out_dim`` with ``activation`` between layers.
 
     Parameters
@@ -38,14 +46,34 @@ def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, activation: type[nn.Mo
         Output size.
     activation : type of torch.nn.Module, default torch.nn.ReLU
         Hidden activation.
+    generator : torch.Generator, optional
+        Draw the initial weights from this generator instead of the process-wide torch RNG, which is then
+        left untouched. The initialisation is torch's own ``nn.Linear`` one (Kaiming-uniform weights, uniform
+        biases), in the same order, so a generator seeded with ``s`` gives the same network as
+        ``torch.manual_seed(s)`` followed by ``mlp(...)`` without one.
     """
+    device = "meta" if generator is not None else None  # on "meta", nn.Linear's own init draws nothing
     layers: list[nn.Module] = []
     last = in_dim
     for h in hidden:
-        layers += [nn.Linear(last, int(h)), activation()]
+        layers += [nn.Linear(last, int(h), device=device), activation()]
         last = int(h)
-    layers.append(nn.Linear(last, out_dim))
-    return nn.Sequential(*layers)
+    layers.append(nn.Linear(last, out_dim, device=device))
+    net = nn.Sequential(*layers)
+    if generator is not None:
+        net = net.to_empty(device="cpu")
+        for layer in net:
+            if isinstance(layer, nn.Linear):
+                _init_linear(layer, generator)
+    return net
+
+
+def _init_linear(layer: nn.Linear, generator: torch.Generator) -> None:
+    # torch.nn.Linear.reset_parameters, with an explicit generator
+    nn.init.kaiming_uniform_(layer.weight, a=math.sqrt(5), generator=generator)
+    fan_in = layer.weight.shape[1]
+    bound = 1 / math.sqrt(fan_in) if fan_in > 0 else 0.0
+    nn.init.uniform_(layer.bias, -bound, bound, generator=generator)
 
 
 def adam(params, lr: float) -> torch.optim.Adam:
@@ -85,6 +113,8 @@ class DynamicsModel(nn.Module):
         loss, which (disjoint parameters, Adam) barely matters.
     learn_termination : bool, default False
         Add a termination head trained with binary cross-entropy on the real ``terminated`` flags.
+    generator : torch.Generator, optional
+        Draw the initial weights from this generator (see :func:`mlp`); ``None``: the process-wide torch RNG.
     """
 
     def __init__(
@@ -96,6 +126,8 @@ class DynamicsModel(nn.Module):
         hidden: Sequence[int] = (64, 64),
         lam: float = 1.0,
         learn_termination: bool = False,
+        *,
+        generator: torch.Generator | None = None,
     ) -> None:
         super().__init__()
         check_choice("kind", kind, ("separate", "joint"))
@@ -104,11 +136,11 @@ class DynamicsModel(nn.Module):
         self.lam = float(lam)
         in_dim = self.obs_dim + self.action_dim
         if kind == "separate":
-            self.p_net = mlp(in_dim, hidden, self.obs_dim)
-            self.r_net = mlp(in_dim, hidden, 1)
+            self.p_net = mlp(in_dim, hidden, self.obs_dim, generator=generator)
+            self.r_net = mlp(in_dim, hidden, 1, generator=generator)
         else:
-            self.pr_net = mlp(in_dim, hidden, self.obs_dim + 1)
-        self.term_net = mlp(in_dim, hidden, 1) if learn_termination else None
+            self.pr_net = mlp(in_dim, hidden, self.obs_dim + 1, generator=generator)
+        self.term_net = mlp(in_dim, hidden, 1, generator=generator) if learn_termination else None
         self.register_buffer("in_mean", torch.zeros(in_dim))
         self.register_buffer("in_std", torch.ones(in_dim))
         self.register_buffer("out_mean", torch.zeros(self.obs_dim + 1))

@@ -217,10 +217,13 @@ class ModelLearner:
     termination_fn : callable or None
         The env's known termination function; ``None`` (or ``config.termination="learned"``) trains a
         termination head instead.
+    generator : torch.Generator, optional
+        Draws the model's initial weights (the agents pass their own); ``None``: the process-wide torch RNG.
     """
 
     def __init__(
-        self, config: AgentConfig, obs_dim: int, action_dim: int, discrete: bool, termination_fn: TerminationFn | None
+        self, config: AgentConfig, obs_dim: int, action_dim: int, discrete: bool, termination_fn: TerminationFn | None,
+        *, generator: torch.Generator | None = None,
     ) -> None:
         self.config = config
         self.discrete = discrete
@@ -232,7 +235,7 @@ class ModelLearner:
             learned = config.termination == "learned" or termination_fn is None
         self.termination_fn = None if learned else termination_fn
         self.model = DynamicsModel(obs_dim, action_dim, discrete, config.model, config.model_hidden, config.lam,
-                                   learn_termination=learned)
+                                   learn_termination=learned, generator=generator)
         self.optimizer = adam(self.model.parameters(), config.model_lr)
         self.updates = 0
         self.gate_open = False

@@ -1,35 +1,28 @@
 """DQN and DQN-MPC: one agent, the target computation the only difference.
 
+The training step, the target networks, the model learner and the checkpoints are
+:class:`~learned_mpc.agents.base.ValueAgent`'s; this module holds what is DQN's own: the Q network
+``s -> Q(s, .)``, the greedy policy, the ``max_a`` bootstrap and ε-greedy exploration.
+
 DQN regresses ``Q(s_k, a_k)`` on the one-step TD target ``r_k + gamma max_a Q^-(s_{k+1}, a)`` (equ2).
 DQN-MPC (``use_model=True``, ``horizon=N``) also trains a learned model on every update and, while the
 model's held-out error is below ``eps_m``, regresses ``Q(s_{k+n}, a_{k+n})`` for ``n = 0..N-1`` on the
 N-step targets of equ12 along a batched model rollout with the greedy online policy
 (``a_{k+n} = argmax_a Q(s_{k+n}, a)``), weighted by ``gamma^n`` (equ11); the bootstrap is
-``max_a Q^-(s_{k+N}, a)``. See :meth:`DQNAgent.td_targets` and :meth:`DQNAgent.model_targets`.
+``max_a Q^-(s_{k+N}, a)``. See :meth:`~learned_mpc.agents.base.ValueAgent.td_targets` and
+:meth:`~learned_mpc.agents.base.ValueAgent.model_targets`.
 """
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import torch
 
-from learned_mpc.agents.common import (
-    AgentConfig,
-    ModelLearner,
-    Targets,
-    hard_update,
-    linear_schedule,
-    model_targets,
-    soft_update,
-    td_targets,
-)
-from learned_mpc.buffer import ReplayBuffer
-from learned_mpc.models import adam, mlp
-from learned_mpc.targets import multistep_loss
+from learned_mpc.agents.base import Networks, ValueAgent
+from learned_mpc.agents.common import AgentConfig, Targets, linear_schedule
+from learned_mpc.models import mlp
 from learned_mpc.termination import TerminationFn
 from mpc_bridge.checks import check_positive
 
@@ -65,7 +58,7 @@ class DQNConfig(AgentConfig):
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
 
 
-class DQNAgent:
+class DQNAgent(ValueAgent):
     """DQN (``use_model=False``) and DQN-MPC (``use_model=True``) on a discrete action space.
 
     Parameters
@@ -79,39 +72,45 @@ class DQNAgent:
     termination_fn : callable, optional
         The env's known termination function for imagined steps; ``None`` learns a termination head.
     seed : int, default 0
-        Seeds the network initialisation.
+        Seeds the agent's own generators (initial weights; see :class:`~learned_mpc.agents.base.ValueAgent`).
     """
 
+    config_class = DQNConfig
     discrete = True
+    config: DQNConfig
 
     def __init__(self, obs_dim: int, n_actions: int, config: DQNConfig,
                  termination_fn: TerminationFn | None = None, seed: int = 0) -> None:
-        if not isinstance(config, DQNConfig):
-            raise ValueError(f"config must be a DQNConfig, got {type(config).__name__}")
-        self.config = config
-        self.obs_dim, self.n_actions = int(obs_dim), int(n_actions)
-        torch.manual_seed(seed)
-        self.q = mlp(self.obs_dim, config.hidden, self.n_actions)
-        self.q_target = copy.deepcopy(self.q).requires_grad_(False)
-        self.optimizer = adam(self.q.parameters(), config.lr)
-        self.learner = (ModelLearner(config, self.obs_dim, self.n_actions, True, termination_fn)
-                        if config.use_model else None)
-        self.model = self.learner.model if self.learner else None
-        self.critic, self.actor = self.q, None
-        self.updates = 0
-        # The one place DQN-MPC differs from DQN:
-        self.targets = self.model_targets if config.use_model else self.td_targets
+        check_positive("n_actions", n_actions, integer=True)
+        self.n_actions = int(n_actions)
+        super().__init__(obs_dim, self.n_actions, config, termination_fn, seed)
 
-    # -- acting --------------------------------------------------------------------------------------------
-    def reset(self, seed: int | None = None) -> None:
-        """Controller protocol: the greedy policy has no episode state, so nothing to forget.
+    def build(self, generator: torch.Generator) -> Networks:
+        """The Q network ``s -> Q(s, .)`` (no actor).
 
         Parameters
         ----------
-        seed : int, optional
-            Unused (the greedy policy is deterministic).
+        generator : torch.Generator
+            Draws the initial weights.
         """
+        return Networks(mlp(self.obs_dim, self.config.hidden, self.n_actions, generator=generator), self.config.lr)
 
+    @property
+    def q(self) -> torch.nn.Module:
+        """The Q network (the same object as ``critic``)."""
+        return self.critic
+
+    @property
+    def q_target(self) -> torch.nn.Module:
+        """The target Q network (the same object as ``critic_target``)."""
+        return self.critic_target
+
+    @property
+    def target_update_interval(self) -> int:
+        """Hard target updates every ``config.target_update_interval`` updates (with ``tau = 1``)."""
+        return self.config.target_update_interval
+
+    # -- acting --------------------------------------------------------------------------------------------
     @torch.no_grad()
     def act(self, obs: np.ndarray) -> int:
         """Greedy action ``argmax_a Q(obs, a)``.
@@ -121,7 +120,7 @@ class DQNAgent:
         obs : numpy.ndarray
             One observation.
         """
-        return int(self.q(torch.as_tensor(obs, dtype=torch.float32)[None]).argmax(1))
+        return int(self.critic(torch.as_tensor(obs, dtype=torch.float32)[None]).argmax(1))
 
     def epsilon(self, step: int) -> float:
         """ε of the exploration schedule at env step ``step``.
@@ -158,105 +157,37 @@ class DQNAgent:
         states : torch.Tensor
             ``(B, n)`` states.
         """
-        return self.q(states).max(1).values
+        return self.critic(states).max(1).values
 
-    def greedy(self, states: torch.Tensor) -> torch.Tensor:
-        """Batched greedy policy of the online network (the imagined actions).
+    # -- the pieces of the update --------------------------------------------------------------------------
+    def imagined_policy(self, states: torch.Tensor) -> torch.Tensor:
+        """The online network's greedy actions ``argmax_a Q(s, a)``, ``(B, n) -> (B,)``.
 
         Parameters
         ----------
         states : torch.Tensor
             ``(B, n)`` states.
         """
-        return self.q(states).argmax(1)
+        return self.critic(states).argmax(1)
 
-    # -- targets -------------------------------------------------------------------------------------------
     def bootstrap(self, states: torch.Tensor) -> torch.Tensor:
-        """Target-network value ``max_a Q^-(s, a)`` of batched states, ``(B, n) -> (B,)``.
+        """Target-network value ``max_a Q^-(s, a)``, ``(B, n) -> (B,)``.
 
         Parameters
         ----------
         states : torch.Tensor
             ``(B, n)`` states.
         """
-        return self.q_target(states).max(1).values
+        return self.critic_target(states).max(1).values
 
-    @torch.no_grad()
-    def td_targets(self, b: dict[str, torch.Tensor]) -> Targets:
-        """One-step TD targets (equ2): ``r + gamma (1 - terminated) max_a Q^-(s', a)``.
-
-        Parameters
-        ----------
-        b : dict of torch.Tensor
-            A real minibatch.
-        """
-        return td_targets(b, self.bootstrap, self.config.gamma)
-
-    @torch.no_grad()
-    def model_targets(self, b: dict[str, torch.Tensor]) -> Targets:
-        """N-step model targets (equ12) with greedy imagined actions while the gate is open; TD otherwise.
+    def q_values(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """``Q(s, a)`` of the actions taken, ``(B, n), (B,) -> (B,)``.
 
         Parameters
         ----------
-        b : dict of torch.Tensor
-            A real minibatch.
+        states : torch.Tensor
+            ``(B, n)`` states.
+        actions : torch.Tensor
+            ``(B,)`` integer actions.
         """
-        return model_targets(b, self.learner, self.greedy, self.bootstrap, self.config)
-
-    # -- learning ------------------------------------------------------------------------------------------
-    def update(self, buffer: ReplayBuffer) -> dict[str, float]:
-        """One update: the model (if any) on its training split, then the Q network on a minibatch.
-
-        Parameters
-        ----------
-        buffer : ReplayBuffer
-            The replay buffer.
-
-        Returns
-        -------
-        dict
-            ``q_loss`` and, with a model, ``model_loss``.
-        """
-        cfg = self.config
-        out = {}
-        if self.learner is not None:
-            out["model_loss"] = self.learner.train_step(buffer)
-        b = buffer.sample(cfg.batch_size)
-        t = self.targets(b)
-        B, N = t.y.shape
-        q = self.q(t.states.flatten(0, 1)).gather(1, t.actions.reshape(-1, 1)).view(B, N)
-        loss = multistep_loss(q, t.y, t.valid, t.gamma, t.weights)
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        if cfg.max_grad_norm > 0:
-            torch.nn.utils.clip_grad_norm_(self.q.parameters(), cfg.max_grad_norm)
-        self.optimizer.step()
-        self.updates += 1
-        if cfg.tau < 1.0:
-            soft_update(self.q_target, self.q, cfg.tau)
-        elif self.updates % cfg.target_update_interval == 0:
-            hard_update(self.q_target, self.q)
-        out["q_loss"] = loss.item()
-        return out
-
-    # -- checkpoints ---------------------------------------------------------------------------------------
-    def state_dict(self) -> dict[str, Any]:
-        """Networks, optimisers, model and counters."""
-        return {"q": self.q.state_dict(), "q_target": self.q_target.state_dict(),
-                "optimizer": self.optimizer.state_dict(), "updates": self.updates,
-                "learner": self.learner.state_dict() if self.learner else None}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore a state from :meth:`state_dict`.
-
-        Parameters
-        ----------
-        state : dict
-            An agent state.
-        """
-        self.q.load_state_dict(state["q"])
-        self.q_target.load_state_dict(state["q_target"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        self.updates = state["updates"]
-        if self.learner is not None:
-            self.learner.load_state_dict(state["learner"])
+        return self.critic(states).gather(1, actions[:, None])[:, 0]
