@@ -15,21 +15,111 @@ import scipy.linalg as sla
 
 from linear_mpc.qp import QPData
 
-__all__ = ["Outcome", "OSQPBackend", "DAQPBackend", "CasadiBackend", "make_backend", "SOLVERS", "OSQP_DEFAULTS"]
+__all__ = ["Outcome", "OSQPBackend", "DAQPBackend", "CasadiBackend", "make_backend", "resolve_options", "SOLVERS",
+           "OSQP_DEFAULTS", "PRESETS", "STATUSES"]
 
 SOLVERS = ("osqp", "daqp", "casadi")
 
-#: OSQP settings used by default: tight enough that every backend agrees to 1e-4 (OSQP's own eps=1e-3 is not).
+#: OSQP settings used by default. Without polishing (polishing costs about 1.5-1.8x per step on the OSQP
+#: documentation's quadcopter) and with eps_abs = eps_rel = 1e-8: the first inputs agree with an exact solve to
+#: 1e-4 on the test suite's problems, including near-degenerate ones where a polished eps = 1e-6 solution can fall
+#: back on the unpolished ADMM iterate (OSQP's own eps = 1e-3 is far too loose).
 OSQP_DEFAULTS: dict[str, Any] = {
-    "eps_abs": 1e-6,
-    "eps_rel": 1e-6,
-    "eps_prim_inf": 1e-7,
-    "eps_dual_inf": 1e-7,
-    "max_iter": 20000,
-    "polishing": True,
+    "eps_abs": 1e-8,
+    "eps_rel": 1e-8,
+    "eps_prim_inf": 1e-9,
+    "eps_dual_inf": 1e-9,
+    "max_iter": 40000,
+    "polishing": False,
     "warm_starting": True,
     "verbose": False,
 }
+
+#: Named setting presets per backend (``solver_options="strict"``); a dict of settings is merged over "default".
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "osqp": {
+        "default": OSQP_DEFAULTS,
+        "strict": {**OSQP_DEFAULTS, "eps_abs": 1e-10, "eps_rel": 1e-10, "eps_prim_inf": 1e-11,
+                   "eps_dual_inf": 1e-11, "max_iter": 200000, "polishing": True, "polish_refine_iter": 10},
+    },
+    "daqp": {
+        "default": {},
+        "strict": {"primal_tol": 1e-9, "iter_limit": 100000},
+    },
+    "casadi": {
+        "default": {},
+        "strict": {"osqp": {"eps_abs": 1e-11, "eps_rel": 1e-11, "max_iter": 400000}},
+    },
+}
+
+#: Status vocabulary of :class:`Outcome` / :class:`linear_mpc.MPCResult` on every backend (the solver's own text
+#: is kept in ``solver_status``).
+STATUSES = ("optimal", "infeasible", "iteration limit", "failed")
+
+
+def resolve_options(backend: str, options: Any) -> dict[str, Any]:
+    """The settings for ``backend`` from ``solver_options``: None, a preset name or a dict over the default.
+
+    Parameters
+    ----------
+    backend : {"osqp", "daqp", "casadi"}
+        Backend name.
+    options : None, str or dict
+        A preset name (:data:`PRESETS`) or settings merged over the default preset.
+
+    Returns
+    -------
+    dict
+        The settings (a fresh dict).
+
+    Raises
+    ------
+    ValueError
+        An unknown preset name or a value that is neither None, a str nor a dict.
+    """
+    presets = PRESETS[backend]
+    if options is None:
+        return _copy(presets["default"])
+    if isinstance(options, str):
+        if options not in presets:
+            raise ValueError(f"solver_options must be a dict of {backend} settings or a preset name, one of "
+                             f"{sorted(presets)}, got {options!r}")
+        return _copy(presets[options])
+    if not isinstance(options, dict):
+        raise ValueError(f"solver_options must be None, a preset name {sorted(presets)} or a dict, got "
+                         f"{type(options).__name__}")
+    out = _copy(presets["default"])
+    for k, v in options.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = {**out[k], **v}
+        else:
+            out[k] = v
+    return out
+
+
+def _copy(d: dict[str, Any]) -> dict[str, Any]:
+    return {k: (dict(v) if isinstance(v, dict) else v) for k, v in d.items()}
+
+
+def _check_names(backend: str, given: Any, valid: Any) -> None:
+    bad = sorted(set(given) - set(valid))
+    if bad:
+        raise ValueError(f"solver_options has unknown {backend} settings {bad}; valid settings: {sorted(valid)} "
+                         f"(or a preset name, one of {sorted(PRESETS[backend])})")
+
+
+def osqp_setting_names() -> list[str]:
+    """The setting names OSQP accepts (from ``osqp``'s own settings struct).
+
+    Returns
+    -------
+    list of str
+    """
+    import osqp
+
+    ext = osqp.OSQP().ext
+    return sorted({k for k in ext.OSQPSettings.__dict__ if not k.startswith("_")} | {"linsys_solver",
+                                                                                      "cg_preconditioner"})
 
 
 @dataclass
@@ -39,22 +129,19 @@ class Outcome:
     Attributes
     ----------
     z : numpy.ndarray or None
-        The stacked solution ``[x, u, slacks]`` (None when there is none).
+        The stacked solution (None unless ``kind == "optimal"``).
     kind : str
-        ``"solved"``, ``"infeasible"`` or ``"failed"``.
+        One of :data:`STATUSES`: ``"optimal"``, ``"infeasible"``, ``"iteration limit"`` or ``"failed"``.
     status : str
         The solver's own status text.
-    iterations : int
-        Solver iterations.
-    objective : float or None
-        ``1/2 z'Hz + q'z`` at ``z`` when the solver reports it (else None).
+    iterations : int or None
+        Solver iterations (None where the solver does not report them, e.g. CasADi's osqp plugin).
     """
 
     z: np.ndarray | None
     kind: str
     status: str
-    iterations: int
-    objective: float | None = None
+    iterations: int | None
 
 
 class OSQPBackend:
@@ -64,17 +151,19 @@ class OSQPBackend:
     ----------
     qp : QPData
         The problem data.
-    options : dict, optional
-        OSQP settings overriding :data:`OSQP_DEFAULTS`.
+    options : None, str or dict, optional
+        A preset name (``"default"``, ``"strict"``: eps 1e-10 with polishing) or OSQP settings merged over
+        :data:`OSQP_DEFAULTS`; unknown setting names raise ValueError listing the valid ones.
     """
 
     name = "osqp"
 
-    def __init__(self, qp: QPData, options: dict[str, Any] | None = None) -> None:
+    def __init__(self, qp: QPData, options: Any = None) -> None:
         import osqp
 
         self.qp = qp
-        self.settings = {**OSQP_DEFAULTS, **(options or {})}
+        self.settings = resolve_options("osqp", options)
+        _check_names("osqp", self.settings, osqp_setting_names())
         self._osqp = osqp
         self._setup()
         self._solved = osqp.SolverStatus.OSQP_SOLVED
@@ -82,6 +171,7 @@ class OSQPBackend:
             osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE,
             osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE,
         )
+        self._max_iter = osqp.SolverStatus.OSQP_MAX_ITER_REACHED
 
     def _setup(self) -> None:
         qp = self.qp
@@ -107,8 +197,9 @@ class OSQPBackend:
         res = self.prob.solve(raise_error=False)
         info = res.info
         if info.status_val == self._solved:
-            return Outcome(res.x, "solved", info.status, int(info.iter), float(info.obj_val))
-        kind = "infeasible" if info.status_val in self._infeasible else "failed"
+            return Outcome(res.x, "optimal", info.status, int(info.iter))
+        kind = ("infeasible" if info.status_val in self._infeasible else
+                "iteration limit" if info.status_val == self._max_iter else "failed")
         return Outcome(None, kind, info.status, int(info.iter))
 
     def reset(self) -> None:
@@ -145,21 +236,30 @@ class DAQPBackend:
     ----------
     qp : QPData
         The problem data.
-    options : dict, optional
-        DAQP settings (e.g. ``primal_tol``, ``iter_limit``), plus ``prestabilize``: ``"auto"`` (default: when
-        the spectral radius of ``A`` exceeds 1), True or False; and ``warm_start`` (default True: one
-        ``daqp.Model`` workspace is set up and only ``f`` and the bounds are updated per solve, starting from
-        the last active set).
+    options : None, str or dict, optional
+        A preset name (``"default"``, ``"strict"``) or DAQP settings (``daqp.Model().settings`` names, e.g.
+        ``primal_tol``, ``iter_limit``), plus ``prestabilize``: ``"auto"`` (default: when the spectral radius of
+        ``A`` exceeds 1), True or False; and ``warm_start`` (default True: one ``daqp.Model`` workspace is set up
+        and only ``f`` and the bounds are updated per solve, starting from the last active set). Unknown names
+        raise ValueError listing the valid ones.
+
+    Notes
+    -----
+    DAQP reports an infeasibility it detects while setting up or updating the workspace through the exit flag
+    of ``setup``/``update`` (the solve that follows would return the *previous* solution as optimal): the
+    backend checks both flags, so a warm workspace never reports "optimal" for an infeasible problem, and a cold
+    one never reaches ``solve`` without a set-up model.
     """
 
     name = "daqp"
 
-    def __init__(self, qp: QPData, options: dict[str, Any] | None = None) -> None:
+    def __init__(self, qp: QPData, options: Any = None) -> None:
         import daqp
 
         self._daqp = daqp
         self.qp = qp
-        self.options = dict(options or {})
+        self.options = resolve_options("daqp", options)
+        _check_names("daqp", self.options, list(daqp.Model().settings) + ["prestabilize", "warm_start"])
         pre = self.options.pop("prestabilize", "auto")
         self.warm = bool(self.options.pop("warm_start", True))
         if pre not in ("auto", True, False):
@@ -173,17 +273,19 @@ class DAQPBackend:
         rx = np.arange(qp.rows_x.start, qp.rows_x.stop)
         ru = np.arange(qp.rows_u.start, qp.rows_u.stop)
         rc = np.arange(qp.rows_c.start, qp.rows_c.stop)
+        ry = np.arange(qp.rows_y.start, qp.rows_y.stop)
+        rt = np.arange(qp.rows_t.start, qp.rows_t.stop)
         lw = np.full(self.nW, -np.inf)
         uw = np.full(self.nW, np.inf)
         lw[qp.nU :] = 0.0  # slacks >= 0
         if self.K is None:
             # simple bounds on w: inputs (box) and slacks
-            self.g_rows = np.r_[rx, rc]
+            self.g_rows = np.r_[rx, rc, ry, rt]
             iu = qp.iu[:, qp.u_comp] - nX
             lw[iu] = np.broadcast_to(qp.u_min[qp.u_comp], iu.shape)
             uw[iu] = np.broadcast_to(qp.u_max[qp.u_comp], iu.shape)
         else:
-            self.g_rows = np.r_[rx, ru, rc]
+            self.g_rows = np.r_[rx, ru, rc, ry, rt]
         self.lw, self.uw = lw, uw
         self.sense = np.zeros(self.nW + len(self.g_rows), dtype=np.int32)
         self._condense()
@@ -271,9 +373,16 @@ class DAQPBackend:
             self._model = self._daqp.Model()
             if self.options:
                 self._model.settings = self.options
-            self._model.setup(self.Hc, f, self.Ac, bu, bl, self.sense)
+            pre = self._model.setup(self.Hc, f, self.Ac, bu, bl, self.sense)
+            pre = pre[0] if isinstance(pre, tuple) else pre
         else:
-            self._model.update(f=f, bupper=bu, blower=bl)  # keeps the last active set: a warm start
+            pre = self._model.update(f=f, bupper=bu, blower=bl)  # keeps the last active set: a warm start
+        if pre is not None and pre < 0:
+            # infeasibility (or bad data) detected while setting up / updating: solve() would return the last
+            # solution, or raise on a model that was never set up
+            self._model = None
+            return Outcome(None, "infeasible" if pre == -1 else "failed",
+                           _DAQP_FLAGS.get(int(pre), f"exitflag {pre}") + " (detected at set-up)", 0)
         w, fval, flag, info = self._model.solve()
         status = _DAQP_FLAGS.get(int(flag), f"exitflag {flag}")
         it = int(info.get("iterations", 0))
@@ -282,9 +391,10 @@ class DAQPBackend:
             if self.K is not None:
                 w = w.copy()
                 w[: qp.nU] -= (X[: qp.N * n].reshape(qp.N, n) @ self.K.T).ravel()
-            return Outcome(np.concatenate((X, w)), "solved", status, it)
+            return Outcome(np.concatenate((X, w)), "optimal", status, it)
         self._model = None  # start cold after a failure
-        return Outcome(None, "infeasible" if flag == -1 else "failed", status, it)
+        kind = "infeasible" if flag == -1 else "iteration limit" if flag == -4 else "failed"
+        return Outcome(None, kind, status, it)
 
     def reset(self) -> None:
         """Forget the warm start (the next solve sets the DAQP workspace up again)."""
@@ -317,13 +427,22 @@ class CasadiBackend:
         ``"qpoases"`` (prints a licence banner), ... (``"daqp"`` through CasADi needs a positive definite sparse
         Hessian: use ``solver="daqp"`` instead, which condenses). ``"hpipm"`` is refused (it needs the stage-interleaved
         OCP layout).
-    options : dict, optional
-        Options passed to ``casadi.conic`` (merged over the defaults chosen for the plugin).
+    options : None, str or dict, optional
+        A preset name (``"default"``, ``"strict"``: tighter osqp-plugin tolerances) or options passed to
+        ``casadi.conic``, merged over the defaults chosen for the plugin (nested plugin dicts are merged too).
+        Options CasADi does not know raise ValueError with CasADi's list of close names.
+
+    Notes
+    -----
+    The osqp plugin runs at eps 1e-9 with polishing and *without* a primal warm start: after a change of the
+    constraint matrix (LTV, successive linearisation) a warm-started, polished eps 1e-7 solve could stop at a plan
+    2.6e-3 away from the optimum on python-control's steering example and still report success. CasADi's osqp
+    plugin does not report iterations (``iterations`` is None then).
     """
 
     name = "casadi"
 
-    def __init__(self, qp: QPData, plugin: str = "osqp", options: dict[str, Any] | None = None) -> None:
+    def __init__(self, qp: QPData, plugin: str = "osqp", options: Any = None) -> None:
         import casadi as ca
 
         if not isinstance(plugin, str) or not ca.has_conic(plugin):
@@ -339,14 +458,14 @@ class CasadiBackend:
         defaults: dict[str, Any] = {"error_on_fail": False}
         if plugin == "osqp":
             defaults["osqp"] = {
-                "eps_abs": 1e-7,
-                "eps_rel": 1e-7,
-                "eps_prim_inf": 1e-8,
-                "max_iter": 40000,
+                "eps_abs": 1e-9,
+                "eps_rel": 1e-9,
+                "eps_prim_inf": 1e-10,
+                "eps_dual_inf": 1e-10,
+                "max_iter": 100000,
                 "polish": True,
                 "verbose": False,
             }
-            defaults["warm_start_primal"] = True
         elif plugin == "proxqp":
             defaults["proxqp"] = {"eps_abs": 1e-9, "eps_rel": 0.0, "max_iter": 10000}
         elif plugin == "qpoases":
@@ -354,14 +473,26 @@ class CasadiBackend:
         elif plugin == "qrqp":
             defaults["print_iter"] = False
             defaults["print_header"] = False
-        self.opts = {**defaults, **(options or {})}
+        opts = resolve_options("casadi", options)
+        if plugin != "osqp" and isinstance(options, str):
+            opts = {}  # the presets tune the osqp plugin only
+        self.opts = defaults
+        for k, v in opts.items():
+            self.opts[k] = {**self.opts[k], **v} if isinstance(v, dict) and isinstance(self.opts.get(k), dict) else v
+        if plugin == "osqp":
+            _check_names("casadi osqp-plugin", self.opts["osqp"], osqp_setting_names() + ["polish"])
         self.H_dm = ca.DM(self.H_sp, qp.H.data)
         self._build()
         self._z = None
 
     def _build(self) -> None:
         self.A_sp = _casadi_sparsity(self.qp.A)
-        self.solver = self.ca.conic("linear_mpc", self.plugin, {"h": self.H_sp, "a": self.A_sp}, self.opts)
+        try:
+            self.solver = self.ca.conic("linear_mpc", self.plugin, {"h": self.H_sp, "a": self.A_sp}, self.opts)
+        except RuntimeError as exc:
+            msg = str(exc).split("\n")
+            raise ValueError(f"solver_options for casadi's {self.plugin!r} conic plugin were refused: "
+                             f"{' '.join(s.strip() for s in msg if s.strip())[:800]}") from exc
         self._structure = self.qp.structure_version
         self._set_A()
 
@@ -377,19 +508,21 @@ class CasadiBackend:
         elif qp.matrix_version != self._version:
             self._set_A()
         args = {"h": self.H_dm, "a": self.A_dm, "g": qp.q, "lba": qp.l, "uba": qp.u}
-        if self._z is not None:
+        if self._z is not None and self.plugin != "osqp":
             args["x0"] = self._z
         sol = self.solver(**args)
         st = self.solver.stats()
         status = str(st.get("return_status", "unknown"))
-        it = int(st.get("iter_count", st.get("n_iter", 0)) or 0)
+        it = st.get("iter_count", st.get("n_iter"))
+        it = int(it) if it is not None and int(it) >= 0 else None
         if st.get("success", False):
             z = np.asarray(sol["x"]).ravel()
             self._z = z
-            return Outcome(z, "solved", status, it, float(sol["cost"]))
+            return Outcome(z, "optimal", status, it)
         low = status.lower()
         dual = "dual" in low
-        kind = "infeasible" if ("infeas" in low and not dual) else "failed"
+        kind = ("infeasible" if ("infeas" in low and not dual) else
+                "iteration limit" if ("iter" in low and ("max" in low or "limit" in low)) else "failed")
         return Outcome(None, kind, status, it)
 
     def reset(self) -> None:
@@ -397,7 +530,7 @@ class CasadiBackend:
         self._z = None
 
 
-def make_backend(name: str, qp: QPData, options: dict[str, Any] | None = None, plugin: str | None = None):
+def make_backend(name: str, qp: QPData, options: Any = None, plugin: str | None = None):
     """Create the backend ``name`` for ``qp``.
 
     Parameters
@@ -406,8 +539,8 @@ def make_backend(name: str, qp: QPData, options: dict[str, Any] | None = None, p
         Backend.
     qp : QPData
         Problem data.
-    options : dict, optional
-        Backend settings.
+    options : None, str or dict, optional
+        Backend settings or a preset name (see :data:`PRESETS`).
     plugin : str, optional
         CasADi conic plugin (``"casadi"`` only; default ``"osqp"``).
 

@@ -11,13 +11,12 @@ import numpy as np
 from linear_mpc.backends import SOLVERS, make_backend
 from linear_mpc.diagnose import diagnose_infeasibility
 from linear_mpc.errors import MPCError, SolverError
-from linear_mpc.models import as_discrete_model
+from linear_mpc.models import as_discrete_model, discretize
 from linear_mpc.qp import QPData
 from mpc_bridge.checks import (
     as_array,
     check_choice,
     check_positive,
-    check_positive_definite,
     check_symmetric_psd,
     reject_unknown,
 )
@@ -25,6 +24,7 @@ from mpc_bridge.checks import (
 __all__ = ["LinearMPC", "MPCResult", "dare_terminal", "is_stabilizable"]
 
 FALLBACKS = (None, "hold", "shift")
+TERMINAL_SETS = (None, "equality", "invariant", "(H, h)")
 
 
 @dataclass
@@ -38,15 +38,17 @@ class MPCResult:
     x : numpy.ndarray, shape (N+1, n)
         Predicted states ``x_0 .. x_N`` (``x_0`` is the given initial state).
     cost : float
-        The objective in the project's convention, ``sum_{k<N} (x_k - r_k)'G(x_k - r_k) + (u_k - r^u_k)'E(u_k - r^u_k)
-        + (x_N - r_N)'P(x_N - r_N)`` (no 1/2), plus the input-rate and slack penalties when those are on. With no
-        references it is exactly ``J`` of equ5/equ6.
+        The cost of the returned plan ``(x, u)``, recomputed from it in the project's convention,
+        ``sum_{k<N} (x_k - r_k)'G(x_k - r_k) + (u_k - r^u_k)'E(u_k - r^u_k) + (x_N - r_N)'P(x_N - r_N)`` (no 1/2),
+        plus the output, input-rate and slack penalties when those are on (not the solver's own objective).
+        With no references it is exactly ``J`` of equ5/equ6.
     status : str
-        The solver's status text (``"solved"`` for OSQP, ``"optimal"`` for DAQP, CasADi's return status).
+        ``"optimal"`` on every backend for a returned solution (the vocabulary of
+        :data:`linear_mpc.backends.STATUSES`); a fallback plan keeps the failure's kind (``"infeasible"``, ...).
     solve_time : float
         Wall-clock seconds of the whole ``solve`` call (data update, solve and read-out).
-    iterations : int
-        Solver iterations.
+    iterations : int or None
+        Solver iterations (None where the solver does not report them: CasADi's osqp plugin).
     slack_x : numpy.ndarray or None, shape (N, n)
         Slack of the soft state bounds at steps 1..N (row k-1 for step k; zero for hard components);
         None when no state bound is soft.
@@ -58,6 +60,8 @@ class MPCResult:
         ``"hold"`` or ``"shift"`` when the solve failed and the opt-in fallback produced this plan, else None.
     error : str or None
         The failure message when ``fallback`` is set.
+    solver_status : str
+        The backend's own status text (``"solved"`` for OSQP, ``"optimal"`` for DAQP, CasADi's return status).
     """
 
     u: np.ndarray
@@ -65,12 +69,13 @@ class MPCResult:
     cost: float
     status: str
     solve_time: float
-    iterations: int
+    iterations: int | None
     slack_x: np.ndarray | None = None
     slack_c: np.ndarray | None = None
     solver: str = ""
     fallback: str | None = None
     error: str | None = None
+    solver_status: str = ""
 
 
 def is_stabilizable(A: np.ndarray, B: np.ndarray, tol: float = 1e-9) -> bool:
@@ -100,7 +105,8 @@ def is_stabilizable(A: np.ndarray, B: np.ndarray, tol: float = 1e-9) -> bool:
     return True
 
 
-def dare_terminal(A: np.ndarray, B: np.ndarray, G: np.ndarray, E: np.ndarray) -> np.ndarray:
+def dare_terminal(A: np.ndarray, B: np.ndarray, G: np.ndarray, E: np.ndarray, S: np.ndarray | None = None
+                  ) -> np.ndarray:
     """The DARE solution ``X`` of ``(A, B, G, E)`` via ``control.dare`` (which returns ``(X, L, G)``).
 
     Parameters
@@ -108,7 +114,9 @@ def dare_terminal(A: np.ndarray, B: np.ndarray, G: np.ndarray, E: np.ndarray) ->
     A, B : numpy.ndarray
         Discrete dynamics.
     G, E : numpy.ndarray
-        State and input weights.
+        State and input weights (``E`` positive definite).
+    S : numpy.ndarray, optional
+        Cross weight (n, m) of ``2 x'S u`` (outputs with a feedthrough ``D``: ``S = C'Qy D``).
 
     Returns
     -------
@@ -124,8 +132,11 @@ def dare_terminal(A: np.ndarray, B: np.ndarray, G: np.ndarray, E: np.ndarray) ->
         raise ValueError("P='dare' needs a stabilisable (A, B): some unstable mode is not reachable from the inputs")
     import control
 
+    if np.min(np.linalg.eigvalsh(0.5 * (E + E.T))) <= 1e-12 * max(1.0, float(np.max(np.abs(E)))):
+        raise ValueError("P='dare' needs a positive definite input weight E (the DARE of (A, B, G, E)); with a "
+                         "rate-only penalty give P as an array")
     try:
-        X, _, _ = control.dare(A, B, G, E)
+        X, _, _ = control.dare(A, B, G, E, S) if S is not None else control.dare(A, B, G, E)
     except Exception as exc:  # python-control raises ControlArgument / LinAlgError variants
         raise ValueError(f"P='dare': the DARE of (A, B, G, E) has no stabilising solution ({exc})") from exc
     X = np.asarray(X, dtype=float)
@@ -163,22 +174,31 @@ class LinearMPC:
 
     Solves ``min sum_{k=0}^{N-1} (x_k'G x_k + u_k'E u_k) + x_N'P x_N`` subject to
     ``x_{k+1} = A_k x_k + B_k u_k + c_k``, ``x_0 = x0``, the box bounds (states at steps 1..N, inputs at
-    0..N-1), optional polytopic rows and soft state bounds. The cost convention has no 1/2 on every backend.
+    0..N-1), optional polytopic rows, output bounds, a terminal set and soft state bounds. The cost convention
+    has no 1/2 on every backend.
+
+    **The k = 0 rule.** ``x_0`` is the measured state, not a decision: no constraint on the state alone is imposed
+    at k = 0. State box bounds apply to ``x_1 .. x_N``; a polytopic row whose input part ``D_0`` is zero is
+    inactive at k = 0; an output row without feedthrough applies at k = 1..N. A measured state outside a state
+    constraint is therefore not an infeasibility of the plan: the plan is infeasible (``InfeasibleError``, on every
+    backend, warm or cold) only when no admissible input sequence brings the predictions inside from k = 1 on.
+    Rows with an input part constrain ``u_0`` and apply at k = 0.
 
     Parameters
     ----------
     model : control.StateSpace or tuple (A, B)
         A discrete ``StateSpace`` is used as is; a continuous one needs ``dt`` and is discretised exactly
-        (ZOH, :func:`linear_mpc.discretize`); a tuple holds discrete-time ``(A, B)``.
+        (ZOH, :func:`linear_mpc.discretize`); a tuple holds discrete-time ``(A, B)`` (continuous-time with
+        ``continuous=True`` and ``dt``). A ``StateSpace`` with a non-zero ``D`` is refused unless ``D=`` is given.
     G : array_like, shape (n, n)
         Stage state weight, symmetric PSD. Alias ``Q``.
     E : array_like, shape (m, m)
-        Stage input weight, symmetric PD. Alias ``R``.
+        Stage input weight, symmetric PD; PSD (even zero) when ``rate_weight`` is positive definite. Alias ``R``.
     horizon : int
         Prediction horizon ``N >= 1``.
     P : None, array_like (n, n) or "dare", optional
         Terminal weight: None is equ5 (no terminal cost), an array is equ6, ``"dare"`` is the DARE solution
-        of ``(A, B, G, E)`` (needs a stabilisable ``(A, B)``).
+        of ``(A, B, G, E)`` (needs a stabilisable ``(A, B)`` and a PD ``E``; with outputs, of the total weights).
     x_min, x_max : array_like (n,) or float, optional
         State bounds on ``x_1 .. x_N`` (``-inf``/``inf`` entries: no bound). ``x_0`` is the measurement and is
         never constrained.
@@ -190,7 +210,17 @@ class LinearMPC:
         Keyword-only extras:
 
         ``Q``, ``R`` : aliases of ``G``, ``E`` (give one of each pair).
-        ``dt`` : float, sample time for a continuous ``StateSpace`` (also the timebase of :meth:`to_iosystem`).
+        ``dt`` : float, sample time for a continuous ``StateSpace`` (also the timebase of :meth:`to_iosystem`);
+        ``mpc.dt`` is None when unknown. ``continuous`` : bool, the tuple ``(A, B)`` is continuous-time (needs
+        ``dt``; discretised by ZOH).
+        ``terminal_set`` : None; ``"equality"`` (``x_N = x_ref[N]``, zero without a reference); ``"invariant"``
+        (the maximal positively invariant set of the LQR closed loop ``u = -K x``, ``K`` the gain of the DARE of
+        ``(A, B, G, E)`` that ``P="dare"`` uses, under the state, input and output bounds, by the LP iteration of
+        :mod:`linear_mpc.sets`; around the origin); or ``(H, h)`` for ``H x_N <= h``. Stored at stage N only.
+        ``C`` : (py, n) output map (a ``StateSpace`` model's ``C`` by default when any output option is given);
+        ``D`` : (py, m) feedthrough (default zero); ``Qy`` : (py, py) PSD output weight in the stage cost,
+        ``sum_{k<N} (y_k - y_ref)'Qy(y_k - y_ref)`` with ``y_k = C x_k + D u_k``; ``y_ref`` : (py,) or (N, py);
+        ``y_min``, ``y_max`` : (py,) or float output bounds (hard; k = 1..N without ``D``, 0..N-1 with it).
         ``soft_x`` : bool or bool array (n,), which state bounds are soft (default False).
         ``slack_weights`` : (l1, l2), penalty ``l1 s + l2 s^2`` per slack (default (1e3, 1e2)).
         ``x_ref`` : (n,) or (N+1, n) default state reference; ``u_ref`` : (m,) or (N, m) input reference.
@@ -198,18 +228,20 @@ class LinearMPC:
         ``du_0 = u_0 - u_prev``.
         ``constraints`` : ``(C, D, lb, ub)`` polytopic rows ``lb_k <= C_k x_k + D_k u_k <= ub_k``, k = 0..N
         (``D`` for k < N), with ``C`` (p, n) or (N+1, p, n), ``D`` (p, m) or (N, p, m), ``lb``/``ub`` (p,)
-        or (N+1, p). ``p`` is fixed here; values may change per :meth:`solve`.
+        or (N+1, p). ``p`` is fixed here; values may change per :meth:`solve`. The QP stores only the nonzeros.
         ``n_constraints`` : int, declare ``p`` without default values (rows inactive until given per solve).
         ``soft_constraints`` : bool, soften the polytopic rows (same slack weights).
         ``fallback`` : None, ``"hold"`` (repeat the last input) or ``"shift"`` (shift the last plan) on failure.
-        ``solver_options`` : dict of backend settings (OSQP settings, ``daqp.solve`` settings, ``casadi.conic``
-        options). ``plugin`` : str, the CasADi conic plugin (default ``"osqp"``).
+        ``solver_options`` : a preset name (``"default"``, ``"strict"``) or a dict of backend settings merged over
+        the default (OSQP settings, ``daqp.Model().settings`` names, ``casadi.conic`` options); unknown names
+        raise ValueError listing the valid ones. ``plugin`` : str, the CasADi conic plugin (default ``"osqp"``).
 
     Raises
     ------
     ValueError
-        Bad shapes, non-finite entries, G or P not symmetric PSD, E not PD, a lower bound above its upper
-        bound, ``P="dare"`` with a non-stabilisable ``(A, B)``, an unknown solver.
+        Bad shapes, non-finite entries, G or P not symmetric PSD, E not PD (not PSD with a PD ``rate_weight``),
+        a lower bound above its upper bound, ``P="dare"`` with a non-stabilisable ``(A, B)``, an unknown solver,
+        terminal set or preset, a ``StateSpace`` with a non-zero ``D`` and no ``D=``.
     TypeError
         Unknown keyword arguments.
     """
@@ -218,6 +250,7 @@ class LinearMPC:
         "Q",
         "R",
         "dt",
+        "continuous",
         "soft_x",
         "slack_weights",
         "x_ref",
@@ -230,6 +263,13 @@ class LinearMPC:
         "solver_options",
         "plugin",
         "dynamics_sparsity",
+        "terminal_set",
+        "C",
+        "D",
+        "Qy",
+        "y_ref",
+        "y_min",
+        "y_max",
     )
 
     def __init__(
@@ -249,7 +289,20 @@ class LinearMPC:
     ) -> None:
         reject_unknown("LinearMPC", options, self._OPTIONS)
         check_choice("solver", solver, SOLVERS)
-        A, B, self.dt = as_discrete_model(model, options.get("dt"))
+        continuous = options.get("continuous", False)
+        if not isinstance(continuous, bool | np.bool_):
+            raise ValueError(f"continuous must be True or False, got {continuous!r}")
+        if continuous:
+            if not isinstance(model, tuple | list):
+                raise ValueError("continuous=True is for a tuple (A, B); a control.StateSpace carries its own "
+                                 "timebase (dt == 0: continuous)")
+            if options.get("dt") is None:
+                raise ValueError("continuous=True needs dt: the sample time > 0 of the ZOH discretisation")
+            A, B = discretize(model[0], model[1], options["dt"])
+            self.dt: float | None = float(options["dt"])
+        else:
+            A, B, dt = as_discrete_model(model, options.get("dt"))
+            self.dt = None if dt is True else float(dt)
         n, m = B.shape
         self.A, self.B, self.n, self.m = A, B, n, m
         G = self._alias("G", G, "Q", options.get("Q"))
@@ -259,13 +312,31 @@ class LinearMPC:
         check_positive("horizon", horizon, integer=True)
         self.N = N = int(horizon)
         G = check_symmetric_psd("G", as_array("G", G, shape=(n, n)))
-        E = check_positive_definite("E", as_array("E", E, shape=(m, m)))
+
+        rate = options.get("rate_weight")
+        if rate is not None:
+            if np.ndim(rate) == 0:
+                rate = float(rate) * np.eye(m)
+            elif np.ndim(rate) == 1:
+                rate = np.diag(as_array("rate_weight", rate, shape=(m,)))
+            rate = check_symmetric_psd("rate_weight", as_array("rate_weight", rate, shape=(m, m)))
+        rate_pd = rate is not None and float(np.min(np.linalg.eigvalsh(rate))) > 1e-12 * max(
+            1.0, float(np.max(np.abs(rate))))
+        E = self._check_E(as_array("E", E, shape=(m, m)), rate_pd)
+
+        output = self._parse_outputs(model, options)
+        S = None
+        Gt, Et = G, E
+        if output is not None and output[2] is not None:
+            Cy, Dy, Qy = output[0], output[1], output[2]
+            Gt, Et = G + Cy.T @ Qy @ Cy, E + Dy.T @ Qy @ Dy
+            S = Cy.T @ Qy @ Dy if np.any(Dy) else None
         if P is None:
             Pm = np.zeros((n, n))
         elif isinstance(P, str):
             if P != "dare":
                 raise ValueError(f"P must be None, an (n, n) array or 'dare', got {P!r}")
-            Pm = dare_terminal(A, B, G, E)
+            Pm = dare_terminal(A, B, Gt, Et, S)
         else:
             Pm = check_symmetric_psd("P", as_array("P", P, shape=(n, n)))
         self.G, self.E, self.P = G, E, Pm
@@ -293,14 +364,6 @@ class LinearMPC:
         if np.any(sw < 0) or (sw[0] == 0 and sw[1] == 0):
             raise ValueError(f"slack_weights must be (l1, l2) with l1, l2 >= 0 and not both 0, got {tuple(sw)}")
 
-        rate = options.get("rate_weight")
-        if rate is not None:
-            if np.ndim(rate) == 0:
-                rate = float(rate) * np.eye(m)
-            elif np.ndim(rate) == 1:
-                rate = np.diag(as_array("rate_weight", rate, shape=(m,)))
-            rate = check_symmetric_psd("rate_weight", as_array("rate_weight", rate, shape=(m, m)))
-
         constraints = options.get("constraints")
         p = options.get("n_constraints")
         if constraints is not None:
@@ -324,10 +387,23 @@ class LinearMPC:
         self.fallback = fallback
         self.solver = solver
 
+        self.output = output
+        self.py = 0 if output is None else output[0].shape[0]
+        if output is not None:
+            Cy, Dy, Qy, y_min, y_max = output
+            qp_output = (Cy, Dy, Qy if Qy is not None else np.zeros((self.py, self.py)), y_min, y_max)
+        else:
+            qp_output = None
+        term, term_eq = self._parse_terminal(options.get("terminal_set"), Gt, Et, S, output)
+        self.terminal_set = options.get("terminal_set") if isinstance(options.get("terminal_set"), str | None) \
+            else "(H, h)"
+        self.terminal_rows = term  # (H, lo, hi) or None
+
         sparsity = options.get("dynamics_sparsity", "model")
         check_choice("dynamics_sparsity", sparsity, ("model", "dense"))
         self.qp = QPData(A, B, G, E, Pm, N, self.x_min, self.x_max, self.u_min, self.u_max, soft_mask, p, soft_c,
-                         sw[0], sw[1], rate, dense=sparsity == "dense")
+                         sw[0], sw[1], rate, dense=sparsity == "dense", output=qp_output, terminal=term,
+                         terminal_equality=term_eq)
         self.rate = rate
         self._A_seq = np.broadcast_to(A, (N, n, n))
         self._B_seq = np.broadcast_to(B, (N, n, m))
@@ -341,14 +417,116 @@ class LinearMPC:
         self._x_ref0 = np.zeros((N + 1, n)) if options.get("x_ref") is None else self._ref("x_ref", options["x_ref"],
                                                                                            N + 1, n)
         self._u_ref0 = np.zeros((N, m)) if options.get("u_ref") is None else self._ref("u_ref", options["u_ref"], N, m)
+        if options.get("y_ref") is not None and (output is None or output[2] is None):
+            raise ValueError("y_ref needs an output weight: give Qy= (and C=)")
+        self._y_ref0 = np.zeros((N, self.py)) if options.get("y_ref") is None else self._ref(
+            "y_ref", options["y_ref"], N, self.py)
         self._refs_default = True
-        self.qp.set_refs(self._x_ref0, self._u_ref0, np.zeros(m))
+        self.qp.set_refs(self._x_ref0, self._u_ref0, np.zeros(m), self._y_ref0)
 
         t0 = time.perf_counter()
         self.backend = make_backend(solver, self.qp, options.get("solver_options"), options.get("plugin"))
         self.setup_time = time.perf_counter() - t0
         self._u_last: np.ndarray | None = None
         self._plan: np.ndarray | None = None
+
+    # -- construction helpers ----------------------------------------------------------------------
+    @staticmethod
+    def _check_E(E: np.ndarray, rate_pd: bool) -> np.ndarray:
+        """E symmetric PD, or PSD when the rate weight is PD (then the input Hessian is PD)."""
+        scale = max(1.0, float(np.max(np.abs(E)))) if E.size else 1.0
+        if not np.allclose(E, E.T, atol=1e-9 * scale, rtol=0):
+            raise ValueError("E must be symmetric")
+        E = 0.5 * (E + E.T)
+        smallest = float(np.min(np.linalg.eigvalsh(E))) if E.size else 1.0
+        if rate_pd:
+            if smallest < -1e-9 * scale:
+                raise ValueError(f"E must be positive semidefinite (with a positive definite rate_weight), smallest "
+                                 f"eigenvalue {smallest:.3g}")
+        elif smallest <= 1e-12 * scale:
+            raise ValueError(f"E must be positive definite (smallest eigenvalue {smallest:.3g}); a positive "
+                             "semidefinite E (even zero) needs a positive definite rate_weight")
+        return E
+
+    def _parse_outputs(self, model: Any, options: dict) -> tuple | None:
+        """``(C, D, Qy or None, y_min, y_max)`` from the output options, or None without outputs."""
+        n, m = self.n, self.m
+        model_D = getattr(model, "D", None) if not isinstance(model, tuple | list) else None
+        model_D = None if model_D is None else np.asarray(model_D, dtype=float)
+        given_D = options.get("D")
+        if model_D is not None and np.any(model_D != 0) and given_D is None:
+            raise ValueError("model has a non-zero feedthrough D; pass D= (e.g. D=model.D, with C=model.C by "
+                             "default) to use y = C x + D u in the output weight and bounds, or a model with D = 0")
+        keys = ("C", "D", "Qy", "y_ref", "y_min", "y_max")
+        if all(options.get(k) is None for k in keys):
+            return None
+        C = options.get("C")
+        if C is None:
+            if isinstance(model, tuple | list) or getattr(model, "C", None) is None:
+                raise ValueError("the output options (Qy, y_ref, y_min, y_max, D) need the output map C= of shape "
+                                 f"(py, {n})")
+            C = np.asarray(model.C, dtype=float)
+        C = as_array("C", np.atleast_2d(np.asarray(C, dtype=float)))
+        if C.ndim != 2 or C.shape[1] != n:
+            raise ValueError(f"C must have shape (py, {n}), got {C.shape}")
+        py = C.shape[0]
+        if given_D is None:
+            D = np.zeros((py, m))
+        else:
+            D = as_array("D", np.asarray(given_D, dtype=float).reshape(-1, m) if np.size(given_D) == py * m
+                         else given_D, shape=(py, m))
+        Qy = options.get("Qy")
+        if Qy is not None:
+            if np.ndim(Qy) == 0:
+                Qy = float(Qy) * np.eye(py)
+            elif np.ndim(Qy) == 1:
+                Qy = np.diag(as_array("Qy", Qy, shape=(py,)))
+            Qy = check_symmetric_psd("Qy", as_array("Qy", Qy, shape=(py, py)))
+        y_min = _bound("y_min", options.get("y_min"), py, -np.inf)
+        y_max = _bound("y_max", options.get("y_max"), py, np.inf)
+        bad = np.flatnonzero(y_min > y_max)
+        if bad.size:
+            raise ValueError(f"y_min must be <= y_max elementwise; component {int(bad[0])} has "
+                             f"y_min={y_min[bad[0]]} > y_max={y_max[bad[0]]}")
+        return C, D, Qy, y_min, y_max
+
+    def _parse_terminal(self, ts: Any, Gt: np.ndarray, Et: np.ndarray, S: np.ndarray | None,
+                        output: tuple | None) -> tuple[tuple | None, bool]:
+        """The terminal rows ``(H, lo, hi)`` and whether they follow the state reference (``"equality"``)."""
+        n = self.n
+        if ts is None:
+            return None, False
+        if isinstance(ts, str):
+            if ts == "equality":
+                return (np.eye(n), np.zeros(n), np.zeros(n)), True
+            if ts == "invariant":
+                from linear_mpc.sets import lqr_invariant_set
+
+                if np.min(np.linalg.eigvalsh(Et)) <= 1e-12:
+                    raise ValueError("terminal_set='invariant' needs the LQR gain of (A, B, G, E): E must be positive "
+                                     "definite")
+                if not is_stabilizable(self.A, self.B):
+                    raise ValueError("terminal_set='invariant' needs a stabilisable (A, B)")
+                Pd = dare_terminal(self.A, self.B, Gt, Et, S)
+                BtP = self.B.T @ Pd
+                K = np.linalg.solve(Et + BtP @ self.B, BtP @ self.A + (S.T if S is not None else 0.0))
+                extra = None
+                if output is not None:
+                    Cy, Dy, _, y_min, y_max = output
+                    Ccl = Cy - Dy @ K
+                    extra = (np.vstack([Ccl, -Ccl]), np.r_[y_max, -y_min])
+                H, h = lqr_invariant_set(self.A, self.B, K, self.x_min, self.x_max, self.u_min, self.u_max,
+                                         extra=extra)
+                self.terminal_gain = K
+                return (H, np.full(len(h), -np.inf), h), False
+            raise ValueError(f"terminal_set must be one of None, 'equality', 'invariant' or a pair (H, h), got {ts!r}")
+        if not isinstance(ts, tuple | list) or len(ts) != 2:
+            raise ValueError(f"terminal_set must be one of None, 'equality', 'invariant' or a pair (H, h), got {ts!r}")
+        H = as_array("terminal_set H", np.atleast_2d(np.asarray(ts[0], dtype=float)))
+        if H.ndim != 2 or H.shape[1] != n:
+            raise ValueError(f"terminal_set H must have shape (r, {n}), got {H.shape}")
+        h = _bound("terminal_set h", ts[1], H.shape[0], np.inf)
+        return (H, np.full(H.shape[0], -np.inf), h), False
 
     # -- helpers -----------------------------------------------------------------------------------
     @staticmethod
@@ -386,12 +564,31 @@ class LinearMPC:
         return C, D, lb, ub
 
     # -- solving -----------------------------------------------------------------------------------
+    def _vector(self, name: str, value: Any, size: int) -> np.ndarray:
+        """A state-like vector: shape (size,) or any shape with ``size`` entries ((1, size), (size, 1), ...)."""
+        arr = np.asarray(value)
+        if np.iscomplexobj(arr):
+            raise ValueError(f"{name} must be real, got a complex array (pass its real part if that is meant)")
+        try:
+            arr = arr.astype(float, copy=False)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{name} must be a real array of shape ({size},), got {value!r}") from exc
+        if arr.shape != (size,):
+            if arr.size != size:
+                raise ValueError(f"{name} must have shape ({size},) (or any shape with {size} entries), "
+                                 f"got {arr.shape}")
+            arr = arr.reshape(size)
+        if not np.isfinite(arr).all():
+            raise ValueError(f"{name} must have finite entries (no NaN or inf)")
+        return arr
+
     def solve(
         self,
         x0: Any,
         *,
         x_ref: Any = None,
         u_ref: Any = None,
+        y_ref: Any = None,
         u_prev: Any = None,
         dynamics: Any = None,
         constraints: Any = None,
@@ -401,13 +598,16 @@ class LinearMPC:
         Parameters
         ----------
         x0 : array_like, shape (n,)
-            Current state.
+            Current state (any shape with n real entries, e.g. (1, n)).
         x_ref : array_like (n,) or (N+1, n), optional
             State reference for this solve (default: the one given at construction, else 0).
         u_ref : array_like (m,) or (N, m), optional
             Input reference for this solve.
+        y_ref : array_like (py,) or (N, py), optional
+            Output reference for this solve (needs ``Qy``).
         u_prev : array_like (m,), optional
-            Previous input for the input-rate penalty (default: the last planned first input, 0 at first).
+            Previous input for the input-rate penalty (default: the last planned first input, 0 at first); any
+            shape with m entries.
         dynamics : tuple, optional
             ``(A_k, B_k)`` or ``(A_k, B_k, c_k)`` for ``x_{k+1} = A_k x_k + B_k u_k + c_k``; each either one
             matrix/vector for all stages or a stack over k = 0..N-1 ((N, n, n), (N, n, m), (N, n)). The
@@ -425,7 +625,8 @@ class LinearMPC:
         Raises
         ------
         InfeasibleError
-            The problem is infeasible; the message names the bound, step and component where it can.
+            The hard constraints cannot be met (on every backend, warm or cold); the message names the bound,
+            step and component.
         SolverError
             The solver stopped early (iteration limit, numerical trouble), with its status.
         ValueError
@@ -433,13 +634,7 @@ class LinearMPC:
         """
         t0 = time.perf_counter()
         qp = self.qp
-        x0 = np.asarray(x0, dtype=float)
-        if x0.shape != (self.n,):
-            x0 = x0.reshape(-1) if x0.size == self.n else x0
-            if x0.shape != (self.n,):
-                raise ValueError(f"x0 must have shape ({self.n},), got {np.shape(x0)}")
-        if not np.isfinite(x0).all():
-            raise ValueError("x0 must have finite entries (no NaN or inf)")
+        x0 = self._vector("x0", x0, self.n)
         qp.set_x0(x0)
         if dynamics is not None:
             if not isinstance(dynamics, tuple | list) or len(dynamics) not in (2, 3):
@@ -462,17 +657,23 @@ class LinearMPC:
         elif self._custom_constraints:
             qp.set_polytopic(*self._constraints0)  # back to the values given at construction
             self._custom_constraints = False
-        if x_ref is not None or u_ref is not None or self.rate is not None or not self._refs_default:
+        if y_ref is not None and (self.output is None or self.output[2] is None):
+            raise ValueError("y_ref needs an output weight: give Qy= (and C=) to LinearMPC")
+        if (x_ref is not None or u_ref is not None or y_ref is not None or self.rate is not None
+                or not self._refs_default):
             xr = self._x_ref0 if x_ref is None else self._ref("x_ref", x_ref, self.N + 1, self.n)
             ur = self._u_ref0 if u_ref is None else self._ref("u_ref", u_ref, self.N, self.m)
+            yr = self._y_ref0 if y_ref is None else self._ref("y_ref", y_ref, self.N, self.py)
             if u_prev is not None:
-                up = as_array("u_prev", u_prev, shape=(self.m,))
+                up = self._vector("u_prev", u_prev, self.m)
             else:
                 up = self._u_last if self._u_last is not None else np.zeros(self.m)
-            qp.set_refs(xr, ur, up)
-            self._refs_default = x_ref is None and u_ref is None and self.rate is None
+            qp.set_refs(xr, ur, up, yr)
+            self._refs_default = x_ref is None and u_ref is None and y_ref is None and self.rate is None
+        elif u_prev is not None:
+            self._vector("u_prev", u_prev, self.m)  # validated even when no rate penalty uses it
         out = self.backend.solve()
-        if out.kind != "solved":
+        if out.kind != "optimal":
             exc: MPCError
             diag = diagnose_infeasibility(qp, out.status)
             if out.kind == "infeasible" or diag.bound is not None:
@@ -483,13 +684,14 @@ class LinearMPC:
                 exc = SolverError(f"the {self.solver} solver stopped without a solution: status {out.status!r} "
                                   f"after {out.iterations} iterations", out.status)
             return self._fallback(exc, x0, out, t0)
-        x, u, sx, sc = qp.split(out.z)
-        x = x.copy()
-        x[0] = x0
-        cost = out.objective + qp.const if out.objective is not None else qp.objective(out.z)
+        z = out.z
+        z[: self.n] = x0  # x_0 is the measurement (the solver meets it to its tolerance)
+        x, u, sx, sc = qp.split(z)
+        cost = qp.objective(z)  # the cost of the returned plan, in the project's convention
         self._plan = u
         self._u_last = u[0]
-        return MPCResult(u, x, cost, out.status, time.perf_counter() - t0, out.iterations, sx, sc, self.solver)
+        return MPCResult(u, x, cost, "optimal", time.perf_counter() - t0, out.iterations, sx, sc, self.solver,
+                         solver_status=out.status)
 
     def _fallback(self, exc: MPCError, x0: np.ndarray, out, t0: float) -> MPCResult:
         if self.fallback is None or self._plan is None:
@@ -510,8 +712,8 @@ class LinearMPC:
         cost = qp.objective(z)
         self._plan = u
         self._u_last = u[0]
-        return MPCResult(u, x, cost, out.status, time.perf_counter() - t0, out.iterations, None, None, self.solver,
-                         fallback=self.fallback, error=str(exc))
+        return MPCResult(u, x, cost, out.kind, time.perf_counter() - t0, out.iterations, None, None, self.solver,
+                         fallback=self.fallback, error=str(exc), solver_status=out.status)
 
     def control(self, x0: Any, **kwargs: Any) -> np.ndarray:
         """The first planned input ``u_0`` for state ``x0`` (keywords as :meth:`solve`).
@@ -521,13 +723,13 @@ class LinearMPC:
         x0 : array_like, shape (n,)
             Current state.
         **kwargs
-            ``x_ref``, ``u_ref``, ``u_prev``, ``dynamics``, ``constraints`` as in :meth:`solve`.
+            ``x_ref``, ``u_ref``, ``y_ref``, ``u_prev``, ``dynamics``, ``constraints`` as in :meth:`solve`.
 
         Returns
         -------
         numpy.ndarray, shape (m,)
         """
-        reject_unknown("control", kwargs, ("x_ref", "u_ref", "u_prev", "dynamics", "constraints"))
+        reject_unknown("control", kwargs, ("x_ref", "u_ref", "y_ref", "u_prev", "dynamics", "constraints"))
         return self.solve(x0, **kwargs).u[0].copy()
 
     # -- Controller protocol -----------------------------------------------------------------------

@@ -3,7 +3,8 @@
 Decision vector ``z = [x_0 .. x_N, u_0 .. u_{N-1}, s_x, s_c]`` (states, inputs, slacks of soft state bounds,
 slacks of soft polytopic rows). The QP is written in OSQP's form
 ``min 1/2 z'Hz + q'z  s.t.  l <= A z <= u``; the MPC cost in the project's convention
-(``J = sum x'Gx + u'Eu + x_N'P x_N``, no 1/2) is ``1/2 z'Hz + q'z + const`` with ``H = 2 blkdiag(G, .., P, E, ..)``.
+(``J = sum x'Gx + u'Eu + x_N'P x_N``, no 1/2) is ``1/2 z'Hz + q'z + const`` with ``H = 2 blkdiag(G, .., P, E, ..)``
+(plus the output weight ``C'Qy C``, ``D'Qy D`` and the cross term ``C'Qy D`` at k < N, and the input-rate weight).
 
 Constraint rows, in order:
 
@@ -11,12 +12,23 @@ Constraint rows, in order:
 2. state box on ``x_1 .. x_N`` (components with a finite bound; soft components get two rows with a slack);
 3. input box on ``u_0 .. u_{N-1}``;
 4. polytopic rows ``lb_k <= C_k x_k + D_k u_k <= ub_k``, k = 0..N (no ``u_N``: ``D`` has N stages);
-5. slack nonnegativity.
+5. output rows ``y_min <= C x_k + D u_k <= y_max`` (only the components with a finite bound);
+6. terminal rows ``lo <= H x_N <= hi`` (stage N only);
+7. slack nonnegativity.
 
-The dynamics blocks ``A_k, B_k`` store the nonzeros of the model's ``(A, B)`` (or every entry, ``dense=True``);
-the polytopic blocks ``C_k, D_k`` are dense. An LTV update inside the pattern changes only values
-(``Ax = vals[perm]``); one with nonzeros outside it grows the pattern once and bumps ``structure_version``, and the
-backends set up again.
+**The k = 0 rule** (one rule for every state constraint): ``x_0`` is the measurement, not a decision, so a row
+that involves only the state is never imposed at k = 0: the box bounds apply to ``x_1 .. x_N``, a polytopic row
+whose input part ``D_0`` is zero is inactive at k = 0 (its bounds are set to -inf/inf for that stage), an
+output row with zero ``D`` applies at k = 1..N. A measured state outside a state constraint is therefore not an
+infeasibility of the plan; the plan is infeasible only when no input sequence brings the predicted states back
+inside from k = 1 on. Rows that involve the inputs (``D`` nonzero) constrain ``u_0`` and apply at k = 0 (an output
+row with nonzero ``D`` applies at k = 0..N-1, where ``u_k`` exists).
+
+Every block stores only its nonzeros: the dynamics blocks hold the nonzeros of the model's ``(A, B)`` (or every
+entry, ``dense=True``), the polytopic blocks the nonzeros of the ``C``/``D`` values seen so far, the output and
+terminal rows the nonzeros of their fixed matrices at the stages they apply to. An update inside the pattern
+changes only values (``Ax = vals[perm]``); one with nonzeros outside it grows the pattern once and bumps
+``structure_version``, and the backends set up again.
 """
 
 from __future__ import annotations
@@ -25,6 +37,9 @@ import numpy as np
 import scipy.sparse as sp
 
 __all__ = ["QPData"]
+
+#: Row kinds of :attr:`QPData.row_kind` (the diagnosis names the bound of a violated row from them).
+ROW_DYN, ROW_X, ROW_XSOFT, ROW_U, ROW_POLY, ROW_OUT, ROW_TERM, ROW_SLACK = range(8)
 
 
 class QPData:
@@ -55,6 +70,13 @@ class QPData:
         with ``u_{-1} = u_prev``.
     dense : bool, default False
         Store every entry of the dynamics blocks (else only the nonzeros of ``(A, B)``, grown on demand).
+    output : tuple or None, optional
+        ``(C, D, Qy, y_min, y_max)``: outputs ``y_k = C x_k + D u_k`` ((py, n), (py, m)), their weight ``Qy``
+        (py, py) PSD in the stage cost (k = 0..N-1) and their bounds (py,) (``-inf``/``inf`` for none).
+    terminal : tuple or None, optional
+        ``(H, lo, hi)``: terminal rows ``lo <= H x_N <= hi``, ``H`` (nT, n).
+    terminal_equality : bool, default False
+        The terminal rows are ``x_N = x_ref[N]`` (``H = I``; ``lo = hi`` follow the state reference).
     """
 
     def __init__(
@@ -76,11 +98,18 @@ class QPData:
         slack_l2: float,
         rate: np.ndarray | None,
         dense: bool = False,
+        *,
+        output: tuple | None = None,
+        terminal: tuple | None = None,
+        terminal_equality: bool = False,
     ) -> None:
         n, m = B.shape
         # sparsity pattern of the dynamics blocks: the model's nonzeros (grown on demand), or dense
         self.mask_A = np.ones((n, n), bool) if dense else (A != 0)
         self.mask_B = np.ones((n, m), bool) if dense else (B != 0)
+        # polytopic blocks: the nonzeros of the values seen so far (grown on demand)
+        self.mask_C = np.zeros((p, n), bool)
+        self.mask_D = np.zeros((p, m), bool)
         self.structure_version = 0
         self.n, self.m, self.N, self.p = n, m, N, p
         self.G, self.E, self.P, self.rate = G, E, P, rate
@@ -91,6 +120,18 @@ class QPData:
         self.u_comp = np.flatnonzero(np.isfinite(u_min) | np.isfinite(u_max))
         self.soft_c = bool(soft_c) and p > 0
         self.x_min, self.x_max, self.u_min, self.u_max = x_min, x_max, u_min, u_max
+        self.output = output
+        if output is not None:
+            Cy, Dy, Qy, y_min, y_max = output
+            self.Cy, self.Dy, self.Qy = Cy, Dy, Qy
+            self.y_min, self.y_max = y_min, y_max
+            self.py = Cy.shape[0]
+        else:
+            self.Cy = self.Dy = self.Qy = None
+            self.py = 0
+        self.terminal = terminal
+        self.terminal_equality = bool(terminal_equality)
+        self.nT = 0 if terminal is None else terminal[0].shape[0]
 
         nX, nU = (N + 1) * n, N * m
         nsx = N * len(self.soft_comp)
@@ -102,16 +143,36 @@ class QPData:
         self.isx = nX + nU + np.arange(nsx).reshape(N, len(self.soft_comp))
         self.isc = nX + nU + nsx + np.arange(nsc).reshape(N + 1, p) if self.soft_c else np.zeros((0, p), int)
 
-        self._assemble(np.broadcast_to(A, (N, n, n)), np.broadcast_to(B, (N, n, m)))
+        self.A_seq = np.broadcast_to(A, (N, n, n)).copy()
+        self.B_seq = np.broadcast_to(B, (N, n, m)).copy()
+        self.c_seq = np.zeros((N, n))
+        self.C_seq = np.zeros((N + 1, p, n))
+        self.D_seq = np.zeros((N, p, m))
+        self.lb_seq = np.full((N + 1, p), -np.inf)
+        self.ub_seq = np.full((N + 1, p), np.inf)
+        self._assemble(self.A_seq, self.B_seq)
 
         # Hessian (1/2 z'Hz) and the constant parts of q
-        Hx = sp.block_diag([2 * G] * N + [2 * P])
-        Hu = sp.block_diag([2 * E] * N)
+        Gt, Et = G, E
+        S = None
+        if self.Qy is not None:
+            Gt = G + self.Cy.T @ self.Qy @ self.Cy
+            Et = E + self.Dy.T @ self.Qy @ self.Dy
+            S = self.Cy.T @ self.Qy @ self.Dy
+            if not np.any(S):
+                S = None
+        Hx = sp.block_diag([2 * Gt] * N + [2 * P])
+        Hu = sp.block_diag([2 * Et] * N)
         if rate is not None:
             Dm = sp.eye(N) - sp.eye(N, k=-1)
             Hu = Hu + 2 * sp.kron(Dm.T @ Dm, sp.csr_matrix(rate))
-        Hs = 2 * self.slack_l2 * sp.eye(nsx + nsc)
-        self.H = sp.block_diag([Hx, Hu, Hs], format="csc")
+        Hxu = sp.kron(sp.eye(N + 1, N), sp.csr_matrix(2 * S)) if S is not None else None
+        Hs = 2 * self.slack_l2 * sp.eye(nsx + nsc) if nsx + nsc else None
+        blocks = [[Hx, Hxu], [Hxu.T if Hxu is not None else None, Hu]]
+        H = sp.bmat(blocks, format="csc")
+        if Hs is not None:
+            H = sp.block_diag([H, Hs], format="csc")
+        self.H = H.tocsc()
         self.H.eliminate_zeros()  # dense weight blocks would otherwise store their zeros (and slow OSQP down)
         self.H.sort_indices()
         self.H_triu = sp.triu(self.H, format="csc")
@@ -121,36 +182,40 @@ class QPData:
         self.bounds_version = 0  # bumped whenever l/u change outside the x0 and c rows
         self.const = 0.0
 
-        self.A_seq = np.broadcast_to(A, (N, n, n)).copy()
-        self.B_seq = np.broadcast_to(B, (N, n, m)).copy()
-        self.c_seq = np.zeros((N, n))
-        self.C_seq = np.zeros((N + 1, p, n))
-        self.D_seq = np.zeros((N, p, m))
-        self.lb_seq = np.full((N + 1, p), -np.inf)
-        self.ub_seq = np.full((N + 1, p), np.inf)
         self.matrix_version = 0  # bumped whenever A's values change
         self.x_ref = np.zeros((N + 1, n))
         self.u_ref = np.zeros((N, m))
+        self.y_ref = np.zeros((N, self.py))
         self.u_prev = np.zeros(m)
         self.refs_zero = True
+        if self.terminal_equality:
+            self._set_terminal_bounds(np.zeros(n), np.zeros(n))
 
     def _assemble(self, A_seq: np.ndarray, B_seq: np.ndarray) -> None:
-        """Build the constraint matrix, bounds and value slots for the current sparsity pattern."""
-        n, m, N, p = self.n, self.m, self.N, self.p
+        """Build the constraint matrix, bounds, row labels and value slots for the current sparsity pattern."""
+        n, N, p = self.n, self.N, self.p
         x_min, x_max, u_min, u_max = self.x_min, self.x_max, self.u_min, self.u_max
         nz, nX, nU, nsx, nsc = self.nz, self.nX, self.nU, self.nsx, self.nsc
         rows, cols, vals = [], [], []
         lo, hi = [], []
-        r = 0
+        kinds, steps, comps = [], [], []
+        nvals = [0]
 
         def add(rr, cc, vv):
-            rows.append(np.asarray(rr, dtype=np.int64).ravel())
+            rr = np.asarray(rr, dtype=np.int64).ravel()
+            rows.append(rr)
             cols.append(np.asarray(cc, dtype=np.int64).ravel())
             vals.append(np.asarray(vv, dtype=float).ravel())
+            nvals[0] += rr.size
+
+        def label(kind, count, step, comp):
+            kinds.append(np.full(count, kind))
+            steps.append(np.broadcast_to(np.asarray(step), (count,)))
+            comps.append(np.broadcast_to(np.asarray(comp), (count,)))
 
         def block(r0, rws, cls, M, mask=None):
             """Block M at rows r0 + rws and columns cls (entries where ``mask``); returns its value slots."""
-            start = sum(len(v) for v in vals)
+            start = nvals[0]
             rr, cc = np.meshgrid(r0 + np.asarray(rws), np.asarray(cls), indexing="ij")
             if mask is not None:
                 rr, cc, M = rr[mask], cc[mask], np.asarray(M)[mask]
@@ -170,25 +235,30 @@ class QPData:
         self.n_eq = r
         lo.append(np.zeros(r))
         hi.append(np.zeros(r))
+        label(ROW_DYN, r, np.repeat(np.arange(N + 1), n), np.tile(np.arange(n), N + 1))
 
         # 2. state box on x_1..x_N
         r_start = r
         for k in range(1, N + 1):
-            for i in self.hard_comp:
-                add([r], [self.ix[k, i]], [1.0])
-                lo.append([x_min[i]])
-                hi.append([x_max[i]])
-                r += 1
+            hc = self.hard_comp
+            if hc.size:
+                add(r + np.arange(hc.size), self.ix[k, hc], np.ones(hc.size))
+                lo.append(x_min[hc])
+                hi.append(x_max[hc])
+                label(ROW_X, hc.size, k, hc)
+                r += hc.size
             for j, i in enumerate(self.soft_comp):
                 if np.isfinite(x_min[i]):
                     add([r, r], [self.ix[k, i], self.isx[k - 1, j]], [1.0, 1.0])
                     lo.append([x_min[i]])
                     hi.append([np.inf])
+                    label(ROW_XSOFT, 1, k, i)
                     r += 1
                 if np.isfinite(x_max[i]):
                     add([r, r], [self.ix[k, i], self.isx[k - 1, j]], [1.0, -1.0])
                     lo.append([-np.inf])
                     hi.append([x_max[i]])
+                    label(ROW_XSOFT, 1, k, i)
                     r += 1
         self.rows_x = slice(r_start, r)
 
@@ -200,22 +270,23 @@ class QPData:
                 add(r + np.arange(nuc), self.iu[k, self.u_comp], np.ones(nuc))
                 lo.append(u_min[self.u_comp])
                 hi.append(u_max[self.u_comp])
+                label(ROW_U, nuc, k, self.u_comp)
                 r += nuc
         self.rows_u = slice(r_start, r)
 
-        # 4. polytopic rows
+        # 4. polytopic rows (only the nonzeros of the values seen so far)
         r_start = r
-        self.slot_C = np.zeros((N + 1, p * n), dtype=np.int64)
-        self.slot_D = np.zeros((N, p * m), dtype=np.int64)
+        self.slot_C = np.zeros((N + 1, int(self.mask_C.sum())), dtype=np.int64)
+        self.slot_D = np.zeros((N, int(self.mask_D.sum())), dtype=np.int64)
         self.c_lo_rows = np.zeros((N + 1, p), dtype=np.int64)
         self.c_hi_rows = np.zeros((N + 1, p), dtype=np.int64)
+        self._dup_C = {}
         if p:
-            zC, zD = np.zeros((p, n)), np.zeros((p, m))
             reps = 2 if self.soft_c else 1
             for k in range(N + 1):
                 for rep in range(reps):
-                    slots_c = block(r, np.arange(p), self.ix[k], zC)
-                    slots_d = block(r, np.arange(p), self.iu[k], zD) if k < N else None
+                    slots_c = block(r, np.arange(p), self.ix[k], self.C_seq[k], self.mask_C)
+                    slots_d = block(r, np.arange(p), self.iu[k], self.D_seq[k], self.mask_D) if k < N else None
                     if rep == 0:
                         self.slot_C[k] = slots_c
                         if k < N:
@@ -224,7 +295,6 @@ class QPData:
                         self.c_hi_rows[k] = r + np.arange(p)
                     else:
                         # second copy of the block: same values, for the upper row of a soft constraint
-                        self._dup_C = getattr(self, "_dup_C", {})
                         self._dup_C[k] = (slots_c, slots_d)
                         self.c_hi_rows[k] = r + np.arange(p)
                     if self.soft_c:
@@ -232,16 +302,52 @@ class QPData:
                         add(r + np.arange(p), self.isc[k], np.full(p, sign))
                     lo.append(np.full(p, -np.inf))
                     hi.append(np.full(p, np.inf))
+                    label(ROW_POLY, p, k, np.arange(p))
                     r += p
         self.rows_c = slice(r_start, r)
 
-        # 5. slack >= 0
+        # 5. output rows y_min <= C x_k + D u_k <= y_max (k = 1..N for rows without D, 0..N-1 with D)
+        r_start = r
+        if self.py:
+            Cy, Dy = self.Cy, self.Dy
+            has_d = np.any(Dy != 0, axis=1)
+            fin = np.isfinite(self.y_min) | np.isfinite(self.y_max)
+            for k in range(N + 1):
+                for i in np.flatnonzero(fin):
+                    if (has_d[i] and k == N) or (not has_d[i] and k == 0):
+                        continue
+                    jc = np.flatnonzero(Cy[i])
+                    add(np.full(jc.size, r), self.ix[k, jc], Cy[i, jc])
+                    if k < N:
+                        jd = np.flatnonzero(Dy[i])
+                        add(np.full(jd.size, r), self.iu[k, jd], Dy[i, jd])
+                    lo.append([self.y_min[i]])
+                    hi.append([self.y_max[i]])
+                    label(ROW_OUT, 1, k, i)
+                    r += 1
+        self.rows_y = slice(r_start, r)
+
+        # 6. terminal rows lo <= H x_N <= hi
+        r_start = r
+        if self.nT:
+            Ht, tlo, thi = self.terminal
+            for i in range(self.nT):
+                jc = np.flatnonzero(Ht[i])
+                add(np.full(jc.size, r + i), self.ix[N, jc], Ht[i, jc])
+            lo.append(np.asarray(tlo, float))
+            hi.append(np.asarray(thi, float))
+            label(ROW_TERM, self.nT, N, np.arange(self.nT))
+            r += self.nT
+        self.rows_t = slice(r_start, r)
+
+        # 7. slack >= 0
         r_start = r
         ns = nsx + nsc
         if ns:
             add(r + np.arange(ns), nX + nU + np.arange(ns), np.ones(ns))
             lo.append(np.zeros(ns))
             hi.append(np.full(ns, np.inf))
+            label(ROW_SLACK, ns, -1, np.arange(ns))
             r += ns
         self.rows_s = slice(r_start, r)
         self.n_con = r
@@ -255,8 +361,10 @@ class QPData:
         self.A = Acsc
         self.l = np.concatenate([np.asarray(v, float) for v in lo])
         self.u = np.concatenate([np.asarray(v, float) for v in hi])
-        self.l0, self.u0 = self.l.copy(), self.u.copy()
-
+        self.row_kind = np.concatenate(kinds).astype(np.int8)
+        self.row_step = np.concatenate(steps).astype(np.int64)
+        self.row_comp = np.concatenate(comps).astype(np.int64)
+        self._write_polytopic_bounds()
 
     # -- updates -----------------------------------------------------------------------------------
     def set_x0(self, x0: np.ndarray) -> None:
@@ -270,6 +378,14 @@ class QPData:
         n = self.n
         self.l[:n] = x0
         self.u[:n] = x0
+
+    def _grow(self) -> None:
+        """Rebuild the matrix structure after the pattern grew, keeping the current vectors."""
+        l_now, u_now = self.l.copy(), self.u.copy()
+        self._assemble(self.A_seq, self.B_seq)
+        self.l[:], self.u[:] = l_now, u_now
+        self.bounds_version += 1
+        self.structure_version += 1
 
     def set_dynamics(self, A_seq: np.ndarray, B_seq: np.ndarray, c_seq: np.ndarray) -> None:
         """Set the LTV affine dynamics ``x_{k+1} = A_k x_k + B_k u_k + c_k``, k = 0..N-1.
@@ -292,12 +408,7 @@ class QPData:
                 # new nonzeros outside the pattern: grow it (once) and rebuild the matrix structure
                 self.mask_A |= np.any(self.A_seq != 0, axis=0)
                 self.mask_B |= np.any(self.B_seq != 0, axis=0)
-                l_now, u_now = self.l.copy(), self.u.copy()
-                self._assemble(self.A_seq, self.B_seq)
-                self.l[:], self.u[:] = l_now, u_now
-                self.bounds_version += 1
-                self._write_polytopic_values()
-                self.structure_version += 1
+                self._grow()
             self.vals[self.slot_A] = -self.A_seq[:, self.mask_A]
             self.vals[self.slot_B] = -self.B_seq[:, self.mask_B]
             self._refresh_A()
@@ -307,7 +418,7 @@ class QPData:
         self.u[n : self.n_eq] = self.c_seq.ravel()
 
     def set_polytopic(self, C_seq, D_seq, lb_seq, ub_seq) -> None:
-        """Set the polytopic rows ``lb_k <= C_k x_k + D_k u_k <= ub_k``.
+        """Set the polytopic rows ``lb_k <= C_k x_k + D_k u_k <= ub_k`` (k = 0 rows without ``D_0``: inactive).
 
         Parameters
         ----------
@@ -323,34 +434,59 @@ class QPData:
         if not (np.array_equal(C_seq, self.C_seq) and np.array_equal(D_seq, self.D_seq)):
             self.C_seq[...] = C_seq
             self.D_seq[...] = D_seq
+            new_C = np.any(self.C_seq != 0, axis=0) & ~self.mask_C
+            new_D = np.any(self.D_seq != 0, axis=0) & ~self.mask_D
+            if new_C.any() or new_D.any():
+                self.mask_C |= new_C
+                self.mask_D |= new_D
+                self._grow()
             self._write_polytopic_values()
             self._refresh_A()
         self.lb_seq[...] = lb_seq
         self.ub_seq[...] = ub_seq
         self.bounds_version += 1
+        self._write_polytopic_bounds()
+
+    def _write_polytopic_bounds(self) -> None:
+        if self.p == 0:
+            return
+        lb, ub = self.lb_seq, self.ub_seq
+        if self.N:
+            # the k = 0 rule: a row without an input part at k = 0 constrains only the measured x_0: inactive
+            state_only = ~np.any(self.D_seq[0] != 0, axis=1)
+            if state_only.any():
+                lb, ub = lb.copy(), ub.copy()
+                lb[0, state_only] = -np.inf
+                ub[0, state_only] = np.inf
+        self.l[self.c_lo_rows] = lb
         if self.soft_c:
-            self.l[self.c_lo_rows] = self.lb_seq
-            self.u[self.c_hi_rows] = self.ub_seq
+            self.u[self.c_hi_rows] = ub
         else:
-            self.l[self.c_lo_rows] = self.lb_seq
-            self.u[self.c_lo_rows] = self.ub_seq
+            self.u[self.c_lo_rows] = ub
 
     def _write_polytopic_values(self) -> None:
         if self.p == 0:
             return
-        self.vals[self.slot_C] = self.C_seq.reshape(self.N + 1, -1)
-        self.vals[self.slot_D] = self.D_seq.reshape(self.N, -1)
-        if self.soft_c:
-            for k, (sc, sd) in self._dup_C.items():
-                self.vals[sc] = self.C_seq[k].ravel()
-                if sd is not None:
-                    self.vals[sd] = self.D_seq[k].ravel()
+        self.vals[self.slot_C] = self.C_seq[:, self.mask_C]
+        self.vals[self.slot_D] = self.D_seq[:, self.mask_D]
+        for k, (sc, sd) in self._dup_C.items():
+            self.vals[sc] = self.C_seq[k][self.mask_C]
+            if sd is not None:
+                self.vals[sd] = self.D_seq[k][self.mask_D]
 
     def _refresh_A(self) -> None:
         self.A.data[:] = self.vals[self.perm]
         self.matrix_version += 1
 
-    def set_refs(self, x_ref: np.ndarray, u_ref: np.ndarray, u_prev: np.ndarray) -> None:
+    def _set_terminal_bounds(self, lo: np.ndarray, hi: np.ndarray) -> None:
+        t = self.rows_t
+        if not (np.array_equal(self.l[t], lo) and np.array_equal(self.u[t], hi)):
+            self.l[t] = lo
+            self.u[t] = hi
+            self.bounds_version += 1
+
+    def set_refs(self, x_ref: np.ndarray, u_ref: np.ndarray, u_prev: np.ndarray,
+                 y_ref: np.ndarray | None = None) -> None:
         """Set the references and the previous input; rebuild ``q`` and the constant of the cost.
 
         Parameters
@@ -361,6 +497,8 @@ class QPData:
             Input reference.
         u_prev : numpy.ndarray, shape (m,)
             Previous input (used by the rate penalty).
+        y_ref : numpy.ndarray, shape (N, py), optional
+            Output reference (zero when omitted).
         """
         self.x_ref, self.u_ref, self.u_prev = x_ref, u_ref, u_prev
         N, nX, nU = self.N, self.nX, self.nU
@@ -369,6 +507,12 @@ class QPData:
         qu = -2.0 * (u_ref @ self.E)
         const = float(np.einsum("ki,ij,kj->", x_ref[:N], self.G, x_ref[:N]) + x_ref[N] @ self.P @ x_ref[N])
         const += float(np.einsum("ki,ij,kj->", u_ref, self.E, u_ref))
+        if y_ref is not None and self.Qy is not None:
+            self.y_ref = y_ref
+            wy = y_ref @ self.Qy  # (N, py)
+            qx = qx - 2.0 * (wy @ self.Cy)
+            qu = qu - 2.0 * (wy @ self.Dy)
+            const += float(np.einsum("ki,ki->", wy, y_ref))
         if self.rate is not None:
             qu = qu.copy()
             qu[0] -= 2.0 * (self.rate @ u_prev)
@@ -379,6 +523,8 @@ class QPData:
         self.const = const
         self.refs_zero = False
         self.q_version += 1
+        if self.terminal_equality:
+            self._set_terminal_bounds(x_ref[N], x_ref[N])
 
     # -- read-out ----------------------------------------------------------------------------------
     def objective(self, z: np.ndarray) -> float:
@@ -390,6 +536,17 @@ class QPData:
             Stacked decision vector.
         """
         return float(0.5 * z @ (self.H @ z) + self.q @ z + self.const)
+
+    def violation(self, z: np.ndarray) -> float:
+        """The largest violation of the constraint rows at ``z`` (0 when every row holds).
+
+        Parameters
+        ----------
+        z : numpy.ndarray, shape (nz,)
+            Stacked decision vector.
+        """
+        Az = self.A @ z
+        return float(max(np.max(self.l - Az, initial=0.0), np.max(Az - self.u, initial=0.0)))
 
     def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
         """Split ``z`` into ``(x (N+1, n), u (N, m), state slacks (N, n) or None, polytopic slacks (N+1, p) or None)``.

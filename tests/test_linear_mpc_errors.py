@@ -169,7 +169,9 @@ def test_bad_solve_arguments():
 
 def test_statespace_with_unknown_timebase_is_accepted_and_continuous_needs_dt():
     sys_true = control.ss(A, B, np.eye(2), 0, True)
-    assert L.LinearMPC(sys_true, np.eye(2), np.eye(1), 3).dt is True
+    mpc = L.LinearMPC(sys_true, np.eye(2), np.eye(1), 3)
+    assert mpc.dt is None  # unknown period: None, never True
+    assert mpc.to_iosystem().dt is True  # python-control's "discrete, period unknown"
     with pytest.raises(ValueError, match="dt must equal"):
         L.LinearMPC(control.ss(A, B, np.eye(2), 0, 0.1), np.eye(2), np.eye(1), 3, dt=0.2)
 

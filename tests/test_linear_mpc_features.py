@@ -112,7 +112,10 @@ def test_result_fields_and_timing():
         mpc = L.LinearMPC((A, B), np.eye(2), np.eye(1), 4, u_min=-1, u_max=1, solver=solver)
         r = mpc.solve([1.0, 0.0])
         assert r.solver == solver and r.fallback is None and r.slack_x is None and r.slack_c is None
-        assert r.solve_time > 0 and isinstance(r.status, str) and isinstance(r.iterations, int)
+        # one status vocabulary on every backend; the solver's own text is kept apart
+        assert r.solve_time > 0 and r.status == "optimal" and r.solver_status
+        # iterations: a count where the solver reports one, None (never -1) on CasADi's osqp plugin
+        assert (r.iterations is None) if solver == "casadi" else (isinstance(r.iterations, int) and r.iterations > 0)
         np.testing.assert_allclose(mpc.control([1.0, 0.0]), r.u[0], atol=1e-7)
         assert mpc.setup_time > 0
 
