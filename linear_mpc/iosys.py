@@ -34,7 +34,7 @@ def create_mpc_iosystem(mpc: Any, *, dt: float | bool | None = None, name: str |
     import control
 
     n, m = int(mpc.n), int(mpc.m)
-    timebase = mpc.dt if dt is None else dt
+    timebase = (mpc.dt if mpc.dt is not None else True) if dt is None else dt
 
     def updfcn(t, x, u, params):
         return np.zeros(0)
