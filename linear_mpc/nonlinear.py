@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from linear_mpc.errors import InfeasibleError, SolverError
-from linear_mpc.mpc import LinearMPC, MPCResult, _bound
+from linear_mpc.mpc import LinearMPC, MPCResult, _bound, _seq
 from mpc_bridge.checks import as_array, check_positive, check_positive_definite, check_symmetric_psd, reject_unknown
 
 __all__ = ["discrete_model", "SuccessiveLinearizationMPC", "NonlinearMPC"]
@@ -230,9 +230,20 @@ class SuccessiveLinearizationMPC:
 class NonlinearMPC:
     """Nonlinear MPC on CasADi + IPOPT, multiple shooting: the true-model reference.
 
-    ``min sum_{k<N} (x_k - r_k)'G(x_k - r_k) + (u_k - r^u_k)'E(u_k - r^u_k) + (x_N - r_N)'P(x_N - r_N)``
-    s.t. ``x_0 = x0``, ``x_{k+1} = F(x_k, u_k)``, the box bounds (states at 1..N, inputs at 0..N-1). Same cost
-    convention (no 1/2) and bound interface as :class:`LinearMPC`. Warm-started from the shifted last solution.
+    ``min sum_{k<N} (x_k - r_k)'G(x_k - r_k) + (u_k - r^u_k)'E(u_k - r^u_k) + (x_N - r_N)'P(x_N - r_N)
+    + sum_{k<N} (u_k - u_{k-1})'R_d(u_k - u_{k-1}) + sum (l1 s + l2 s^2)``
+    s.t. ``x_0 = x0``, ``x_{k+1} = F(x_k, u_k)``, the box bounds (states at 1..N, inputs at 0..N-1) and the
+    polytopic rows ``lb_k <= C_k x_k + D_k u_k <= ub_k`` (k = 0..N, no ``D`` at N). The same cost convention (no
+    1/2), bound, soft-constraint, rate and polytopic interface as :class:`LinearMPC`, so a linear model posed
+    here gives LinearMPC's plan. Warm-started from the shifted last solution.
+
+    Soft bounds: each softened state component (``soft_x``) at each step 1..N, and each polytopic row at each
+    step when ``soft_constraints=True``, gets one slack ``s >= 0`` shared by its lower and upper side
+    (``x_min - s <= x <= x_max + s``), penalised by ``l1 s + l2 s^2``. ``x_0`` and the inputs are never soft.
+
+    Inputs (and hard state bounds) are met exactly: IPOPT runs with ``bound_relax_factor=0`` (its default 1e-8
+    relaxes every bound and returns points up to about 6e-8 outside them); the returned ``u`` is IPOPT's own
+    point, not clipped.
 
     Parameters
     ----------
@@ -241,19 +252,33 @@ class NonlinearMPC:
     G : array_like (n, n)
         State weight (PSD). Alias ``Q``.
     E : array_like (m, m)
-        Input weight (PD). Alias ``R``.
+        Input weight: PD, or PSD (even zero) with a positive definite ``rate_weight``. Alias ``R``.
     horizon : int
         Horizon N.
-    P : None or array_like (n, n), optional
+    P : None, array_like (n, n) or "dare", optional
         Terminal weight (``"dare"`` linearises at ``(x_lin, u_lin)``).
     **options
         ``n``, ``m``, ``dt``, ``continuous``, ``substeps`` (model); ``x_min``, ``x_max``, ``u_min``, ``u_max``;
         ``x_ref`` (n,) or (N+1, n); ``u_ref`` (m,) or (N, m); ``x_lin``, ``u_lin``; ``Q``, ``R``;
-        ``ipopt_options`` (dict, merged into the ``ipopt.*`` options; defaults silence IPOPT, tol 1e-10).
+        ``rate_weight`` ((m, m) PSD, a scalar or an (m,) diagonal: ``sum_k du_k'R_d du_k`` with
+        ``du_0 = u_0 - u_prev``, ``u_prev`` per solve, default the last planned first input, 0 at first);
+        ``constraints`` ``(C, D, lb, ub)`` with ``C`` (p, n) or (N+1, p, n), ``D`` (p, m) or (N, p, m), ``lb``,
+        ``ub`` (p,) or (N+1, p); ``n_constraints`` (declare ``p`` alone; rows inactive until given per solve);
+        ``soft_x`` (bool or bool (n,) mask); ``soft_constraints`` (bool); ``slack_weights`` ``(l1, l2)``
+        (default (1e3, 1e2), as :class:`LinearMPC`); ``ipopt_options`` (dict, merged into the ``ipopt.*``
+        options; defaults silence IPOPT, tol 1e-10, ``bound_relax_factor`` 0).
+
+    Raises
+    ------
+    ValueError
+        Bad shapes or values (as :class:`LinearMPC`).
+    TypeError
+        Unknown keyword arguments.
     """
 
     _OPTIONS = ("n", "m", "dt", "continuous", "substeps", "x_min", "x_max", "u_min", "u_max", "x_ref", "u_ref",
-                "x_lin", "u_lin", "Q", "R", "ipopt_options")
+                "x_lin", "u_lin", "Q", "R", "ipopt_options", "rate_weight", "constraints", "n_constraints",
+                "soft_x", "soft_constraints", "slack_weights")
 
     def __init__(self, f: Any, G: Any = None, E: Any = None, horizon: int | None = None, P: Any = None,
                  **options: Any) -> None:
@@ -268,11 +293,18 @@ class NonlinearMPC:
         G = LinearMPC._alias("G", G, "Q", options.get("Q"))
         E = LinearMPC._alias("E", E, "R", options.get("R"))
         G = check_symmetric_psd("G", as_array("G", G, shape=(n, n)))
-        E = check_positive_definite("E", as_array("E", E, shape=(m, m)))
         if horizon is None:
             raise ValueError("horizon must be given: an integer N >= 1")
         check_positive("horizon", horizon, integer=True)
         self.N = N = int(horizon)
+        self.rate = rate = _rate_weight(options.get("rate_weight"), m)
+        E = check_symmetric_psd("E", as_array("E", E, shape=(m, m)))
+        rate_pd = rate is not None and np.min(np.linalg.eigvalsh(rate)) > 1e-12 * max(1.0, np.abs(rate).max())
+        if not rate_pd:
+            try:
+                check_positive_definite("E", E)
+            except ValueError as exc:
+                raise ValueError(f"{exc}; E may be only semidefinite when rate_weight is positive definite") from None
         self._x_ref0 = (np.zeros((N + 1, n)) if options.get("x_ref") is None
                         else LinearMPC._ref("x_ref", options["x_ref"], N + 1, n))
         self._u_ref0 = (np.zeros((N, m)) if options.get("u_ref") is None
@@ -287,7 +319,10 @@ class NonlinearMPC:
             x, u = ca.SX.sym("x", n), ca.SX.sym("u", m)
             J = ca.Function("J", [x, u], [ca.jacobian(self.F(x, u), x), ca.jacobian(self.F(x, u), u)])
             A0, B0 = (np.array(v) for v in J(x_lin, u_lin))
-            Pm = dare_terminal(A0, B0, G, E)
+            if not rate_pd or np.min(np.linalg.eigvalsh(E)) > 1e-12:
+                Pm = dare_terminal(A0, B0, G, E)
+            else:
+                raise ValueError("P='dare' needs a positive definite E; give P as an array when E is semidefinite")
         elif P is None:
             Pm = np.zeros((n, n))
         else:
@@ -302,11 +337,54 @@ class NonlinearMPC:
             if bad.size:
                 raise ValueError(f"{ln} must be <= {hn} elementwise; component {int(bad[0])} violates it")
 
+        soft_x = options.get("soft_x", False)
+        if isinstance(soft_x, bool | np.bool_):
+            soft_mask = np.full(n, bool(soft_x))
+        else:
+            soft_mask = np.asarray(soft_x)
+            if soft_mask.shape != (n,) or soft_mask.dtype != bool:
+                raise ValueError(f"soft_x must be a bool or a bool array of shape ({n},), got {soft_x!r}")
+        sw = as_array("slack_weights", options.get("slack_weights", (1e3, 1e2)), shape=(2,))
+        if np.any(sw < 0) or (sw[0] == 0 and sw[1] == 0):
+            raise ValueError(f"slack_weights must be (l1, l2) with l1, l2 >= 0 and not both 0, got {tuple(sw)}")
+        self.slack_weights = (float(sw[0]), float(sw[1]))
+        finite_x = np.isfinite(self.x_min) | np.isfinite(self.x_max)
+        self.soft_comp = np.flatnonzero(finite_x & soft_mask)
+        self.hard_comp = np.flatnonzero(~(finite_x & soft_mask))
+
+        constraints = options.get("constraints")
+        p = options.get("n_constraints")
+        if constraints is not None:
+            if not isinstance(constraints, tuple | list) or len(constraints) != 4:
+                raise ValueError("constraints must be a tuple (C, D, lb, ub)")
+            Cp = np.asarray(constraints[0], dtype=float)
+            if Cp.ndim not in (2, 3) or Cp.shape[-1] != n:
+                raise ValueError(f"constraints C must have shape (p, {n}) or ({N + 1}, p, {n}), got {Cp.shape}")
+            if p is not None and p != Cp.shape[-2]:
+                raise ValueError(f"n_constraints must match the rows of C ({Cp.shape[-2]}), got {p}")
+            p = Cp.shape[-2]
+        elif p is not None:
+            check_positive("n_constraints", p, integer=True)
+        self.p = p = int(p or 0)
+        self.soft_c = bool(options.get("soft_constraints", False)) and p > 0
+        self._constraints0 = (np.zeros((N + 1, p, n)), np.zeros((N, p, m)), np.full((N + 1, p), -np.inf),
+                              np.full((N + 1, p), np.inf))
+        if constraints is not None:
+            self._constraints0 = self._parse_constraints(constraints)
+
+        # -- the NLP -------------------------------------------------------------------------------------------
+        ns_x, ns_c = N * len(self.soft_comp), (N + 1) * p if self.soft_c else 0
+        self._ns_x, self._ns_c = ns_x, ns_c
         X = ca.MX.sym("X", n, N + 1)
         U = ca.MX.sym("U", m, N)
+        Sx = ca.MX.sym("Sx", ns_x)
+        Sc = ca.MX.sym("Sc", ns_c)
         x0p = ca.MX.sym("x0", n)
         XR = ca.MX.sym("XR", n, N + 1)
         UR = ca.MX.sym("UR", m, N)
+        up = ca.MX.sym("u_prev", m)
+        Cs = ca.MX.sym("C", p, n * (N + 1))  # stage k: columns k*n .. (k+1)*n
+        Ds = ca.MX.sym("D", p, m * N)
         Fm = self.F.map(N)
         gap = X[:, 1:] - Fm(X[:, :-1], U)
         dX = X - XR
@@ -314,21 +392,88 @@ class NonlinearMPC:
         cost = ca.sum2(ca.sum1(dX[:, :N] * ca.mtimes(ca.DM(G), dX[:, :N])))
         cost += ca.sum2(ca.sum1(dU * ca.mtimes(ca.DM(E), dU)))
         cost += ca.mtimes([dX[:, N].T, ca.DM(Pm), dX[:, N]])
-        g = ca.vertcat(X[:, 0] - x0p, ca.vec(gap))
-        z = ca.vertcat(ca.vec(X), ca.vec(U))
-        p = ca.vertcat(x0p, ca.vec(XR), ca.vec(UR))
-        ipopt = {"print_level": 0, "sb": "yes", "tol": 1e-10, "acceptable_tol": 1e-8, "max_iter": 500}
-        ipopt.update(options.get("ipopt_options") or {})
-        self.nlp = ca.nlpsol("nmpc", "ipopt", {"x": z, "f": cost, "g": g, "p": p},
+        if rate is not None:
+            dR = U - ca.horzcat(up, U[:, :-1])
+            cost += ca.sum2(ca.sum1(dR * ca.mtimes(ca.DM(rate), dR)))
+        S = ca.vertcat(Sx, Sc)
+        if ns_x + ns_c:
+            cost += self.slack_weights[0] * ca.sum1(S) + self.slack_weights[1] * ca.sumsqr(S)
+        g = [X[:, 0] - x0p, ca.vec(gap)]
+        lbg = [np.zeros(n * (N + 1))]
+        ubg = [np.zeros(n * (N + 1))]
+        # soft state bounds: x + s >= x_min, x - s <= x_max (one slack per component and step, k = 1..N)
+        nsc_comp = len(self.soft_comp)
+        for k in range(1, N + 1):
+            for j, i in enumerate(self.soft_comp):
+                s = Sx[(k - 1) * nsc_comp + j]
+                if np.isfinite(self.x_min[i]):
+                    g.append(X[i, k] + s)
+                    lbg.append([self.x_min[i]])
+                    ubg.append([np.inf])
+                if np.isfinite(self.x_max[i]):
+                    g.append(X[i, k] - s)
+                    lbg.append([-np.inf])
+                    ubg.append([self.x_max[i]])
+        self._row_c = sum(len(v) for v in lbg)  # first polytopic row of g; bounds per solve
+        for k in range(N + 1):
+            if p == 0:
+                break
+            r = ca.mtimes(Cs[:, k * n : (k + 1) * n], X[:, k])
+            if k < N:
+                r += ca.mtimes(Ds[:, k * m : (k + 1) * m], U[:, k])
+            if self.soft_c:
+                s = Sc[k * p : (k + 1) * p]
+                g += [r + s, r - s]
+            else:
+                g.append(r)
+        self._ng = int(sum(len(v) for v in lbg)) + (N + 1) * p * (2 if self.soft_c else 1)
+        self._lbg0, self._ubg0 = np.concatenate(lbg), np.concatenate(ubg)
+        z = ca.vertcat(ca.vec(X), ca.vec(U), S)
+        par = ca.vertcat(x0p, ca.vec(XR), ca.vec(UR), up, ca.vec(Cs), ca.vec(Ds))
+        ipopt = {"print_level": 0, "sb": "yes", "tol": 1e-10, "acceptable_tol": 1e-8, "max_iter": 500,
+                 "bound_relax_factor": 0.0}
+        ipopt_options = options.get("ipopt_options") or {}
+        if not isinstance(ipopt_options, dict):
+            raise ValueError(f"ipopt_options must be a dict of IPOPT options, got {type(ipopt_options).__name__}")
+        ipopt.update(ipopt_options)
+        self.nlp = ca.nlpsol("nmpc", "ipopt", {"x": z, "f": cost, "g": ca.vertcat(*g), "p": par},
                              {"ipopt": ipopt, "print_time": False, "error_on_fail": False})
-        lbx = np.concatenate([np.full(n, -np.inf), np.tile(self.x_min, N), np.tile(self.u_min, N)])
-        ubx = np.concatenate([np.full(n, np.inf), np.tile(self.x_max, N), np.tile(self.u_max, N)])
+        xlo, xhi = self.x_min.copy(), self.x_max.copy()
+        xlo[self.soft_comp], xhi[self.soft_comp] = -np.inf, np.inf  # soft components are bounded through g
+        lbx = np.concatenate([np.full(n, -np.inf), np.tile(xlo, N), np.tile(self.u_min, N), np.zeros(ns_x + ns_c)])
+        ubx = np.concatenate([np.full(n, np.inf), np.tile(xhi, N), np.tile(self.u_max, N),
+                              np.full(ns_x + ns_c, np.inf)])
         self.lbx, self.ubx = lbx, ubx
-        self.ng = n * (N + 1)
         self._z: np.ndarray | None = None
-        self._lam_g: np.ndarray | None = None
+        self._u_last: np.ndarray | None = None
 
-    def solve(self, x0: Any, *, x_ref: Any = None, u_ref: Any = None) -> MPCResult:
+    def _parse_constraints(self, constraints: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        N, n, m, p = self.N, self.n, self.m, self.p
+        if not isinstance(constraints, tuple | list) or len(constraints) != 4:
+            raise ValueError("constraints must be a tuple (C, D, lb, ub)")
+        C = _seq("constraints C", constraints[0], N + 1, (p, n))
+        D = _seq("constraints D", constraints[1], N, (p, m))
+        lb = _seq("constraints lb", constraints[2], N + 1, (p,), finite=False)
+        ub = _seq("constraints ub", constraints[3], N + 1, (p,), finite=False)
+        bad = np.argwhere(lb > ub)
+        if bad.size:
+            k, i = bad[0]
+            raise ValueError(f"constraints lb must be <= ub; row {i} at step {k} has lb={lb[k, i]} > ub={ub[k, i]}")
+        return C, D, lb, ub
+
+    def _g_bounds(self, lb: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.p == 0:
+            return self._lbg0, self._ubg0
+        if self.soft_c:  # rows r + s >= lb and r - s <= ub, stage by stage
+            inf = np.full_like(lb, np.inf)
+            lo = np.stack([lb, -inf], axis=1).ravel()
+            hi = np.stack([inf, ub], axis=1).ravel()
+        else:
+            lo, hi = lb.ravel(), ub.ravel()
+        return np.concatenate([self._lbg0, lo]), np.concatenate([self._ubg0, hi])
+
+    def solve(self, x0: Any, *, x_ref: Any = None, u_ref: Any = None, u_prev: Any = None,
+              constraints: Any = None) -> MPCResult:
         """Solve the NLP from ``x0``.
 
         Parameters
@@ -337,11 +482,17 @@ class NonlinearMPC:
             Current state.
         x_ref, u_ref : array_like, optional
             References for this solve ((n,) / (N+1, n); (m,) / (N, m)).
+        u_prev : array_like (m,), optional
+            Previous input for the rate penalty (default: the last planned first input, 0 at first).
+        constraints : tuple, optional
+            ``(C, D, lb, ub)`` values of the declared polytopic rows for this solve (default: those given at
+            construction).
 
         Returns
         -------
         MPCResult
-            Plan, cost (convention: no 1/2), IPOPT status and iterations.
+            Plan, cost (convention: no 1/2; with the rate and slack penalties), IPOPT status and iterations,
+            ``slack_x`` (N, n) / ``slack_c`` (N+1, p) when soft constraints are on.
 
         Raises
         ------
@@ -349,27 +500,46 @@ class NonlinearMPC:
             IPOPT reports an infeasible problem.
         SolverError
             IPOPT stops without converging.
+        ValueError
+            Bad input.
         """
         t0 = time.perf_counter()
-        n, m, N = self.n, self.m, self.N
-        x0 = as_array("x0", x0, shape=(n,))
+        n, m, N, p = self.n, self.m, self.N, self.p
+        x0 = as_array("x0", np.asarray(x0, dtype=float).reshape(-1) if np.size(x0) == n else x0, shape=(n,))
         xr = self._x_ref0 if x_ref is None else LinearMPC._ref("x_ref", x_ref, N + 1, n)
         ur = self._u_ref0 if u_ref is None else LinearMPC._ref("u_ref", u_ref, N, m)
-        p = np.concatenate([x0, xr.ravel(), ur.ravel()])
+        if u_prev is not None:
+            up = as_array("u_prev", np.asarray(u_prev, dtype=float).reshape(-1) if np.size(u_prev) == m else u_prev,
+                          shape=(m,))
+        else:
+            up = self._u_last if self._u_last is not None else np.zeros(m)
+        if constraints is not None:
+            if p == 0:
+                raise ValueError("constraints given to solve() but none declared: pass constraints= or "
+                                 "n_constraints= to NonlinearMPC")
+            C, D, lb, ub = self._parse_constraints(constraints)
+        else:
+            C, D, lb, ub = self._constraints0
+        # parameters: C as a (p, n(N+1)) matrix whose stage-k block is C_k, column-major (CasADi's vec)
+        Cm = np.concatenate(list(C), axis=1) if p else np.zeros((0, n * (N + 1)))
+        Dm = np.concatenate(list(D), axis=1) if p else np.zeros((0, m * N))
+        par = np.concatenate([x0, xr.ravel(), ur.ravel(), up, Cm.ravel(order="F"), Dm.ravel(order="F")])
+        lbg, ubg = self._g_bounds(lb, ub)
+        ns = self._ns_x + self._ns_c
         if self._z is None:
             U0 = np.tile(np.clip(ur[0], self.u_min, self.u_max), (N, 1))
             X0 = np.zeros((N + 1, n))
             X0[0] = x0
             for k in range(N):
                 X0[k + 1] = np.array(self.F(X0[k], U0[k])).ravel()
-            zinit = np.concatenate([X0.ravel(), U0.ravel()])
+            zinit = np.concatenate([X0.ravel(), U0.ravel(), np.zeros(ns)])
         else:
             Xp = self._z[: n * (N + 1)].reshape(N + 1, n)
-            Up = self._z[n * (N + 1) :].reshape(N, m)
+            Up = self._z[n * (N + 1) : n * (N + 1) + m * N].reshape(N, m)
             Us = np.vstack([Up[1:], Up[-1:]])
             Xs = np.vstack([x0, Xp[2:], np.array(self.F(Xp[-1], Up[-1])).ravel()])
-            zinit = np.concatenate([Xs.ravel(), Us.ravel()])
-        sol = self.nlp(x0=zinit, p=p, lbx=self.lbx, ubx=self.ubx, lbg=0, ubg=0)
+            zinit = np.concatenate([Xs.ravel(), Us.ravel(), np.zeros(ns)])
+        sol = self.nlp(x0=zinit, p=par, lbx=self.lbx, ubx=self.ubx, lbg=lbg, ubg=ubg)
         st = self.nlp.stats()
         status = str(st.get("return_status", "unknown"))
         iters = int(st.get("iter_count", 0))
@@ -379,9 +549,18 @@ class NonlinearMPC:
             raise SolverError(f"IPOPT stopped without a solution: status {status!r} after {iters} iterations", status)
         z = np.asarray(sol["x"]).ravel()
         self._z = z
-        x = z[: n * (N + 1)].reshape(N + 1, n).copy()
-        u = z[n * (N + 1) :].reshape(N, m).copy()
-        return MPCResult(u, x, float(sol["f"]), status, time.perf_counter() - t0, iters, solver="ipopt")
+        nX, nU = n * (N + 1), m * N
+        x = z[:nX].reshape(N + 1, n).copy()
+        u = z[nX : nX + nU].reshape(N, m).copy()
+        slack_x = slack_c = None
+        if len(self.soft_comp):
+            slack_x = np.zeros((N, n))
+            slack_x[:, self.soft_comp] = z[nX + nU : nX + nU + self._ns_x].reshape(N, len(self.soft_comp))
+        if self.soft_c:
+            slack_c = z[nX + nU + self._ns_x :].reshape(N + 1, p).copy()
+        self._u_last = u[0].copy()
+        return MPCResult(u, x, float(sol["f"]), status, time.perf_counter() - t0, iters, slack_x, slack_c,
+                         solver="ipopt")
 
     def control(self, x0: Any, **kwargs: Any) -> np.ndarray:
         """First planned input ``u_0``.
@@ -391,12 +570,17 @@ class NonlinearMPC:
         x0 : array_like, shape (n,)
             Current state.
         **kwargs
-            ``x_ref``, ``u_ref`` as :meth:`solve`.
+            ``x_ref``, ``u_ref``, ``u_prev``, ``constraints`` as :meth:`solve`.
+
+        Returns
+        -------
+        numpy.ndarray, shape (m,)
         """
+        reject_unknown("control", kwargs, ("x_ref", "u_ref", "u_prev", "constraints"))
         return self.solve(x0, **kwargs).u[0].copy()
 
     def reset(self, seed: int | None = None) -> None:
-        """Forget the warm start.
+        """Forget the warm start and the last input.
 
         Parameters
         ----------
@@ -404,6 +588,7 @@ class NonlinearMPC:
             Ignored (deterministic).
         """
         self._z = None
+        self._u_last = None
 
     def act(self, obs: Any) -> np.ndarray:
         """``control(obs)`` (the observation is the state).
@@ -412,5 +597,20 @@ class NonlinearMPC:
         ----------
         obs : array_like, shape (n,)
             State.
+
+        Returns
+        -------
+        numpy.ndarray, shape (m,)
         """
         return self.control(obs)
+
+
+def _rate_weight(rate: Any, m: int) -> np.ndarray | None:
+    """``rate_weight`` as an (m, m) symmetric PSD matrix (a scalar or an (m,) vector is a diagonal), or None."""
+    if rate is None:
+        return None
+    if np.ndim(rate) == 0:
+        rate = float(rate) * np.eye(m)
+    elif np.ndim(rate) == 1:
+        rate = np.diag(as_array("rate_weight", rate, shape=(m,)))
+    return check_symmetric_psd("rate_weight", as_array("rate_weight", rate, shape=(m, m)))

@@ -149,7 +149,7 @@ def test_nonlinear_controllers_errors_and_protocol():
     with pytest.raises(ValueError, match="dt is required"):
         L.NonlinearMPC(pendulum_step, np.eye(2), np.eye(1), 5, n=2, m=1, continuous=True)
     with pytest.raises(TypeError):
-        L.NonlinearMPC(pendulum_step, np.eye(2), np.eye(1), 5, n=2, m=1, soft_x=True)
+        L.NonlinearMPC(pendulum_step, np.eye(2), np.eye(1), 5, n=2, m=1, soft_states=True)  # unknown keyword
 
 
 @pytest.mark.parametrize("solver", ["daqp", "casadi"])
