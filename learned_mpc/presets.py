@@ -17,7 +17,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from mpc_bridge.checks import check_choice, check_positive, reject_unknown
+from mpc_bridge.checks import check_choice, check_positive
 from mpc_bridge.envs.registry import find_env_spec
 
 __all__ = ["RunSettings", "build_settings", "env_family", "DEFAULT_HORIZON"]
@@ -209,7 +209,10 @@ def build_settings(
     overrides = dict(overrides or {})
     agent_names = {f.name for f in dataclasses.fields(cls)}
     run_names = {f.name for f in dataclasses.fields(RunSettings)}
-    reject_unknown(f"{cls.__name__}/RunSettings", overrides, agent_names | run_names)
+    unknown = sorted(set(overrides) - agent_names - run_names)
+    if unknown:
+        raise TypeError(f"unknown {algo} setting(s) {', '.join(unknown)}; valid: "
+                        f"{', '.join(sorted(agent_names | run_names))}")
     for k, v in overrides.items():
         if k in run_names:
             if k in ("steps", "episodes"):

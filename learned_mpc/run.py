@@ -1,96 +1,47 @@
 """One entry point for a training run: a function of its options and seed.
 
 A run writes ``eval.csv``, ``episodes.csv`` and ``config.json`` into ``options.out``, checkpoints while it
-runs and resumes from its last checkpoint when started again on the same folder. The CLI
-(``mpc-bridge train``) and the study runner both call :func:`train`.
+runs and resumes from its last checkpoint when started again on the same folder (however the folder is
+spelled); ``summary.json`` marks it done (see :mod:`mpc_bridge.runs`, the one run lifecycle of the deep and
+the tabular loops). The CLI (``mpc-bridge train``) and the study runner both call :func:`train`.
+
+:class:`TrainOptions` and the algorithm lists live in the leaf module :mod:`learned_mpc.options` and are
+re-exported here.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
-from mpc_bridge.checks import check_choice, check_positive
+from learned_mpc.options import ALGOS, DEEP_ALGOS, TABULAR_ALGOS, TrainOptions
 
 __all__ = ["TrainOptions", "train", "TABULAR_ALGOS", "DEEP_ALGOS", "ALGOS"]
 
-TABULAR_ALGOS = ("q-learning", "n-step-td", "dyna-q", "dyna-mpc")
-DEEP_ALGOS = ("dqn", "dqn-mpc", "ddpg", "ddpg-mpc")
-ALGOS = TABULAR_ALGOS + DEEP_ALGOS
 
-
-@dataclass
-class TrainOptions:
-    """What a training run is: everything that determines its result."""
-
-    env_id: str
-    """Gymnasium id of the environment, e.g. ``"CartPole-v1"`` or ``"mpc_bridge/UAVObstacle-v0"``."""
-    algo: str
-    """One of :data:`ALGOS`."""
-    out: Path
-    """Run folder: ``eval.csv``, ``episodes.csv``, ``config.json`` and checkpoints are written here."""
-    horizon: int | None = None
-    """Model horizon N of the multi-step target (equ12) or n of n-step TD; ``None``: the algorithm's default."""
-    model: str = "separate"
-    """Learned model kind: ``"separate"`` (P_θ and R_τ, equ17) or ``"joint"`` (PR_ψ, equ71)."""
-    buffer_size: int | None = None
-    """Replay buffer capacity; ``None``: the preset's."""
-    steps: int | None = None
-    """Budget in environment steps (exclusive with ``episodes``)."""
-    episodes: int | None = None
-    """Budget in episodes (exclusive with ``steps``)."""
-    seed: int = 0
-    """Seed of everything random in the run: same seed, same CSVs."""
-    preset: str = "tuned"
-    """Hyper-parameter preset: ``"paper"`` (the paper's Table 1) or ``"tuned"``."""
-    quick: bool = False
-    """Use the small ``--quick`` budget and networks (minutes; used by tests)."""
-    eval_every: int | None = None
-    """Evaluate every this many env steps (deep agents) or episodes (tabular); ``None``: preset's."""
-    eval_episodes: int | None = None
-    """Deterministic evaluation episodes per evaluation point; ``None``: preset's."""
-    overrides: dict[str, Any] = field(default_factory=dict)
-    """Config fields to override, by name (the agent's config dataclass validates them)."""
-    progress: bool = True
-    """Show a progress bar."""
-    resume: bool = True
-    """Resume from the folder's checkpoint if there is one (a finished run is not rerun)."""
-
-    def __post_init__(self) -> None:
-        check_choice("algo", self.algo, ALGOS)
-        check_choice("model", self.model, ("separate", "joint"))
-        check_choice("preset", self.preset, ("paper", "tuned"))
-        self.out = Path(self.out)
-        if self.horizon is not None:
-            check_positive("horizon", self.horizon, integer=True)
-        if self.steps is not None and self.episodes is not None:
-            raise ValueError("give at most one of steps and episodes")
-        for name in ("buffer_size", "steps", "episodes", "eval_every", "eval_episodes"):
-            value = getattr(self, name)
-            if value is not None:
-                check_positive(name, value, integer=True)
-        if not isinstance(self.overrides, dict):
-            raise ValueError(f"overrides must be a dict, got {type(self.overrides).__name__}")
-
-
-def train(options: TrainOptions) -> dict[str, Any]:
-    """Run (or resume) one training run and return its summary.
+def train(options: TrainOptions, *, stop_after_checkpoints: int | None = None) -> dict[str, Any]:
+    """Run (or resume, or return the finished) training run and return its summary.
 
     Parameters
     ----------
     options : TrainOptions
         The run's options.
+    stop_after_checkpoints : int, optional
+        Test hook: raise :class:`mpc_bridge.runs.RunKilled` right after this many checkpoints of this call, as
+        if the process had been killed there (a later call resumes).
 
     Returns
     -------
     dict
-        Summary of the run (final evaluation return, steps, wall time, output paths).
+        Summary of the run (final, best and mean evaluation return, first reach / first hold of the env's
+        threshold, steps, episodes, ``wall_time_s`` over every session, output paths); the contents of its
+        ``summary.json``.
     """
+    if not isinstance(options, TrainOptions):
+        raise ValueError(f"options must be a learned_mpc.options.TrainOptions, got {type(options).__name__}")
     if options.algo in TABULAR_ALGOS:
         from learned_mpc.tabular.training import train_tabular
 
-        return train_tabular(options)
+        return train_tabular(options, stop_after_checkpoints=stop_after_checkpoints)
     from learned_mpc.training import train_deep
 
-    return train_deep(options)
+    return train_deep(options, stop_after_checkpoints=stop_after_checkpoints)

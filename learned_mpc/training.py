@@ -1,27 +1,32 @@
 """The training loop of the deep agents: ``train_deep(options)`` behind ``mpc-bridge train``.
 
-A run folder holds:
+The folder's lifecycle (record, checkpoints, resume, the done marker, wall time) is
+:class:`mpc_bridge.runs.RunFolder`, shared with the tabular loop. A run folder holds:
 
-- ``config.json``: the options, the agent config and the run settings (everything that sets the result);
-- ``eval.csv``: ``step, episode, eval_return_mean, eval_return_std`` (deterministic evaluation at step 0,
-  every ``eval_every`` env steps and at the end, over ``eval_episodes`` episodes with fixed reset seeds);
+- ``config.json``: the options (less the folder's path and the presentation fields), the agent config and
+  the run settings: everything that sets the result;
+- ``eval.csv``: ``step, episode, eval_return_mean, eval_return_std`` (deterministic evaluation through the
+  harness :func:`mpc_bridge.evaluation.evaluate` at step 0, every ``eval_every`` env steps and at the end,
+  over ``eval_episodes`` episodes whose reset seeds are the same at every evaluation point);
 - ``episodes.csv``: ``episode, step, return, length`` and ``q_loss, actor_loss, model_loss`` (means over
   the episode's updates), ``model_val_error`` (the gate's held-out error), ``gate`` (0/1), ``weight`` (the
   ramp of the imagined terms), ``updates``;
-- ``timing.csv``: ``episode, step, wall_time`` (seconds). Kept apart because it is the only output that
-  differs between two runs with the same seed: ``eval.csv`` and ``episodes.csv`` are bit-for-bit
-  identical on the same machine, and a resumed run writes the same bytes as an uninterrupted one;
-- ``checkpoint.pt`` while it runs, ``agent.pt`` and ``summary.json`` (the "done" marker) at the end.
+- ``timing.csv``: ``episode, step, wall_time`` (seconds of the run so far, over every session). Kept apart
+  because it is the only output that differs between two runs with the same seed: ``eval.csv`` and
+  ``episodes.csv`` are bit-for-bit identical on the same machine, and a resumed run writes the same bytes as
+  an uninterrupted one;
+- ``checkpoint.pt`` while it runs; ``agent.pt`` and ``summary.json`` (the one done marker, with
+  ``wall_time_s``) at the end.
 
-Checkpoint format (``torch.save`` of a dict, written atomically): ``format`` (1), ``algo``, ``env_id``,
-``agent`` (the agent's ``state_dict``: networks, target networks, optimisers, model and its optimiser,
-gate state, smoothing-noise generator), ``buffer`` (filled slots, pointers, sampler state), ``rng`` (the
-exploration generator's state), ``torch_rng``, the counters (``step``, ``episode``, ``next_eval``,
-``last_checkpoint``, ``evals``, ``wall_time``) and the CSV rows so far. ``agent.pt`` holds ``format``,
-``algo``, ``env_id``, ``config`` (the agent config as a dict), ``obs_dim``, ``action`` (``n`` for discrete,
-``low``/``high`` for boxes) and ``agent`` (the state dict). :func:`load_agent` rebuilds the agent from
-either; the agent exposes ``model`` (``dynamics(s, a)``, ``reward(s, a)`` on batched torch tensors, or
-``None`` for a baseline), ``critic`` and ``actor`` (``None`` for DQN).
+Checkpoint state (``torch.save``, inside the lifecycle's envelope): ``algo``, ``env_id``, ``agent`` (the
+agent's ``state_dict``: networks, target networks, optimisers, model and its optimiser, gate state, its
+generators), ``buffer`` (filled slots, pointers, sampler state), ``rng`` (the exploration generator's
+state), ``torch_rng``, the counters (``step``, ``episode``, ``next_eval``, ``last_checkpoint``, ``evals``)
+and the CSV rows so far. ``agent.pt`` holds ``format``, ``algo``, ``env_id``, ``config`` (the agent config
+as a dict), ``obs_dim``, ``action`` (``n`` for discrete, ``low``/``high`` for boxes) and ``agent`` (the
+state dict). :func:`load_agent` rebuilds the agent from either; the agent exposes ``model``
+(``dynamics(s, a)``, ``reward(s, a)`` on batched torch tensors, or ``None`` for a baseline), ``critic`` and
+``actor`` (``None`` for DQN).
 
 Checkpoints are taken at episode ends, and every episode's reset seed is a function of (seed, episode),
 so the env needs no state of its own in the checkpoint.
@@ -30,7 +35,6 @@ so the env needs no state of its own in the checkpoint.
 from __future__ import annotations
 
 import dataclasses
-import time
 from pathlib import Path
 from typing import Any
 
@@ -39,17 +43,26 @@ import numpy as np
 import torch
 
 from learned_mpc.buffer import ReplayBuffer
+from learned_mpc.options import TrainOptions
 from learned_mpc.presets import RunSettings, build_settings
-from learned_mpc.run import TrainOptions
 from learned_mpc.termination import termination_for
-from mpc_bridge.io import atomic_write, read_json, write_csv, write_json
+from mpc_bridge.adapters import PolicyController
+from mpc_bridge.envs.registry import find_env_spec
+from mpc_bridge.envs.registry import make_env as _registry_make_env
+from mpc_bridge.evaluation import episode_seed
+from mpc_bridge.evaluation import evaluate as harness_evaluate
+from mpc_bridge.io import atomic_write, read_json, write_csv
+from mpc_bridge.runs import TORCH, RunFolder, eval_summary, read_checkpoint
 
-__all__ = ["train_deep", "load_agent", "make_env", "make_agent", "evaluate", "EPISODE_COLUMNS", "EVAL_COLUMNS"]
+__all__ = ["train_deep", "load_agent", "make_env", "make_agent", "evaluate", "greedy_controller",
+           "EPISODE_COLUMNS", "EVAL_COLUMNS", "TIMING_COLUMNS", "OUTPUTS"]
 
 EVAL_COLUMNS = ("step", "episode", "eval_return_mean", "eval_return_std")
 EPISODE_COLUMNS = ("episode", "step", "return", "length", "q_loss", "actor_loss", "model_loss", "model_val_error",
                    "gate", "weight", "updates")
 TIMING_COLUMNS = ("episode", "step", "wall_time")
+OUTPUTS = ("eval.csv", "episodes.csv", "timing.csv", "agent.pt")
+"""Files a deep run writes besides ``config.json``, its checkpoint and ``summary.json``."""
 _FORMAT = 1
 
 
@@ -58,7 +71,7 @@ def _seed(*parts: int) -> int:
 
 
 def make_env(env_id: str, env_kwargs: dict[str, Any] | None = None) -> gym.Env:
-    """``gymnasium.make`` with the project's envs registered and a clear error for an unknown id.
+    """``gymnasium.make`` with the project's envs registered and one clear line for an unknown id.
 
     Parameters
     ----------
@@ -66,13 +79,15 @@ def make_env(env_id: str, env_kwargs: dict[str, Any] | None = None) -> gym.Env:
         Gymnasium id.
     env_kwargs : dict, optional
         Keyword arguments of the env.
+
+    Returns
+    -------
+    gymnasium.Env
+        The env (:func:`mpc_bridge.envs.registry.make_env`).
     """
     import mpc_bridge  # noqa: F401  (registers the mpc_bridge/ envs)
 
-    try:
-        return gym.make(env_id, **(env_kwargs or {}))
-    except gym.error.Error as exc:
-        raise ValueError(f"env {env_id!r} cannot be made: {exc}") from exc
+    return _registry_make_env(env_id, **(env_kwargs or {}))
 
 
 def _check_spaces(algo: str, env_id: str, env: gym.Env) -> None:
@@ -105,6 +120,11 @@ def make_agent(algo: str, env_id: str, env: gym.Env, config: Any, seed: int = 0)
         Agent settings.
     seed : int, default 0
         Seed of the network initialisation.
+
+    Returns
+    -------
+    DQNAgent or DDPGAgent
+        The agent.
     """
     from learned_mpc.agents.ddpg import DDPGAgent
     from learned_mpc.agents.dqn import DQNAgent
@@ -117,92 +137,118 @@ def make_agent(algo: str, env_id: str, env: gym.Env, config: Any, seed: int = 0)
     return DDPGAgent(obs_dim, env.action_space.low, env.action_space.high, config, term, seed=seed)
 
 
-def evaluate(agent: Any, env: gym.Env, episodes: int, seed: int) -> tuple[float, float]:
-    """Mean and std of the return of the greedy policy over ``episodes`` episodes with fixed reset seeds.
+def _same(obs: Any) -> Any:
+    return obs
+
+
+def _no_episode_state(seed: int | None) -> None:
+    """The greedy policy keeps nothing between episodes."""
+
+
+def greedy_controller(agent: Any) -> PolicyController:
+    """The agent's greedy ``act`` as a :class:`~mpc_bridge.controller.Controller` for the harness.
+
+    Parameters
+    ----------
+    agent : object
+        Anything with ``act(obs)`` (observations are passed through unchanged; ``reset`` does nothing).
+
+    Returns
+    -------
+    PolicyController
+        The controller.
+    """
+    return PolicyController(agent.act, obs_to_state=_same, reset_fn=_no_episode_state)
+
+
+def evaluate(agent: Any, env: gym.Env, episodes: int, seed: int, *, max_steps: int | None = None
+             ) -> tuple[float, float]:
+    """Mean and std of the greedy return over ``episodes`` episodes, through the harness.
 
     Parameters
     ----------
     agent : DQNAgent or DDPGAgent
-        The agent (its ``act`` is used).
+        The agent (its greedy ``act`` is used, see :func:`greedy_controller`).
     env : gymnasium.Env
         Evaluation env (with its time limit).
     episodes : int
         Number of episodes.
     seed : int
-        Run seed; episode ``i`` is reset with a seed derived from ``(seed, i)``, the same at every evaluation.
+        Run seed; the harness runs with the evaluation seed ``episode_seed(seed, 1)``, so episode ``i``
+        resets with ``episode_seed(episode_seed(seed, 1), i)``, the same at every evaluation point.
+    max_steps : int, optional
+        Step cap of an episode (default the harness's: the registered cap of an env with no time limit).
+
+    Returns
+    -------
+    tuple of float
+        ``(mean, std)`` of the returns.
     """
-    returns = []
-    for i in range(episodes):
-        obs, _ = env.reset(seed=_seed(seed, 1, i))
-        total, done = 0.0, False
-        while not done:
-            obs, r, terminated, truncated, _ = env.step(agent.act(obs))
-            total += float(r)
-            done = terminated or truncated
-        returns.append(total)
+    result = harness_evaluate(greedy_controller(agent), env, episodes, episode_seed(seed, 1), max_steps=max_steps)
+    returns = result.returns
     return float(np.mean(returns)), float(np.std(returns))
 
 
 def _config_record(options: TrainOptions, config: Any, run: RunSettings) -> dict[str, Any]:
-    opts = {f.name: getattr(options, f.name) for f in dataclasses.fields(options)}
-    opts.pop("progress")
-    opts.pop("resume")
-    return {"options": opts, "agent": config.to_dict(), "run": dataclasses.asdict(run),
-            "agent_class": type(config).__name__}
+    return {"options": options.identity(), "agent_class": type(config).__name__, "agent": config.to_dict(),
+            "run": dataclasses.asdict(run)}
 
 
-def _save(path: Path, obj: Any) -> None:
-    atomic_write(path, lambda fh: torch.save(obj, fh))
+def _check_eval_interval(run: RunSettings) -> None:
+    if run.steps is not None and run.eval_every > run.steps:
+        raise ValueError(f"eval_every={run.eval_every} is longer than the run (steps={run.steps}): give "
+                         f"--eval-every {run.steps} or less, or more --steps")
 
 
-def _write_csvs(out: Path, state: dict[str, Any]) -> None:
-    write_csv(out / "eval.csv", state["eval_rows"], EVAL_COLUMNS)
-    write_csv(out / "episodes.csv", state["episode_rows"], EPISODE_COLUMNS)
-    write_csv(out / "timing.csv", state["timing_rows"], TIMING_COLUMNS)
-
-
-def train_deep(options: TrainOptions, *, _stop_after_checkpoints: int | None = None) -> dict[str, Any]:
-    """Run (or resume) a deep-agent training run.
+def train_deep(options: TrainOptions, *, stop_after_checkpoints: int | None = None) -> dict[str, Any]:
+    """Run (or resume, or return) a deep-agent training run in the folder ``options.out``.
 
     Parameters
     ----------
     options : TrainOptions
         The run's options (``algo`` one of dqn, dqn-mpc, ddpg, ddpg-mpc).
-    _stop_after_checkpoints : int, optional
-        Testing hook: return after this many checkpoints were written in this call, without finishing,
-        as if the process had been killed right after the last one.
+    stop_after_checkpoints : int, optional
+        Testing hook: raise :class:`mpc_bridge.runs.RunKilled` right after this many checkpoints of this call,
+        as if the process had been killed there.
 
     Returns
     -------
     dict
-        Summary: ``final_eval_return``, ``best_eval_return``, ``steps``, ``episodes``, ``wall_time``, the
-        output paths; ``{"interrupted": True, ...}`` when stopped by the hook.
+        Summary: ``final_eval_return``, ``best_eval_return``, ``mean_eval_return``, ``first_reach``,
+        ``first_hold`` (env steps; ``None`` for never) and ``threshold`` (the registered SPEC 8 threshold, or
+        ``None``), ``steps``, ``episodes``, ``wall_time_s`` (over every session), the output paths.
     """
     if not isinstance(options, TrainOptions):
         raise ValueError(f"options must be a TrainOptions, got {type(options).__name__}")
-    algo, env_id, out = options.algo, options.env_id, Path(options.out)
+    algo, env_id = options.algo, options.env_id
     config, run = build_settings(
         algo, env_id, preset=options.preset, quick=options.quick, horizon=options.horizon, model=options.model,
         buffer_size=options.buffer_size, steps=options.steps, episodes=options.episodes,
         eval_every=options.eval_every, eval_episodes=options.eval_episodes, overrides=options.overrides)
-    record = _config_record(options, config, run)
-    summary_path, ckpt_path = out / "summary.json", out / "checkpoint.pt"
-    if options.resume and summary_path.exists():
-        done = read_json(summary_path)
-        if read_json(out / "config.json") == read_json_roundtrip(record):
-            return done
-        raise ValueError(f"out folder {out} holds a finished run with another configuration; "
-                         "use another folder or resume=False")
-    if not options.resume and out.exists():
-        for name in ("summary.json", "checkpoint.pt", "agent.pt", "eval.csv", "episodes.csv", "timing.csv"):
-            (out / name).unlink(missing_ok=True)
-    out.mkdir(parents=True, exist_ok=True)
+    folder = RunFolder(options.out, _config_record(options, config, run), resume=options.resume, serializer=TORCH,
+                       outputs=OUTPUTS, stop_after_checkpoints=stop_after_checkpoints)
+    if folder.state() == "done":
+        return folder.summary()
 
-    torch.set_num_threads(config.torch_threads)
     seed = int(options.seed)
     env = make_env(env_id, run.env_kwargs)
-    eval_env = make_env(env_id, run.env_kwargs)
-    agent = make_agent(algo, env_id, env, config, seed=_seed(seed, 2))
+    eval_env = None
+    try:
+        eval_env = make_env(env_id, run.env_kwargs)
+        agent = make_agent(algo, env_id, env, config, seed=_seed(seed, 2))
+        _check_eval_interval(run)
+        torch.set_num_threads(config.torch_threads)
+        with folder:
+            return _train(folder, options, config, run, env, eval_env, agent)
+    finally:
+        env.close()
+        if eval_env is not None:
+            eval_env.close()
+
+
+def _train(folder: RunFolder, options: TrainOptions, config: Any, run: RunSettings, env: gym.Env,
+           eval_env: gym.Env, agent: Any) -> dict[str, Any]:
+    algo, env_id, seed = options.algo, options.env_id, int(options.seed)
     obs_dim = int(env.observation_space.shape[0])
     discrete = agent.discrete
     act_dim = 1 if discrete else int(env.action_space.shape[0])
@@ -210,26 +256,22 @@ def train_deep(options: TrainOptions, *, _stop_after_checkpoints: int | None = N
                           seed=_seed(seed, 3))
     rng = np.random.default_rng(_seed(seed, 4))
     state: dict[str, Any] = {"step": 0, "episode": 0, "next_eval": 0, "last_checkpoint": 0, "evals": 0,
-                             "wall_time": 0.0, "eval_rows": [], "episode_rows": [], "timing_rows": []}
-    if options.resume and ckpt_path.exists():
-        if read_json(out / "config.json") != read_json_roundtrip(record):
-            raise ValueError(f"out folder {out} holds a checkpoint of another configuration; "
-                             "use another folder or resume=False")
-        ckpt = torch.load(ckpt_path, weights_only=False)
-        agent.load_state_dict(ckpt["agent"])
-        buffer.load_state_dict(ckpt["buffer"])
-        rng.bit_generator.state = ckpt["rng"]
-        torch.set_rng_state(ckpt["torch_rng"])
-        state = ckpt["state"]
-    else:
-        write_json(out / "config.json", record)
+                             "eval_rows": [], "episode_rows": [], "timing_rows": []}
+    if folder.state() == "partial":
+        def restore(ckpt: dict[str, Any]) -> None:
+            agent.load_state_dict(ckpt["agent"])
+            buffer.load_state_dict(ckpt["buffer"])
+            rng.bit_generator.state = ckpt["rng"]
+            torch.set_rng_state(ckpt["torch_rng"])
+            state.clear()
+            state.update(ckpt["state"])
+
+        folder.load_checkpoint(restore)
 
     low = None if discrete else env.action_space.low.astype(np.float64)
     high = None if discrete else env.action_space.high.astype(np.float64)
     n_actions = int(env.action_space.n) if discrete else 0
     learn_starts, train_freq, grad_steps = config.learning_starts, config.train_freq, config.gradient_steps
-    start_wall = time.perf_counter() - state["wall_time"]
-    checkpoints = 0
 
     def finished() -> bool:
         return state["step"] >= run.steps if run.steps is not None else state["episode"] >= run.episodes
@@ -240,13 +282,17 @@ def train_deep(options: TrainOptions, *, _stop_after_checkpoints: int | None = N
                                    "eval_return_std": std})
         state["evals"] += 1
 
+    def write_csvs() -> None:
+        write_csv(folder.output("eval.csv"), state["eval_rows"], EVAL_COLUMNS)
+        write_csv(folder.output("episodes.csv"), state["episode_rows"], EPISODE_COLUMNS)
+        write_csv(folder.output("timing.csv"), state["timing_rows"], TIMING_COLUMNS)
+
     def checkpoint() -> None:
-        state["wall_time"] = time.perf_counter() - start_wall
         state["last_checkpoint"] = state["step"]
-        _write_csvs(out, state)
-        _save(ckpt_path, {"format": _FORMAT, "algo": algo, "env_id": env_id, "agent": agent.state_dict(),
-                          "buffer": buffer.state_dict(), "rng": rng.bit_generator.state,
-                          "torch_rng": torch.get_rng_state(), "state": state})
+        write_csvs()
+        folder.save_checkpoint({"algo": algo, "env_id": env_id, "agent": agent.state_dict(),
+                                "buffer": buffer.state_dict(), "rng": rng.bit_generator.state,
+                                "torch_rng": torch.get_rng_state(), "state": state})
 
     total = run.steps if run.steps is not None else run.episodes
     from tqdm import tqdm
@@ -304,48 +350,27 @@ def train_deep(options: TrainOptions, *, _stop_after_checkpoints: int | None = N
                 "updates": ep_updates,
             })
             state["timing_rows"].append({"episode": state["episode"], "step": state["step"],
-                                         "wall_time": time.perf_counter() - start_wall})
+                                         "wall_time": folder.wall_time()})
             if run.episodes is not None:
                 bar.update(1)
             if state["step"] - state["last_checkpoint"] >= run.checkpoint_every and not finished():
                 checkpoint()
-                checkpoints += 1
-                if _stop_after_checkpoints is not None and checkpoints >= _stop_after_checkpoints:
-                    return {"interrupted": True, "steps": state["step"], "episodes": state["episode"]}
     finally:
         bar.close()
-        env.close()
     if not state["eval_rows"] or state["eval_rows"][-1]["step"] != state["step"]:
         do_eval()
-    state["wall_time"] = time.perf_counter() - start_wall
-    _write_csvs(out, state)
+    write_csvs()
     action_info = {"n": n_actions} if discrete else {"low": low.tolist(), "high": high.tolist()}
-    _save(out / "agent.pt", {"format": _FORMAT, "algo": algo, "env_id": env_id, "config": config.to_dict(),
-                             "obs_dim": obs_dim, "action": action_info, "env_kwargs": run.env_kwargs,
-                             "agent": agent.state_dict()})
-    evals = [r["eval_return_mean"] for r in state["eval_rows"]]
+    agent_path = folder.output("agent.pt")
+    blob = {"format": _FORMAT, "algo": algo, "env_id": env_id, "config": config.to_dict(), "obs_dim": obs_dim,
+            "action": action_info, "env_kwargs": run.env_kwargs, "agent": agent.state_dict()}
+    atomic_write(agent_path, lambda fh: torch.save(blob, fh))
+    spec = find_env_spec(env_id)
     summary = {"algo": algo, "env_id": env_id, "seed": seed, "steps": state["step"], "episodes": state["episode"],
-               "final_eval_return": evals[-1], "best_eval_return": max(evals), "wall_time": state["wall_time"],
-               "eval_csv": str(out / "eval.csv"), "episodes_csv": str(out / "episodes.csv"),
-               "config_json": str(out / "config.json"), "agent": str(out / "agent.pt")}
-    write_json(summary_path, summary)
-    ckpt_path.unlink(missing_ok=True)
-    return summary
-
-
-def read_json_roundtrip(obj: Any) -> Any:
-    """``obj`` as it reads back from JSON (tuples become lists, paths strings), to compare configs.
-
-    Parameters
-    ----------
-    obj : object
-        A JSON-able object.
-    """
-    import json
-
-    from mpc_bridge.io import _jsonable
-
-    return json.loads(json.dumps(_jsonable(obj), sort_keys=True))
+               **eval_summary(state["eval_rows"], None if spec is None else spec.threshold),
+               "eval_csv": str(folder.path / "eval.csv"), "episodes_csv": str(folder.path / "episodes.csv"),
+               "config_json": str(folder.config_path), "agent": str(agent_path)}
+    return folder.finish(summary)
 
 
 def load_agent(run_dir: str | Path) -> Any:
@@ -371,7 +396,14 @@ def load_agent(run_dir: str | Path) -> Any:
         path = run_dir / "checkpoint.pt"
     if not path.exists():
         raise ValueError(f"run_dir {run_dir} has neither agent.pt nor checkpoint.pt")
-    blob = torch.load(path, weights_only=False)
+    if path.name == "agent.pt":
+        try:
+            blob = torch.load(path, weights_only=False)
+        except Exception as exc:  # noqa: BLE001 - any failure to read is a corrupt file
+            raise ValueError(f"agent file {path} cannot be read ({type(exc).__name__}); it is truncated or corrupt: "
+                             "train the run again with --no-resume") from exc
+    else:
+        blob = read_checkpoint(path, TORCH)["state"]
     record = read_json(run_dir / "config.json")
     fields = dict(record["agent"])
     cls = DQNConfig if record["agent_class"] == "DQNConfig" else DDPGConfig

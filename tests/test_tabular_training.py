@@ -22,7 +22,8 @@ def test_cli_train_writes_eval_episodes_and_config(tmp_path):
     assert list(EPISODE_COLUMNS[:4]) == ["episode", "step", "return", "length"]
     assert [int(r["episode"]) for r in evals] == list(range(1, 31))  # greedy evaluation after every episode
     assert config["config"]["horizon"] == 2 and config["config"]["n_planning"] == 5
-    assert config["algo"] == "dyna-mpc" and config["seed"] == 0 and config["episodes"] == 30
+    assert config["options"]["algo"] == "dyna-mpc" and config["options"]["seed"] == 0 and config["episodes"] == 30
+    assert "out" not in config["options"]  # the folder's spelling is never part of the run's identity
     # the same run in memory gives the same numbers
     config = config_from_options(TrainOptions("CliffWalking-v1", "dyna-mpc", out, horizon=2,
                                               overrides={"n_planning": 5}))
@@ -81,7 +82,7 @@ def test_finished_folder_is_not_rerun_and_other_config_is_refused(tmp_path):
     again = train_tabular(options(tmp_path / "r", episodes=10), callback=lambda run, row: calls.append(1))
     assert calls == [] and again == first
     assert (tmp_path / "r" / "eval.csv").stat().st_mtime_ns == stamp
-    with pytest.raises(ValueError, match="holds a different run"):
+    with pytest.raises(ValueError, match="asked for seed=3 but it ran seed=2: use another folder or --no-resume"):
         train(options(tmp_path / "r", episodes=10, seed=3))
     fresh = train(options(tmp_path / "r", episodes=5, seed=3, resume=False))
     assert fresh["episodes"] == 5 and len(read_csv(tmp_path / "r" / "eval.csv")) == 5

@@ -10,7 +10,9 @@ import torch
 
 import mpc_bridge  # noqa: F401
 from learned_mpc.run import TrainOptions, train
-from learned_mpc.training import EPISODE_COLUMNS, EVAL_COLUMNS, load_agent, train_deep
+from learned_mpc.training import EPISODE_COLUMNS, EVAL_COLUMNS, load_agent
+from mpc_bridge.io import read_csv
+from mpc_bridge.runs import RunKilled
 
 TINY = {"hidden": [32, 32], "model_hidden": [32, 32], "batch_size": 32, "learning_starts": 200}
 
@@ -35,9 +37,10 @@ def test_same_seed_same_csv_and_resume_is_identical(tmp_path, algo, env_id):
     again = train(_opts(tmp_path, "b", **kw))
     assert _bytes(tmp_path / "a") == _bytes(tmp_path / "b")
     # a killed run: stopped right after its second checkpoint, then resumed from it
-    part = train_deep(_opts(tmp_path, "c", **kw), _stop_after_checkpoints=2)
-    assert part["interrupted"] and 0 < part["steps"] < 900
+    with pytest.raises(RunKilled):
+        train(_opts(tmp_path, "c", **kw), stop_after_checkpoints=2)
     assert (tmp_path / "c" / "checkpoint.pt").exists() and not (tmp_path / "c" / "summary.json").exists()
+    assert 0 < int(read_csv(tmp_path / "c" / "episodes.csv")[-1]["step"]) < 900
     resumed = train(_opts(tmp_path, "c", **kw))
     assert _bytes(tmp_path / "a") == _bytes(tmp_path / "c")
     assert resumed["final_eval_return"] == full["final_eval_return"] == again["final_eval_return"]
@@ -61,7 +64,7 @@ def test_finished_run_is_not_rerun_and_outputs_have_their_columns(tmp_path):
     assert tuple(eps[0]) == EPISODE_COLUMNS
     assert sum(int(r["length"]) for r in eps) <= 600 and int(eps[-1]["step"]) <= 600
     assert (tmp_path / "a" / "config.json").exists() and (tmp_path / "a" / "timing.csv").exists()
-    with pytest.raises(ValueError, match="another configuration"):
+    with pytest.raises(ValueError, match="finished run in .* asked for steps=700 but it ran steps=600: use another"):
         train(_opts(tmp_path, "a", steps=700))
 
 

@@ -6,12 +6,10 @@ import math
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
-from mpc_bridge.checks import check_choice, check_positive, reject_unknown
+from learned_mpc.options import TABULAR_ALGOS
+from mpc_bridge.checks import check_choice, check_positive
 
 __all__ = ["TABULAR_ALGOS", "TabularConfig", "preset_config"]
-
-TABULAR_ALGOS = ("q-learning", "n-step-td", "dyna-q", "dyna-mpc")
-"""The tabular methods: Q-learning, n-step TD, Dyna-Q and Dyna-MPC (the tabular form of equ12)."""
 
 _DEFAULT_HORIZON = {"q-learning": 1, "n-step-td": 3, "dyna-q": 1, "dyna-mpc": 2}
 _PRESETS = ("paper", "tuned")
@@ -61,9 +59,10 @@ class TabularConfig:
     max_episode_steps: int | None = None
     """Training episodes are truncated (not terminated: the targets bootstrap) after this many steps;
     ``None``: no cap (Cliff Walking always ends under the optimistic initial values)."""
-    eval_max_steps: int = 100
-    """Step cap of a greedy evaluation episode (CliffWalking-v1 has no time limit, so a looping greedy policy
-    would never end); a capped episode is truncated and returns the rewards collected so far."""
+    eval_max_steps: int | None = None
+    """Step cap of a greedy evaluation episode; a capped episode is truncated and returns the rewards collected
+    so far. ``None``: the harness's cap (:func:`mpc_bridge.evaluation.step_cap_for`: the env's registered
+    ``step_cap``, 100 for CliffWalking-v1, which has no time limit, so a looping greedy policy would never end)."""
     eval_episodes: int = 1
     """Greedy evaluation episodes per evaluation point (one suffices on a deterministic env)."""
     eval_every: int = 1
@@ -104,7 +103,9 @@ class TabularConfig:
         self.q_init = float(self.q_init)
         if self.max_episode_steps is not None:
             check_positive("max_episode_steps", self.max_episode_steps, integer=True)
-        for name in ("eval_max_steps", "eval_episodes", "eval_every", "checkpoint_every"):
+        if self.eval_max_steps is not None:
+            check_positive("eval_max_steps", self.eval_max_steps, integer=True)
+        for name in ("eval_episodes", "eval_every", "checkpoint_every"):
             check_positive(name, getattr(self, name), integer=True)
         if not isinstance(self.env_kwargs, dict):
             raise ValueError(f"env_kwargs must be a dict, got {type(self.env_kwargs).__name__}")
@@ -132,7 +133,7 @@ def preset_config(algo: str, preset: str = "paper", **overrides: Any) -> Tabular
         ε 0.01, for every method, so that methods differ only in their targets.
     **overrides
         Any :class:`TabularConfig` field (``horizon``, ``alpha``, ``epsilon``, ``n_planning``, ``sarsa``, ...).
-        An unknown name raises ``TypeError``.
+        An unknown name raises ``TypeError`` listing the valid ones.
 
     Returns
     -------
@@ -140,7 +141,10 @@ def preset_config(algo: str, preset: str = "paper", **overrides: Any) -> Tabular
         The validated settings.
     """
     check_choice("preset", preset, _PRESETS)
-    reject_unknown("preset_config", overrides, [n for n in TabularConfig.field_names() if n != "algo"])
+    valid = [n for n in TabularConfig.field_names() if n != "algo"]
+    unknown = sorted(set(overrides) - set(valid))
+    if unknown:
+        raise TypeError(f"unknown {algo} setting(s) {', '.join(unknown)}; valid: {', '.join(valid)}")
     values: dict[str, Any] = {"alpha": 0.1, "gamma": 0.9, "epsilon": 0.01}
     if preset == "paper" and algo == "n-step-td":
         values["epsilon"] = 0.1

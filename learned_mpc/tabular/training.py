@@ -1,35 +1,40 @@
 """Training runs of the tabular suite: in memory (:func:`run_tabular`) or in a run folder (:func:`train_tabular`).
 
 A run has one ``numpy.random.Generator``, made from its seed once (exploration, tie-breaking, planning
-samples); the training env is reset with the seed once, at its first episode, and the greedy-evaluation env
-likewise. The greedy policy is evaluated after every episode (``eval_every``) on its own env instance, with a
-step cap (CliffWalking-v1 has no time limit). Same seed, same rows.
+samples); the training env is reset with the seed once, at its first episode. The greedy policy is evaluated
+after every episode (``eval_every``) on its own env instance through the harness
+(:func:`mpc_bridge.evaluation.evaluate`, the one evaluation code path): episode ``i`` of every evaluation
+resets with ``episode_seed(episode_seed(seed, 1), i)``, and an episode stops at the harness's step cap (the
+registered cap of an env with no time limit: 100 for CliffWalking-v1) unless ``eval_max_steps`` sets one.
+Same seed, same rows.
 
-A run folder holds ``config.json``, ``eval.csv`` (``step, episode, eval_return_mean, eval_return_std`` and
-the cumulative compute), ``episodes.csv`` (``episode, step, return, length`` and the compute columns),
-``checkpoint.pkl`` while it runs and ``summary.json`` once finished. All writes are atomic; a finished folder
-is not rerun, and a killed run resumes from its last checkpoint with identical results.
+A run folder (lifecycle: :class:`mpc_bridge.runs.RunFolder`, shared with the deep loop) holds
+``config.json``, ``eval.csv`` (``step, episode, eval_return_mean, eval_return_std`` and the cumulative
+compute), ``episodes.csv`` (``episode, step, return, length`` and the compute columns), ``checkpoint.pkl``
+while it runs and ``summary.json`` (the done marker, with ``wall_time_s`` over every session) once finished.
+All writes are atomic; a finished folder is not rerun, and a killed run resumes from its last checkpoint with
+identical results.
 """
 
 from __future__ import annotations
 
-import json
-import pickle
-import time
 from collections.abc import Callable, Sequence
-from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
+from learned_mpc.options import TrainOptions
 from learned_mpc.tabular.agents import TabularAgent, make_agent
 from learned_mpc.tabular.config import TabularConfig, preset_config
+from mpc_bridge.adapters import PolicyController
 from mpc_bridge.checks import check_positive
-from mpc_bridge.io import atomic_write, read_json, write_csv, write_json
-
-if TYPE_CHECKING:  # pragma: no cover
-    from learned_mpc.run import TrainOptions
+from mpc_bridge.envs.registry import find_env_spec, make_env
+from mpc_bridge.evaluation import episode_seed
+from mpc_bridge.evaluation import evaluate as harness_evaluate
+from mpc_bridge.io import write_csv
+from mpc_bridge.metrics import first_hold
+from mpc_bridge.runs import PICKLE, RunFolder, eval_summary
 
 __all__ = [
     "TabularRun",
@@ -40,6 +45,7 @@ __all__ = [
     "EPISODE_COLUMNS",
     "EVAL_COLUMNS",
     "CLIFF_OPTIMAL_RETURN",
+    "OUTPUTS",
 ]
 
 CLIFF_OPTIMAL_RETURN = -13.0
@@ -55,6 +61,9 @@ EPISODE_COLUMNS = (
 EVAL_COLUMNS = ("step", "episode", "eval_return_mean", "eval_return_std", "cumulative_value_updates",
                 "cumulative_model_lookups")
 """Columns of ``eval.csv``."""
+
+OUTPUTS = ("eval.csv", "episodes.csv")
+"""Files a tabular run writes besides ``config.json``, its checkpoint and ``summary.json``."""
 
 DEFAULT_EPISODES = {"full": 500, "quick": 150}
 """Episode budget when none is given (the authors ran 400-500 episodes)."""
@@ -74,21 +83,28 @@ def episodes_to_threshold(returns: Sequence[float], threshold: float = CLIFF_OPT
     -------
     int or None
         The 1-based episode ``e`` such that ``returns[e-1:]`` are all ``>= threshold`` (a lone spike does not
-        count), or ``None`` if the last return is below it (or there are none).
+        count), or ``None`` if the last return is below it (or there are none): :func:`mpc_bridge.metrics.first_hold`
+        over the episode numbers.
     """
     values = np.asarray(returns, dtype=float)
     if values.ndim != 1:
         raise ValueError(f"returns must be 1-D, got shape {values.shape}")
-    below = np.flatnonzero(values < threshold - 1e-9)
-    if values.size == 0 or (below.size and below[-1] == values.size - 1):
-        return None
-    return int(below[-1] + 2) if below.size else 1
+    hold = first_hold(np.arange(1, values.size + 1), values, threshold - 1e-9)
+    return None if np.isnan(hold) else int(hold)
 
 
 def _discrete_size(space: gym.Space, name: str) -> int:
     if not isinstance(space, gym.spaces.Discrete) or int(space.start) != 0:
         raise ValueError(f"the tabular suite needs a Discrete {name} space starting at 0, got {space}")
     return int(space.n)
+
+
+def _same(obs: Any) -> Any:
+    return obs
+
+
+def _no_episode_state(seed: int | None) -> None:
+    """The greedy policy keeps nothing between episodes."""
 
 
 def _rng_state(env: gym.Env) -> dict[str, Any]:
@@ -122,8 +138,8 @@ class TabularRun:
         self.config = config
         self.env_id = env_id
         self.seed = int(seed)
-        self.env = gym.make(env_id, **config.env_kwargs)
-        self.eval_env = gym.make(env_id, **config.env_kwargs)
+        self.env = make_env(env_id, **config.env_kwargs)
+        self.eval_env = make_env(env_id, **config.env_kwargs)
         n_states = _discrete_size(self.env.observation_space, "observation")
         n_actions = _discrete_size(self.env.action_space, "action")
         self.rng = np.random.default_rng(self.seed)
@@ -135,23 +151,23 @@ class TabularRun:
         self.episode_rows: list[dict[str, Any]] = []
         self.eval_rows: list[dict[str, Any]] = []
         self._seeded = False
-        self._eval_seeded = False
+        self._controller = PolicyController(self.agent.act, obs_to_state=_same, reset_fn=_no_episode_state)
 
     # -- running ----------------------------------------------------------------------------------------
     def evaluate(self) -> tuple[float, float]:
-        """Greedy return of the current Q table: mean and std over ``config.eval_episodes`` capped episodes."""
-        env, greedy = self.eval_env, self.agent.act
-        returns = []
-        for _ in range(self.config.eval_episodes):
-            obs, _ = env.reset(seed=None if self._eval_seeded else self.seed)
-            self._eval_seeded = True
-            total = 0.0
-            for _ in range(self.config.eval_max_steps):
-                obs, r, terminated, truncated, _ = env.step(greedy(obs))
-                total += float(r)
-                if terminated or truncated:
-                    break
-            returns.append(total)
+        """Greedy return of the current Q table through the harness: mean and std over ``config.eval_episodes``.
+
+        Episode ``i`` resets with ``episode_seed(episode_seed(seed, 1), i)`` (the same at every evaluation) and
+        is capped at ``config.eval_max_steps`` steps, or the harness's cap when that is None.
+
+        Returns
+        -------
+        tuple of float
+            ``(mean, std)`` of the greedy returns.
+        """
+        result = harness_evaluate(self._controller, self.eval_env, self.config.eval_episodes,
+                                  episode_seed(self.seed, 1), max_steps=self.config.eval_max_steps)
+        returns = result.returns
         return float(np.mean(returns)), float(np.std(returns))
 
     def run_episode(self, step_limit: int | None = None) -> dict[str, Any]:
@@ -251,7 +267,6 @@ class TabularRun:
             "q": agent.q.copy(), "value_updates": agent.value_updates,
             "model": None if agent.model is None else agent.model.state_dict(),
             "rng": self.rng.bit_generator.state, "env_rng": _rng_state(self.env) if self._seeded else None,
-            "eval_env_rng": _rng_state(self.eval_env) if self._eval_seeded else None,
             "episode": self.episode, "total_steps": self.total_steps,
             "episode_rows": [dict(r) for r in self.episode_rows], "eval_rows": [dict(r) for r in self.eval_rows],
         }
@@ -270,11 +285,10 @@ class TabularRun:
         if agent.model is not None:
             agent.model.load_state_dict(state["model"])
         self.rng.bit_generator.state = state["rng"]
-        for env, key, flag in ((self.env, "env_rng", "_seeded"), (self.eval_env, "eval_env_rng", "_eval_seeded")):
-            if state[key] is not None:
-                env.reset(seed=self.seed)  # the order-enforcing wrapper wants a reset; the state is then replaced
-                _set_rng_state(env, state[key])
-                setattr(self, flag, True)
+        if state["env_rng"] is not None:
+            self.env.reset(seed=self.seed)  # the order-enforcing wrapper wants a reset; the state is then replaced
+            _set_rng_state(self.env, state["env_rng"])
+            self._seeded = True
         self.episode = int(state["episode"])
         self.total_steps = int(state["total_steps"])
         self.episode_rows = [dict(r) for r in state["episode_rows"]]
@@ -343,7 +357,7 @@ def run_tabular(
 
 # -- run folders --------------------------------------------------------------------------------------------
 def config_from_options(options: TrainOptions) -> TabularConfig:
-    """The :class:`TabularConfig` that a :class:`~learned_mpc.run.TrainOptions` describes.
+    """The :class:`TabularConfig` that a :class:`~learned_mpc.options.TrainOptions` describes.
 
     Parameters
     ----------
@@ -351,34 +365,37 @@ def config_from_options(options: TrainOptions) -> TabularConfig:
         ``algo``, ``preset``, ``horizon`` (n or N), ``eval_every``, ``eval_episodes`` and ``overrides``
         (any :class:`TabularConfig` field, e.g. ``n_planning``, ``alpha``, ``epsilon``, ``sarsa``) are used;
         ``buffer_size`` and ``model="joint"`` do not apply to the tabular suite and raise ``ValueError``.
+        (:class:`TrainOptions` already refuses a field given both by name and in ``overrides`` with two values.)
 
     Returns
     -------
     TabularConfig
         The validated settings.
     """
+    if not isinstance(options, TrainOptions):
+        raise ValueError(f"options must be a TrainOptions, got {type(options).__name__}")
     if options.buffer_size is not None:
         raise ValueError(f"buffer_size does not apply to the tabular algo {options.algo!r} (it has no replay buffer)")
     if options.model != "separate":
         raise ValueError(f"model must be 'separate' for the tabular algo {options.algo!r} (a table of (r, s')), "
                          f"got {options.model!r}")
-    overrides = dict(options.overrides)
-    for name, value in (("horizon", options.horizon), ("eval_every", options.eval_every),
-                        ("eval_episodes", options.eval_episodes)):
-        if value is None:
-            continue
-        if name in overrides and overrides[name] != value:
-            raise ValueError(f"{name} given twice with different values: {value!r} and overrides {overrides[name]!r}")
-        overrides[name] = value
+    overrides = {k: v for k, v in options.overrides.items() if k not in ("steps", "episodes")}
+    for name in ("horizon", "eval_every", "eval_episodes"):
+        if getattr(options, name) is not None:
+            overrides[name] = getattr(options, name)
     return preset_config(options.algo, options.preset, **overrides)
 
 
-def _canonical(obj: Any) -> str:
-    return json.dumps(json.loads(json.dumps(obj, default=str)), sort_keys=True)
+def _budget(options: TrainOptions) -> tuple[int | None, int | None]:
+    episodes = options.episodes if options.episodes is not None else options.overrides.get("episodes")
+    steps = options.steps if options.steps is not None else options.overrides.get("steps")
+    if episodes is None and steps is None:
+        episodes = DEFAULT_EPISODES["quick" if options.quick else "full"]
+    return _check_budget(episodes, steps)
 
 
-def train_tabular(options: TrainOptions, *, callback: Callable[[TabularRun, dict[str, Any]], None] | None = None
-                  ) -> dict[str, Any]:
+def train_tabular(options: TrainOptions, *, callback: Callable[[TabularRun, dict[str, Any]], None] | None = None,
+                  stop_after_checkpoints: int | None = None) -> dict[str, Any]:
     """Run (or resume, or return) one tabular training run in the folder ``options.out``.
 
     Parameters
@@ -389,79 +406,69 @@ def train_tabular(options: TrainOptions, *, callback: Callable[[TabularRun, dict
     callback : callable, optional
         Called as ``callback(run, row)`` after every episode (after that episode's checkpoint, when one is
         due); it may raise to interrupt the run, which a later call resumes.
+    stop_after_checkpoints : int, optional
+        Test hook: raise :class:`mpc_bridge.runs.RunKilled` right after this many checkpoints of this call.
 
     Returns
     -------
     dict
-        Summary: final greedy return, episodes to the Cliff Walking threshold (-13), budget, compute and
-        wall time, and the output paths.
+        Summary: final, best and mean greedy return, ``first_reach`` / ``first_hold`` (env steps) and
+        ``episodes_to_threshold`` (episodes) of the env's registered threshold (-13 on Cliff Walking;
+        ``None`` for never or an env without one), budget, compute, ``wall_time_s`` over every session, and
+        the output paths.
     """
     config = config_from_options(options)
-    episodes, steps = options.episodes, options.steps
-    if episodes is None and steps is None:
-        episodes = DEFAULT_EPISODES["quick" if options.quick else "full"]
-    out = Path(options.out)
-    record = {
-        "env_id": options.env_id, "algo": options.algo, "seed": options.seed, "preset": options.preset,
-        "quick": options.quick, "episodes": episodes, "steps": steps, "config": config.to_dict(),
-    }
-    paths = {name: out / name for name in ("config.json", "eval.csv", "episodes.csv", "summary.json")}
-    checkpoint = out / "checkpoint.pkl"
-    if options.resume and paths["config.json"].exists():
-        if _canonical(read_json(paths["config.json"])) != _canonical(record):
-            raise ValueError(f"out folder {str(out)!r} holds a different run (config.json differs); "
-                             "use a new folder or resume=False")
-        if paths["summary.json"].exists():
-            return read_json(paths["summary.json"])
-    elif not options.resume:
-        for path in (*paths.values(), checkpoint):
-            path.unlink(missing_ok=True)
-    write_json(paths["config.json"], record)
-
+    episodes, steps = _budget(options)
+    if episodes is not None and config.eval_every > episodes:
+        raise ValueError(f"eval_every={config.eval_every} is longer than the run (episodes={episodes}): give "
+                         f"--eval-every {episodes} or less, or more --episodes")
+    record = {"options": options.identity(), "episodes": episodes, "steps": steps, "config": config.to_dict()}
+    folder = RunFolder(options.out, record, resume=options.resume, serializer=PICKLE, outputs=OUTPUTS,
+                       stop_after_checkpoints=stop_after_checkpoints)
+    if folder.state() == "done":
+        return folder.summary()
     run = TabularRun(config, options.env_id, options.seed)
-    if options.resume and checkpoint.exists():
-        with open(checkpoint, "rb") as fh:
-            run.load_state_dict(pickle.load(fh))
-
-    def save() -> None:
-        """Write the CSVs so far and the checkpoint, each atomically."""
-        write_csv(paths["eval.csv"], run.eval_rows, EVAL_COLUMNS)
-        write_csv(paths["episodes.csv"], run.episode_rows, EPISODE_COLUMNS)
-        data = pickle.dumps(run.state_dict(), protocol=pickle.HIGHEST_PROTOCOL)
-        atomic_write(checkpoint, lambda fh: fh.write(data))
-
-    start = time.perf_counter()
     try:
-        from tqdm import tqdm
-
-        total = episodes if episodes is not None else steps
-        with tqdm(total=total, initial=run.episode if episodes is not None else run.total_steps,
-                  disable=not options.progress, desc=f"{options.algo} seed {options.seed}", leave=False) as bar:
-            while not run.done(episodes, steps):
-                before = run.total_steps
-                row = run.run_episode(step_limit=steps)
-                bar.update(1 if episodes is not None else run.total_steps - before)
-                if run.episode % config.checkpoint_every == 0:
-                    save()
-                if callback is not None:
-                    callback(run, row)
-        save()
+        with folder:
+            return _train(folder, run, options, episodes, steps, callback)
     finally:
         run.close()
-    returns = run.eval_returns()
+
+
+def _train(folder: RunFolder, run: TabularRun, options: TrainOptions, episodes: int | None, steps: int | None,
+           callback: Callable[[TabularRun, dict[str, Any]], None] | None) -> dict[str, Any]:
+    if folder.state() == "partial":
+        folder.load_checkpoint(run.load_state_dict)
+
+    def write_csvs() -> None:
+        write_csv(folder.output("eval.csv"), run.eval_rows, EVAL_COLUMNS)
+        write_csv(folder.output("episodes.csv"), run.episode_rows, EPISODE_COLUMNS)
+
+    from tqdm import tqdm
+
+    total = episodes if episodes is not None else steps
+    with tqdm(total=total, initial=run.episode if episodes is not None else run.total_steps,
+              disable=not options.progress, desc=f"{options.algo} seed {options.seed}", leave=False) as bar:
+        while not run.done(episodes, steps):
+            before = run.total_steps
+            row = run.run_episode(step_limit=steps)
+            bar.update(1 if episodes is not None else run.total_steps - before)
+            if run.episode % run.config.checkpoint_every == 0 and not run.done(episodes, steps):
+                write_csvs()
+                folder.save_checkpoint(run.state_dict())
+            if callback is not None:
+                callback(run, row)
+    write_csvs()
+    spec = find_env_spec(options.env_id)
+    threshold = None if spec is None else spec.threshold
+    agent = run.agent
     summary = {
-        "env_id": options.env_id, "algo": options.algo, "seed": options.seed, "horizon": config.horizon,
+        "env_id": options.env_id, "algo": options.algo, "seed": options.seed, "horizon": run.config.horizon,
         "episodes": run.episode, "steps": run.total_steps,
-        "final_eval_return": returns[-1] if returns else None,
-        "mean_eval_return": float(np.mean(returns)) if returns else None,
-        "episodes_to_threshold": run.episodes_to_threshold() if options.env_id.startswith("CliffWalking") else None,
-        "threshold": CLIFF_OPTIMAL_RETURN if options.env_id.startswith("CliffWalking") else None,
-        "value_updates": run.agent.value_updates, "model_lookups": run.agent.model_lookups,
-        "value_updates_per_step": run.agent.value_updates / max(run.total_steps, 1),
-        "model_lookups_per_step": run.agent.model_lookups / max(run.total_steps, 1),
-        "wall_time_s": time.perf_counter() - start,
-        "out": str(out), "files": {k: str(v) for k, v in paths.items()},
+        **eval_summary(run.eval_rows, threshold),
+        "episodes_to_threshold": None if threshold is None else run.episodes_to_threshold(threshold),
+        "value_updates": agent.value_updates, "model_lookups": agent.model_lookups,
+        "value_updates_per_step": agent.value_updates / max(run.total_steps, 1),
+        "model_lookups_per_step": agent.model_lookups / max(run.total_steps, 1),
     }
-    write_json(paths["summary.json"], summary)
-    checkpoint.unlink(missing_ok=True)
-    return summary
+    return folder.finish(summary)

@@ -1,0 +1,600 @@
+"""The run lifecycle: one folder per run, its record, checkpoints, resume and the one done marker.
+
+Every job that writes a run folder (the deep and the tabular training loops, and any other) goes through
+:class:`RunFolder`:
+
+- ``config.json``: the run's full resolved record (everything that sets its result; never the folder's
+  path). Opening a folder whose record differs raises ``ValueError`` naming the first differing field.
+- ``checkpoint.<suffix>`` while the run is unfinished: one atomic file (:func:`mpc_bridge.io.atomic_write`)
+  holding the job's state, the record and the wall time so far. Its serialisation is pluggable
+  (:data:`PICKLE`, :data:`TORCH`); the lifecycle is the same.
+- ``summary.json``: THE done marker, written last and atomically, with ``wall_time_s`` accumulated over
+  every session of the run (a killed and resumed run adds the time of each session up to its last
+  checkpoint). The checkpoint is removed after it.
+
+States: ``"new"`` (nothing to resume), ``"partial"`` (a checkpoint to resume from), ``"done"``. Nothing
+half-made is left on error: a run that fails before its first checkpoint removes the folder it created (a
+folder that existed before is kept, with only the files this run wrote removed). A checkpoint that cannot
+be read (corrupt, truncated, empty, garbage) raises ``ValueError`` naming the file and suggesting
+``--no-resume``. For tests, ``stop_after_checkpoints=k`` raises :class:`RunKilled` right after the k-th
+checkpoint of a session, as if the process had been killed there.
+
+Typical use::
+
+    folder = RunFolder(out, record, resume=True, serializer=PICKLE, outputs=("eval.csv",))
+    if folder.state() == "done":
+        return folder.summary()
+    with folder:  # cleans up on error
+        state = folder.load_checkpoint() if folder.state() == "partial" else fresh_state()
+        ...  # work; write outputs to folder.output("eval.csv"); folder.save_checkpoint(state) now and then
+        return folder.finish(summary)
+
+This module imports no torch until :data:`TORCH` is used.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import pickle
+import shutil
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, BinaryIO
+
+from mpc_bridge.io import _jsonable, atomic_write, read_json, write_json
+
+__all__ = [
+    "RunFolder",
+    "RunKilled",
+    "Serializer",
+    "PICKLE",
+    "TORCH",
+    "is_done",
+    "read_summary",
+    "read_checkpoint",
+    "eval_summary",
+    "first_difference",
+    "CONFIG_FILE",
+    "SUMMARY_FILE",
+    "CHECKPOINT_FORMAT",
+]
+
+CONFIG_FILE = "config.json"
+"""The run's record."""
+SUMMARY_FILE = "summary.json"
+"""The one done marker."""
+CHECKPOINT_FORMAT = 1
+"""Version of the checkpoint envelope (``format``, ``record``, ``wall_time_s``, ``checkpoints``, ``state``)."""
+
+_WAY_OUT = "use another folder or --no-resume (resume=False) to start afresh"
+
+
+@dataclass(frozen=True)
+class Serializer:
+    """How a checkpoint is written and read.
+
+    Attributes
+    ----------
+    suffix : str
+        File suffix of the checkpoint (``checkpoint.<suffix>``).
+    dump : callable
+        ``dump(obj, fh)`` writes ``obj`` to a binary file object.
+    load : callable
+        ``load(fh) -> obj`` reads it back.
+    """
+
+    suffix: str
+    dump: Callable[[Any, BinaryIO], None]
+    load: Callable[[BinaryIO], Any]
+
+
+def _pickle_dump(obj: Any, fh: BinaryIO) -> None:
+    pickle.dump(obj, fh, protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def _torch_dump(obj: Any, fh: BinaryIO) -> None:
+    import torch
+
+    torch.save(obj, fh)
+
+
+def _torch_load(fh: BinaryIO) -> Any:
+    import torch
+
+    return torch.load(fh, weights_only=False)
+
+
+PICKLE = Serializer("pkl", _pickle_dump, pickle.load)
+"""Checkpoints with :mod:`pickle` (numpy state, e.g. the tabular suite)."""
+TORCH = Serializer("pt", _torch_dump, _torch_load)
+"""Checkpoints with ``torch.save`` / ``torch.load`` (networks, optimisers; torch is imported lazily)."""
+
+
+class RunKilled(Exception):
+    """Raised by the test kill hook right after a checkpoint, as if the process had been killed there."""
+
+
+def _roundtrip(obj: Any) -> Any:
+    """``obj`` as it reads back from JSON (tuples become lists, paths strings, numpy values plain)."""
+    return json.loads(json.dumps(_jsonable(obj), sort_keys=True))
+
+
+def _no_nan(obj: Any) -> Any:
+    """NaN (and inf) floats as ``None``, so that a summary is strict JSON (``null`` reads "never" / undefined)."""
+    if isinstance(obj, dict):
+        return {k: _no_nan(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_no_nan(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def eval_summary(rows: Sequence[Mapping[str, Any]], threshold: float | None, *, x: str = "step"
+                 ) -> dict[str, Any]:
+    """The summary numbers of a run's evaluation curve, from :mod:`mpc_bridge.metrics`.
+
+    Parameters
+    ----------
+    rows : sequence of mapping
+        ``eval.csv`` rows, in order, with ``eval_return_mean`` and the column ``x``.
+    threshold : float or None
+        The env's SPEC 8 threshold (``env_spec(id).threshold``); ``None``: the threshold metrics are ``None``.
+    x : str, default "step"
+        The column that counts progress (``"step"``, or ``"episode"`` for the tabular suite).
+
+    Returns
+    -------
+    dict
+        ``final_eval_return``, ``best_eval_return``, ``mean_eval_return`` (area under the curve),
+        ``first_reach`` and ``first_hold`` (in units of ``x``; ``None`` for never), ``threshold``. The values
+        are ``None`` when there are no rows.
+    """
+    from mpc_bridge.metrics import curve_metrics
+
+    if not rows:
+        return {"final_eval_return": None, "best_eval_return": None, "mean_eval_return": None,
+                "first_reach": None, "first_hold": None, "threshold": threshold}
+    steps = [float(r[x]) for r in rows]
+    returns = [float(r["eval_return_mean"]) for r in rows]
+    m = curve_metrics(steps, returns, threshold)
+    return _no_nan({"final_eval_return": m["final"], "best_eval_return": float(max(returns)),
+                    "mean_eval_return": m["auc"], "first_reach": m["first_reach"], "first_hold": m["first_hold"],
+                    "threshold": threshold})
+
+
+def _missing() -> str:
+    return "(absent)"
+
+
+def first_difference(asked: Any, stored: Any, path: str = "") -> tuple[str, Any, Any] | None:
+    """The first field where two records differ, walking ``asked`` in its own key order.
+
+    Parameters
+    ----------
+    asked : object
+        The record asked for (JSON-like: dicts, lists, scalars).
+    stored : object
+        The record found.
+    path : str, default ""
+        Prefix of the reported field name.
+
+    Returns
+    -------
+    tuple or None
+        ``(field, asked_value, stored_value)`` with ``field`` a dotted path (``"agent.lr"``, ``"hidden[1]"``)
+        and ``"(absent)"`` for a value one side lacks; ``None`` if the records are equal.
+    """
+    if isinstance(asked, Mapping) and isinstance(stored, Mapping):
+        for key in list(asked) + [k for k in stored if k not in asked]:
+            name = f"{path}.{key}" if path else str(key)
+            if key not in stored:
+                return name, asked[key], _missing()
+            if key not in asked:
+                return name, _missing(), stored[key]
+            found = first_difference(asked[key], stored[key], name)
+            if found is not None:
+                return found
+        return None
+    if isinstance(asked, list) and isinstance(stored, list) and len(asked) == len(stored):
+        for i, (a, s) in enumerate(zip(asked, stored)):
+            found = first_difference(a, s, f"{path}[{i}]")
+            if found is not None:
+                return found
+        return None
+    if asked == stored and type(asked) is type(stored):
+        return None
+    if asked == stored and isinstance(asked, (int, float)) and isinstance(stored, (int, float)) \
+            and not isinstance(asked, bool) and not isinstance(stored, bool):
+        return None
+    return path or "(record)", asked, stored
+
+
+def _show(value: Any) -> str:
+    return value if value == _missing() else json.dumps(value)
+
+
+def _describe(field: str) -> str:
+    return field[len("options."):] if field.startswith("options.") else field
+
+
+def _read_json_file(path: Path, what: str) -> Any:
+    try:
+        return read_json(path)
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{what} {path} cannot be read ({type(exc).__name__}: {exc}); it is truncated or corrupt: "
+                         f"{_WAY_OUT}") from exc
+
+
+def is_done(path: str | os.PathLike) -> bool:
+    """Whether the run folder ``path`` holds a finished run (its ``summary.json`` exists).
+
+    Parameters
+    ----------
+    path : str or path-like
+        The run folder.
+
+    Returns
+    -------
+    bool
+        True once the run's lifecycle wrote its done marker.
+    """
+    return (Path(path) / SUMMARY_FILE).is_file()
+
+
+def read_summary(path: str | os.PathLike) -> dict[str, Any]:
+    """The summary of the finished run in folder ``path``.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The run folder.
+
+    Returns
+    -------
+    dict
+        The contents of ``summary.json`` (with ``wall_time_s``).
+
+    Raises
+    ------
+    ValueError
+        If the run is not finished or its summary cannot be read.
+    """
+    file = Path(path) / SUMMARY_FILE
+    if not file.is_file():
+        raise ValueError(f"run folder {Path(path)} holds no finished run (no {SUMMARY_FILE}); run it (again) to "
+                         "finish or resume it")
+    summary = _read_json_file(file, "summary")
+    if not isinstance(summary, dict):
+        raise ValueError(f"summary {file} is not a JSON object: {_WAY_OUT}")
+    return summary
+
+
+def read_checkpoint(file: str | os.PathLike, serializer: Serializer = PICKLE) -> dict[str, Any]:
+    """Read a checkpoint envelope written by :meth:`RunFolder.save_checkpoint`.
+
+    Parameters
+    ----------
+    file : str or path-like
+        The checkpoint file.
+    serializer : Serializer, default PICKLE
+        How it was written.
+
+    Returns
+    -------
+    dict
+        The envelope: ``format``, ``record``, ``wall_time_s``, ``checkpoints`` and ``state`` (the job's object).
+
+    Raises
+    ------
+    ValueError
+        Naming the file and suggesting ``--no-resume`` when it is empty, truncated, corrupt or not a checkpoint.
+    """
+    file = Path(file)
+    try:
+        with open(file, "rb") as fh:
+            envelope = serializer.load(fh)
+    except Exception as exc:  # noqa: BLE001 - any failure to read is a corrupt checkpoint
+        raise ValueError(f"checkpoint {file} cannot be read ({type(exc).__name__}: {str(exc)[:120]}); it is empty, "
+                         f"truncated or corrupt: rerun with --no-resume (resume=False) or delete it") from exc
+    keys = ("format", "record", "wall_time_s", "checkpoints", "state")
+    if not isinstance(envelope, dict) or any(k not in envelope for k in keys):
+        raise ValueError(f"checkpoint {file} is not a run checkpoint (no {', '.join(keys)}): rerun with "
+                         "--no-resume (resume=False) or delete it")
+    if envelope["format"] != CHECKPOINT_FORMAT:
+        raise ValueError(f"checkpoint {file} has format {envelope['format']!r}, this version reads "
+                         f"{CHECKPOINT_FORMAT}: rerun with --no-resume (resume=False)")
+    return envelope
+
+
+def _nearest_existing(path: Path) -> Path:
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    return path
+
+
+class RunFolder:
+    """One run's folder and its lifecycle (see the module docstring).
+
+    Parameters
+    ----------
+    path : str or path-like
+        The run folder (resolved; its spelling never matters). Created at the first write, not before.
+    record : mapping
+        The run's full resolved record, JSON-able (written as ``config.json``); it must not contain the path.
+    resume : bool, default True
+        Resume a partial run and return a finished one. ``False``: remove the folder's run files (record,
+        summary, checkpoint and ``outputs``) and start afresh.
+    serializer : Serializer, default PICKLE
+        Checkpoint format (:data:`PICKLE` or :data:`TORCH`, or your own).
+    outputs : sequence of str, default ()
+        Names of the files the job writes in the folder (removed by ``resume=False`` and on an early failure).
+    stop_after_checkpoints : int, optional
+        Test hook: raise :class:`RunKilled` right after this many checkpoints of this session.
+
+    Raises
+    ------
+    ValueError
+        If ``path`` is a file or cannot be written, or the folder holds a run whose record differs (the message
+        names the first differing field), or its record or summary cannot be read.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        record: Mapping[str, Any],
+        *,
+        resume: bool = True,
+        serializer: Serializer = PICKLE,
+        outputs: Sequence[str] = (),
+        stop_after_checkpoints: int | None = None,
+    ) -> None:
+        if not isinstance(path, (str, os.PathLike)) or str(path) == "":
+            raise ValueError(f"path must be a folder path, got {path!r}")
+        if not isinstance(record, Mapping):
+            raise ValueError(f"record must be a mapping (the run's JSON-able config), got {type(record).__name__}")
+        if not isinstance(serializer, Serializer):
+            raise ValueError(f"serializer must be a Serializer (PICKLE, TORCH), got {type(serializer).__name__}")
+        if stop_after_checkpoints is not None and (isinstance(stop_after_checkpoints, bool) or not isinstance(
+                stop_after_checkpoints, int) or stop_after_checkpoints < 1):
+            raise ValueError("stop_after_checkpoints must be a positive integer or None, "
+                             f"got {stop_after_checkpoints!r}")
+        self.path = Path(path).expanduser().resolve()
+        self.record = _roundtrip(record)
+        self.serializer = serializer
+        self.outputs = tuple(str(o) for o in outputs)
+        self.stop_after_checkpoints = stop_after_checkpoints
+        self.config_path = self.path / CONFIG_FILE
+        self.summary_path = self.path / SUMMARY_FILE
+        self.checkpoint_path = self.path / f"checkpoint.{serializer.suffix}"
+        self._check_writable()
+        self._created: Path | None = None  # the topmost folder this object created
+        self._written: set[str] = set()  # files this session wrote
+        self._checkpoints = 0  # this session's
+        self._checkpoints_before = 0  # earlier sessions'
+        self._durable = False  # a checkpoint or summary exists: the folder is no longer ours to remove
+        self._wall_before = 0.0
+        self._t0 = time.perf_counter()
+        if not resume:
+            self._clear()
+        self._state = self._inspect()
+        self._durable = self._state != "new"
+
+    # -- opening ----------------------------------------------------------------------------------------------
+    def _check_writable(self) -> None:
+        if self.path.exists() and not self.path.is_dir():
+            raise ValueError(f"run folder {self.path} is a file, not a folder: give another --out")
+        base = _nearest_existing(self.path)
+        if not base.is_dir():
+            raise ValueError(f"run folder {self.path} cannot be made: {base} is a file; give another --out")
+        if not os.access(base, os.W_OK | os.X_OK):
+            raise ValueError(f"run folder {self.path} cannot be written ({base} is not writable); give another --out")
+
+    def _clear(self) -> None:
+        if not self.path.is_dir():
+            return
+        for name in (CONFIG_FILE, SUMMARY_FILE, self.checkpoint_path.name, *self.outputs):
+            (self.path / name).unlink(missing_ok=True)
+
+    def _inspect(self) -> str:
+        has_config, has_summary = self.config_path.is_file(), self.summary_path.is_file()
+        has_checkpoint = self.checkpoint_path.is_file()
+        if not has_config:
+            if has_summary or has_checkpoint:
+                found = SUMMARY_FILE if has_summary else self.checkpoint_path.name
+                raise ValueError(f"run folder {self.path} holds {found} but no {CONFIG_FILE}, so it cannot be "
+                                 f"checked against this run: {_WAY_OUT}")
+            return "new"
+        stored = _read_json_file(self.config_path, "run record")
+        diff = first_difference(self.record, stored)
+        if diff is not None:
+            field, asked, ran = diff
+            field = _describe(field)
+            if has_summary:
+                raise ValueError(f"finished run in {self.path} asked for {field}={_show(asked)} but it ran "
+                                 f"{field}={_show(ran)}: {_WAY_OUT}")
+            raise ValueError(f"run folder {self.path} holds a run with {field}={_show(ran)}, asked for "
+                             f"{field}={_show(asked)}: {_WAY_OUT}")
+        if has_summary:
+            return "done"
+        return "partial" if has_checkpoint else "new"
+
+    def state(self) -> str:
+        """``"new"``, ``"partial"`` (a checkpoint to resume from) or ``"done"`` (``summary.json`` exists)."""
+        return self._state
+
+    def summary(self) -> dict[str, Any]:
+        """The finished run's summary (:func:`read_summary`)."""
+        return read_summary(self.path)
+
+    # -- writing ----------------------------------------------------------------------------------------------
+    def _ensure_dir(self) -> None:
+        if self.path.is_dir():
+            return
+        top = self.path
+        while not top.parent.exists():
+            top = top.parent
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ValueError(f"run folder {self.path} cannot be made ({exc.strerror or exc}); give another --out") \
+                from exc
+        if self._created is None:
+            self._created = top
+
+    def output(self, name: str) -> Path:
+        """The path of output file ``name`` in the folder (made if missing), noted for clean-up on failure.
+
+        Parameters
+        ----------
+        name : str
+            File name inside the folder.
+
+        Returns
+        -------
+        pathlib.Path
+            ``path / name``.
+        """
+        if not isinstance(name, str) or not name or "/" in name or name in (CONFIG_FILE, SUMMARY_FILE):
+            raise ValueError(f"name must be a plain file name other than {CONFIG_FILE} and {SUMMARY_FILE}, "
+                             f"got {name!r}")
+        self._ensure_dir()
+        self._written.add(name)
+        return self.path / name
+
+    def _write(self, file: Path, writer: Callable[[], Any]) -> None:
+        self._ensure_dir()
+        try:
+            writer()
+        except OSError as exc:
+            raise ValueError(f"cannot write {file} ({exc.strerror or exc}); check that --out is writable and has "
+                             "space") from exc
+        self._written.add(file.name)
+
+    def _write_record(self) -> None:
+        if not self.config_path.is_file():
+            self._write(self.config_path, lambda: write_json(self.config_path, self.record))
+
+    def wall_time(self) -> float:
+        """Seconds of wall time of the run: earlier sessions (up to their last checkpoint) plus this one."""
+        return self._wall_before + (time.perf_counter() - self._t0)
+
+    def save_checkpoint(self, state: Any) -> Path:
+        """Write ``state`` (with the record and the wall time so far) as the folder's checkpoint, atomically.
+
+        Parameters
+        ----------
+        state : object
+            Everything the job needs to continue identically (serialisable by the folder's serializer).
+
+        Returns
+        -------
+        pathlib.Path
+            The checkpoint file.
+
+        Raises
+        ------
+        RunKilled
+            After the ``stop_after_checkpoints``-th checkpoint of this session (test hook).
+        """
+        if self._state == "done":
+            raise ValueError(f"run folder {self.path} is finished; it takes no more checkpoints")
+        self._write_record()
+        envelope = {"format": CHECKPOINT_FORMAT, "record": self.record, "wall_time_s": self.wall_time(),
+                    "checkpoints": self._checkpoints_before + self._checkpoints + 1, "state": state}
+        self._write(self.checkpoint_path,
+                    lambda: atomic_write(self.checkpoint_path, lambda fh: self.serializer.dump(envelope, fh)))
+        self._checkpoints += 1
+        self._durable = True
+        self._state = "partial"
+        if self.stop_after_checkpoints is not None and self._checkpoints >= self.stop_after_checkpoints:
+            raise RunKilled(f"stopped after {self._checkpoints} checkpoint(s) of {self.path} (test hook)")
+        return self.checkpoint_path
+
+    def load_checkpoint(self, restore: Callable[[Any], None] | None = None) -> Any:
+        """Read the folder's checkpoint and carry on its wall time.
+
+        Parameters
+        ----------
+        restore : callable, optional
+            Called as ``restore(state)``; an error in it is reported as a checkpoint that does not fit this run.
+
+        Returns
+        -------
+        object
+            The saved ``state``.
+
+        Raises
+        ------
+        ValueError
+            Naming the checkpoint file and suggesting ``--no-resume`` when it cannot be read or restored.
+        """
+        if not self.checkpoint_path.is_file():
+            raise ValueError(f"run folder {self.path} has no checkpoint {self.checkpoint_path.name} to resume from")
+        envelope = read_checkpoint(self.checkpoint_path, self.serializer)
+        diff = first_difference(self.record, envelope["record"])
+        if diff is not None:
+            raise ValueError(f"checkpoint {self.checkpoint_path} belongs to a run with {_describe(diff[0])}="
+                             f"{_show(diff[2])}, not {_show(diff[1])}: rerun with --no-resume (resume=False)")
+        if restore is not None:
+            try:
+                restore(envelope["state"])
+            except Exception as exc:  # noqa: BLE001 - a state that does not fit is a corrupt checkpoint
+                raise ValueError(f"checkpoint {self.checkpoint_path} does not fit this run ({type(exc).__name__}: "
+                                 f"{str(exc)[:120]}): rerun with --no-resume (resume=False)") from exc
+        self._wall_before = float(envelope["wall_time_s"])
+        self._t0 = time.perf_counter()
+        self._checkpoints_before = int(envelope["checkpoints"])
+        return envelope["state"]
+
+    def finish(self, summary: Mapping[str, Any]) -> dict[str, Any]:
+        """Write ``summary.json`` (the done marker) last, with ``wall_time_s``; remove the checkpoint.
+
+        Parameters
+        ----------
+        summary : mapping
+            The run's summary (JSON-able). ``wall_time_s`` (accumulated over sessions), ``out`` (the folder)
+            and ``files`` (the record and the outputs, by name) are added.
+
+        Returns
+        -------
+        dict
+            The summary as it reads back from ``summary.json``.
+        """
+        if not isinstance(summary, Mapping):
+            raise ValueError(f"summary must be a mapping, got {type(summary).__name__}")
+        if self._state == "done":
+            raise ValueError(f"run folder {self.path} is finished already")
+        self._write_record()
+        files = {name: str(self.path / name) for name in (CONFIG_FILE, *self.outputs) if (self.path / name).is_file()}
+        full = _no_nan(_roundtrip({**summary, "wall_time_s": self.wall_time(), "out": str(self.path),
+                                   "files": files}))
+        self._write(self.summary_path, lambda: write_json(self.summary_path, full))
+        self._durable = True
+        self._state = "done"
+        self.checkpoint_path.unlink(missing_ok=True)
+        return full
+
+    # -- clean-up on failure ----------------------------------------------------------------------------------
+    def discard(self) -> None:
+        """Remove what this run made, if it never reached a checkpoint (the folder if it made it, else its files)."""
+        if self._durable:
+            return
+        if self._created is not None:
+            shutil.rmtree(self._created, ignore_errors=True)
+            self._created = None
+        else:
+            for name in self._written:
+                (self.path / name).unlink(missing_ok=True)
+        self._written.clear()
+
+    def __enter__(self) -> RunFolder:
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        if exc_type is not None and not issubclass(exc_type, RunKilled):
+            self.discard()
