@@ -158,3 +158,111 @@ def test_pendulum_observation_coordinate_step_matches_env():
         np.testing.assert_allclose(pendulum.step_obs(z, u), expect, rtol=0, atol=1e-12)
     sym = pendulum.step_obs(ca.SX.sym("z", 3), ca.SX.sym("u"), clip=False)
     assert sym.shape == (3, 1)
+
+
+# ------------------------------------------------------------------ torch branch (batched, differentiable)
+def _env_steps(env_id, states, actions):
+    """One real env step from each state: ``(next states, observations, rewards)``."""
+    env = gym.make(env_id).unwrapped
+    env.reset(seed=0)
+    nxt, obs, rew = [], [], []
+    for x, a in zip(states, actions):
+        env.state = np.array(x, dtype=float)
+        if hasattr(env, "steps_beyond_terminated"):
+            env.steps_beyond_terminated = None
+        o, r, *_ = env.step(a)
+        nxt.append(np.array(env.state, dtype=float))
+        obs.append(o)
+        rew.append(r)
+    return np.array(nxt), np.array(obs), np.array(rew)
+
+
+def test_torch_pendulum_matches_one_env_step_on_a_batch():
+    torch = pytest.importorskip("torch")
+    rng = np.random.default_rng(4)
+    x = rng.uniform([-3 * np.pi, -8.0], [3 * np.pi, 8.0], size=(64, 2))
+    u = rng.uniform(-3.0, 3.0, size=(64, 1))  # beyond the bound too: clipped as the env does
+    nxt, obs, rew = _env_steps("Pendulum-v1", x, u)
+    xt, ut = torch.tensor(x), torch.tensor(u)
+    out = pendulum.step(xt, ut)
+    assert isinstance(out, torch.Tensor) and out.shape == (64, 2) and out.dtype == torch.float64
+    np.testing.assert_allclose(out.numpy(), nxt, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(pendulum.reward(xt, ut).numpy(), rew, rtol=0, atol=1e-12)
+    # observation coordinates, float32 as a learned-model rollout has them
+    z = torch.tensor(pendulum.state_to_obs(x))
+    zn = pendulum.step_obs(z, torch.tensor(u, dtype=torch.float32))
+    assert zn.dtype == torch.float32 and zn.shape == (64, 3)
+    np.testing.assert_allclose(zn.numpy(), obs, atol=2e-5)
+    np.testing.assert_allclose(pendulum.reward_obs(z, torch.tensor(u, dtype=torch.float32)).numpy(), rew,
+                               rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(pendulum.obs_to_state(z.double()).numpy()[:, 1], x[:, 1], atol=1e-6)
+    np.testing.assert_allclose(pendulum.state_to_obs(torch.tensor(nxt)).numpy(), obs, atol=1e-6)
+    # angle_normalize in torch is the env's
+    np.testing.assert_allclose(pendulum.angle_normalize(xt[:, 0]).numpy(), pendulum.angle_normalize(x[:, 0]),
+                               atol=1e-12)
+
+
+def test_torch_cartpole_matches_one_env_step_on_a_batch():
+    torch = pytest.importorskip("torch")
+    rng = np.random.default_rng(5)
+    x = rng.uniform([-2.4, -3, -0.2, -3], [2.4, 3, 0.2, 3], size=(64, 4))
+    a = rng.integers(2, size=64)
+    nxt, obs, _ = _env_steps("CartPole-v1", x, a)
+    force = torch.tensor(np.where(a == 1, 10.0, -10.0)[:, None])
+    out = cartpole.step(torch.tensor(x), force)
+    assert isinstance(out, torch.Tensor) and out.shape == (64, 4)
+    np.testing.assert_allclose(out.numpy(), nxt, rtol=0, atol=1e-12)
+    term = cartpole.terminated(out)
+    assert isinstance(term, torch.Tensor) and term.dtype == torch.bool
+    np.testing.assert_array_equal(term.numpy(), cartpole.terminated(nxt))
+    # a python-float force broadcasts onto a float32 batch and keeps its dtype
+    out32 = cartpole.step(torch.tensor(x, dtype=torch.float32), 10.0)
+    assert out32.dtype == torch.float32
+    np.testing.assert_allclose(out32.numpy(), cartpole.step(x, 10.0), atol=1e-5)
+
+
+@pytest.mark.parametrize("module", [cartpole, pendulum])
+def test_torch_autograd_jacobian_is_the_casadi_linearisation(module):
+    torch = pytest.importorskip("torch")
+    rng = np.random.default_rng(6)
+    x0 = rng.normal(size=module.STATE_DIM) * 0.3
+    u0 = rng.normal(size=1) * 0.5
+    step = (lambda x, u: module.step(x, u, clip=False)) if module is pendulum else module.step
+    Ja, Jb = torch.autograd.functional.jacobian(step, (torch.tensor(x0), torch.tensor(u0)))
+    A, B = module.linearize(x0, u0)
+    np.testing.assert_allclose(Ja.numpy(), A, atol=1e-12)
+    np.testing.assert_allclose(Jb.numpy(), B, atol=1e-12)
+
+
+def test_parameters_reproduce_a_scaled_env():
+    # numpy and torch branches with params read from the scaled env itself (the mismatch study's plant)
+    torch = pytest.importorskip("torch")
+    env = gym.make("Pendulum-v1").unwrapped
+    env.reset(seed=0)
+    env.m, env.l = 1.5, 0.7
+    x = np.array([0.4, -1.0])
+    env.state = x.copy()
+    env.step(np.array([1.2]))
+    np.testing.assert_allclose(pendulum.step(x, 1.2, params=env), env.state, atol=1e-12)
+    np.testing.assert_allclose(pendulum.step(torch.tensor(x), 1.2, params={"m": 1.5, "l": 0.7}).numpy(), env.state,
+                               atol=1e-12)
+    A, B = pendulum.linearize(params={"m": 1.5, "l": 0.7})
+    np.testing.assert_allclose(B, [[3 / (1.5 * 0.49) * 0.05**2], [3 / (1.5 * 0.49) * 0.05]], atol=1e-15)
+    cp = gym.make("CartPole-v1").unwrapped
+    cp.reset(seed=0)
+    cp.masspole, cp.length = 0.5, 1.0
+    cp.total_mass, cp.polemass_length = cp.masspole + cp.masscart, cp.masspole * cp.length
+    xc = np.array([0.0, 0.2, 0.05, -0.1])
+    cp.state = xc.copy()
+    cp.step(0)
+    np.testing.assert_allclose(cartpole.step(xc, -10.0, params=cp), cp.state, atol=1e-12)
+    with pytest.raises(ValueError, match=r"params has unknown key\(s\) \['mass'\]"):
+        cartpole.step(xc, 1.0, params={"mass": 2.0})
+
+
+def test_dynamics_import_no_torch():
+    import subprocess
+    import sys
+
+    code = "import sys, mpc_bridge.dynamics.pendulum, mpc_bridge.dynamics.cartpole; assert 'torch' not in sys.modules"
+    subprocess.run([sys.executable, "-c", code], check=True)

@@ -6,10 +6,13 @@ The input is the horizontal force ``u`` in newtons on the cart. CartPole-v1 appl
 ``-10`` N for action 0 (see :class:`mpc_bridge.adapters.BangBang`); ``mpc_bridge/CartPoleContinuous-v0``
 applies any force in ``[-10, 10]``.
 
-The functions accept numpy arrays (batched over leading axes: ``(..., 4)`` and ``(..., 1)`` or scalars) and
-CasADi ``SX``/``MX``/``DM`` vectors (then they return CasADi column expressions), so the same model feeds
-NMPC, successive linearisation and closed-form checks. :func:`step` is the env's exact update (explicit
-Euler, ``tau = 0.02`` s, gymnasium's operation order), checked against the real env to 1e-12.
+The functions accept numpy arrays (batched over leading axes: ``(..., 4)`` and ``(..., 1)`` or scalars), torch
+tensors (batched likewise, differentiable, on their device; torch is never imported here) and CasADi
+``SX``/``MX``/``DM`` vectors (then they return CasADi column expressions), so the same model feeds NMPC,
+successive linearisation, learned-model rollouts and closed-form checks. ``params`` (a mapping or an env's
+``unwrapped``) replaces the nominal constants, for a scaled plant (mismatch study). :func:`step` is the env's
+exact update (explicit Euler, ``tau = 0.02`` s, gymnasium's operation order), checked against the real env to
+1e-12.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ __all__ = [
     "X_THRESHOLD",
     "STATE_DIM",
     "INPUT_DIM",
+    "PARAMS",
     "dynamics",
     "step",
     "terminated",
@@ -64,98 +68,110 @@ STATE_DIM = 4
 INPUT_DIM = 1
 """Input dimension (force)."""
 
-_TOTAL_MASS = MASS_POLE + MASS_CART
-_POLEMASS_LENGTH = MASS_POLE * HALF_LENGTH
+PARAMS = {"gravity": GRAVITY, "masscart": MASS_CART, "masspole": MASS_POLE, "length": HALF_LENGTH, "tau": TAU}
+"""Nominal physical parameters, by gymnasium's ``CartPoleEnv`` attribute names (``length`` is the half-length)."""
 
 
-def _accelerations(theta_dot: Any, sintheta: Any, costheta: Any, force: Any) -> tuple[Any, Any]:
-    temp = (force + _POLEMASS_LENGTH * theta_dot**2 * sintheta) / _TOTAL_MASS
-    thetaacc = (GRAVITY * sintheta - costheta * temp) / (
-        HALF_LENGTH * (4.0 / 3.0 - MASS_POLE * costheta**2 / _TOTAL_MASS)
+def _accelerations(theta_dot: Any, sintheta: Any, costheta: Any, force: Any, p: dict[str, float]) -> tuple[Any, Any]:
+    total_mass = p["masspole"] + p["masscart"]
+    polemass_length = p["masspole"] * p["length"]
+    temp = (force + polemass_length * theta_dot**2 * sintheta) / total_mass
+    thetaacc = (p["gravity"] * sintheta - costheta * temp) / (
+        p["length"] * (4.0 / 3.0 - p["masspole"] * costheta**2 / total_mass)
     )
-    xacc = temp - _POLEMASS_LENGTH * thetaacc * costheta / _TOTAL_MASS
+    xacc = temp - polemass_length * thetaacc * costheta / total_mass
     return xacc, thetaacc
 
 
-def dynamics(x: Any, u: Any) -> Any:
+def dynamics(x: Any, u: Any, *, params: Any = None) -> Any:
     """Continuous-time model ``dx/dt = f(x, u)``.
 
     Parameters
     ----------
-    x : array_like or casadi.SX or casadi.MX
+    x : array_like or torch.Tensor or casadi.SX or casadi.MX
         State ``(4,)`` or batch ``(..., 4)`` (CasADi: a 4-vector).
-    u : array_like or casadi.SX or casadi.MX
+    u : array_like or torch.Tensor or casadi.SX or casadi.MX
         Force in N: scalar, ``(1,)`` or batch ``(..., 1)`` (CasADi: a scalar).
+    params : mapping or object, optional
+        Physical parameters (keys or attributes of :data:`PARAMS`; an env's ``unwrapped`` works); default
+        nominal. Total mass and ``polemass_length`` are derived from them.
 
     Returns
     -------
-    numpy.ndarray or casadi expression
-        ``(x_dot, x_acc, theta_dot, theta_acc)``, shape of ``x`` (CasADi: a 4x1 column).
+    numpy.ndarray or torch.Tensor or casadi expression
+        ``(x_dot, x_acc, theta_dot, theta_acc)``, shape of ``x`` (CasADi: a 4x1 column); torch in, torch out.
     """
-    cas = _ops.is_casadi(x, u)
-    (_, x_dot, theta, theta_dot), _ = _ops.split("x", x, STATE_DIM, cas)
-    (force,), _ = _ops.split("u", u, INPUT_DIM, cas)
-    xacc, thetaacc = _accelerations(theta_dot, _ops.sin(theta, cas), _ops.cos(theta, cas), force)
-    return _ops.stack([x_dot, xacc, theta_dot, thetaacc], cas)
+    kind = _ops.backend(x, u)
+    p = _ops.read_params("params", params, PARAMS)
+    (_, x_dot, theta, theta_dot), (force,) = _ops.split_all([("x", x, STATE_DIM), ("u", u, INPUT_DIM)], kind)
+    xacc, thetaacc = _accelerations(theta_dot, _ops.sin(theta, kind), _ops.cos(theta, kind), force, p)
+    return _ops.stack([x_dot, xacc, theta_dot, thetaacc], kind)
 
 
-def step(x: Any, u: Any) -> Any:
+def step(x: Any, u: Any, *, params: Any = None) -> Any:
     """The env's exact discrete step (explicit Euler with ``tau = 0.02``), force applied as given.
 
     Parameters
     ----------
-    x : array_like or casadi.SX or casadi.MX
+    x : array_like or torch.Tensor or casadi.SX or casadi.MX
         State ``(4,)`` or batch ``(..., 4)``.
-    u : array_like or casadi.SX or casadi.MX
+    u : array_like or torch.Tensor or casadi.SX or casadi.MX
         Force in N (scalar, ``(1,)`` or ``(..., 1)``). CartPole-v1 uses ``+-FORCE_MAG``.
+    params : mapping or object, optional
+        Physical parameters (see :func:`dynamics`); pass a scaled env's ``unwrapped`` to step that plant.
 
     Returns
     -------
-    numpy.ndarray or casadi expression
-        Next state, shape of ``x`` (CasADi: a 4x1 column).
+    numpy.ndarray or torch.Tensor or casadi expression
+        Next state, shape of ``x`` (CasADi: a 4x1 column); torch in, torch out (differentiable).
     """
-    cas = _ops.is_casadi(x, u)
-    (pos, x_dot, theta, theta_dot), _ = _ops.split("x", x, STATE_DIM, cas)
-    (force,), _ = _ops.split("u", u, INPUT_DIM, cas)
-    xacc, thetaacc = _accelerations(theta_dot, _ops.sin(theta, cas), _ops.cos(theta, cas), force)
+    kind = _ops.backend(x, u)
+    p = _ops.read_params("params", params, PARAMS)
+    (pos, x_dot, theta, theta_dot), (force,) = _ops.split_all([("x", x, STATE_DIM), ("u", u, INPUT_DIM)], kind)
+    xacc, thetaacc = _accelerations(theta_dot, _ops.sin(theta, kind), _ops.cos(theta, kind), force, p)
+    tau = p["tau"]
     return _ops.stack(
-        [pos + TAU * x_dot, x_dot + TAU * xacc, theta + TAU * theta_dot, theta_dot + TAU * thetaacc], cas
+        [pos + tau * x_dot, x_dot + tau * xacc, theta + tau * theta_dot, theta_dot + tau * thetaacc], kind
     )
 
 
 def terminated(x: Any) -> Any:
-    """The env's termination rule: ``|position| > 2.4`` or ``|angle| > 12 deg`` (numpy, batched).
+    """The env's termination rule: ``|position| > 2.4`` or ``|angle| > 12 deg`` (numpy or torch, batched).
 
     Parameters
     ----------
-    x : array_like
+    x : array_like or torch.Tensor
         State ``(4,)`` or batch ``(..., 4)``.
 
     Returns
     -------
-    bool or numpy.ndarray
-        True where the state is terminal.
+    bool or numpy.ndarray or torch.Tensor
+        True where the state is terminal (a Python bool for one numpy state).
     """
-    (pos, _, theta, _), _ = _ops.split("x", x, STATE_DIM, False)
+    kind = _ops.backend(x)
+    if kind == _ops.CASADI:
+        raise ValueError("terminated(x) takes numpy arrays or torch tensors, not CasADi expressions")
+    (pos, _, theta, _), _ = _ops.split("x", x, STATE_DIM, kind)
     out = (pos < -X_THRESHOLD) | (pos > X_THRESHOLD) | (theta < -THETA_THRESHOLD) | (theta > THETA_THRESHOLD)
-    return bool(out) if np.ndim(out) == 0 else out
+    return bool(out) if kind == _ops.NUMPY and np.ndim(out) == 0 else out
 
 
-def obs_to_state(obs: Any) -> np.ndarray:
-    """Observation to state: CartPole observes its state, so this is a float64 copy.
+def obs_to_state(obs: Any) -> Any:
+    """Observation to state: CartPole observes its state, so this is a copy (float64 for numpy).
 
     Parameters
     ----------
-    obs : array_like
+    obs : array_like or torch.Tensor
         Observation ``(4,)`` or batch ``(..., 4)``.
 
     Returns
     -------
-    numpy.ndarray
-        State, float64.
+    numpy.ndarray or torch.Tensor
+        State: numpy float64, or a clone of the tensor (dtype and device kept).
     """
-    _, arr = _ops.split("obs", obs, STATE_DIM, False)
-    return np.array(arr, dtype=float)
+    kind = _ops.backend(obs)
+    _, arr = _ops.split("obs", obs, STATE_DIM, kind)
+    return arr.clone() if kind == _ops.TORCH else np.array(arr, dtype=float)
 
 
 def state_to_obs(x: Any) -> np.ndarray:
@@ -171,7 +187,7 @@ def state_to_obs(x: Any) -> np.ndarray:
     numpy.ndarray
         Observation, float32.
     """
-    _, arr = _ops.split("x", x, STATE_DIM, False)
+    _, arr = _ops.split("x", x, STATE_DIM, _ops.NUMPY)
     return np.asarray(arr, dtype=np.float32)
 
 
@@ -180,8 +196,13 @@ def upright() -> tuple[np.ndarray, np.ndarray]:
     return np.zeros(STATE_DIM), np.zeros(INPUT_DIM)
 
 
-def casadi_functions() -> dict[str, ca.Function]:
+def casadi_functions(*, params: Any = None) -> dict[str, ca.Function]:
     """CasADi functions of the model.
+
+    Parameters
+    ----------
+    params : mapping or object, optional
+        Physical parameters (see :func:`dynamics`); default nominal.
 
     Returns
     -------
@@ -191,8 +212,8 @@ def casadi_functions() -> dict[str, ca.Function]:
     """
     x = ca.SX.sym("x", STATE_DIM)
     u = ca.SX.sym("u", INPUT_DIM)
-    xdot = dynamics(x, u)
-    xn = step(x, u)
+    xdot = dynamics(x, u, params=params)
+    xn = step(x, u, params=params)
     return {
         "f": ca.Function("cartpole_f", [x, u], [xdot], ["x", "u"], ["xdot"]),
         "F": ca.Function("cartpole_F", [x, u], [xn], ["x", "u"], ["x_next"]),
@@ -203,7 +224,9 @@ def casadi_functions() -> dict[str, ca.Function]:
     }
 
 
-def linearize(x0: Any = None, u0: Any = None, *, discrete: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def linearize(
+    x0: Any = None, u0: Any = None, *, discrete: bool = True, params: Any = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Jacobians ``(A, B)`` of the model at ``(x0, u0)`` by CasADi automatic differentiation.
 
     Parameters
@@ -215,6 +238,8 @@ def linearize(x0: Any = None, u0: Any = None, *, discrete: bool = True) -> tuple
     discrete : bool, default True
         True: Jacobians of the env's discrete step (``x[k+1] ~ A x[k] + B u[k]`` near the equilibrium);
         False: of the continuous-time ``f``.
+    params : mapping or object, optional
+        Physical parameters (see :func:`dynamics`); default nominal.
 
     Returns
     -------
@@ -225,6 +250,6 @@ def linearize(x0: Any = None, u0: Any = None, *, discrete: bool = True) -> tuple
 
     x0 = np.zeros(STATE_DIM) if x0 is None else as_vector("x0", x0, STATE_DIM)
     u0 = np.zeros(INPUT_DIM) if u0 is None else as_vector("u0", np.reshape(u0, -1), INPUT_DIM)
-    fns = casadi_functions()
+    fns = casadi_functions(params=params)
     a, b = ("A", "B") if discrete else ("Ac", "Bc")
     return np.array(fns[a](x0, u0), dtype=float), np.array(fns[b](x0, u0), dtype=float)

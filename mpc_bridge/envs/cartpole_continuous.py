@@ -61,7 +61,7 @@ class CartPoleContinuousEnv(CartPoleEnv):
         if not np.all(np.isfinite(a)):
             raise ValueError("action must be a finite force")
         force = float(np.clip(a[0], -self.force_mag, self.force_mag))
-        self.state = np.asarray(model.step(np.asarray(self.state, dtype=np.float64), force), dtype=np.float64)
+        self.state = np.asarray(model.step(np.asarray(self.state, dtype=float), force, params=self), dtype=float)
         x, _, theta, _ = self.state
         terminated = bool(
             x < -self.x_threshold
