@@ -66,6 +66,7 @@ def _cartpole_classical(seed: int) -> Any:
 
 def _learning_runs(out: Path, seed: int) -> list[dict[str, Any]]:
     from learned_mpc.run import TrainOptions, train
+    from mpc_bridge.envs import env_spec
 
     grid = [
         ("CliffWalking-v1", "q-learning", None, {"episodes": 150, "preset": "paper"}),
@@ -75,7 +76,7 @@ def _learning_runs(out: Path, seed: int) -> list[dict[str, Any]]:
     ]
     rows = []
     for env_id, algo, horizon, extra in grid:
-        run_dir = out / "runs" / f"{env_id.split('-')[0].lower()}-{algo}"
+        run_dir = out / "runs" / f"{env_spec(env_id).family}-{algo}"
         t0 = time.perf_counter()
         summary = train(TrainOptions(env_id=env_id, algo=algo, out=run_dir, horizon=horizon, seed=seed,
                                      progress=False, **extra))
@@ -98,17 +99,20 @@ def _plot(rows: list[dict[str, Any]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from mpc_bridge.envs import env_spec
+
     envs = sorted({r["env"] for r in rows})
     fig, axes = plt.subplots(1, len(envs), figsize=(5 * len(envs), 3.6))
     for ax, env in zip(np.atleast_1d(axes), envs):
+        tabular = env_spec(env).family == "cliffwalking"  # tabular runs are plotted against episodes
         for r in rows:
             if r["env"] != env:
                 continue
-            x_key = "episode" if env.startswith("CliffWalking") else "step"
+            x_key = "episode" if tabular else "step"
             ax.plot([int(c[x_key]) for c in r["_curve"]], [float(c["eval_return_mean"]) for c in r["_curve"]],
                     label=f"{r['method']} (N={r['horizon']})")
         ax.set_title(env)
-        ax.set_xlabel("episodes" if env.startswith("CliffWalking") else "env steps")
+        ax.set_xlabel("episodes" if tabular else "env steps")
         ax.set_ylabel("greedy evaluation return")
         ax.legend()
     fig.tight_layout()

@@ -13,12 +13,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import gymnasium as gym
 import numpy as np
 
 from linear_mpc import LinearMPC
 from mpc_bridge.adapters import BangBang, ClipToBox, PolicyController
 from mpc_bridge.checks import check_choice, check_positive, reject_unknown
 from mpc_bridge.dynamics import cartpole
+from mpc_bridge.envs import env_spec, make_env
 from mpc_bridge.evaluation import EpisodeRecord, EvaluationResult, evaluate
 
 __all__ = ["CartPoleMPCSettings", "make_cartpole_mpc", "evaluate_cartpole_baseline", "balanced_full_episode", "ENV_IDS"]
@@ -50,6 +52,15 @@ class CartPoleMPCSettings:
         check_positive("input_weight", self.input_weight)
         check_positive("force_bound", self.force_bound)
         check_choice("solver", self.solver, ("osqp", "daqp", "casadi"))
+
+
+def _discrete(env_id: str) -> bool:
+    """Whether the env takes a discrete push (bang-bang) rather than a force, read from its action space."""
+    env = make_env(env_id)
+    try:
+        return isinstance(env.action_space, gym.spaces.Discrete)
+    finally:
+        env.close()
 
 
 def make_cartpole_mpc(
@@ -85,12 +96,15 @@ def make_cartpole_mpc(
         u_max=s.force_bound,
         solver=s.solver,
     )
-    action_map = BangBang() if env_id == "CartPole-v1" else ClipToBox([-10.0], [10.0], dtype=np.float32)
+    action_map = BangBang() if _discrete(env_id) else ClipToBox([-10.0], [10.0], dtype=np.float32)
     return PolicyController(mpc, obs_to_state=cartpole.obs_to_state, action_map=action_map)
 
 
 def balanced_full_episode(episode: EpisodeRecord) -> bool:
-    """Success of a CartPole episode: it ran to the 500-step limit without terminating (return 500).
+    """Success of a CartPole-v1 episode: it ran to the 500-step limit without terminating (return 500).
+
+    The registry's rule (``env_spec(env_id).success``: ran to the env's own time limit) is the same on
+    CartPole-v1 and holds for CartPole-v0's 200 steps too; this one is kept for callers that pass it.
 
     Parameters
     ----------
@@ -131,9 +145,9 @@ def evaluate_cartpole_baseline(
     Returns
     -------
     EvaluationResult
-        Success is :func:`balanced_full_episode`.
+        Success is the registry's rule, ``env_spec(env_id).success`` (ran to the 500-step time limit).
     """
     reject_unknown("evaluate_cartpole_baseline", kwargs)
     ctrl = make_cartpole_mpc(settings, env_id=env_id)
-    label = "LinearMPC (bang-bang)" if env_id == "CartPole-v1" else "LinearMPC (continuous force)"
-    return evaluate(ctrl, env_id, episodes=episodes, seed=seed, success_fn=balanced_full_episode, label=label)
+    label = "LinearMPC (bang-bang)" if _discrete(env_id) else "LinearMPC (continuous force)"
+    return evaluate(ctrl, env_id, episodes=episodes, seed=seed, success_fn=env_spec(env_id).success, label=label)
