@@ -193,3 +193,147 @@ def test_known_terminations_of_the_project_envs():
     for a, expect in ((0.2, False), (0.5, True)):  # 0.7 stays inside, 1.2 leaves the box
         nxt, _, terminated, _, _ = env.step(np.array([a]))
         assert terminated == expect == bool(fn(torch.tensor(nxt[None], dtype=torch.float32))[0])
+
+
+# -- the agents' own generators: determinism without the process-wide torch RNG ----------------------------
+def _mpc_agent(kind, seed):
+    """A DQN-MPC or DDPG-MPC agent whose gate opens at the first update (so the rollout, and for DDPG-MPC the
+    smoothing noise, run in every update)."""
+    shared = dict(use_model=True, horizon=3, hidden=(16,), model_hidden=(16,), batch_size=32, gate_every=1,
+                  eps_m=1e9, ramp_updates=0)
+    if kind == "dqn":
+        return DQNAgent(4, 2, DQNConfig(target_update_interval=2, **shared), termination_fn=cartpole, seed=seed)
+    cfg = DDPGConfig(imagined_noise=0.5, **shared)
+    return DDPGAgent(3, [-2.0], [2.0], cfg, termination_fn=termination_for("Pendulum-v1"), seed=seed)
+
+
+def _buffer(kind):
+    return _cartpole_buffer() if kind == "dqn" else _pendulum_buffer()
+
+
+def _tensors(obj):
+    """Every tensor of a (nested) state dict, in a fixed order."""
+    if isinstance(obj, torch.Tensor):
+        yield obj
+    elif isinstance(obj, dict):
+        for k in sorted(obj, key=str):
+            yield from _tensors(obj[k])
+    elif isinstance(obj, (list, tuple)):
+        for v in obj:
+            yield from _tensors(v)
+
+
+def _same(a, b):
+    ta, tb = list(_tensors(a.state_dict())), list(_tensors(b.state_dict()))
+    return len(ta) == len(tb) and all(torch.equal(x, y) for x, y in zip(ta, tb))
+
+
+def _run(agent, buffer, n, disturb=False):
+    losses = []
+    for i in range(n):
+        if disturb:  # whatever the rest of the process does with the global torch RNG
+            torch.manual_seed(123 + i)
+            torch.rand(7)
+        losses.append(agent.update(buffer))
+    return losses
+
+
+@pytest.mark.parametrize("kind", ["dqn", "ddpg"])
+def test_global_torch_rng_changes_nothing(kind):
+    before = torch.get_rng_state()
+    agent = _mpc_agent(kind, seed=3)
+    assert torch.equal(torch.get_rng_state(), before)  # construction neither reads nor reseeds it
+    losses = _run(agent, _buffer(kind), 8)
+    assert agent.learner.gate_open and all(np.isfinite(v) for d in losses for v in d.values())
+    torch.manual_seed(999)
+    twin = _mpc_agent(kind, seed=3)
+    assert _run(twin, _buffer(kind), 8, disturb=True) == losses
+    assert _same(agent, twin)  # bit for bit: weights, optimisers, model, generator
+    other = _mpc_agent(kind, seed=4)
+    assert _run(other, _buffer(kind), 8) != losses and not _same(agent, other)
+
+
+@pytest.mark.parametrize("kind", ["dqn", "ddpg"])
+def test_restored_agent_continues_bit_for_bit(kind):
+    import io
+
+    whole, buf = _mpc_agent(kind, seed=0), _buffer(kind)
+    reference = _run(whole, buf, 6)
+    first, buf = _mpc_agent(kind, seed=0), _buffer(kind)
+    assert _run(first, buf, 3) == reference[:3]
+    blob = io.BytesIO()
+    torch.save({"agent": first.state_dict(), "buffer": buf.state_dict()}, blob)
+    blob.seek(0)
+    saved = torch.load(blob, weights_only=False)
+
+    def resume(state):
+        agent, b = _mpc_agent(kind, seed=7), _buffer(kind)  # another seed: everything comes from the state
+        agent.load_state_dict(state)
+        b.load_state_dict(saved["buffer"])
+        torch.manual_seed(5)
+        return agent, _run(agent, b, 3, disturb=True)
+
+    resumed, rest = resume(saved["agent"])
+    assert rest == reference[3:] and _same(resumed, whole)
+    if kind == "ddpg":  # the smoothing noise is part of the state: a fresh noise generator gives another run
+        fresh = {**saved["agent"], "generator": torch.Generator().manual_seed(0).get_state()}
+        assert resume(fresh)[1] != reference[3:]
+
+
+def test_mpc_variant_starts_from_the_baselines_networks():
+    # The MPC variant differs from its baseline only in the target: same seed, same Q network.
+    base = DQNAgent(4, 2, DQNConfig(hidden=(16,)), seed=11)
+    mpc = DQNAgent(4, 2, DQNConfig(hidden=(16,), use_model=True, horizon=2), termination_fn=cartpole, seed=11)
+    assert all(torch.equal(a, b) for a, b in zip(base.q.parameters(), mpc.q.parameters()))
+    assert base.targets == base.td_targets and mpc.targets == mpc.model_targets
+    assert base.critic is base.q and base.actor is None and base.learner is None and base.model is None
+    b = _cartpole_buffer().gather(np.arange(50))
+    torch.testing.assert_close(mpc.targets(b).y, base.targets(b).y)  # gate closed: the TD target
+    y = b["rewards"] + 0.99 * (~b["terminated"]) * base.q_target(b["next_obs"]).max(1).values
+    torch.testing.assert_close(base.targets(b).y[:, 0], y)
+
+
+def test_dqn_hard_target_copy_every_interval():
+    buf = _cartpole_buffer()
+    agent = DQNAgent(4, 2, DQNConfig(hidden=(16,), batch_size=32, target_update_interval=3), seed=0)
+    start = [p.clone() for p in agent.q_target.parameters()]
+    for i in range(1, 7):
+        out = agent.update(buf)
+        assert set(out) == {"q_loss"}
+        same = all(torch.equal(a, b) for a, b in zip(agent.q_target.parameters(), agent.q.parameters()))
+        assert same == (i % 3 == 0)
+        if i < 3:
+            assert all(torch.equal(a, b) for a, b in zip(agent.q_target.parameters(), start))
+
+
+def test_agent_checks():
+    with pytest.raises(ValueError, match="config must be a DQNConfig"):
+        DQNAgent(4, 2, DDPGConfig())
+    with pytest.raises(ValueError, match="seed"):
+        DQNAgent(4, 2, DQNConfig(), seed=-1)
+    with pytest.raises(ValueError, match="n_actions"):
+        DQNAgent(4, 0, DQNConfig())
+    with pytest.raises(ValueError, match="obs_dim"):
+        DDPGAgent(0, [-1.0], [1.0], DDPGConfig())
+    dqn, ddpg = DQNAgent(4, 2, DQNConfig(hidden=(8,))), DDPGAgent(4, [-1.0], [1.0], DDPGConfig(hidden=(8,)))
+    with pytest.raises(ValueError, match="buffer holds"):
+        ddpg.update(_cartpole_buffer(100))
+    with pytest.raises(ValueError, match="not a DQNAgent state"):
+        dqn.load_state_dict(ddpg.state_dict())
+    with pytest.raises(ValueError, match="not a DDPGAgent state"):
+        ddpg.load_state_dict(dqn.state_dict())
+    mpc = DQNAgent(4, 2, DQNConfig(hidden=(8,), use_model=True), seed=1)
+    with pytest.raises(ValueError, match="learned model"):
+        mpc.load_state_dict(dqn.state_dict())
+
+
+def test_dqn_reads_states_written_before_the_shared_base():
+    old = DQNAgent(4, 2, DQNConfig(hidden=(8,)), seed=2)
+    s = old.state_dict()
+    legacy = {"q": s["critic"], "q_target": s["critic_target"], "optimizer": s["critic_optimizer"],
+              "updates": 17, "learner": None}  # the key names of the earlier DQNAgent.state_dict
+    agent = DQNAgent(4, 2, DQNConfig(hidden=(8,)), seed=3)
+    agent.load_state_dict(legacy)
+    assert agent.updates == 17
+    for net, ref in ((agent.q, old.q), (agent.q_target, old.q_target)):
+        assert all(torch.equal(a, b) for a, b in zip(net.parameters(), ref.parameters()))

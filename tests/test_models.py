@@ -94,3 +94,23 @@ def test_bad_model_arguments():
         DynamicsModel(2, 1, False, lam=0.0)
     with pytest.raises(ValueError, match="termination head"):
         DynamicsModel(2, 1, False).termination_logit(torch.zeros(1, 2), torch.zeros(1, 1))
+
+
+def test_generator_initialisation_is_torchs_own_and_leaves_the_global_rng_alone():
+    from learned_mpc.models import mlp
+
+    for seed in (0, 7, 2**40):
+        torch.manual_seed(seed)
+        reference = mlp(5, (16, 8), 3)  # torch's default nn.Linear init from the global RNG
+        state = torch.get_rng_state()
+        net = mlp(5, (16, 8), 3, generator=torch.Generator().manual_seed(seed))
+        assert torch.equal(torch.get_rng_state(), state)
+        for a, b in zip(reference.parameters(), net.parameters()):
+            assert torch.equal(a, b) and b.device.type == "cpu" and b.requires_grad
+    torch.manual_seed(1)
+    reference = DynamicsModel(4, 2, True, hidden=(8,), learn_termination=True)
+    model = DynamicsModel(4, 2, True, hidden=(8,), learn_termination=True, generator=torch.Generator().manual_seed(1))
+    for (name, a), b in zip(reference.state_dict().items(), model.state_dict().values()):
+        assert torch.equal(a, b), name
+    other = mlp(5, (16,), 3, generator=torch.Generator().manual_seed(8))
+    assert not torch.equal(other[0].weight, net[0].weight)  # another seed, other weights
