@@ -237,6 +237,9 @@ class NonlinearMPC:
     1/2), bound, soft-constraint, rate and polytopic interface as :class:`LinearMPC`, so a linear model posed
     here gives LinearMPC's plan. Warm-started from the shifted last solution.
 
+    The k = 0 rule is :class:`LinearMPC`'s: ``x_0`` is the measurement, so no row on the state alone is imposed at
+    k = 0 (box bounds on ``x_1 .. x_N``; a polytopic row whose ``D_0`` row is zero is inactive at k = 0).
+
     Soft bounds: each softened state component (``soft_x``) at each step 1..N, and each polytopic row at each
     step when ``soft_constraints=True``, gets one slack ``s >= 0`` shared by its lower and upper side
     (``x_min - s <= x <= x_max + s``), penalised by ``l1 s + l2 s^2``. ``x_0`` and the inputs are never soft.
@@ -461,9 +464,13 @@ class NonlinearMPC:
             raise ValueError(f"constraints lb must be <= ub; row {i} at step {k} has lb={lb[k, i]} > ub={ub[k, i]}")
         return C, D, lb, ub
 
-    def _g_bounds(self, lb: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _g_bounds(self, D: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self.p == 0:
             return self._lbg0, self._ubg0
+        state_only = ~np.any(D[0] != 0, axis=1)  # the k = 0 rule: rows on x_0 alone are inactive
+        if state_only.any():
+            lb, ub = lb.copy(), ub.copy()
+            lb[0, state_only], ub[0, state_only] = -np.inf, np.inf
         if self.soft_c:  # rows r + s >= lb and r - s <= ub, stage by stage
             inf = np.full_like(lb, np.inf)
             lo = np.stack([lb, -inf], axis=1).ravel()
@@ -491,7 +498,8 @@ class NonlinearMPC:
         Returns
         -------
         MPCResult
-            Plan, cost (convention: no 1/2; with the rate and slack penalties), IPOPT status and iterations,
+            Plan, cost of the returned plan (IPOPT's objective evaluated there; convention: no 1/2; with the rate
+            and slack penalties), ``status`` ``"optimal"`` (IPOPT's own text in ``solver_status``), iterations,
             ``slack_x`` (N, n) / ``slack_c`` (N+1, p) when soft constraints are on.
 
         Raises
@@ -524,7 +532,7 @@ class NonlinearMPC:
         Cm = np.concatenate(list(C), axis=1) if p else np.zeros((0, n * (N + 1)))
         Dm = np.concatenate(list(D), axis=1) if p else np.zeros((0, m * N))
         par = np.concatenate([x0, xr.ravel(), ur.ravel(), up, Cm.ravel(order="F"), Dm.ravel(order="F")])
-        lbg, ubg = self._g_bounds(lb, ub)
+        lbg, ubg = self._g_bounds(D, lb, ub)
         ns = self._ns_x + self._ns_c
         if self._z is None:
             U0 = np.tile(np.clip(ur[0], self.u_min, self.u_max), (N, 1))
@@ -559,8 +567,8 @@ class NonlinearMPC:
         if self.soft_c:
             slack_c = z[nX + nU + self._ns_x :].reshape(N + 1, p).copy()
         self._u_last = u[0].copy()
-        return MPCResult(u, x, float(sol["f"]), status, time.perf_counter() - t0, iters, slack_x, slack_c,
-                         solver="ipopt")
+        return MPCResult(u, x, float(sol["f"]), "optimal", time.perf_counter() - t0, iters, slack_x, slack_c,
+                         solver="ipopt", solver_status=status)
 
     def control(self, x0: Any, **kwargs: Any) -> np.ndarray:
         """First planned input ``u_0``.

@@ -136,9 +136,13 @@ def test_hard_polytopic_rows_that_cannot_be_met_raise_and_soft_ones_report_the_s
         hard.solve([0.0, 0.6])
     soft = L.NonlinearMPC(linear_step, G, E, N, n=2, m=1, constraints=row, soft_constraints=True, **UB)
     res = soft.solve([0.0, 0.6])
-    # the slack at k = 0 is the measured violation; the first input is the full brake
-    assert res.slack_c[0, 0] == pytest.approx(0.55, abs=1e-6)
+    assert res.status == "optimal" and res.solver_status == "Solve_Succeeded"
+    # the k = 0 rule: a row on x_0 alone is not imposed (no slack there); at k = 1 the full brake leaves 0.5 - 0.05
+    assert res.slack_c[0, 0] == pytest.approx(0.0, abs=1e-9)
+    assert res.slack_c[1, 0] == pytest.approx(0.45, abs=1e-6)
     assert res.u[0, 0] == pytest.approx(-1.0, abs=1e-6)
+    lin = L.LinearMPC((A, B), G, E, N, solver="daqp", constraints=row, soft_constraints=True, **UB)
+    np.testing.assert_allclose(res.slack_c, lin.solve([0.0, 0.6]).slack_c, atol=1e-5)
 
 
 def test_inputs_and_hard_state_bounds_are_met_exactly_on_the_nonlinear_pendulum():
@@ -163,12 +167,12 @@ def test_successive_linearisation_converges_to_the_nmpc_optimum_with_rate_and_so
     G2, E2 = np.diag([1.0, 0.1]), np.array([[0.001]])
     sl = L.SuccessiveLinearizationMPC(pendulum_step, G2, E2, 15, np.eye(2), iterations=8, solver="daqp", **kw)
     nm = L.NonlinearMPC(pendulum_step, G2, E2, 15, np.eye(2), **kw)
-    for x0 in ([0.3, 0.0], [-0.2, 0.5]):
+    for x0 in ([0.3, 0.0], [-0.2, 1.0]):
         a, b = sl.solve(x0, u_prev=[0.0]), nm.solve(x0, u_prev=[0.0])
         np.testing.assert_allclose(b.u, a.u, atol=1e-4)
         np.testing.assert_allclose(b.slack_c, a.slack_c, atol=1e-4)
         assert b.cost == pytest.approx(a.cost, rel=1e-5)
-    assert b.slack_c.max() > 1e-2  # the soft speed row is violated on the way
+    assert b.slack_c[1:].max() > 0.2  # the soft speed row is violated on the way (at k >= 1: the k = 0 rule)
 
 
 def test_errors_and_protocol():
