@@ -144,6 +144,8 @@ def test_cartpole_termination_matches_env_steps(env_id):
     env = gym.make(env_id)
     fn = env_spec(env_id).termination(env)
     assert fn is R.cartpole
+    assert (env.unwrapped.x_threshold, env.unwrapped.theta_threshold_radians) == (
+        R.CARTPOLE_X_THRESHOLD, R.CARTPOLE_THETA_THRESHOLD)
     obs, term = _roll(env, lambda rng: env.action_space.sample(), 30)
     assert any(term) and not all(term)
     _check_rule(fn, obs, term)

@@ -17,13 +17,13 @@ exact update (explicit Euler, ``tau = 0.02`` s, gymnasium's operation order), ch
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from mpc_bridge.dynamics import _ops
+from mpc_bridge.envs.registry import CARTPOLE_THETA_THRESHOLD, CARTPOLE_X_THRESHOLD
 
 __all__ = [
     "GRAVITY",
@@ -59,10 +59,10 @@ FORCE_MAG = 10.0
 """Magnitude of the discrete env's force in N."""
 TAU = 0.02
 """Sample time in s."""
-THETA_THRESHOLD = 12 * 2 * math.pi / 360
-"""Pole angle beyond which the episode terminates (rad)."""
-X_THRESHOLD = 2.4
-"""Cart position beyond which the episode terminates (m)."""
+THETA_THRESHOLD = CARTPOLE_THETA_THRESHOLD
+"""Pole angle beyond which the episode terminates (rad; the env registry's rule, 12 deg)."""
+X_THRESHOLD = CARTPOLE_X_THRESHOLD
+"""Cart position beyond which the episode terminates (m; the env registry's rule, 2.4)."""
 STATE_DIM = 4
 """State dimension."""
 INPUT_DIM = 1
