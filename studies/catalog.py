@@ -1,4 +1,4 @@
-"""The built-in studies, registered with :mod:`studies.runner` on import.
+"""The built-in studies, registered in :data:`studies.spec.STUDIES` on import.
 
 Each study module defines its grid (full and ``--quick`` presets) and registers one :class:`Study`.
 """
@@ -10,7 +10,7 @@ import importlib
 __all__ = ["STUDY_MODULES"]
 
 #: Modules that register a study when imported.
-STUDY_MODULES: tuple[str, ...] = ("studies.paper_cliffwalking",)
+STUDY_MODULES: tuple[str, ...] = ("studies.paper_cliffwalking", "studies.sample_efficiency")
 
 for _name in STUDY_MODULES:
     importlib.import_module(_name)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from collections.abc import Sequence
 from typing import Any
@@ -20,6 +21,41 @@ def _parse_override(text: str) -> tuple[str, Any]:
     except json.JSONDecodeError:
         value = raw
     return key.strip(), value
+
+
+def _study_list() -> str:
+    from studies.runner import get_study, study_names
+
+    lines = ["studies:"]
+    for name in study_names():
+        lines.append(f"  {name:<22} {get_study(name).description}")
+    return "\n".join(lines)
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+def _run_study_command(args: argparse.Namespace) -> int:
+    from studies.runner import RunsFailed, run_study
+
+    if args.list:
+        print(_study_list())
+        return 0
+    if args.name is None:
+        raise ValueError("name the study to run (mpc-bridge study --list names them)")
+    if args.out is None:
+        raise ValueError("--out is required: the folder for the study's report and run store (e.g. --out runs)")
+    previous = signal.signal(signal.SIGTERM, _interrupt)  # a killed study ends its workers like Ctrl-C does
+    try:
+        run_study(args.name, out=args.out, quick=args.quick, seeds=args.seeds, first_seed=args.first_seed,
+                  workers=args.workers, backend=args.backend, address=args.address)
+    except RunsFailed as exc:
+        print(f"mpc-bridge study: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -49,14 +85,20 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--no-resume", action="store_true", help="start afresh even if a checkpoint exists")
     tr.add_argument("--out", required=True, help="run folder")
 
-    st = sub.add_parser("study", help="run a study (grid of runs) and write results.csv, summary.md, PNGs")
-    st.add_argument("name")
-    st.add_argument("--quick", action="store_true")
-    st.add_argument("--seeds", type=int, default=None)
-    st.add_argument("--workers", type=int, default=None)
+    st = sub.add_parser("study", help="run a study (grid of runs) and write results.csv, summary.md, PNGs",
+                        description="Run (or resume) a registered study: its runs live in the run store OUT/runs "
+                                    "(keyed by identity, shared between studies), its report in OUT/NAME.",
+                        epilog=_study_list(), formatter_class=argparse.RawDescriptionHelpFormatter)
+    st.add_argument("name", nargs="?", help="the study (see --list)")
+    st.add_argument("--list", action="store_true", help="name every study with its one-line description")
+    st.add_argument("--quick", action="store_true", help="the study's quick preset (minutes)")
+    st.add_argument("--seeds", type=int, default=None, help="number of seeds (default: the preset's)")
+    st.add_argument("--first-seed", type=int, default=None,
+                    help="first seed (default 100; below 100 the report is marked as development, not results)")
+    st.add_argument("--workers", type=int, default=None, help="runs at a time (default: the number of CPUs)")
     st.add_argument("--backend", choices=("local", "ray"), default="local")
     st.add_argument("--address", default=None, help="Ray cluster address (with --backend ray)")
-    st.add_argument("--out", required=True)
+    st.add_argument("--out", default=None, help="output root: OUT/NAME for the report, OUT/runs for the runs")
 
     de = sub.add_parser("demo", help="the README's main job: classical MPC next to MPC-RL, on local files")
     de.add_argument("--out", default="runs/demo")
@@ -81,17 +123,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             summary = train(options)
             print(json.dumps(summary, indent=2, sort_keys=True, default=str))
         elif args.command == "study":
-            from studies.runner import run_study
-
-            run_study(args.name, out=args.out, quick=args.quick, seeds=args.seeds, workers=args.workers,
-                      backend=args.backend, address=args.address)
+            return _run_study_command(args)
         elif args.command == "demo":
             from studies.demo import run_demo
 
             run_demo(out=args.out, seed=args.seed)
     except (ValueError, TypeError) as exc:
-        print(f"mpc-bridge {args.command}: error: {exc}", file=sys.stderr)
+        print(f"mpc-bridge {args.command}: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"mpc-bridge {args.command}: interrupted; finished runs are kept, rerun the same command to resume",
+              file=sys.stderr)
+        return 130
     return 0
 
 

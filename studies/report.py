@@ -1,176 +1,295 @@
-"""Gather a study's runs into one tidy CSV, a summary table and learning-curve figures."""
+"""Gather a study's done runs into one tidy CSV, a summary table with intervals and learning-curve figures.
+
+Only runs that are done in the run store enter a table or a figure; a failed run (an exception, a corrupt
+checkpoint, a folder that holds another run) is named in ``summary.md`` with its error, and its partial
+``eval.csv`` never counts. Every number comes from :mod:`mpc_bridge.metrics` (SPEC section 8): per run the
+first hold (headline), first reach, area under the curve and final return; across seeds the median with its
+range and never count, the interquartile mean of the area with a 95% stratified bootstrap interval, and the
+probability of improvement over the study's baseline (``rliable``).
+"""
 
 from __future__ import annotations
 
-from collections import defaultdict
+import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from mpc_bridge.io import atomic_write, atomic_write_text, read_csv, write_csv
-from studies.metrics import curve_metrics
+from mpc_bridge.metrics import curve_metrics, iqm_interval, probability_of_improvement, seed_summary, verdict
+from studies.spec import REPORT_SEED_MIN, Study
+from studies.store import RunStore, StoredRun
 
-if TYPE_CHECKING:
-    from studies.runner import RunSpec, Study
+__all__ = ["gather", "write_report", "summary_rows", "run_metrics", "RESULT_COLUMNS", "RUN_COLUMNS", "GROUP"]
 
-__all__ = ["gather", "write_report", "summary_rows", "RESULT_COLUMNS"]
-
-RESULT_COLUMNS = ("study", "env", "method", "horizon", "model", "buffer_size", "seed", "step", "episode",
-                  "eval_return", "eval_return_std")
+TAGS = ("env", "method", "horizon", "model", "buffer_size", "seed")
+RESULT_COLUMNS = ("study", *TAGS, "step", "episode", "eval_return", "eval_return_std")
+"""Columns of ``results.csv``: one row per (done run, evaluation point)."""
+RUN_COLUMNS = ("study", *TAGS, "status", "threshold", "first_hold", "first_reach", "auc", "final", "folder", "error")
+"""Columns of ``runs.csv``: one row per run of the study, done or not (the metrics of done runs only)."""
 GROUP = ("env", "method", "horizon", "model", "buffer_size")
+"""The tags that make a configuration; its seeds are its runs."""
+MAX_CURVES = 5
+"""Curves per figure panel (SPEC section 8)."""
 
 
-def gather(specs: Sequence[RunSpec], root: Path, *, study: str) -> list[dict[str, Any]]:
-    """One row per (run, evaluation point), from every run folder that has an ``eval.csv``.
+def _threshold(env: str) -> float | None:
+    from mpc_bridge.envs.registry import env_spec
+
+    try:
+        return env_spec(env).threshold
+    except ValueError:  # an env the registry does not know: no threshold metrics
+        return None
+
+
+def gather(entries: Sequence[StoredRun], store: RunStore, *, study: str) -> tuple[list[dict], list[dict]]:
+    """The rows of the done runs, and one status row per run.
 
     Parameters
     ----------
-    specs : sequence of RunSpec
-        The study's runs (their tags become the tag columns).
-    root : pathlib.Path
-        Folder holding the run folders.
+    entries : sequence of StoredRun
+        The study's runs (:meth:`studies.store.RunStore.entry` of its specs), in grid order.
+    store : RunStore
+        The store holding them.
     study : str
         Study name, written in the ``study`` column.
 
     Returns
     -------
-    list of dict
-        Long-format rows with :data:`RESULT_COLUMNS`.
+    rows : list of dict
+        Long-format rows with :data:`RESULT_COLUMNS`, from done runs only.
+    runs : list of dict
+        One row per distinct (identity, tags) with ``status`` in {"done", "failed", "not finished"}, the
+        ``folder``, the ``error`` of a failed run and the ``StoredRun`` under ``"_run"``.
     """
-    rows = []
-    for spec in specs:
-        path = Path(root) / spec.run_id / "eval.csv"
-        if not path.exists():
+    rows: list[dict] = []
+    runs: list[dict] = []
+    seen: set[tuple] = set()
+    for run in entries:
+        key = (run.identity, tuple(sorted((k, str(v)) for k, v in run.tags.items())))
+        if key in seen:
             continue
-        for r in read_csv(path):
-            rows.append({
-                "study": study, **{k: spec.tags.get(k, "") for k in RESULT_COLUMNS[1:7]},
-                "step": int(r["step"]), "episode": int(r["episode"]),
-                "eval_return": float(r["eval_return_mean"]), "eval_return_std": float(r["eval_return_std"]),
-            })
-    return rows
+        seen.add(key)
+        tags = {k: run.tags.get(k, "") for k in TAGS}
+        state = store.state(run)
+        status, error, points = "not finished", "", []
+        if state == "done":
+            path = run.folder / "eval.csv"
+            try:
+                points = read_csv(path)
+                if not points:
+                    raise ValueError("no evaluation rows")
+                points = [{"step": int(r["step"]), "episode": int(r["episode"]),
+                           "eval_return": float(r["eval_return_mean"]), "eval_return_std": float(r["eval_return_std"])}
+                          for r in points]
+                status = "done"
+            except (OSError, KeyError, ValueError) as exc:
+                status, error, points = "failed", f"done, but {path} is unreadable ({exc})", []
+        elif state in ("failed", "foreign"):
+            status, error = "failed", store.failure(run) or "failed"
+        runs.append({"study": study, **tags, "status": status, "folder": str(run.folder), "error": error,
+                     "_run": run, "_points": points})
+        rows.extend({"study": study, **tags, **p} for p in points)
+    return rows, runs
 
 
-def _runs(rows: list[dict[str, Any]]) -> dict[tuple, dict[Any, list[dict[str, Any]]]]:
-    groups: dict[tuple, dict[Any, list[dict[str, Any]]]] = defaultdict(lambda: defaultdict(list))
-    for r in rows:
-        groups[tuple(r[k] for k in GROUP)][r["seed"]].append(r)
-    return groups
+def run_metrics(points: Sequence[dict], threshold: float | None, x: str) -> dict[str, float]:
+    """:func:`mpc_bridge.metrics.curve_metrics` of one run's evaluation points on axis ``x``."""
+    return curve_metrics([p[x] for p in points], [p["eval_return"] for p in points], threshold)
 
 
-def summary_rows(rows: list[dict[str, Any]], thresholds: dict[str, float], x: str = "step") -> list[dict[str, Any]]:
-    """Per configuration: seeds, median steps to threshold (reach and hold), AUC and final return.
+def _key(r: dict) -> tuple:
+    return tuple(r[k] for k in GROUP)
+
+
+def summary_rows(runs: list[dict], x: str = "step", baselines: dict[str, str] | None = None) -> list[dict[str, Any]]:
+    """One row per configuration of the done runs: the protocol's metrics across seeds.
 
     Parameters
     ----------
-    rows : list of dict
-        Rows from :func:`gather`.
-    thresholds : dict
-        Success threshold per env id.
+    runs : list of dict
+        Status rows from :func:`gather` (with their metrics from :func:`run_metrics` under ``"_m"``).
     x : {"step", "episode"}
-        The axis the thresholds are counted on.
+        The axis the threshold metrics count.
+    baselines : dict, optional
+        ``method -> baseline method``: adds the first-hold ratio and P(AUC above the baseline's).
 
     Returns
     -------
     list of dict
-        One row per (env, method, horizon, model, buffer_size).
+        In grid order: the group tags, ``seeds``, ``threshold``, ``hold`` / ``reach`` (:func:`seed_summary`
+        dicts), ``auc_iqm`` (iqm, low, high), ``final_median``, and with a baseline ``baseline``,
+        ``hold_ratio``, ``p_better`` (p, low, high).
     """
-    out = []
-    for key, seeds in sorted(_runs(rows).items(), key=lambda kv: tuple(map(str, kv[0]))):
-        thr = thresholds.get(key[0], float("nan"))
-        ms = [curve_metrics([r[x] for r in rs], [r["eval_return"] for r in rs], thr) for rs in seeds.values()]
-        reach = np.array([m["first_reach"] for m in ms])
-        hold = np.array([m["first_hold"] for m in ms])
-        auc = np.array([m["auc"] for m in ms])
-        final = np.array([m["final"] for m in ms])
-        out.append({
-            **dict(zip(GROUP, key)), "seeds": len(ms), "threshold": thr,
-            "reached": int(np.sum(~np.isnan(reach))),
-            f"median_{x}s_to_reach": float(np.nanmedian(reach)) if np.any(~np.isnan(reach)) else float("nan"),
-            "held": int(np.sum(~np.isnan(hold))),
-            f"median_{x}s_to_hold": float(np.nanmedian(hold)) if np.any(~np.isnan(hold)) else float("nan"),
-            "auc_mean": float(np.mean(auc)), "auc_std": float(np.std(auc)),
-            "final_mean": float(np.mean(final)), "final_std": float(np.std(final)),
-        })
-    return out
+    groups: dict[tuple, list[dict]] = {}
+    for r in runs:
+        if r["status"] == "done":
+            groups.setdefault(_key(r), []).append(r)
+    aucs = {key: np.array([r["_m"]["auc"] for r in rs]) for key, rs in groups.items()}
+    iqm = iqm_interval({str(k): v for k, v in aucs.items()}) if aucs else {}
+    table = []
+    for key, rs in groups.items():
+        row: dict[str, Any] = dict(zip(GROUP, key))
+        row.update(seeds=len(rs), threshold=rs[0]["threshold"],
+                   hold=seed_summary([r["_m"]["first_hold"] for r in rs]),
+                   reach=seed_summary([r["_m"]["first_reach"] for r in rs]),
+                   auc_iqm=iqm[str(key)], final_median=float(np.median([r["_m"]["final"] for r in rs])))
+        base = (baselines or {}).get(row["method"])
+        if base is not None:
+            same = [k for k in groups if k[0] == key[0] and k[1] == base and k[4] == key[4]]
+            preset = [k for k in groups if k[0] == key[0] and k[1] == base and k[4] == ""]
+            bkey = (same or preset or [None])[0]
+            if bkey is not None:
+                bhold = seed_summary([r["_m"]["first_hold"] for r in groups[bkey]])["median"]
+                row["baseline"] = base + ("" if bkey[4] == "" else f" buffer {bkey[4]}")
+                row["hold_ratio"] = row["hold"]["median"] / bhold if bhold and not math.isnan(bhold) else math.nan
+                row["p_better"] = probability_of_improvement(aucs[key], aucs[bkey])
+        table.append(row)
+    return table
 
 
-def _markdown(table: list[dict[str, Any]]) -> str:
+def _num(v: Any, digits: int = 4) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "never"
+    if isinstance(v, float):
+        return f"{v:.{digits}g}"
+    return str(v)
+
+
+def _markdown(table: list[dict[str, Any]], x: str) -> str:
     if not table:
         return "_no finished runs_\n"
-    cols = list(table[0])
-
-    def fmt(v: Any) -> str:
-        if isinstance(v, float):
-            return "—" if np.isnan(v) else f"{v:.4g}"
-        return str(v)
-
+    unit = "steps" if x == "step" else "episodes"
+    with_base = any("baseline" in r for r in table)
+    cols = ["env", "method", "horizon", "model", "buffer", "seeds", f"first hold ({unit}): median [min, max]",
+            "never held", "first reach: median", "AUC: IQM [95% CI]", "final: median"]
+    if with_base:
+        cols += ["baseline", "first hold / baseline's", "P(AUC > baseline) [95% CI]", "AUC better?"]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    lines += ["| " + " | ".join(fmt(r[c]) for c in cols) + " |" for r in table]
+    for r in table:
+        h, q = r["hold"], r["reach"]
+        rng = "" if math.isnan(h["min"]) else f" [{_num(h['min'])}, {_num(h['max'])}]"
+        cells = [r["env"], r["method"], _num(r["horizon"]), _num(r["model"]), _num(r["buffer_size"]) or "preset",
+                 str(r["seeds"]), ("no threshold" if r["threshold"] is None else _num(h["median"]) + rng),
+                 f"{h['n_never']}/{h['n']}", _num(q["median"]),
+                 "{:.4g} [{:.4g}, {:.4g}]".format(*r["auc_iqm"]), _num(r["final_median"])]
+        if with_base:
+            if "baseline" in r:
+                p = r["p_better"]
+                cells += [r["baseline"], "—" if math.isnan(r["hold_ratio"]) else f"{r['hold_ratio']:.2f}x",
+                          "{:.2f} [{:.2f}, {:.2f}]".format(*p), verdict(p[1], p[2], 0.5)]
+            else:
+                cells += ["", "", "", ""]
+        lines.append("| " + " | ".join(c if c != "" else "—" for c in cells) + " |")
     return "\n".join(lines) + "\n"
 
 
-def _plot(rows: list[dict[str, Any]], env: str, path: Path, x: str) -> None:
+def _label(key: tuple, varying: list[int]) -> str:
+    parts = [str(key[i]) if GROUP[i] == "method" else f"{GROUP[i]}={key[i]}" for i in varying if key[i] != ""]
+    return " ".join(parts) or str(key[1])
+
+
+def _plot(runs: list[dict], env: str, path: Path, x: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7.5, 4.4))
-    groups = sorted(_runs([r for r in rows if r["env"] == env]).items(), key=lambda kv: str(kv[0]))
-    varying = [i for i in range(1, len(GROUP)) if len({k[i] for k, _ in groups}) > 1]
-    colors = plt.get_cmap("tab20")
-    lows = []
-    for j, (key, seeds) in enumerate(groups):
-        xs = sorted({r[x] for rs in seeds.values() for r in rs})
-        curves = []
-        for rs in seeds.values():
-            m = {r[x]: r["eval_return"] for r in rs}
-            curves.append([m.get(v, np.nan) for v in xs])
-        c = np.array(curves, dtype=float)
-        mean, std = np.nanmean(c, axis=0), np.nanstd(c, axis=0)
-        lows.append(np.nanpercentile(mean, 5))
-        label = " ".join(str(key[i]) if GROUP[i] == "method" else f"{GROUP[i]}={key[i]}" for i in varying)
-        ax.plot(xs, mean, color=colors(j % 20), lw=1.3, label=f"{label or key[1]} (n={len(curves)})")
-        ax.fill_between(xs, mean - std, mean + std, color=colors(j % 20), alpha=0.12, lw=0)
-    if lows:  # frame the means, not the first evaluations' spread
-        top = max(r["eval_return"] for r in rows if r["env"] == env)
-        bottom = min(lows)
-        ax.set_ylim(bottom - 0.1 * (top - bottom + 1e-9), top + 0.1 * (top - bottom + 1e-9))
-    if x == "episode":
-        ax.set_xscale("log")
-    ax.set_xlabel("env steps" if x == "step" else "episodes")
-    ax.set_ylabel("evaluation return")
-    ax.set_title(env)
-    ax.legend(fontsize=7)
+    groups: dict[tuple, list[dict]] = {}
+    for r in runs:
+        if r["status"] == "done" and r["env"] == env:
+            groups.setdefault(_key(r), []).append(r)
+    keys = list(groups)
+    varying = [i for i in range(1, len(GROUP)) if len({k[i] for k in keys}) > 1] or [1]
+    panels = [keys[i:i + MAX_CURVES] for i in range(0, len(keys), MAX_CURVES)]
+    cols = min(len(panels), 3)
+    nrows = math.ceil(len(panels) / cols)
+    fig, axes = plt.subplots(nrows, cols, figsize=(5.2 * cols, 3.8 * nrows), squeeze=False, sharey=True)
+    colors = plt.get_cmap("tab10")
+    thr = _threshold(env)
+    for ax, panel in zip(axes.ravel(), panels):
+        for j, key in enumerate(panel):
+            xs = sorted({p[x] for r in groups[key] for p in r["_points"]})
+            curves = np.array([[{p[x]: p["eval_return"] for p in r["_points"]}.get(v, np.nan) for v in xs]
+                               for r in groups[key]], dtype=float)
+            med = np.nanmedian(curves, axis=0)
+            lo, hi = np.nanpercentile(curves, 25, axis=0), np.nanpercentile(curves, 75, axis=0)
+            ax.plot(xs, med, color=colors(j), lw=1.4, label=f"{_label(key, varying)} (n={len(curves)})")
+            ax.fill_between(xs, lo, hi, color=colors(j), alpha=0.18, lw=0)
+        if thr is not None:
+            ax.axhline(thr, color="0.4", lw=0.8, ls="--")
+        if x == "episode":
+            ax.set_xscale("symlog", linthresh=10)
+        ax.set_xlabel("env steps" if x == "step" else "episodes")
+        ax.legend(fontsize=7)
+    for ax in axes.ravel()[len(panels):]:
+        ax.set_visible(False)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("evaluation return (median, IQR)")
+    fig.suptitle(env, fontsize=10)
     fig.tight_layout()
     atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=110))
     plt.close(fig)
 
 
-def write_report(study: Study, rows: list[dict[str, Any]], folder: Path, x: str | None = None) -> None:
-    """Write ``results.csv``, ``summary.md`` and one PNG per env into ``folder``.
+def write_report(study: Study, entries: Sequence[StoredRun], store: RunStore, folder: Path, *,
+                 development: bool = False) -> dict[str, str]:
+    """Write ``results.csv``, ``runs.csv``, ``summary.md`` and one PNG per env into ``folder``.
 
     Parameters
     ----------
     study : Study
-        The study (its thresholds and optional extra report).
-    rows : list of dict
-        Rows from :func:`gather`.
+        The study (its axis, baselines and optional extra report).
+    entries : sequence of StoredRun
+        The study's runs in the store.
+    store : RunStore
+        The run store.
     folder : pathlib.Path
         The study folder.
-    x : {"step", "episode"}, optional
-        Curve axis; defaults to the study's ``x_axis``.
+    development : bool, default False
+        Some seeds are below 100: the summary says it is a development table, not results.
+
+    Returns
+    -------
+    dict
+        ``run name -> error`` of the failed runs (named in ``summary.md``).
     """
     folder = Path(folder)
+    x = study.x_axis
+    rows, runs = gather(entries, store, study=study.name)
+    for r in runs:
+        r["threshold"] = _threshold(r["env"])
+        r["_m"] = run_metrics(r["_points"], r["threshold"], x) if r["status"] == "done" else {}
     write_csv(folder / "results.csv", rows, RESULT_COLUMNS)
-    x = x or study.x_axis
-    table = summary_rows(rows, study.thresholds, x=x)
-    text = f"# {study.name}\n\n{study.description}\n\n" + _markdown(table)
+    write_csv(folder / "runs.csv", [{k: (r["_m"].get(k, "") if k in ("first_hold", "first_reach", "auc", "final")
+                                         else r.get(k, "")) for k in RUN_COLUMNS} for r in runs], RUN_COLUMNS)
+    table = summary_rows(runs, x=x, baselines=dict(study.baselines))
+    seeds = sorted({r["seed"] for r in runs if isinstance(r["seed"], int)})
+    head = [f"# {study.name}", "", study.description, ""]
+    if development:
+        head += [f"**DEVELOPMENT: seeds below {REPORT_SEED_MIN} ({_num(seeds[0])}..); this is no results table "
+                 f"(SPEC 8: results use seeds {REPORT_SEED_MIN} and up).**", ""]
+    done = sum(r["status"] == "done" for r in runs)
+    head += [f"Runs: {done} of {len(runs)} done; seeds {', '.join(map(str, seeds))}."
+             + (f" Full preset: {study.cpu_hours} CPU." if study.cpu_hours else ""), "",
+             "First hold (headline): the first evaluation after which every later one stays at or above the env's "
+             "threshold (`mpc_bridge.envs.registry`); never = not within the run, and a median is never when more "
+             "than half never hold. AUC = mean evaluation return over the run; IQM and P(improvement) with 95% "
+             "stratified bootstrap intervals from rliable (`mpc_bridge.metrics`). 'AUC better?' reads P against "
+             "0.5: agrees / disagrees / inconclusive.", ""]
+    text = "\n".join(head) + "\n" + _markdown(table, x)
+    failed = {r["_run"].name: r["error"] for r in runs if r["status"] == "failed"}
+    unfinished = [r["_run"].name for r in runs if r["status"] == "not finished"]
+    if failed:
+        text += "\n## Failed runs (in no table or figure; rerun the study to retry them)\n\n"
+        text += "".join(f"- {name}: {err.splitlines()[0] if err else 'failed'}\n" for name, err in failed.items())
+    if unfinished:
+        text += "\n## Unfinished runs (in no table or figure)\n\n" + "".join(f"- {n}\n" for n in unfinished)
     atomic_write_text(folder / "summary.md", text)
-    for env in sorted({r["env"] for r in rows}):
-        _plot(rows, env, folder / f"{env.replace('/', '_')}.png", x)
+    for env in sorted({r["env"] for r in runs if r["status"] == "done"}):
+        _plot(runs, env, folder / f"{env.replace('/', '_')}.png", x)
     if study.report is not None:
         study.report(rows, folder)
+    return failed

@@ -1,177 +1,341 @@
-"""The study runner: a grid of independent runs, on a local process pool or a Ray cluster.
+"""The study runner: a grid of runs from a run store, on a local process pool or a Ray cluster.
 
-A study is a list of :class:`RunSpec` (each a :class:`learned_mpc.run.TrainOptions` plus the tags that
-name it in the results). Every run is a function of its options and seed that writes its CSVs and
-checkpoints into its own folder, so the runner only has to:
+A study (:class:`studies.spec.Study`) builds a list of :class:`studies.spec.RunSpec`; each is a registered job
+kind and its options. The runner
 
-- skip runs whose folder has a ``done.json`` (written atomically when the run returns);
-- start the others (an interrupted run resumes from its own checkpoint);
-- gather every run's ``eval.csv`` into one long-format ``results.csv`` with ``summary.md`` and PNGs.
+- keys every run by identity in the run store ``OUT/runs`` (:class:`studies.store.RunStore`): a run that two
+  studies (or two rows) share is computed once, a run asked with other options is another run, and a folder
+  whose recorded identity differs is never reused;
+- skips the done runs and starts the others (an interrupted run resumes from its own checkpoint; a failed one
+  is retried and, if it fails again, reported as failed);
+- writes ``OUT/NAME/results.csv``, ``summary.md`` (failed runs named there) and PNGs from the done runs only.
 
-Nothing is lost to Ctrl-C or a killed worker: rerunning the same command picks up where it stopped.
+Workers: a pool of ``spawn`` processes that ignore SIGINT (the parent handles Ctrl-C), and die with the parent
+(``PR_SET_PDEATHSIG`` on Linux plus a thread that watches the parent pid), so a killed study leaves no worker.
+Rerunning the same command picks up where it stopped.
 """
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import multiprocessing as mp
 import os
+import queue
+import signal
+import sys
+import threading
+import time
 import traceback
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from learned_mpc.run import TrainOptions
 from mpc_bridge.checks import check_choice, check_positive
-from mpc_bridge.io import read_json, write_json
+from mpc_bridge.io import write_json
+from studies.jobs import job_kind
+from studies.spec import REPORT_SEED_MIN, STUDIES, RunSpec, Study
+from studies.store import RunStore, StoredRun
 
-__all__ = ["RunSpec", "Study", "STUDIES", "register_study", "run_study", "execute_runs"]
+__all__ = ["execute_runs", "run_study", "study_names", "get_study", "RunsFailed", "STORE_FOLDER"]
 
-TAG_COLUMNS = ("study", "env", "method", "horizon", "model", "buffer_size", "seed")
-
-
-@dataclass(frozen=True)
-class RunSpec:
-    """One run of a study."""
-
-    run_id: str
-    """Folder name of the run inside ``OUT/STUDY/runs/`` (letters, digits, ``-_.=``)."""
-    options: TrainOptions
-    """What the run is; its ``out`` is set by the runner."""
-    tags: dict[str, Any] = field(default_factory=dict)
-    """Values of the results' tag columns (``env``, ``method``, ``horizon``, ...) for this run."""
-
-    def __post_init__(self) -> None:
-        if not self.run_id or not all(c.isalnum() or c in "-_.=" for c in self.run_id):
-            raise ValueError(f"run_id must be letters, digits or '-_.=', got {self.run_id!r}")
+STORE_FOLDER = "runs"
+"""The run store's folder inside a study's ``--out`` (shared by every study written there)."""
 
 
-@dataclass(frozen=True)
-class Study:
-    """A named grid of runs and how to report it."""
+class RunsFailed(RuntimeError):
+    """Some runs of a study failed; the report was written without them.
 
-    name: str
-    """CLI name, e.g. ``"paper-cliffwalking"``."""
-    description: str
-    """One line shown by ``mpc-bridge study --help`` and in ``summary.md``."""
-    build: Callable[[bool, int | None], Sequence[RunSpec]]
-    """``build(quick, seeds)`` returns the runs (``seeds=None``: the study's default count)."""
-    thresholds: dict[str, float]
-    """Success threshold of the evaluation return per env id (SPEC section 8)."""
-    report: Callable[[list[dict[str, Any]], Path], None] | None = None
-    """Optional extra reporting on the gathered rows (figures of the paper), writing into the study folder."""
-    x_axis: str = "step"
-    """Axis that thresholds and curves are counted on: ``"step"`` (env steps) or ``"episode"``."""
+    Attributes
+    ----------
+    folder : pathlib.Path
+        The study folder (its ``summary.md`` names the failed runs).
+    failed : dict
+        ``run name -> error`` for the failed runs.
+    """
 
-    def __post_init__(self) -> None:
-        check_choice("x_axis", self.x_axis, ("step", "episode"))
+    def __init__(self, folder: Path, failed: dict[str, str]) -> None:
+        self.folder, self.failed = Path(folder), dict(failed)
+        super().__init__(f"{len(failed)} run(s) failed and are left out of the report (named in "
+                         f"{self.folder / 'summary.md'}; rerun the same command to retry them)")
 
 
-STUDIES: dict[str, Study] = {}
+def _load_catalog() -> None:
+    import studies.catalog  # noqa: F401  (registers the built-in studies)
 
 
-def register_study(study: Study) -> Study:
-    """Add ``study`` to the registry the CLI reads (a later registration of the same name replaces it)."""
-    STUDIES[study.name] = study
-    return study
+def study_names() -> list[str]:
+    """The registered study names, sorted (the built-in ones included)."""
+    _load_catalog()
+    return sorted(STUDIES)
 
 
-def _run_one(options: TrainOptions) -> dict[str, Any]:
-    """Run one training run in a worker and mark it done (module-level: picklable for pools and Ray)."""
-    import torch
+def get_study(name: str) -> Study:
+    """The registered study ``name``; an unknown name raises ``ValueError`` listing the studies."""
+    names = study_names()
+    if name not in STUDIES:
+        raise ValueError(f"name must be a registered study, one of {names}, got {name!r} (mpc-bridge study --list)")
+    return STUDIES[name]
 
-    from learned_mpc.run import train
 
-    torch.set_num_threads(1)
-    summary = train(replace(options, progress=False))
-    write_json(Path(options.out) / "done.json", summary)
-    return summary
+# ------------------------------------------------------------------------------------------------- workers
+def _die_with_parent(parent: int) -> None:
+    """Make this process end when ``parent`` does (PR_SET_PDEATHSIG where there is one, and a watcher thread)."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):  # pragma: no cover - not glibc
+            pass
+
+    def watch() -> None:
+        while True:
+            if os.getppid() != parent:
+                os._exit(1)
+            time.sleep(0.5)
+
+    threading.Thread(target=watch, daemon=True, name="watch-parent").start()
+    if os.getppid() != parent:  # the parent died before the hooks were set
+        os._exit(1)
+
+
+def _run_task(kind_fn: Callable, options: dict[str, Any], folder: str) -> Any:
+    """Run one job (module-level: picklable for the pool and Ray)."""
+    return kind_fn(dict(options), Path(folder))
+
+
+def _worker(tasks: Any, results: Any, parent: int) -> None:
+    """A pool worker: runs tasks until the ``None`` sentinel; errors go back as text."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and ends the workers
+    _die_with_parent(parent)
+    while True:
+        task = tasks.get()
+        if task is None:
+            return
+        index, fn, options, folder = task
+        results.put(("start", index, os.getpid()))
+        try:
+            summary = _run_task(fn, options, folder)
+            results.put(("ok", index, summary))
+        except BaseException as exc:  # report, never kill the worker over one run
+            results.put(("error", index, _error_text(exc)))
+
+
+def _error_text(exc: BaseException) -> str:
+    first = " ".join(str(exc).split()) or type(exc).__name__
+    return f"{type(exc).__name__}: {first}\n{''.join(traceback.format_exception(exc)).rstrip()}"
+
+
+def _first_line(text: str) -> str:
+    return text.splitlines()[0] if text else ""
+
+
+_Job = tuple[Callable, dict[str, Any], str]
+_Done = Callable[[int, "str | None", Any], None]
+
+
+class _Pool:
+    """``workers`` spawn processes fed from a queue; all of them are ended by :meth:`close`."""
+
+    def __init__(self, workers: int) -> None:
+        self.ctx = mp.get_context("spawn")
+        self.tasks = self.ctx.Queue()
+        self.results = self.ctx.Queue()
+        self.procs: list[Any] = []
+        for _ in range(workers):
+            self._start()
+
+    def _start(self) -> None:
+        p = self.ctx.Process(target=_worker, args=(self.tasks, self.results, os.getpid()), daemon=True)
+        # Start it with SIGINT ignored (inherited through exec, kept by Python): a Ctrl-C in the terminal
+        # reaches the whole process group, and only the parent must act on it.
+        main = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+        try:
+            p.start()
+        finally:
+            if main:
+                signal.signal(signal.SIGINT, previous)
+        self.procs.append(p)
+
+    def close(self) -> None:
+        for p in self.procs:
+            if p.is_alive():
+                p.terminate()
+        deadline = time.monotonic() + 5.0
+        for p in self.procs:
+            p.join(max(0.0, deadline - time.monotonic()))
+            if p.is_alive():
+                p.kill()
+                p.join(1.0)
+        for q in (self.tasks, self.results):
+            q.cancel_join_thread()
+            q.close()
+
+    def run(self, jobs: list[_Job], done: _Done) -> None:
+        for i, (fn, options, folder) in enumerate(jobs):
+            self.tasks.put((i, fn, options, folder))
+        for _ in self.procs:
+            self.tasks.put(None)
+        running: dict[int, int] = {}  # pid -> task index
+        remaining = set(range(len(jobs)))
+        while remaining:
+            try:
+                msg, index, payload = self.results.get(timeout=0.5)
+            except queue.Empty:
+                for p in list(self.procs):
+                    if p.exitcode is not None and p.pid in running:  # died in a run (killed, out of memory)
+                        index = running.pop(p.pid)
+                        remaining.discard(index)
+                        self.procs.remove(p)
+                        done(index, f"worker died (exit code {p.exitcode}) while running this job", None)
+                        if remaining:
+                            self._start()
+                            self.tasks.put(None)
+                if remaining and not any(p.is_alive() for p in self.procs):
+                    for index in sorted(remaining):
+                        done(index, "every worker died before this job reported back", None)
+                    remaining.clear()
+                continue
+            if msg == "start":
+                running[payload] = index
+                continue
+            running = {pid: i for pid, i in running.items() if i != index}
+            remaining.discard(index)
+            done(index, payload if msg == "error" else None, payload if msg == "ok" else None)
+
+
+def _run_ray(jobs: list[_Job], done: _Done, workers: int, address: str | None) -> None:
+    import ray
+
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False,
+                 **({} if address else {"num_cpus": workers}))
+    remote = ray.remote(num_cpus=1, max_retries=0)(_run_task)
+    refs = {remote.remote(fn, options, folder): i for i, (fn, options, folder) in enumerate(jobs)}
+    try:
+        while refs:
+            ready, _ = ray.wait(list(refs), num_returns=1)
+            index = refs.pop(ready[0])
+            try:
+                done(index, None, ray.get(ready[0]))
+            except Exception as exc:  # one failed run must not sink the others
+                cause = getattr(exc, "cause", None) or exc
+                done(index, _error_text(cause) if isinstance(cause, BaseException) else str(exc), None)
+    finally:
+        for ref in refs:
+            ray.cancel(ref, force=True)
+        if started:
+            ray.shutdown()
 
 
 def execute_runs(
     specs: Sequence[RunSpec],
-    root: Path,
+    store: RunStore | str | os.PathLike,
     *,
     workers: int = 1,
     backend: str = "local",
     address: str | None = None,
     log: Callable[[str], None] = print,
 ) -> dict[str, str]:
-    """Run every spec whose folder under ``root`` has no ``done.json``.
+    """Run every spec that is not done in ``store`` (each distinct identity once).
 
     Parameters
     ----------
     specs : sequence of RunSpec
         The runs.
-    root : pathlib.Path
-        Folder holding one sub-folder per run.
+    store : RunStore or path-like
+        The run store (or its root folder).
     workers : int, default 1
-        Runs at a time (local backend).
+        Runs at a time: 1 runs in this process, more on a pool of spawn processes (local backend) or as Ray
+        tasks of one CPU each.
     backend : {"local", "ray"}
-        A local process pool, or Ray tasks (one CPU each) on the cluster at ``address``.
+        A local process pool, or Ray tasks on the cluster at ``address``.
     address : str, optional
-        Ray cluster address; ``None`` starts a local Ray instance.
+        Ray cluster address (``backend="ray"`` only); ``None`` starts a local Ray instance.
     log : callable, default print
-        Receives one line per started, finished or failed run.
+        Receives one line per finished or failed run.
 
     Returns
     -------
     dict
-        ``run_id -> error text`` for the runs that failed (empty when all succeeded).
+        ``identity -> error text`` for the runs that failed (empty when all succeeded).
     """
     check_choice("backend", backend, ("local", "ray"))
     check_positive("workers", workers, integer=True)
-    ids = [s.run_id for s in specs]
-    if len(set(ids)) != len(ids):
-        raise ValueError("run_id values of a study must be unique")
-    pending = [replace(s.options, out=root / s.run_id) for s in specs if not (root / s.run_id / "done.json").exists()]
-    log(f"{len(specs) - len(pending)} of {len(specs)} runs already done; {len(pending)} to run")
+    if address is not None and backend != "ray":
+        raise ValueError("address is only used with backend 'ray' (add --backend ray, or drop --address)")
+    store = store if isinstance(store, RunStore) else RunStore(store)
+    entries: dict[str, StoredRun] = {}
+    for spec in specs:
+        run = store.entry(spec)
+        entries.setdefault(run.identity, run)
     failures: dict[str, str] = {}
+    pending: list[StoredRun] = []
+    for run in entries.values():
+        st = store.state(run)
+        if st == "done":
+            continue
+        if st == "foreign":
+            failures[run.identity] = store.foreign_reason(run)
+            log(f"FAILED {run.name}: {failures[run.identity]}")
+            continue
+        pending.append(run)
+    log(f"{len(entries) - len(pending) - len(failures)} of {len(entries)} runs already done; {len(pending)} to run")
     if not pending:
         return failures
-    if backend == "ray":
-        import ray
+    for run in pending:
+        store.claim(run)
+    jobs = [(job_kind(r.kind).run, r.options, str(r.folder)) for r in pending]
+    finished = [0]
 
-        if not ray.is_initialized():
-            ray.init(address=address, include_dashboard=False, log_to_driver=False,
-                     **({} if address else {"num_cpus": workers}))
-        remote = ray.remote(num_cpus=1, max_retries=0)(_run_one)
-        refs = {remote.remote(o): o for o in pending}
-        while refs:
-            ready, _ = ray.wait(list(refs), num_returns=1)
-            o = refs.pop(ready[0])
+    def done(index: int, error: str | None, summary: Any) -> None:
+        run = pending[index]
+        if error is None:
             try:
-                ray.get(ready[0])
-                log(f"done {o.out.name}")
-            except Exception as exc:  # a failed run must not sink the others
-                failures[o.out.name] = str(exc)
-                log(f"FAILED {o.out.name}: {exc}")
-        return failures
-    if workers == 1:
-        for o in pending:
+                store.finish(run, summary if isinstance(summary, dict) else None)
+            except Exception as exc:  # e.g. a summary that is not JSON-able
+                error = _error_text(exc)
+        finished[0] += 1
+        if error is None:
+            log(f"[{finished[0]}/{len(pending)}] done {run.name}")
+        else:
+            failures[run.identity] = error
+            store.record_failure(run, error)
+            log(f"[{finished[0]}/{len(pending)}] FAILED {run.name}: {_first_line(error)}")
+
+    if backend == "ray":
+        _run_ray(jobs, done, workers, address)
+    elif workers == 1 or len(jobs) == 1:
+        for i, (fn, options, folder) in enumerate(jobs):
             try:
-                _run_one(o)
-                log(f"done {o.out.name}")
+                summary = _run_task(fn, options, folder)
             except Exception as exc:
-                failures[o.out.name] = traceback.format_exc()
-                log(f"FAILED {o.out.name}: {exc}")
-        return failures
-    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-        futures = {pool.submit(_run_one, o): o for o in pending}
+                done(i, _error_text(exc), None)
+            else:
+                done(i, None, summary)
+    else:
+        pool = _Pool(min(workers, len(jobs)))
         try:
-            for fut in cf.as_completed(futures):
-                o = futures[fut]
-                try:
-                    fut.result()
-                    log(f"done {o.out.name}")
-                except Exception as exc:
-                    failures[o.out.name] = str(exc)
-                    log(f"FAILED {o.out.name}: {exc}")
-        except KeyboardInterrupt:
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
+            pool.run(jobs, done)
+        finally:
+            pool.close()
     return failures
+
+
+def _check_out(out: str | os.PathLike) -> Path:
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"out {path} is a file; give a folder for the study's results (e.g. --out runs)")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / f".write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ValueError(f"out {path} is not writable ({exc.strerror or exc}); give a folder you can write "
+                         "(e.g. --out runs)") from None
+    return path
 
 
 def run_study(
@@ -180,55 +344,66 @@ def run_study(
     out: str | os.PathLike,
     quick: bool = False,
     seeds: int | None = None,
+    first_seed: int | None = None,
     workers: int | None = None,
     backend: str = "local",
     address: str | None = None,
+    log: Callable[[str], None] = print,
 ) -> Path:
     """Run (or resume) a registered study and write ``OUT/NAME/results.csv``, ``summary.md`` and PNGs.
 
     Parameters
     ----------
     name : str
-        A registered study (see :data:`STUDIES`).
+        A registered study (:func:`study_names`).
     out : str or path-like
-        Output root; the study writes into ``out/name``.
+        Output root: the study writes into ``out/NAME`` and keeps its runs in the store ``out/runs``.
     quick : bool, default False
         Use the study's ``--quick`` preset (minutes).
     seeds : int, optional
-        Number of seeds; ``None``: the study's default.
+        Number of seeds; ``None``: the preset's.
+    first_seed : int, optional
+        First seed; ``None``: the preset's (100). Below 100 the report is marked as development, not results.
     workers : int, optional
         Parallel runs; ``None``: the number of CPUs.
     backend : {"local", "ray"}
         Where runs execute.
     address : str, optional
-        Ray cluster address (``backend="ray"``).
+        Ray cluster address (``backend="ray"`` only).
+    log : callable, default print
+        Progress lines.
 
     Returns
     -------
     pathlib.Path
-        The study folder.
+        The study folder. Raises :class:`RunsFailed` (after writing the report) if some runs failed.
     """
-    import studies.catalog  # noqa: F401  (registers the built-in studies)
-    from studies.report import gather, write_report
+    from studies.report import write_report
 
-    check_choice("name", name, sorted(STUDIES))
+    study = get_study(name)
     if seeds is not None:
         check_positive("seeds", seeds, integer=True)
-    study = STUDIES[name]
-    folder = Path(out) / name
-    specs = list(study.build(quick, seeds))
-    write_json(folder / "study.json", {"name": name, "quick": quick, "seeds": seeds,
-                                       "runs": [{"run_id": s.run_id, **s.tags} for s in specs]})
-    failures = execute_runs(specs, folder / "runs", workers=workers or os.cpu_count() or 1,
-                            backend=backend, address=address)
-    rows = gather(specs, folder / "runs", study=name)
-    write_report(study, rows, folder)
-    if failures:
-        raise RuntimeError(f"{len(failures)} run(s) failed (rerun to retry): {sorted(failures)}")
+    if first_seed is not None:
+        check_positive("first_seed", first_seed, strict=False, integer=True)
+    if workers is not None:
+        check_positive("workers", workers, integer=True)
+    check_choice("backend", backend, ("local", "ray"))
+    if address is not None and backend != "ray":
+        raise ValueError("address is only used with backend 'ray' (add --backend ray, or drop --address)")
+    specs = list(study.build(quick, seeds, first_seed))
+    if not specs:
+        raise ValueError(f"study {name!r} built no runs")
+    root = _check_out(out)
+    store = RunStore(root / STORE_FOLDER)
+    entries = [store.entry(s) for s in specs]
+    folder = root / name
+    development = any(isinstance(e.tags.get("seed"), int) and e.tags["seed"] < REPORT_SEED_MIN for e in entries)
+    write_json(folder / "study.json", {
+        "name": name, "quick": quick, "seeds": seeds, "first_seed": first_seed, "development": development,
+        "runs": [{"identity": e.identity, "folder": os.path.relpath(e.folder, folder), "kind": e.kind, **e.tags}
+                 for e in entries]})
+    execute_runs(specs, store, workers=workers or os.cpu_count() or 1, backend=backend, address=address, log=log)
+    failed = write_report(study, entries, store, folder, development=development)
+    if failed:
+        raise RunsFailed(folder, failed)
     return folder
-
-
-def load_done(run_dir: Path) -> dict[str, Any] | None:
-    """The summary a finished run left in ``done.json``, or ``None``."""
-    path = Path(run_dir) / "done.json"
-    return read_json(path) if path.exists() else None

@@ -1,27 +1,33 @@
-"""The study runner on real (tabular) runs: tidy results, skipping finished runs, Ray."""
+"""The study runner on real runs: tidy results, skipping done runs, shared runs, failures named and excluded, Ray."""
 
+import json
 import shutil
 
 import pytest
 
-from learned_mpc.run import TrainOptions
 from mpc_bridge.io import read_csv
+from studies.jobs import EVAL_COLUMNS
 from studies.report import RESULT_COLUMNS
-from studies.runner import RunSpec, Study, execute_runs, register_study, run_study
+from studies.runner import RunsFailed, execute_runs, get_study, run_study
+from studies.spec import RunSpec, Study, register_study
+from studies.store import RunStore
+
+ENV = "CliffWalking-v1"
 
 
-def _study(name="test-cliff", episodes=25, seeds=2):
-    def build(quick, n):
-        specs = []
-        for algo, horizon in (("q-learning", None), ("dyna-mpc", 2)):
-            for seed in range(n or seeds):
-                opts = TrainOptions(env_id="CliffWalking-v1", algo=algo, out=".", horizon=horizon,
-                                    episodes=episodes, seed=seed, preset="paper", progress=False)
-                specs.append(RunSpec(f"{algo}-s{seed}", opts, {"env": "CliffWalking-v1", "method": algo,
-                                                               "horizon": horizon or 1, "seed": seed}))
-        return specs
+def _train(algo, seed, episodes, horizon=None):
+    return {"env_id": ENV, "algo": algo, "horizon": horizon, "episodes": episodes, "seed": seed, "preset": "paper"}
 
-    return register_study(Study(name, "two tabular methods", build, {"CliffWalking-v1": -13.0}, x_axis="episode"))
+
+def _study(name="test-cliff", episodes=25, seeds=2, methods=(("q-learning", None), ("dyna-mpc", 2)),
+           quick_episodes=None):
+    def build(quick, n, first):
+        eps = quick_episodes if quick and quick_episodes else episodes
+        return [RunSpec("train", _train(algo, seed, eps, horizon))
+                for algo, horizon in methods for seed in range(first or 100, (first or 100) + (n or seeds))]
+
+    return register_study(Study(name, "two tabular methods", build, x_axis="episode",
+                                baselines={"dyna-mpc": "q-learning"}))
 
 
 def test_study_writes_tidy_results_and_skips_done_runs(tmp_path, capsys):
@@ -31,39 +37,160 @@ def test_study_writes_tidy_results_and_skips_done_runs(tmp_path, capsys):
     assert list(rows[0]) == list(RESULT_COLUMNS)
     assert len(rows) == 4 * 25  # greedy evaluation after every episode, 4 runs
     assert {r["method"] for r in rows} == {"q-learning", "dyna-mpc"}
+    assert {r["seed"] for r in rows} == {"100", "101"}
+    # tags come from the options: the horizon column is the options' horizon
+    assert {r["horizon"] for r in rows if r["method"] == "dyna-mpc"} == {"2"}
     summary = (folder / "summary.md").read_text()
-    assert "median_episodes_to_reach" in summary and "dyna-mpc" in summary
+    assert "first hold (episodes)" in summary and "P(AUC > baseline)" in summary and "dyna-mpc" in summary
+    assert "DEVELOPMENT" not in summary
     assert (folder / "CliffWalking-v1.png").stat().st_size > 1000
+    runs = read_csv(folder / "runs.csv")
+    assert [r["status"] for r in runs] == ["done"] * 4
     first = (folder / "results.csv").read_bytes()
 
-    # A rerun skips every finished run and gathers the same bytes.
+    # A rerun skips every done run and gathers the same bytes.
     capsys.readouterr()
     run_study("test-cliff", out=tmp_path, workers=2)
     assert "4 of 4 runs already done" in capsys.readouterr().out
     assert (folder / "results.csv").read_bytes() == first
 
     # A lost run is redone, deterministically.
-    shutil.rmtree(folder / "runs" / "dyna-mpc-s1")
+    store = RunStore(tmp_path / "runs")
+    lost = store.entry(RunSpec("train", _train("dyna-mpc", 101, 25, 2))).folder
+    shutil.rmtree(lost)
     run_study("test-cliff", out=tmp_path, workers=1)
     assert (folder / "results.csv").read_bytes() == first
 
 
-def test_bad_arguments(tmp_path):
-    with pytest.raises(ValueError, match="name must be one of"):
-        run_study("no-such-study", out=tmp_path)
-    with pytest.raises(ValueError, match="backend must be one of"):
-        execute_runs([], tmp_path, backend="slurm")
-    with pytest.raises(ValueError, match="run_id"):
-        RunSpec("a/b", TrainOptions(env_id="CliffWalking-v1", algo="q-learning", out="."))
+def test_quick_then_full_reports_the_full_runs(tmp_path, capsys):
+    # The reported bug: a quick study, then the full one into the same --out, reported the quick runs.
+    _study("test-presets", episodes=30, quick_episodes=10, seeds=1)
+    run_study("test-presets", out=tmp_path, quick=True, workers=1)
+    assert {r["episode"] for r in read_csv(tmp_path / "test-presets" / "results.csv")} == {str(e) for e in range(1, 11)}
+    capsys.readouterr()
+    folder = run_study("test-presets", out=tmp_path, workers=1)
+    assert "0 of 2 runs already done; 2 to run" in capsys.readouterr().out
+    rows = read_csv(folder / "results.csv")
+    assert len(rows) == 2 * 30 and max(int(r["episode"]) for r in rows) == 30
+    assert len(list((tmp_path / "runs").iterdir())) == 4  # the quick runs are kept as runs of their own
+
+
+def test_corrupt_run_is_named_and_excluded(tmp_path):
+    _study("test-corrupt", episodes=20, seeds=1)
+    folder = run_study("test-corrupt", out=tmp_path, workers=1)
+    first = (folder / "results.csv").read_bytes()
+    store = RunStore(tmp_path / "runs")
+    bad = store.entry(RunSpec("train", _train("dyna-mpc", 100, 20, 2))).folder
+    # an unfinished run with a garbage checkpoint; its eval.csv (all 20 rows) is still there
+    (bad / "summary.json").unlink()
+    (bad / "checkpoint.pkl").write_bytes(b"not a pickle")
+    with pytest.raises(RunsFailed) as exc:
+        run_study("test-corrupt", out=tmp_path, workers=1)
+    assert (bad / "eval.csv").exists()
+    assert len(exc.value.failed) == 1 and bad.name in next(iter(exc.value.failed))
+    summary = (folder / "summary.md").read_text()
+    failed_part = summary.split("## Failed runs")[1]
+    assert bad.name in failed_part and "checkpoint" in failed_part
+    assert "| dyna-mpc |" not in summary  # no table row from its partial eval.csv
+    rows = read_csv(folder / "results.csv")
+    assert {r["method"] for r in rows} == {"q-learning"} and len(rows) == 20
+    assert [r["status"] for r in read_csv(folder / "runs.csv")] == ["done", "failed"]
+    # Removing the folder (the way out the message gives) redoes the run, identically.
+    shutil.rmtree(bad)
+    run_study("test-corrupt", out=tmp_path, workers=1)
+    assert (folder / "results.csv").read_bytes() == first
+
+
+def test_runs_shared_between_studies_are_computed_once(tmp_path, capsys):
+    _study("test-share-a", episodes=15, seeds=1, methods=(("q-learning", None), ("dyna-q", None)))
+    _study("test-share-b", episodes=15, seeds=1, methods=(("q-learning", None), ("n-step-td", 2)))
+    a = run_study("test-share-a", out=tmp_path, workers=1)
+    capsys.readouterr()
+    b = run_study("test-share-b", out=tmp_path, workers=1)
+    assert "1 of 2 runs already done; 1 to run" in capsys.readouterr().out
+    assert len(list((tmp_path / "runs").iterdir())) == 3
+    def q_rows(folder):
+        return [{k: v for k, v in r.items() if k != "study"} for r in read_csv(folder / "results.csv")
+                if r["method"] == "q-learning"]
+
+    assert q_rows(a) == q_rows(b) and len(q_rows(a)) == 15
+    # the same run twice in one study (two labels) is one job
+    spec = RunSpec("train", _train("q-learning", 100, 15))
+    failures = execute_runs([spec, RunSpec("train", _train("q-learning", 100, 15), {"method": "again"})],
+                            tmp_path / "runs2", log=lambda s: None)
+    assert failures == {} and len(list((tmp_path / "runs2").iterdir())) == 1
+
+
+def test_folder_with_another_identity_is_never_reused(tmp_path):
+    _study("test-foreign", episodes=10, seeds=1)
+    folder = run_study("test-foreign", out=tmp_path, workers=1)
+    store = RunStore(tmp_path / "runs")
+    q, d = (store.entry(RunSpec("train", o)) for o in (_train("q-learning", 100, 10), _train("dyna-mpc", 100, 10, 2)))
+    # the dyna-mpc folder now records the q-learning run (and holds its eval.csv): it must not count as dyna-mpc
+    (d.folder / "job.json").write_text((q.folder / "job.json").read_text())
+    shutil.copy(q.folder / "eval.csv", d.folder / "eval.csv")
+    with pytest.raises(RunsFailed):
+        run_study("test-foreign", out=tmp_path, workers=1)
+    summary = (folder / "summary.md").read_text()
+    assert "never reused as this run" in summary.split("## Failed runs")[1]
+    assert {r["method"] for r in read_csv(folder / "results.csv")} == {"q-learning"}
+    assert json.loads((d.folder / "job.json").read_text())["identity"] == q.identity  # left as it was
 
 
 def test_failed_run_is_reported_and_others_finish(tmp_path):
-    good = TrainOptions(env_id="CliffWalking-v1", algo="q-learning", out=".", episodes=3, progress=False)
-    bad = TrainOptions(env_id="NoSuchEnv-v9", algo="q-learning", out=".", episodes=3, progress=False)
-    failures = execute_runs([RunSpec("good", good), RunSpec("bad", bad)], tmp_path, log=lambda s: None)
-    assert list(failures) == ["bad"]
-    assert (tmp_path / "good" / "done.json").exists()
-    assert not (tmp_path / "bad" / "done.json").exists()
+    good = RunSpec("train", {"env_id": ENV, "algo": "q-learning", "episodes": 3})
+    bad = RunSpec("train", {"env_id": "NoSuchEnv-v9", "algo": "q-learning", "episodes": 3})
+    store = RunStore(tmp_path)
+    failures = execute_runs([good, bad], store, workers=2, log=lambda s: None)
+    assert list(failures) == [store.entry(bad).identity]
+    assert "NoSuchEnv-v9" in failures[store.entry(bad).identity]
+    assert store.state(store.entry(good)) == "done" and store.state(store.entry(bad)) == "failed"
+    assert "NoSuchEnv-v9" in store.failure(store.entry(bad))
+
+
+def test_evaluate_controller_is_a_job_like_any_other(tmp_path):
+    # A second job kind on the same runner: the CartPole linear MPC through the evaluation harness.
+    import gymnasium as gym
+
+    spec = RunSpec("evaluate-controller", {"controller": "linear-mpc", "env_id": "CartPole-v1", "episodes": 2})
+    store = RunStore(tmp_path)
+    assert execute_runs([spec], store, log=lambda s: None) == {}
+    run = store.entry(spec)
+    assert store.state(run) == "done" and run.tags["method"] == "linear-mpc" and run.tags["model"] == "true model"
+    episodes = read_csv(run.folder / "episodes.csv")
+    limit = gym.spec("CartPole-v1").max_episode_steps  # the env's own time limit: a balanced episode's return
+    assert [float(e["return"]) for e in episodes] == [float(limit)] * 2
+    (point,) = read_csv(run.folder / "eval.csv")
+    assert list(point) == list(EVAL_COLUMNS) and float(point["eval_return_mean"]) == float(limit)
+    assert store.summary(run)["success_rate"] == 1.0
+
+
+def test_bad_arguments(tmp_path):
+    with pytest.raises(ValueError, match="registered study.*paper-cliffwalking"):
+        run_study("no-such-study", out=tmp_path)
+    with pytest.raises(ValueError, match="backend must be one of"):
+        execute_runs([], tmp_path, backend="slurm")
+    with pytest.raises(ValueError, match="address is only used with backend 'ray'"):
+        execute_runs([], tmp_path, address="127.0.0.1:6379")
+    with pytest.raises(ValueError, match="workers must be > 0"):
+        execute_runs([], tmp_path, workers=0)
+    with pytest.raises(ValueError, match="registered job kind.*train"):
+        RunStore(tmp_path).entry(RunSpec("no-such-kind", {}))
+    with pytest.raises(ValueError, match="seeds must be > 0"):
+        run_study("paper-cliffwalking", out=tmp_path, seeds=0)
+    assert not (tmp_path / "paper-cliffwalking").exists()  # nothing written before the arguments are checked
+
+
+def test_paper_cliffwalking_quick_study(tmp_path):
+    folder = run_study("paper-cliffwalking", out=tmp_path, quick=True, seeds=1, workers=2, log=lambda s: None)
+    rows = read_csv(folder / "results.csv")
+    methods = {r["method"] for r in rows}
+    assert {"n-step-td n=1", "n-step-td n=6", "dyna-q", "dyna-q 40 planning", "dyna-mpc N=2", "dyna-mpc N=6"} <= methods
+    assert len(rows) == 11 * 60  # 11 methods x 1 seed x a greedy evaluation after each of 60 episodes
+    assert {r["seed"] for r in rows} == {"100"}  # reporting seeds start at 100
+    final = {r["method"]: float(r["eval_return"]) for r in rows if r["episode"] == "60"}
+    assert final["dyna-mpc N=6"] == -13.0  # the optimal return of CliffWalking (13 steps of -1)
+    assert len(get_study("paper-cliffwalking").build(False, None, None)) == 11 * 10
 
 
 @pytest.mark.ray
@@ -76,19 +203,3 @@ def test_ray_backend_matches_local(tmp_path):
         ray.shutdown()
     local_folder = run_study("test-cliff-ray", out=tmp_path / "local", workers=1)
     assert (ray_folder / "results.csv").read_bytes() == (local_folder / "results.csv").read_bytes()
-
-
-def test_paper_cliffwalking_quick_study_via_cli(tmp_path):
-    from studies.cli import main
-
-    args = ["study", "paper-cliffwalking", "--quick", "--seeds", "1", "--workers", "2", "--out", str(tmp_path)]
-    assert main(args) == 0
-    folder = tmp_path / "paper-cliffwalking"
-    rows = read_csv(folder / "results.csv")
-    methods = {r["method"] for r in rows}
-    assert {"n-step-td n=1", "n-step-td n=6", "dyna-q", "dyna-q 40 planning", "dyna-mpc N=2", "dyna-mpc N=6"} <= methods
-    assert len(rows) == 11 * 60  # 11 methods x 1 seed x a greedy evaluation after each of 60 episodes
-    # Dyna-MPC N=6 holds the optimum within the quick budget (10-seed median: episode 8)
-    final = {r["method"]: float(r["eval_return"]) for r in rows if r["episode"] == "60"}
-    assert final["dyna-mpc N=6"] == -13.0
-    assert (folder / "summary.md").exists() and (folder / "CliffWalking-v1.png").exists()

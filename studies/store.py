@@ -1,0 +1,212 @@
+"""The run store: run folders keyed by identity, shared by every study that writes into the same root.
+
+A run's identity is the sha256 of its job kind and its canonical options (:func:`studies.jobs.canonical_options`:
+defaults filled in; ``progress``, ``resume`` and ``out`` dropped), never of a folder's path. Its folder is
+``root/<kind>-<first 16 hex digits>/`` and holds ``job.json`` (kind, canonical options, identity), written
+before the job starts, plus whatever the job writes. A run is:
+
+- ``"done"`` when its ``summary.json`` (the lifecycle's one done marker) exists and ``job.json`` matches;
+- ``"failed"`` when its last attempt left ``failed.json`` (the error), until an attempt succeeds;
+- ``"partial"`` when it started and did not finish (the job resumes its own checkpoint);
+- ``"foreign"`` when the folder's ``job.json`` records another identity, or is missing from a folder that has
+  files: such a folder is never reused as this run;
+- ``"new"`` otherwise.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mpc_bridge.io import read_json, write_json
+from studies.jobs import canonical_options, job_kind
+from studies.spec import RunSpec
+
+__all__ = ["RunStore", "StoredRun", "identity", "STATES"]
+
+STATES = ("new", "partial", "done", "failed", "foreign")
+JOB_FILE, FAILED_FILE, SUMMARY_FILE = "job.json", "failed.json", "summary.json"
+LABEL_TAGS = ("method",)
+"""Tags a :class:`RunSpec` may set over the ones its options give (the row's label); others only add."""
+
+
+def identity(kind: str, options: Mapping[str, Any]) -> str:
+    """The identity of a run: sha256 (hex) of its kind and canonical options as compact, key-sorted JSON.
+
+    Parameters
+    ----------
+    kind : str
+        A registered job kind.
+    options : mapping
+        The run's options (canonicalised here).
+
+    Returns
+    -------
+    str
+        64 hex digits.
+    """
+    canon = canonical_options(kind, options)
+    text = json.dumps({"kind": kind, "options": canon}, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+@dataclass(frozen=True)
+class StoredRun:
+    """A run as the store sees it: canonical options, identity, folder and tag columns."""
+
+    kind: str
+    """Job kind."""
+    options: dict[str, Any]
+    """Canonical options."""
+    identity: str
+    """sha256 of kind and canonical options."""
+    folder: Path
+    """``root/<kind>-<identity[:16]>``."""
+    tags: dict[str, Any] = field(default_factory=dict)
+    """Tag columns: those the options give, plus the spec's own (``method``)."""
+
+    @property
+    def name(self) -> str:
+        """A short human name: ``method seed=S (folder)``."""
+        return f"{self.tags.get('method', self.kind)} seed={self.tags.get('seed', '?')} ({self.folder.name})"
+
+
+def _is_done(folder: Path) -> bool:
+    try:
+        from mpc_bridge.runs import is_done
+    except ImportError:  # the lifecycle module not there yet: its marker is summary.json all the same
+        return (folder / SUMMARY_FILE).is_file()
+    return bool(is_done(folder))
+
+
+class RunStore:
+    """Run folders under ``root`` keyed by identity.
+
+    Parameters
+    ----------
+    root : str or path-like
+        Folder of the store (created on the first run). Two studies with the same root share their runs.
+    """
+
+    def __init__(self, root: str | os.PathLike) -> None:
+        root = Path(root)
+        if root.exists() and not root.is_dir():
+            raise ValueError(f"root {root} is a file; the run store needs a folder (pick another --out)")
+        self.root = root
+
+    def __repr__(self) -> str:
+        return f"RunStore({str(self.root)!r})"
+
+    def entry(self, spec: RunSpec) -> StoredRun:
+        """The stored run of ``spec``: canonical options, identity, folder and tags.
+
+        Parameters
+        ----------
+        spec : RunSpec
+            The run.
+
+        Returns
+        -------
+        StoredRun
+            Raises ``ValueError`` for an unknown kind, bad options, or a tag that contradicts the options.
+        """
+        if not isinstance(spec, RunSpec):
+            raise ValueError(f"spec must be a RunSpec, got {type(spec).__name__}")
+        canon = canonical_options(spec.kind, spec.options)
+        ident = identity(spec.kind, canon)
+        tags = dict(job_kind(spec.kind).tags(canon))
+        for key, value in spec.tags.items():
+            if key in tags and key not in LABEL_TAGS and tags[key] != value:
+                raise ValueError(f"tag {key!r}={value!r} contradicts the options ({key}={tags[key]!r}); tags come "
+                                 "from the options: drop it from the RunSpec's tags")
+            tags[key] = value
+        return StoredRun(spec.kind, canon, ident, self.root / f"{spec.kind}-{ident[:16]}", tags)
+
+    def _record(self, run: StoredRun) -> dict[str, Any]:
+        return {"kind": run.kind, "options": run.options, "identity": run.identity}
+
+    def recorded_identity(self, run: StoredRun) -> str | None:
+        """The identity the folder's ``job.json`` records (recomputed from its kind and options), or None.
+
+        A ``job.json`` that cannot be read, or whose identity field disagrees with its own kind and options,
+        records no identity this store accepts (``"corrupt"`` is returned).
+        """
+        path = run.folder / JOB_FILE
+        if not path.is_file():
+            return None
+        try:
+            rec = read_json(path)
+            recomputed = identity(rec["kind"], rec["options"])
+        except (OSError, ValueError, KeyError, TypeError):
+            return "corrupt"
+        return recomputed if rec.get("identity") == recomputed else "corrupt"
+
+    def state(self, run: StoredRun) -> str:
+        """One of :data:`STATES` (see the module docstring)."""
+        folder = run.folder
+        if not folder.exists():
+            return "new"
+        recorded = self.recorded_identity(run)
+        if recorded is None:
+            return "foreign" if any(folder.iterdir()) else "new"
+        if recorded != run.identity:
+            return "foreign"
+        if _is_done(folder):
+            return "done"
+        if (folder / FAILED_FILE).exists():
+            return "failed"
+        others = {p.name for p in folder.iterdir()} - {JOB_FILE}
+        return "partial" if others else "new"
+
+    def foreign_reason(self, run: StoredRun) -> str:
+        """Why a ``"foreign"`` folder is not this run, with the way out."""
+        recorded = self.recorded_identity(run)
+        what = ("has files but no job.json" if recorded is None else
+                "has an unreadable or inconsistent job.json" if recorded == "corrupt" else
+                f"holds another run (identity {recorded[:16]}, not {run.identity[:16]})")
+        return f"folder {run.folder} {what}; it is never reused as this run: move or remove it and rerun"
+
+    def claim(self, run: StoredRun) -> Path:
+        """Prepare the folder for an attempt: write ``job.json`` if missing, clear an earlier ``failed.json``.
+
+        Raises ``ValueError`` (with :meth:`foreign_reason`) for a ``"foreign"`` folder.
+        """
+        st = self.state(run)
+        if st == "foreign":
+            raise ValueError(self.foreign_reason(run))
+        if not (run.folder / JOB_FILE).exists():
+            write_json(run.folder / JOB_FILE, self._record(run))
+        (run.folder / FAILED_FILE).unlink(missing_ok=True)
+        return run.folder
+
+    def finish(self, run: StoredRun, summary: Mapping[str, Any] | None) -> None:
+        """Write ``summary.json`` from the job's return value unless the job wrote it (the done marker, last)."""
+        if not (run.folder / SUMMARY_FILE).exists():
+            write_json(run.folder / SUMMARY_FILE, dict(summary or {}))
+
+    def record_failure(self, run: StoredRun, error: str) -> None:
+        """Record a failed attempt in ``failed.json`` (a foreign folder is left untouched)."""
+        if self.state(run) == "foreign":
+            return
+        write_json(run.folder / FAILED_FILE, {"error": str(error), "identity": run.identity})
+
+    def failure(self, run: StoredRun) -> str | None:
+        """The recorded error of a failed run, or None."""
+        if self.state(run) == "foreign":
+            return self.foreign_reason(run)
+        path = run.folder / FAILED_FILE
+        if self.state(run) != "failed":
+            return None
+        try:
+            return str(read_json(path).get("error", "failed"))
+        except (OSError, ValueError):
+            return "failed (failed.json unreadable)"
+
+    def summary(self, run: StoredRun) -> dict[str, Any]:
+        """The ``summary.json`` of a done run."""
+        return dict(read_json(run.folder / SUMMARY_FILE))
