@@ -63,7 +63,9 @@ def test_known_models_are_importable_modules_with_a_step():
     for i in SUPPORTED:
         path = env_spec(i).known_model
         if path is not None:
-            assert callable(importlib.import_module(path).step)
+            assert env_spec(i).model() is importlib.import_module(path) and callable(env_spec(i).model().step)
+        else:
+            assert env_spec(i).model() is None
     assert env_spec("CartPole-v1").known_model == "mpc_bridge.dynamics.cartpole"
     assert env_spec("Pendulum-v1").known_model == "mpc_bridge.dynamics.pendulum"
 

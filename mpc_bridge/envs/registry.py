@@ -543,6 +543,20 @@ class EnvSpec:
         """
         return None if self.termination_factory is None else self.termination_factory(env)
 
+    def model(self) -> Any:
+        """The known-model module (imported now: it needs CasADi), or ``None`` when the env has none.
+
+        Returns
+        -------
+        module or None
+            E.g. :mod:`mpc_bridge.dynamics.cartpole` (``step``, ``linearize``, ``casadi_functions`` ...).
+        """
+        if self.known_model is None:
+            return None
+        import importlib
+
+        return importlib.import_module(self.known_model)
+
     def success(self, ep: Any) -> bool | None:
         """Success of a finished episode (an :class:`mpc_bridge.evaluation.EpisodeRecord`), ``None`` if undefined.
 
@@ -566,7 +580,11 @@ class EnvSpec:
             An env of this id (as made by :func:`make_env`). Its parameters are changed in place; a gain on a
             continuous action returns the env wrapped in :class:`ActuatorGain`.
         **factors : float
-            Positive multipliers, by name; see ``scale_factors`` (unknown names raise ``ValueError``).
+            Positive multipliers of the env's current values, by name (scaling twice compounds); see
+            ``scale_factors`` (unknown names raise ``ValueError``). CartPole: ``masspole``, ``length`` (total mass
+            and ``polemass_length`` follow), ``gain`` (the discrete push ``force_mag``; the continuous variant
+            wraps in :class:`ActuatorGain`). Pendulum: ``m``, ``l``, ``gain`` (:class:`ActuatorGain`). UAV:
+            ``gain`` (``v0`` and ``v_max`` of its config).
 
         Returns
         -------
