@@ -88,7 +88,9 @@ def stack(parts: list[Any], kind: str) -> Any:
     if kind == TORCH:
         import torch
 
-        return torch.stack(torch.broadcast_tensors(*parts), dim=-1)
+        if len({tuple(p.shape) for p in parts}) > 1:
+            parts = torch.broadcast_tensors(*parts)
+        return torch.stack(parts, dim=-1)
     return np.stack(np.broadcast_arrays(*parts), axis=-1)
 
 
