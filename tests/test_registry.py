@@ -360,6 +360,22 @@ def test_uav_gain_scales_the_speeds():
     assert step == pytest.approx(c.v_max * c.dt)  # 0.4 m: twice the nominal 0.2 m
 
 
+def test_uav_obstacle_speed_plays_the_trajectory_faster():
+    spec = env_spec("mpc_bridge/UAVObstacle-v0")
+    nominal = gym.make("mpc_bridge/UAVObstacle-v0")
+    fast = spec.scale(gym.make("mpc_bridge/UAVObstacle-v0"), obstacle_speed=1.5)
+    _, i0 = nominal.reset(seed=0, options={"scenario": "test"})
+    _, f0 = fast.reset(seed=0, options={"scenario": "test"})
+    np.testing.assert_allclose(f0["obstacle_position"], i0["obstacle_position"])
+    # the paper's test obstacle: centre (0.6 cos 0.5t, 0.6 sin 0.5t), speed 0.3 m/s; played 1.5x faster
+    for k in range(1, 4):
+        _, _, _, _, info = fast.step(np.zeros(3))
+        t = 1.5 * k * fast.unwrapped.config.dt
+        np.testing.assert_allclose(info["obstacle_position"][:2], [0.6 * math.cos(0.5 * t), 0.6 * math.sin(0.5 * t)],
+                                   atol=1e-12)
+        assert np.linalg.norm(info["obstacle_velocity"]) == pytest.approx(0.45)
+
+
 def test_unknown_scale_factors_raise_with_the_allowed_ones():
     with pytest.raises(ValueError, match=r"unknown scale factor\(s\) \['mass'\].*\['masspole', 'length', 'gain'\]"):
         env_spec("CartPole-v1").scale(gym.make("CartPole-v1"), mass=2.0)

@@ -444,6 +444,18 @@ def _scale_uav(env: gym.Env, factors: Mapping[str, float]) -> gym.Env:
     c = base.config
     # The step reads v0 (the flow field's nominal speed) and v_max (the speed limit) from the config.
     base.config = dataclasses.replace(c, v0=c.v0 * gain, v_max=c.v_max * gain)
+    speed = factors.get("obstacle_speed", 1.0)
+    if speed != 1.0:
+        # Play every scenario's obstacle trajectory `speed` times faster: p_o(t) -> p_o(speed t),
+        # v_o(t) -> speed v_o(speed t). The position at t = 0 is kept (so are the start-distance rule and a
+        # static obstacle); circles turn faster, crossings move faster. Wraps the env's obstacle clock.
+        nominal = base._obstacle
+
+        def faster(t: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+            o, v = nominal(speed * t)
+            return o, (speed * v[0], speed * v[1], speed * v[2])
+
+        base._obstacle = faster
     return env
 
 
@@ -584,7 +596,7 @@ class EnvSpec:
             ``scale_factors`` (unknown names raise ``ValueError``). CartPole: ``masspole``, ``length`` (total mass
             and ``polemass_length`` follow), ``gain`` (the discrete push ``force_mag``; the continuous variant
             wraps in :class:`ActuatorGain`). Pendulum: ``m``, ``l``, ``gain`` (:class:`ActuatorGain`). UAV:
-            ``gain`` (``v0`` and ``v_max`` of its config).
+            ``gain`` (``v0`` and ``v_max`` of its config), ``obstacle_speed`` (the obstacle's trajectory played faster).
 
         Returns
         -------
@@ -784,10 +796,11 @@ _BUILTIN = (
         constraint_notes="keep out of the obstacle: d_ou >= R (info['collision']); altitude in [z_min, z_max] "
                          "(the env clips); speed <= v_max (the env clips)",
         termination_factory=_uav_termination, success_fn=_uav_success,
-        scale_fn=_scale_uav, scale_factors=("gain",),
+        scale_fn=_scale_uav, scale_factors=("gain", "obstacle_speed"),
         notes="SPEC 8 bar: success >= 0.9 on evaluation_scenarios(20, 0) AND a mean evaluation return above the "
               "best constant action's (measure that baseline per study; no fixed return threshold). Success = "
-              "arrival with no collision step. gain scales v0 and v_max together.",
+              "arrival with no collision step. gain scales v0 and v_max together; obstacle_speed plays the "
+              "obstacle's trajectory that many times faster (same position at t = 0).",
     ),
     EnvSpec(
         id="mpc_bridge/LinearQuadratic-v0", family="lq", threshold=None, constraints=_lq_constraints,
