@@ -183,3 +183,52 @@ def test_iteration_limit_on_an_infeasible_problem_is_reported_as_infeasible():
         mpc.solve([0.9, 2.0])
     assert info.value.status == "maximum iterations reached"
     assert (info.value.bound, info.value.step, info.value.component) == ("x_max", 1, 0)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_bad_solver_options_raise_value_error_listing_valid_ones(solver):
+    with pytest.raises(ValueError, match="unknown .*settings \\['bogus'\\]; valid settings|refused.*bogus"):
+        di(solver, solver_options={"bogus": 1})
+    with pytest.raises(ValueError, match=r"preset name, one of \['default', 'strict'\]"):
+        di(solver, solver_options="fastest")
+    with pytest.raises(ValueError, match="solver_options must be None, a preset name"):
+        di(solver, solver_options=3)
+    # the strict preset by name agrees with the default
+    np.testing.assert_allclose(di(solver, solver_options="strict").solve([0.2, 0.1]).u,
+                               di(solver).solve([0.2, 0.1]).u, atol=1e-6)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_cost_is_the_cost_of_the_returned_plan(solver):
+    G, E = np.diag([1.0, 2.0]), np.array([[0.5]])
+    mpc = L.LinearMPC((A, B), G, E, 6, "dare", u_min=-1, u_max=1, x_max=[1.0, np.inf], solver=solver,
+                      x_ref=[0.5, 0.0], rate_weight=0.3)
+    r = mpc.solve([0.0, 0.0], u_prev=[0.2])
+    dx, du = r.x - [0.5, 0.0], np.diff(np.r_[[[0.2]], r.u], axis=0)
+    J = sum(dx[k] @ G @ dx[k] + r.u[k] @ E @ r.u[k] + du[k] @ (0.3 * du[k]) for k in range(6)) + dx[6] @ mpc.P @ dx[6]
+    assert r.cost == pytest.approx(J, rel=1e-12, abs=1e-12)
+
+
+def test_state_and_u_prev_shapes_and_complex_state():
+    mpc = di("daqp", rate_weight=0.1)
+    ref = mpc.solve([0.2, 0.1], u_prev=[0.3]).u
+    for x0, up in (([[0.2, 0.1]], [[0.3]]), ([[[0.2, 0.1]]], np.array(0.3)), (np.array([[0.2], [0.1]]), (0.3,))):
+        np.testing.assert_allclose(mpc.solve(x0, u_prev=up).u, ref, atol=1e-12)
+    with pytest.raises(ValueError, match="u_prev must have shape \\(1,\\)"):
+        mpc.solve([0.2, 0.1], u_prev=[0.3, 0.1])
+    with pytest.raises(ValueError, match="x0 must be real"):
+        mpc.solve(np.array([0.2 + 1e-3j, 0.1]))
+
+
+def test_dt_with_continuous_matrices_is_discretised_and_dt_never_true():
+    Ac, Bc = np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]])
+    mpc = L.LinearMPC((Ac, Bc), np.eye(2), np.eye(1), 3, continuous=True, dt=0.1)
+    np.testing.assert_allclose(mpc.A, [[1.0, 0.1], [0.0, 1.0]], atol=1e-14)  # ZOH of the double integrator
+    np.testing.assert_allclose(mpc.B, [[0.005], [0.1]], atol=1e-14)
+    assert mpc.dt == 0.1
+    assert L.LinearMPC((A, B), np.eye(2), np.eye(1), 3).dt is None  # a tuple without dt: period unknown
+    assert L.LinearMPC((A, B), np.eye(2), np.eye(1), 3, dt=0.2).dt == 0.2  # discrete tuple with its period
+    with pytest.raises(ValueError, match="continuous=True needs dt"):
+        L.LinearMPC((Ac, Bc), np.eye(2), np.eye(1), 3, continuous=True)
+    sys_c = control.ss(Ac, Bc, np.eye(2), 0)
+    np.testing.assert_allclose(L.LinearMPC(sys_c, np.eye(2), np.eye(1), 3, dt=0.1).A, mpc.A, atol=1e-14)
