@@ -30,17 +30,25 @@ def test_bad_configs():
         DDPGAgent(3, [-np.inf], [1.0], DDPGConfig())
 
 
-def _cartpole_buffer(n=600):
-    env = gym.make("CartPole-v1")
+def _random_buffer(env_id, n, draw):
+    """``n`` transitions of uniformly random actions ``draw(rng)`` in ``env_id``, resets at episode ends."""
+    env = gym.make(env_id)
     rng = np.random.default_rng(0)
-    buf = ReplayBuffer(n, 4, 0, True, validation_fraction=0.1, seed=0)
+    space = env.action_space
+    discrete = isinstance(space, gym.spaces.Discrete)
+    buf = ReplayBuffer(n, env.observation_space.shape[0], 0 if discrete else space.shape[0], discrete,
+                       validation_fraction=0.1, seed=0)
     obs, _ = env.reset(seed=0)
     while len(buf) < n:
-        a = int(rng.integers(2))
+        a = draw(rng)
         nxt, r, term, trunc, _ = env.step(a)
         buf.add(obs, a, r, nxt, term, trunc)
         obs = env.reset()[0] if term or trunc else nxt
     return buf
+
+
+def _cartpole_buffer(n=600):
+    return _random_buffer("CartPole-v1", n, lambda rng: int(rng.integers(2)))
 
 
 def test_cartpole_termination_function_matches_the_env():
@@ -98,16 +106,7 @@ def test_dqn_mpc_target_equals_a_literal_rollout():
 
 
 def _pendulum_buffer(n=400):
-    env = gym.make("Pendulum-v1")
-    rng = np.random.default_rng(0)
-    buf = ReplayBuffer(n, 3, 1, False, validation_fraction=0.1, seed=0)
-    obs, _ = env.reset(seed=0)
-    while len(buf) < n:
-        a = rng.uniform(-2, 2, 1)
-        nxt, r, term, trunc, _ = env.step(a)
-        buf.add(obs, a, r, nxt, term, trunc)
-        obs = env.reset()[0] if term or trunc else nxt
-    return buf
+    return _random_buffer("Pendulum-v1", n, lambda rng: rng.uniform(-2, 2, 1))
 
 
 def test_ddpg_mpc_gate_ramp_and_literal_target():
