@@ -34,6 +34,8 @@ is ``u[0]``. Controller protocol: ``reset(seed=None)``, ``act(obs)``.
   callable on CasADi symbols; discrete, or continuous with ``dt`` and RK4).
 - :func:`create_mpc_iosystem` / ``mpc.to_iosystem()``: a discrete-time ``control.NonlinearIOSystem`` (input: state,
   output: ``u_0``) for ``control.feedback(plant, ctrl, sign=1)`` and ``control.input_output_response``.
+- :class:`OffsetFreeMPC`: offset-free tracking (disturbance model, Kalman filter from ``control.dlqe``, target
+  calculator) around a :class:`LinearMPC`.
 - :mod:`linear_mpc.examples`: the OSQP docs quadcopter, python-control's MPT3 aircraft, a linearised cart-pole.
 """
 
@@ -42,6 +44,7 @@ from linear_mpc.iosys import create_mpc_iosystem
 from linear_mpc.models import as_discrete_model, discretize
 from linear_mpc.mpc import LinearMPC, MPCResult, dare_terminal, is_stabilizable
 from linear_mpc.nonlinear import NonlinearMPC, SuccessiveLinearizationMPC
+from linear_mpc.offset_free import OffsetFreeMPC, disturbance_model
 
 __all__ = [
     "LinearMPC",
@@ -56,4 +59,6 @@ __all__ = [
     "create_mpc_iosystem",
     "SuccessiveLinearizationMPC",
     "NonlinearMPC",
+    "OffsetFreeMPC",
+    "disturbance_model",
 ]
