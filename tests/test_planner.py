@@ -1,5 +1,7 @@
 """LearnedMPC: the objective, warm starts, bounds, seeding, timing and bad configurations."""
 
+import dataclasses
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -99,7 +101,7 @@ def test_proposal_warm_start_keeps_an_optimal_actor_plan():
     def value(s):
         return -(s**2).sum(1)
 
-    kw = dict(seed=3, dtype="float64", iterations=1, samples=4, elites=2, noise_std=1.0)
+    kw = dict(seed=3, dtype="float64", iterations=1, samples=4, elites=2, noise_std=1.0, grad_steps=0)
     with_actor = LearnedMPC(integ_dynamics, integ_reward, value, 1, BOX1, proposal=actor, **kw)
     without = LearnedMPC(integ_dynamics, integ_reward, value, 1, BOX1, **kw)
     s = np.array([0.8])
@@ -114,7 +116,7 @@ def test_shifted_plan_accumulates_the_search_across_steps():
     # shrinking; restarted cold (reset before every act) it stays at the one-iteration level.
     def run(reset_each_step):
         p = LearnedMPC(lambda s, a: s, lambda s, a: -((a - 0.3) ** 2).sum(1), zero_value, 5, BOX1, seed=7,
-                       dtype="float64", iterations=1, samples=16, elites=4, noise_std=0.5)
+                       dtype="float64", iterations=1, samples=16, elites=4, noise_std=0.5, grad_steps=0)
         gaps = []
         for _ in range(25):
             if reset_each_step:
@@ -148,7 +150,8 @@ def test_same_seed_same_actions_and_reset_reseeds(method):
 
 
 def test_controller_protocol_and_solve_times():
-    p = LearnedMPC(integ_dynamics, integ_reward, zero_value, 2, BOX1, seed=0, iterations=2, samples=8, elites=2)
+    p = LearnedMPC(integ_dynamics, integ_reward, zero_value, 2, BOX1, seed=0, iterations=2, samples=8, elites=2,
+                   grad_steps=0)
     assert isinstance(p, Controller)
     p.reset(seed=0)
     for _ in range(3):
@@ -185,7 +188,7 @@ def _make(**kw):
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        (dict(method="random"), r"method must be one of \['cem', 'mppi'\]"),
+        (dict(method="random"), r"method must be one of \['cem', 'mppi', 'enumerate'\]"),
         (dict(horizon=0), "horizon must be > 0"),
         (dict(horizon=2.5), "horizon must be an integer"),
         (dict(gamma=1.5), r"gamma must be a number in \[0, 1\]"),
@@ -200,7 +203,15 @@ def _make(**kw):
         (dict(seed=-3), "seed must be None or a non-negative integer"),
         (dict(dynamics="not a function"), "dynamics must be callable"),
         (dict(proposal=3), "proposal must be None or callable"),
-        (dict(action_space=gym.spaces.Discrete(3)), "action_space must be a 1-D gymnasium.spaces.Box"),
+        (dict(action_space=gym.spaces.Box(-1.0, 1.0, (2, 2))), "action_space must be a 1-D gymnasium.spaces.Box or"),
+        (dict(action_space=gym.spaces.MultiDiscrete([2, 2])), "action_space must be a 1-D gymnasium.spaces.Box or"),
+        (dict(grad_method="sgd"), r"grad_method must be one of \['adam', 'lbfgs'\]"),
+        (dict(grad_steps=-1), "grad_steps must be >= 0"),
+        (dict(grad_steps=2.0), "grad_steps must be an integer"),
+        (dict(grad_lr=0.0), "grad_lr must be > 0"),
+        (dict(keep_elites="yes"), "keep_elites must be True or False"),
+        (dict(min_std=-1.0), "min_std must be >= 0"),
+        (dict(device="gpu0"), "device must be a torch device string"),
         (dict(action_space=gym.spaces.Box(-np.inf, np.inf, (1,))), "noise_std must be given"),
         (dict(config="fast"), "config must be a PlannerConfig"),
     ],
@@ -219,6 +230,15 @@ def test_config_and_keyword_settings_combine():
     cfg = PlannerConfig(samples=64, elites=8, iterations=3)
     p = _make(config=cfg, iterations=5)
     assert (p.config.samples, p.config.elites, p.config.iterations) == (64, 8, 5)
+
+
+def test_settings_are_validated_when_set():
+    # The config is frozen: a setting cannot be changed past its validation; dataclasses.replace re-validates.
+    p = _make()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        p.config.samples = 1
+    with pytest.raises(ValueError, match="samples must be >= 2"):
+        dataclasses.replace(p.config, samples=1)
 
 
 def test_callables_with_wrong_shapes_are_named():
@@ -243,3 +263,68 @@ def test_bad_observation():
         p.act(np.array([np.nan]))
     with pytest.raises(ValueError, match="seed must be None or a non-negative integer"):
         p.reset(seed=1.5)
+
+
+# ---------------------------------------------------------------------- gradient refinement
+def test_gradient_refinement_reaches_the_optimum_that_sampling_misses():
+    # N = 1, V(s') = -s'^2: the optimum is a = -s/2. One iteration of 4 samples misses it; the same search
+    # followed by a gradient refinement of the action gets closer (and says so in the result).
+    kw = dict(seed=3, dtype="float64", iterations=1, samples=4, elites=2, noise_std=1.0)
+    value = lambda s: -(s**2).sum(1)  # noqa: E731
+    s = np.array([0.8])
+    coarse = LearnedMPC(integ_dynamics, integ_reward, value, 1, BOX1, grad_steps=0, **kw)
+    assert abs(coarse.act(s)[0] + 0.4) > 1e-3 and not coarse.last_result.refined
+    for method in ("lbfgs", "adam"):
+        fine = LearnedMPC(integ_dynamics, integ_reward, value, 1, BOX1, grad_steps=30, grad_method=method, **kw)
+        a = fine.act(s)
+        assert fine.last_result.refined and fine.last_result.value > coarse.last_result.value
+        # L-BFGS solves this quadratic; Adam's fixed-schedule steps only get close (why L-BFGS is the default)
+        assert a[0] == pytest.approx(-0.4, abs=1e-6 if method == "lbfgs" else 2e-2)
+        assert fine.last_result.evaluations > coarse.last_result.evaluations
+
+
+def test_gradient_refinement_is_projected_onto_the_box():
+    # Reward grows with the action: the gradient pushes past the upper bound, the plan stays on it.
+    p = LearnedMPC(lambda s, a: s, lambda s, a: 3.0 * a.sum(1), zero_value, 3, BOX1, seed=0, grad_steps=10,
+                   iterations=1, samples=4, elites=2, dtype="float64")
+    p.act(np.zeros(1))
+    assert np.all(p.last_result.plan <= 1.0) and p.last_result.plan == pytest.approx(np.ones((3, 1)), abs=1e-9)
+
+
+def test_non_differentiable_model_falls_back_to_sampling():
+    # A numpy model (``.numpy()`` on a tensor that requires grad raises) and a model that detaches its output:
+    # one warning, the reason kept, and the plan is exactly the one of the sampling search alone, same seed.
+    def numpy_dynamics(s, a):
+        return torch.as_tensor(s.numpy() + a.numpy())
+
+    def detached_dynamics(s, a):
+        return (s + a).detach()
+
+    for dynamics in (numpy_dynamics, detached_dynamics):
+        kw = dict(seed=4, iterations=2, samples=16, elites=4)
+        plain = LearnedMPC(dynamics, lambda s, a: -(s**2).sum(1).detach(), zero_value, 3, BOX1, grad_steps=0, **kw)
+        refined = LearnedMPC(dynamics, lambda s, a: -(s**2).sum(1).detach(), zero_value, 3, BOX1, grad_steps=5, **kw)
+        with pytest.warns(RuntimeWarning, match="not differentiable"):
+            a = refined.act(np.array([0.5]))
+        assert refined.gradient_error is not None
+        assert np.array_equal(a, plain.act(np.array([0.5])))
+        assert np.array_equal(refined.last_result.plan, plain.last_result.plan)
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # the second step does not try (or warn) again
+            assert np.array_equal(refined.act(np.array([0.1])), plain.act(np.array([0.1])))
+
+
+def test_refinement_leaves_network_gradients_alone():
+    # Planning through a torch net must not accumulate .grad on its parameters (a training loop owns those).
+    torch.manual_seed(0)
+    net = torch.nn.Linear(2, 1)
+
+    def dynamics(s, a):
+        return net(torch.cat([s, a], 1))
+
+    p = LearnedMPC(dynamics, integ_reward, lambda s: -(s**2).sum(1), 3, BOX1, seed=0, grad_steps=5,
+                   iterations=1, samples=8, elites=2)
+    p.act(np.array([0.3]))
+    assert all(q.grad is None for q in net.parameters())

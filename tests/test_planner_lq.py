@@ -164,6 +164,7 @@ def test_cold_search_is_far_from_equ6():
     A, B, G, E = DINT
     problem = LQProblem(A, B, G, E)
     dyn, rew, value = problem.torch_model()
-    planner = LearnedMPC(dyn, rew, value, 3, _unbounded(1), seed=0, noise_std=5.0, **{**CEM, "iterations": 2})
+    planner = LearnedMPC(dyn, rew, value, 3, _unbounded(1), seed=0, noise_std=5.0,
+                         **{**CEM, "iterations": 2, "grad_steps": 0})
     errs = [_err(planner.act(x), problem.optimal_action(x)) for x in _states(2)]
     assert max(errs) > 10 * TOL

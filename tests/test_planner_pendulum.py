@@ -57,12 +57,12 @@ class _Zero:
 
 
 def test_planner_with_the_exact_model_swings_up():
-    # Horizon 10, 4 CEM iterations of 128 samples, joint (s', r) model, no terminal value: from the
+    # Horizon 10, 4 CEM iterations of 128 samples (sampling alone), joint (s', r) model, no terminal value: from the
     # seed-0 start (far from upright) it swings up and balances, far above the -200 "solved" level,
     # while doing nothing stays near the bottom.
     env = gym.make("Pendulum-v1")
     planner = LearnedMPC(pendulum_step, None, zero, 10, env.action_space, seed=0, samples=128, elites=16,
-                         iterations=4, termination=never)
+                         iterations=4, termination=never, grad_steps=0)
     ret = _episode(env, planner, 0)
     assert ret > -200
     assert _episode(env, _Zero(), 0) < -500
@@ -138,7 +138,7 @@ def test_from_checkpoint_loads_a_training_run(tmp_path):
 
     run = tmp_path / "run"
     train(TrainOptions(env_id="Pendulum-v1", algo="ddpg-mpc", horizon=2, steps=200, seed=0, out=run, quick=True,
-                       eval_every=1000, eval_episodes=1, progress=False))
+                       eval_every=200, eval_episodes=1, progress=False))
     env = gym.make("Pendulum-v1")
     planner = LearnedMPC.from_checkpoint(run, 2, env.action_space, seed=0, samples=16, elites=4, iterations=2)
     agent = load_agent(run)
