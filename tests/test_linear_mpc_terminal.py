@@ -53,7 +53,7 @@ def test_max_invariant_set_of_a_scalar_loop_in_closed_form():
     H, h = max_invariant_set(np.array([[0.5]]), np.array([[1.0], [-1.0], [1.0], [-1.0]]),
                              np.array([2.0, 2.0, 1.0, 1.0]))
     assert len(h) == 2
-    np.testing.assert_allclose(np.sort((h / np.abs(H[:, 0]))), [1.0, 1.0])
+    np.testing.assert_allclose(np.sort(h / np.abs(H[:, 0])), [1.0, 1.0])
     with pytest.raises(ValueError, match="Schur"):
         max_invariant_set(np.array([[1.5]]), np.array([[1.0]]), np.array([1.0]))
 

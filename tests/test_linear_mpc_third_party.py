@@ -38,11 +38,11 @@ def test_mpt3_regulation_problem_published_values(solver):
 
 @pytest.mark.parametrize("solver", SOLVERS)
 def test_cvxpy_short_course_control_problem_with_terminal_equality(solver):
-    np.random.seed(1)
+    rs = np.random.RandomState(1)  # the stream of the example's np.random.seed(1)
     n, m, T, alpha, beta = 8, 2, 50, 0.2, 3
-    A = np.eye(n) + alpha * np.random.randn(n, n)
-    B = np.random.randn(n, m)
-    x0 = beta * np.random.randn(n)
+    A = np.eye(n) + alpha * rs.randn(n, n)
+    B = rs.randn(n, m)
+    x0 = beta * rs.randn(n)
     x, u = cp.Variable((n, T + 1)), cp.Variable((m, T))
     cost, cons = 0, []
     for t in range(T):
@@ -81,7 +81,7 @@ def test_oscillating_masses_tight_near_degenerate_every_backend_agrees():
         try:
             ref = exact.solve(x0)
         except L.InfeasibleError:
-            for s, c in ctrls.items():  # infeasible for every backend alike
+            for c in ctrls.values():  # infeasible for every backend alike
                 with pytest.raises(L.InfeasibleError):
                     c.solve(x0)
             continue
