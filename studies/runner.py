@@ -141,6 +141,7 @@ class _Pool:
         self.tasks = self.ctx.Queue()
         self.results = self.ctx.Queue()
         self.procs: list[Any] = []
+        self.finished = False
         for _ in range(workers):
             self._start()
 
@@ -158,6 +159,10 @@ class _Pool:
         self.procs.append(p)
 
     def close(self) -> None:
+        if self.finished:  # every task reported back: the workers are leaving on their sentinels
+            deadline = time.monotonic() + 5.0
+            for p in self.procs:
+                p.join(max(0.0, deadline - time.monotonic()))
         for p in self.procs:
             if p.is_alive():
                 p.terminate()
@@ -202,6 +207,7 @@ class _Pool:
             running = {pid: i for pid, i in running.items() if i != index}
             remaining.discard(index)
             done(index, payload if msg == "error" else None, payload if msg == "ok" else None)
+        self.finished = True
 
 
 def _run_ray(jobs: list[_Job], done: _Done, workers: int, address: str | None) -> None:

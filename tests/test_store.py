@@ -1,0 +1,134 @@
+"""The run store: identity is kind + canonical options (never the path), folder states, any registered job."""
+
+import hashlib
+import json
+from pathlib import Path
+
+import pytest
+
+from mpc_bridge.io import read_csv, write_csv
+from studies.jobs import JOBS, canonical_options, register_job
+from studies.runner import execute_runs
+from studies.spec import RunSpec
+from studies.store import RunStore, identity
+
+BASE = {"env_id": "CliffWalking-v1", "algo": "dyna-mpc", "horizon": 2, "episodes": 10, "seed": 100}
+
+
+def test_identity_is_the_hash_of_kind_and_canonical_options():
+    canon = canonical_options("train", BASE)
+    # defaults filled in (a spec that leaves a default out is the same run), presentation fields dropped
+    assert canon["model"] == "separate" and canon["preset"] == "tuned" and canon["overrides"] == {}
+    assert not {"out", "progress", "resume"} & set(canon)
+    text = json.dumps({"kind": "train", "options": canon}, sort_keys=True, separators=(",", ":"))
+    assert identity("train", BASE) == hashlib.sha256(text.encode()).hexdigest()
+
+
+@pytest.mark.parametrize("same", [
+    {**BASE, "out": "runs/a"},
+    {**BASE, "out": str(Path("runs/a").resolve()), "progress": False, "resume": False},
+    {**BASE, "model": "separate", "preset": "tuned", "overrides": {}},
+    dict(reversed(list(BASE.items()))),
+])
+def test_path_presentation_defaults_and_order_do_not_change_identity(same):
+    assert identity("train", same) == identity("train", BASE)
+
+
+@pytest.mark.parametrize("other", [
+    {**BASE, "episodes": 11}, {**BASE, "seed": 101}, {**BASE, "horizon": 3}, {**BASE, "overrides": {"n_planning": 5}},
+])
+def test_anything_that_sets_the_result_changes_identity(other):
+    assert identity("train", other) != identity("train", BASE)
+
+
+def test_tags_come_from_the_options(tmp_path):
+    store = RunStore(tmp_path)
+    run = store.entry(RunSpec("train", BASE, {"method": "dyna-mpc N=2"}))
+    assert run.tags == {"env": "CliffWalking-v1", "method": "dyna-mpc N=2", "horizon": 2, "model": "tabular",
+                        "buffer_size": "", "seed": 100}
+    assert run.folder == tmp_path / f"train-{run.identity[:16]}"
+    with pytest.raises(ValueError, match="tag 'seed'=3 contradicts the options"):
+        store.entry(RunSpec("train", BASE, {"seed": 3}))
+
+
+@pytest.mark.parametrize("options,message", [
+    ({**BASE, "bogus": 1}, "unknown field.*bogus.*valid"),
+    ({"algo": "dyna-mpc"}, "miss required field.*env_id"),
+    ({**BASE, "algo": "sac"}, "algo must be one of"),
+    ({**BASE, "episodes": 0}, "episodes must be > 0"),
+])
+def test_bad_options_are_refused_in_one_line(tmp_path, options, message):
+    with pytest.raises(ValueError, match=message):
+        RunStore(tmp_path).entry(RunSpec("train", options))
+
+
+def test_runspec_options_must_be_json(tmp_path):
+    with pytest.raises(ValueError, match="JSON"):
+        RunSpec("train", {"env_id": object()})
+    with pytest.raises(ValueError, match="JSON round trip"):
+        RunSpec("train", {"overrides": {"hidden": (16, 16)}})
+    with pytest.raises(ValueError, match="root .* is a file"):
+        RunStore(Path(__file__))
+
+
+def test_folder_states(tmp_path):
+    store = RunStore(tmp_path)
+    run = store.entry(RunSpec("train", BASE))
+    assert store.state(run) == "new"
+    store.claim(run)
+    assert json.loads((run.folder / "job.json").read_text()) == {"kind": "train", "options": run.options,
+                                                                 "identity": run.identity}
+    assert store.state(run) == "new"
+    (run.folder / "checkpoint.pkl").write_bytes(b"x")
+    assert store.state(run) == "partial"
+    store.record_failure(run, "ValueError: checkpoint broken")
+    assert store.state(run) == "failed" and store.failure(run) == "ValueError: checkpoint broken"
+    store.claim(run)  # a new attempt clears the failure
+    assert store.state(run) == "partial"
+    store.finish(run, {"final": 1.0})
+    assert store.state(run) == "done" and store.summary(run) == {"final": 1.0}
+
+    other = store.entry(RunSpec("train", {**BASE, "seed": 101}))
+    other.folder.mkdir()
+    (other.folder / "eval.csv").write_text("step\n")
+    assert store.state(other) == "foreign"  # files, no job.json: not known to be this run
+    (other.folder / "job.json").write_text((run.folder / "job.json").read_text())
+    assert store.state(other) == "foreign"
+    with pytest.raises(ValueError, match="holds another run .* never reused as this run"):
+        store.claim(other)
+    # a job.json whose identity field was edited to match is caught by recomputing it from its options
+    rec = json.loads((run.folder / "job.json").read_text())
+    (other.folder / "job.json").write_text(json.dumps({**rec, "identity": other.identity}))
+    assert store.state(other) == "foreign"
+
+
+def _echo(options, folder):
+    """A toy job kind: writes a two-point curve whose returns are the options' numbers."""
+    write_csv(Path(folder) / "eval.csv", [{"step": 0, "episode": 0, "eval_return_mean": options["a"],
+                                           "eval_return_std": 0.0},
+                                          {"step": 1, "episode": 1, "eval_return_mean": options["b"],
+                                           "eval_return_std": 0.0}])
+    return {"sum": options["a"] + options["b"]}
+
+
+def _boom(options, folder):
+    raise RuntimeError(f"boom {options['n']}")
+
+
+def test_any_registered_job_kind_runs(tmp_path):
+    register_job("test-echo", _echo)
+    register_job("test-boom", _boom)
+    try:
+        store = RunStore(tmp_path)
+        specs = [RunSpec("test-echo", {"a": 1.0, "b": 2.0, "progress": True}), RunSpec("test-boom", {"n": 7}),
+                 RunSpec("test-echo", {"a": 3.0, "b": 4.0})]
+        failures = execute_runs(specs, store, workers=2, log=lambda s: None)
+        echo, boom, echo2 = (store.entry(s) for s in specs)
+        assert list(failures) == [boom.identity] and "RuntimeError: boom 7" in failures[boom.identity]
+        assert store.summary(echo) == {"sum": 3.0} and store.summary(echo2) == {"sum": 7.0}
+        assert [r["eval_return_mean"] for r in read_csv(echo.folder / "eval.csv")] == ["1.0", "2.0"]
+        assert "progress" not in json.loads((echo.folder / "job.json").read_text())["options"]
+        assert store.state(boom) == "failed"
+    finally:
+        JOBS.pop("test-echo")
+        JOBS.pop("test-boom")
