@@ -15,12 +15,17 @@ import numpy as np
 __all__ = ["max_invariant_set", "lqr_invariant_set", "remove_redundant_rows"]
 
 
+_BIG = 1e9  # a box that keeps every LP bounded; a maximum on it reads as unbounded
+
+
 def _row_max(H: np.ndarray, h: np.ndarray, c: np.ndarray) -> float:
     """``max c'x s.t. H x <= h`` (``inf`` when unbounded)."""
     from scipy.optimize import linprog
 
-    res = linprog(-c, A_ub=H, b_ub=h, bounds=[(None, None)] * H.shape[1], method="highs")
+    res = linprog(-c, A_ub=H, b_ub=h, bounds=[(-_BIG, _BIG)] * H.shape[1], method="highs")
     if res.status == 3:
+        return np.inf
+    if res.status == 0 and np.max(np.abs(res.x)) >= 0.5 * _BIG:
         return np.inf
     if res.status != 0:
         raise ValueError(f"the invariant-set LP failed ({res.message}); are the constraints consistent around the "
