@@ -36,6 +36,8 @@ is ``u[0]``. Controller protocol: ``reset(seed=None)``, ``act(obs)``.
   output: ``u_0``) for ``control.feedback(plant, ctrl, sign=1)`` and ``control.input_output_response``.
 - :class:`OffsetFreeMPC`: offset-free tracking (disturbance model, Kalman filter from ``control.dlqe``, target
   calculator) around a :class:`LinearMPC`.
+- Terminal sets ``terminal_set=None | "equality" | "invariant" | (H, h)`` (:mod:`linear_mpc.sets`), outputs
+  ``C=, D=, Qy=, y_ref=, y_min=, y_max=``; state-only rows are never imposed on the measured ``x_0`` (the k = 0 rule).
 - :mod:`linear_mpc.examples`: the OSQP docs quadcopter, python-control's MPT3 aircraft, a linearised cart-pole.
 """
 
@@ -45,6 +47,7 @@ from linear_mpc.models import as_discrete_model, discretize
 from linear_mpc.mpc import LinearMPC, MPCResult, dare_terminal, is_stabilizable
 from linear_mpc.nonlinear import NonlinearMPC, SuccessiveLinearizationMPC
 from linear_mpc.offset_free import OffsetFreeMPC, disturbance_model
+from linear_mpc.sets import lqr_invariant_set, max_invariant_set
 
 __all__ = [
     "LinearMPC",
@@ -61,4 +64,6 @@ __all__ = [
     "NonlinearMPC",
     "OffsetFreeMPC",
     "disturbance_model",
+    "max_invariant_set",
+    "lqr_invariant_set",
 ]

@@ -31,7 +31,8 @@ class InfeasibleError(MPCError):
     status : str, optional
         The solver's status string.
     bound : str, optional
-        Name of the offending bound group: ``"x_min"``, ``"x_max"``, ``"lb"`` or ``"ub"`` (polytopic rows).
+        Name of the offending bound group: ``"x_min"``, ``"x_max"``, ``"lb"`` or ``"ub"`` (polytopic rows),
+        ``"y_min"``, ``"y_max"`` (outputs), ``"terminal_lo"``, ``"terminal_hi"`` (terminal rows).
     step : int, optional
         Prediction step ``k`` at which the bound is first violated.
     component : int, optional
