@@ -190,8 +190,9 @@ def evaluate(agent: Any, env: gym.Env, episodes: int, seed: int, *, max_steps: i
 
 
 def _config_record(options: TrainOptions, config: Any, run: RunSettings) -> dict[str, Any]:
-    return {"options": options.identity(), "agent_class": type(config).__name__, "agent": config.to_dict(),
-            "run": dataclasses.asdict(run)}
+    # resolved settings first: a difference is reported by its resolved value (steps=4000, not steps=null)
+    return {"run": dataclasses.asdict(run), "agent_class": type(config).__name__, "agent": config.to_dict(),
+            "options": options.identity()}
 
 
 def _check_eval_interval(run: RunSettings) -> None:

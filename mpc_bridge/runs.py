@@ -119,8 +119,8 @@ class RunKilled(Exception):
 
 
 def _roundtrip(obj: Any) -> Any:
-    """``obj`` as it reads back from JSON (tuples become lists, paths strings, numpy values plain)."""
-    return json.loads(json.dumps(_jsonable(obj), sort_keys=True))
+    """``obj`` as it reads back from JSON (tuples become lists, paths strings, numpy values plain), key order kept."""
+    return json.loads(json.dumps(_jsonable(obj)))
 
 
 def _no_nan(obj: Any) -> Any:
@@ -219,7 +219,8 @@ def _show(value: Any) -> str:
 
 
 def _describe(field: str) -> str:
-    return field[len("options."):] if field.startswith("options.") else field
+    """The field without its record section: ``run.steps`` -> ``steps``, ``agent.hidden[1]`` -> ``hidden[1]``."""
+    return field.split(".", 1)[1] if "." in field else field
 
 
 def _read_json_file(path: Path, what: str) -> Any:
@@ -327,8 +328,9 @@ class RunFolder:
     record : mapping
         The run's full resolved record, JSON-able (written as ``config.json``); it must not contain the path.
     resume : bool, default True
-        Resume a partial run and return a finished one. ``False``: remove the folder's run files (record,
-        summary, checkpoint and ``outputs``) and start afresh.
+        Resume a partial run and return a finished one. ``False``: start afresh; the folder's run files (record,
+        summary, checkpoint and ``outputs``) are removed at this run's first write (so a run that fails before
+        writing anything leaves the old one as it was).
     serializer : Serializer, default PICKLE
         Checkpoint format (:data:`PICKLE` or :data:`TORCH`, or your own).
     outputs : sequence of str, default ()
@@ -379,9 +381,8 @@ class RunFolder:
         self._durable = False  # a checkpoint or summary exists: the folder is no longer ours to remove
         self._wall_before = 0.0
         self._t0 = time.perf_counter()
-        if not resume:
-            self._clear()
-        self._state = self._inspect()
+        self._pending_clear = not resume  # --no-resume: the old run's files go at the first write, not before
+        self._state = "new" if self._pending_clear else self._inspect()
         self._durable = self._state != "new"
 
     # -- opening ----------------------------------------------------------------------------------------------
@@ -395,6 +396,7 @@ class RunFolder:
             raise ValueError(f"run folder {self.path} cannot be written ({base} is not writable); give another --out")
 
     def _clear(self) -> None:
+        self._pending_clear = False
         if not self.path.is_dir():
             return
         for name in (CONFIG_FILE, SUMMARY_FILE, self.checkpoint_path.name, *self.outputs):
@@ -433,6 +435,8 @@ class RunFolder:
 
     # -- writing ----------------------------------------------------------------------------------------------
     def _ensure_dir(self) -> None:
+        if self._pending_clear:
+            self._clear()
         if self.path.is_dir():
             return
         top = self.path
@@ -476,6 +480,7 @@ class RunFolder:
         self._written.add(file.name)
 
     def _write_record(self) -> None:
+        self._ensure_dir()  # first, so that a pending --no-resume clear happens before the check
         if not self.config_path.is_file():
             self._write(self.config_path, lambda: write_json(self.config_path, self.record))
 

@@ -4,12 +4,14 @@ import json
 import os
 import pickle
 
+import numpy as np
 import pytest
 
 import mpc_bridge.runs as runs
 from learned_mpc.options import TrainOptions
 from learned_mpc.run import train
 from learned_mpc.tabular import train_tabular
+from learned_mpc.training import load_agent
 from mpc_bridge.io import read_csv, read_json
 from mpc_bridge.runs import PICKLE, TORCH, RunFolder, RunKilled, Serializer, first_difference, is_done, read_summary
 from studies.cli import main
@@ -67,8 +69,10 @@ def test_states_wall_time_across_sessions_and_the_done_marker(tmp_path, monkeypa
     assert not (tmp_path / "a" / "b" / "checkpoint.pkl").exists() and is_done(tmp_path / "a" / "b")
     assert read_summary(tmp_path / "a" / "b") == summary
     assert RunFolder(tmp_path / "a" / "b", record).state() == "done"
-    assert RunFolder(tmp_path / "a" / "b", record, resume=False).state() == "new"
-    assert not is_done(tmp_path / "a" / "b")  # resume=False removed the old run's files
+    fresh = RunFolder(tmp_path / "a" / "b", {"other": 1}, resume=False)
+    assert fresh.state() == "new" and is_done(tmp_path / "a" / "b")  # nothing removed before the first write
+    fresh.save_checkpoint(0)
+    assert not is_done(tmp_path / "a" / "b") and read_json(tmp_path / "a" / "b" / "config.json") == {"other": 1}
 
 
 def test_first_difference_walks_the_asked_record_in_order():
@@ -87,7 +91,7 @@ def test_a_finished_run_asked_for_more_steps_names_the_field(tmp_path):
                                          r"another folder or --no-resume"):
         RunFolder(tmp_path, {"options": {"steps": 8000}})
     RunFolder(tmp_path / "p", {"run": {"eval_every": 5}}).save_checkpoint(0)
-    with pytest.raises(ValueError, match=r"holds a run with run.eval_every=5, asked for run.eval_every=7"):
+    with pytest.raises(ValueError, match=r"holds a run with eval_every=5, asked for eval_every=7"):
         RunFolder(tmp_path / "p", {"run": {"eval_every": 7}})
 
 
@@ -255,6 +259,7 @@ def test_deep_resume_wall_time_and_more_steps(tmp_path):
     with pytest.raises(RunKilled):
         train(deep(tmp_path / "k"), stop_after_checkpoints=1)
     ckpt = runs.read_checkpoint(tmp_path / "k" / "checkpoint.pt", TORCH)
+    assert load_agent(tmp_path / "k").act(np.zeros(4, dtype=np.float32)) in (0, 1)  # from the checkpoint
     resumed = train(deep(tmp_path / "k"))
     assert outputs(tmp_path / "k") == outputs(tmp_path / "full")
     assert resumed["wall_time_s"] > ckpt["wall_time_s"] > 0
@@ -263,6 +268,8 @@ def test_deep_resume_wall_time_and_more_steps(tmp_path):
     assert "wall_time" not in resumed and resumed["steps"] == full["steps"] == 500
     with pytest.raises(ValueError, match=r"asked for steps=600 but it ran steps=500: use another folder"):
         train(deep(tmp_path / "full", steps=600))
+    with pytest.raises(ValueError, match=r"^finished run in .* asked for steps=4000 but it ran steps=500: use"):
+        train(deep(tmp_path / "full", steps=None))  # the quick preset's 4000 steps, named by the resolved value
     with pytest.raises(ValueError, match=r"eval_every=700 is longer than the run \(steps=500\)"):
         train(deep(tmp_path / "long", eval_every=700))
     assert not (tmp_path / "long").exists()

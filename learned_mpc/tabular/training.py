@@ -422,7 +422,8 @@ def train_tabular(options: TrainOptions, *, callback: Callable[[TabularRun, dict
     if episodes is not None and config.eval_every > episodes:
         raise ValueError(f"eval_every={config.eval_every} is longer than the run (episodes={episodes}): give "
                          f"--eval-every {episodes} or less, or more --episodes")
-    record = {"options": options.identity(), "episodes": episodes, "steps": steps, "config": config.to_dict()}
+    # resolved settings first: a difference is reported by its resolved value (episodes=500, not episodes=null)
+    record = {"episodes": episodes, "steps": steps, "config": config.to_dict(), "options": options.identity()}
     folder = RunFolder(options.out, record, resume=options.resume, serializer=PICKLE, outputs=OUTPUTS,
                        stop_after_checkpoints=stop_after_checkpoints)
     if folder.state() == "done":
