@@ -154,3 +154,24 @@ def test_per_solve_dynamics_and_constraints_do_not_carry_over():
     r = mpc.solve(x0, dynamics=(1.01 * A, B, [0.0, 0.05]), constraints=(C, D, [-np.inf], [1.05]))
     assert not np.allclose(r.u, base, atol=1e-3)
     np.testing.assert_allclose(mpc.solve(x0).u, base, atol=1e-6)  # model dynamics, inactive rows again
+
+
+def test_polytopic_rows_store_only_their_nonzeros_and_grow_on_demand():
+    A = np.array([[1.0, 1.0], [0.0, 1.0]])
+    B = np.array([[0.5], [1.0]])
+    N, C = 10, np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 0.0]])
+    row = (C, np.zeros((3, 1)), -np.ones(3), np.ones(3))
+    mpc = L.LinearMPC((A, B), np.eye(2), np.eye(1), N, u_min=-1, u_max=1, constraints=row)
+    rows = mpc.qp.A[mpc.qp.rows_c]
+    assert rows.nnz == (N + 1) * 3  # one nonzero per row and stage (a dense block would hold (N+1)*3*2 + N*3)
+    ref = L.LinearMPC((A, B), np.eye(2), np.eye(1), N, u_min=-1, u_max=1, constraints=row, solver="daqp")
+    np.testing.assert_allclose(mpc.solve([0.5, 0.2]).u, ref.solve([0.5, 0.2]).u, atol=1e-6)
+    # per-solve values with a new nonzero (an input part) grow the pattern once and are honoured
+    row2 = (C, np.array([[0.0], [0.0], [1.0]]), -np.ones(3), np.ones(3))
+    version = mpc.qp.structure_version
+    r, r_ref = mpc.solve([0.5, 0.2], constraints=row2), ref.solve([0.5, 0.2], constraints=row2)
+    assert mpc.qp.structure_version == version + 1
+    mpc.solve([0.5, 0.2], constraints=row2)
+    assert mpc.qp.structure_version == version + 1  # once
+    np.testing.assert_allclose(r.u, r_ref.u, atol=1e-6)
+    assert np.all(np.abs(r.x[:-1, 0] + r.u[:, 0]) <= 1 + 1e-6)  # the mixed row holds from k = 0
