@@ -299,10 +299,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=200, help="closed-loop steps per problem")
     ap.add_argument("--dompc-steps", type=int, default=40, help="steps timed for do-mpc (slow)")
     ap.add_argument("--no-write", action="store_true", help="print only; do not update RESULTS.md")
+    ap.add_argument("--only", default=None, help="run only the problems whose label contains this (implies --no-write)")
     args = ap.parse_args(argv)
     warnings.filterwarnings("ignore")
     cases = [("quadcopter", 10), ("quadcopter", 30), ("cartpole", 20), ("cartpole-invariant", 10),
              ("aircraft-outputs", 10)]
+    if args.only:
+        cases = [c for c in cases if args.only in f"{c[0]} N={c[1]}"]
+        args.no_write = True
     rows = []
     for name, N in cases:
         rows += run_case(name, N, args.steps, args.dompc_steps)
