@@ -1,4 +1,5 @@
-"""Standard test problems: the OSQP documentation's quadcopter, python-control's MPT3 aircraft, a cart-pole.
+"""Standard test problems: the OSQP documentation's quadcopter, python-control's MPT3 aircraft and MPT3 regulation
+problem, do-mpc's oscillating masses, a cart-pole.
 
 Each function returns a dict of keyword data for :class:`linear_mpc.LinearMPC` plus the example's initial
 state and references, so tests, benchmarks and notebooks share one definition.
@@ -10,7 +11,7 @@ import numpy as np
 
 from linear_mpc.models import discretize
 
-__all__ = ["quadcopter", "aircraft", "cartpole"]
+__all__ = ["quadcopter", "aircraft", "cartpole", "mpt3_regulation", "oscillating_masses"]
 
 
 def quadcopter() -> dict:
@@ -157,4 +158,69 @@ def cartpole(dt: float = 0.02) -> dict:
         "u_max": np.array([10.0]),
         "x0": np.array([0.0, 0.0, 0.1, 0.0]),
         "dt": dt,
+    }
+
+
+def mpt3_regulation() -> dict:
+    """The MPT3 regulation problem of python-control's finite-horizon test (https://www.mpt3.org/UI/RegulationProblem).
+
+    ``A = [[1, 1], [0, 1]]``, ``B = [[1], [0.5]]``, ``|x| <= 5``, ``|u| <= 1``, ``G = P = I``, ``E = 1``, ``N = 4``
+    (python-control's 5 time points), from ``x0 = (4, 0)``. Published answer: inputs ``(-1, -1, 0.1393, 0.3361)``
+    and cost 32.4898.
+
+    Returns
+    -------
+    dict
+        ``A, B, G, E, P, N, x_min, x_max, u_min, u_max, x0, u_star, cost_star``.
+    """
+    return {
+        "A": np.array([[1.0, 1.0], [0.0, 1.0]]),
+        "B": np.array([[1.0], [0.5]]),
+        "G": np.eye(2),
+        "E": np.eye(1),
+        "P": np.eye(2),
+        "N": 4,
+        "x_min": np.full(2, -5.0),
+        "x_max": np.full(2, 5.0),
+        "u_min": np.array([-1.0]),
+        "u_max": np.array([1.0]),
+        "x0": np.array([4.0, 0.0]),
+        "u_star": np.array([-1.0, -1.0, 0.1393, 0.3361]),
+        "cost_star": 32.4898,
+    }
+
+
+def oscillating_masses(tight: bool = True) -> dict:
+    """do-mpc's oscillating masses (its discrete example: 4 states, 1 input, dt = 0.5 s).
+
+    Stage and terminal cost ``sum x^2`` (``G = P = I``), a rate-only input penalty (do-mpc's ``set_rterm(u=1e-4)``:
+    ``E = 0``, ``rate_weight = 1e-4``), horizon 7. ``tight=True``: the near-degenerate variant ``|u| <= 0.3``,
+    ``|x| <= 0.4853``; else do-mpc's ``|u| <= 0.5``, ``|x| <= (4, 10, 4, 10)``.
+
+    Parameters
+    ----------
+    tight : bool, default True
+        The tightened bounds.
+
+    Returns
+    -------
+    dict
+        ``A, B, G, E, P, N, rate_weight, x_min, x_max, u_min, u_max, dt``.
+    """
+    x_max = np.full(4, 0.4853) if tight else np.array([4.0, 10.0, 4.0, 10.0])
+    u_max = np.array([0.3 if tight else 0.5])
+    return {
+        "A": np.array([[0.763, 0.460, 0.115, 0.020], [-0.899, 0.763, 0.420, 0.115],
+                       [0.115, 0.020, 0.763, 0.460], [0.420, 0.115, -0.899, 0.763]]),
+        "B": np.array([[0.014], [0.063], [0.221], [0.367]]),
+        "G": np.eye(4),
+        "E": np.zeros((1, 1)),
+        "P": np.eye(4),
+        "N": 7,
+        "rate_weight": 1e-4,
+        "x_min": -x_max,
+        "x_max": x_max,
+        "u_min": -u_max,
+        "u_max": u_max,
+        "dt": 0.5,
     }

@@ -537,17 +537,6 @@ class QPData:
         """
         return float(0.5 * z @ (self.H @ z) + self.q @ z + self.const)
 
-    def violation(self, z: np.ndarray) -> float:
-        """The largest violation of the constraint rows at ``z`` (0 when every row holds).
-
-        Parameters
-        ----------
-        z : numpy.ndarray, shape (nz,)
-            Stacked decision vector.
-        """
-        Az = self.A @ z
-        return float(max(np.max(self.l - Az, initial=0.0), np.max(Az - self.u, initial=0.0)))
-
     def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
         """Split ``z`` into ``(x (N+1, n), u (N, m), state slacks (N, n) or None, polytopic slacks (N+1, p) or None)``.
 

@@ -21,18 +21,19 @@ import pytest
 
 import linear_mpc as L
 from linear_mpc.backends import DAQPBackend
+from linear_mpc.examples import mpt3_regulation, oscillating_masses
 
 SOLVERS = ["osqp", "daqp", "casadi"]
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
 def test_mpt3_regulation_problem_published_values(solver):
-    A = np.array([[1.0, 1.0], [0.0, 1.0]])
-    B = np.array([[1.0], [0.5]])
-    mpc = L.LinearMPC((A, B), np.eye(2), np.eye(1), 4, np.eye(2), x_min=-5, x_max=5, u_min=-1, u_max=1,
-                      solver=solver)
-    r = mpc.solve([4.0, 0.0])
-    np.testing.assert_almost_equal(r.u.ravel(), [-1, -1, 0.1393, 0.3361], decimal=4)
+    d = mpt3_regulation()
+    mpc = L.LinearMPC((d["A"], d["B"]), d["G"], d["E"], d["N"], d["P"], x_min=d["x_min"], x_max=d["x_max"],
+                      u_min=d["u_min"], u_max=d["u_max"], solver=solver)
+    r = mpc.solve(d["x0"])
+    np.testing.assert_almost_equal(r.u.ravel(), [-1, -1, 0.1393, 0.3361], decimal=4)  # published, as typed there
+    np.testing.assert_almost_equal(r.u.ravel(), d["u_star"], decimal=4)
     assert r.cost == pytest.approx(32.4898, rel=1e-5)
 
 
@@ -61,14 +62,11 @@ def test_cvxpy_short_course_control_problem_with_terminal_equality(solver):
     assert r.cost == pytest.approx(prob.value + x0 @ x0, rel=1e-6)
 
 
-MASS_A = np.array([[0.763, 0.460, 0.115, 0.020], [-0.899, 0.763, 0.420, 0.115],
-                   [0.115, 0.020, 0.763, 0.460], [0.420, 0.115, -0.899, 0.763]])
-MASS_B = np.array([[0.014], [0.063], [0.221], [0.367]])
-
-
 def masses(solver, **kw):
-    return L.LinearMPC((MASS_A, MASS_B), np.eye(4), np.zeros((1, 1)), 7, np.eye(4), rate_weight=1e-4,
-                       x_min=-0.4853, x_max=0.4853, u_min=-0.3, u_max=0.3, solver=solver, **kw)
+    d = oscillating_masses(tight=True)
+    np.testing.assert_array_equal(d["A"][0], [0.763, 0.460, 0.115, 0.020])  # do-mpc's published model
+    return L.LinearMPC((d["A"], d["B"]), d["G"], d["E"], d["N"], d["P"], rate_weight=d["rate_weight"],
+                       x_min=d["x_min"], x_max=d["x_max"], u_min=d["u_min"], u_max=d["u_max"], solver=solver, **kw)
 
 
 def test_oscillating_masses_tight_near_degenerate_every_backend_agrees():
