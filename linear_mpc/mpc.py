@@ -236,6 +236,19 @@ class LinearMPC:
         the default (OSQP settings, ``daqp.Model().settings`` names, ``casadi.conic`` options); unknown names
         raise ValueError listing the valid ones. ``plugin`` : str, the CasADi conic plugin (default ``"osqp"``).
 
+    Attributes
+    ----------
+    dt : float or None
+        Sample time (None when unknown; never True).
+    terminal_set : None or str
+        ``None``, ``"equality"``, ``"invariant"`` or ``"(H, h)"``.
+    terminal_rows : tuple or None
+        The terminal rows ``(H, lo, hi)`` of ``lo <= H x_N <= hi`` (for ``"invariant"``: the computed set).
+    terminal_gain : numpy.ndarray
+        The LQR gain ``K`` (``u = -K x``) of the invariant set (``terminal_set="invariant"`` only).
+    output : tuple or None
+        ``(C, D, Qy, y_min, y_max)`` when outputs are given.
+
     Raises
     ------
     ValueError
@@ -395,8 +408,8 @@ class LinearMPC:
         else:
             qp_output = None
         term, term_eq = self._parse_terminal(options.get("terminal_set"), Gt, Et, S, output)
-        self.terminal_set = options.get("terminal_set") if isinstance(options.get("terminal_set"), str | None) \
-            else "(H, h)"
+        ts = options.get("terminal_set")
+        self.terminal_set = ts if ts is None or isinstance(ts, str) else "(H, h)"
         self.terminal_rows = term  # (H, lo, hi) or None
 
         sparsity = options.get("dynamics_sparsity", "model")
