@@ -18,6 +18,8 @@ from learned_mpc.tabular import (
     preset_config,
     run_tabular,
 )
+from learned_mpc.tabular.agents import model_rollout, rollout_targets
+from learned_mpc.tabular.config import DYNA_MPC_UPDATES
 
 # --- the N-step planning target (equ12, tabular) -------------------------------------------------------------
 # A 1 x 5 corridor, states 0..4, actions 0 = left, 1 = right; 4 is terminal. Rewards -1 per step, +10 on
@@ -133,6 +135,140 @@ def test_planning_never_reads_an_unvisited_pair():
     assert steps_before[0] < config.horizon - 1
 
 
+# --- one Dyna-MPC planning update, by hand, in each of its three forms -----------------------------------------
+class FixedDraw:
+    """A stand-in generator whose every ``integers`` draw picks the model pair at ``index``."""
+
+    def __init__(self, index):
+        self.index = index
+
+    def integers(self, low, high, size):
+        assert 0 <= self.index < high
+        return np.full(size, self.index)
+
+
+def corridor_agent(form, horizon, skip=()):
+    """Dyna-MPC with α 0.5, γ 0.5 on the corridor model and Q table above (Q(0, right) = 1 so every form moves it)."""
+    config = TabularConfig("dyna-mpc", horizon=horizon, alpha=0.5, gamma=0.5, epsilon=0.0, n_planning=1,
+                           dyna_mpc_update=form)
+    agent = DynaMPC(config, 5, 2, np.random.default_rng(0))
+    agent.model = corridor_model(skip)
+    agent.q[:] = corridor_q()
+    agent.q[0, RIGHT] = 1.0
+    return agent
+
+
+def plan_once(agent, pair):
+    """One planning update of ``pair``; returns the changed entries {(s, a): (old, new)} and the counts spent."""
+    before, lookups = agent.q.copy(), agent.model.lookups
+    agent.rng = FixedDraw(agent.model.pairs.index(pair))
+    agent.plan(1)
+    changed = {(int(s), int(a)): (before[s, a], agent.q[s, a]) for s, a in zip(*np.nonzero(agent.q != before))}
+    return changed, agent.value_updates, agent.model.lookups - lookups
+
+
+# From (0, right), N = 3: 0 -> 1 -> 2 -> 3 (greedy right at 1 and 2), rewards -1, -1, -1, bootstrap max Q(3) = 4.
+#   equ12: y_2 = -1 + 0.5*4 = 1,  y_1 = -1 - 0.5 + 0.25*4 = -0.5,  y_0 = -1 - 0.5 - 0.25 + 0.125*4 = -1.25
+#   equ10: y_0 = -1 + 0.5*max Q(1) = 0,  y_1 = -1 + 0.5*max Q(2) = 0.5,  y_2 = -1 + 0.5*max Q(3) = 1
+FULL = {
+    # rollout: Q(s_n, a_n) += α γ^n (y_n - Q): 1 + 0.5(-1.25 - 1), 2 + 0.25(-0.5 - 2), 3 + 0.125(1 - 3)
+    "rollout": ({(0, RIGHT): (1.0, -0.125), (1, RIGHT): (2.0, 1.375), (2, RIGHT): (3.0, 2.75)}, 3),
+    # sampled pair: only Q(0, right) += α (y_0 - Q)
+    "sampled-pair": ({(0, RIGHT): (1.0, -0.125)}, 1),
+    # one-step (equ10): unit weights, one-step targets: 1 + 0.5(0 - 1), 2 + 0.5(0.5 - 2), 3 + 0.5(1 - 3)
+    "one-step": ({(0, RIGHT): (1.0, 0.5), (1, RIGHT): (2.0, 1.25), (2, RIGHT): (3.0, 2.0)}, 3),
+}
+# From (2, right), N = 6: 2 -> 3 (-1) -> 4 (+10, terminal): the rollout stops at the terminal state, no bootstrap
+# (Q(4) = 100 must not enter).  equ12: y_1 = 10, y_0 = -1 + 0.5*10 = 4.  equ10: y_0 = -1 + 0.5*max Q(3) = 1, y_1 = 10.
+TERMINAL = {
+    "rollout": ({(2, RIGHT): (3.0, 3.5), (3, RIGHT): (4.0, 5.5)}, 2),  # 3 + 0.5(4 - 3), 4 + 0.25(10 - 4)
+    "sampled-pair": ({(2, RIGHT): (3.0, 3.5)}, 1),
+    "one-step": ({(2, RIGHT): (3.0, 2.0), (3, RIGHT): (4.0, 7.0)}, 2),  # 3 + 0.5(1 - 3), 4 + 0.5(10 - 4)
+}
+# From (0, right), N = 6, (2, right) never observed: 0 -> 1 -> 2, greedy right at 2 is unvisited: stop at 2 and
+# bootstrap there with max Q(2) = 3.  equ12: y_1 = -1 + 0.5*3 = 0.5, y_0 = -1 - 0.5 + 0.25*3 = -0.75.
+# equ10: y_0 = -1 + 0.5*max Q(1) = 0, y_1 = 0.5.
+UNVISITED = {
+    "rollout": ({(0, RIGHT): (1.0, 0.125), (1, RIGHT): (2.0, 1.625)}, 2),  # 1 + 0.5(-0.75 - 1), 2 + 0.25(0.5 - 2)
+    "sampled-pair": ({(0, RIGHT): (1.0, 0.125)}, 1),
+    "one-step": ({(0, RIGHT): (1.0, 0.5), (1, RIGHT): (2.0, 1.25)}, 2),  # 1 + 0.5(0 - 1), 2 + 0.5(0.5 - 2)
+}
+
+
+@pytest.mark.parametrize("form", DYNA_MPC_UPDATES)
+def test_one_planning_update_full_rollout_hand_computed(form):
+    agent = corridor_agent(form, horizon=3)
+    changed, writes, lookups = plan_once(agent, (0, RIGHT))
+    assert changed == FULL[form][0]
+    assert writes == FULL[form][1]
+    assert lookups == 3  # (0, right), (1, right), (2, right): every form rolls out to find its targets
+
+
+@pytest.mark.parametrize("form", DYNA_MPC_UPDATES)
+def test_one_planning_update_stops_at_the_terminal_state(form):
+    agent = corridor_agent(form, horizon=6)
+    agent.q[4] = 100.0
+    changed, writes, lookups = plan_once(agent, (2, RIGHT))
+    assert changed == TERMINAL[form][0]
+    assert writes == TERMINAL[form][1] and lookups == 2
+
+
+@pytest.mark.parametrize("form", DYNA_MPC_UPDATES)
+def test_one_planning_update_stops_at_an_unvisited_pair(form):
+    agent = corridor_agent(form, horizon=6, skip={(2, RIGHT)})
+    agent.model = RecordingModel(5, 2)
+    for s in range(4):
+        if s != 2:
+            agent.model.update(s, RIGHT, 10.0 if s == 3 else -1.0, s + 1, s + 1 == 4)
+    for s in range(1, 4):
+        agent.model.update(s, LEFT, -1.0, s - 1, False)
+    changed, writes, lookups = plan_once(agent, (0, RIGHT))
+    assert changed == UNVISITED[form][0]
+    assert writes == UNVISITED[form][1]
+    assert lookups == 2 and all(agent.model.reads)  # (2, right) was never read
+
+
+def test_the_real_step_is_a_sample_whose_first_step_is_real():
+    # Rollout form, N = 2, n_planning 0: the real step (0, right, r = 5 -> 1) updates both pairs of its rollout.
+    # y_1 = -1 + 0.5*max Q(2) = 0.5, y_0 = 5 - 0.5 + 0.25*3 = 5.25: Q(0, right) = 1 + 0.5*(5.25 - 1) = 3.125,
+    # Q(1, right) = 2 + 0.25*(0.5 - 2) = 1.625. The real outcome is recorded in the model (overwriting -1).
+    agent = corridor_agent("rollout", horizon=2)
+    agent.config.n_planning = 0
+    assert agent.start(0) == RIGHT  # ε = 0, greedy right at 0
+    agent.step(5.0, 1, False, False)
+    assert agent.q[0, RIGHT] == 3.125 and agent.q[1, RIGHT] == 1.625
+    assert agent.value_updates == 2 and agent.model.lookups == 1  # only (1, right) read from the model
+    assert agent.model.lookup(0, RIGHT) == (5.0, 1, False)
+
+
+def test_rollout_targets_match_model_target_and_check_their_input():
+    model, q = corridor_model(), corridor_q()
+    states, actions, rewards, done = model_rollout(q, model, 0, RIGHT, horizon=6)
+    assert (states, actions, rewards, done) == ([0, 1, 2, 3, 4], [RIGHT] * 4, [-1.0, -1.0, -1.0, 10.0], True)
+    ys = rollout_targets(q, states, rewards, done, 0.5)
+    for n in range(4):  # y_{k+n} is the equ12 target of the n-th pair over the rest of the rollout
+        assert ys[n] == model_target(q, model, states[n], actions[n], horizon=6 - n, gamma=0.5)[0]
+    with pytest.raises(ValueError, match="form must be one of"):
+        rollout_targets(q, states, rewards, done, 0.5, form="two-step")
+    with pytest.raises(ValueError, match="one more entry"):
+        rollout_targets(q, states[:-1], rewards, done, 0.5)
+
+
+@pytest.mark.parametrize("form", DYNA_MPC_UPDATES)
+def test_optimal_values_are_a_fixed_point_of_every_form(form):
+    # With the complete, exact model of CliffWalking-v1 and Q = Q* (value iteration), no update moves Q.
+    P = gym.make("CliffWalking-v1").unwrapped.P
+    agent = DynaMPC(preset_config("dyna-mpc", horizon=6, dyna_mpc_update=form), 48, 4, np.random.default_rng(0))
+    for s in range(48):
+        for a in range(4):
+            (_, s2, r, term), = P[s][a]
+            agent.model.update(s, a, r, s2, term)
+    agent.q[:] = optimal_q()
+    agent.plan(200)
+    np.testing.assert_allclose(agent.q, optimal_q(), atol=1e-9)
+    assert agent.value_updates >= 200
+
+
 # --- n-step TD against hand-computed returns -------------------------------------------------------------------
 def drive(agent, start, transitions):
     """Feed (r, s_next, terminated, truncated) steps to an agent; return the actions it chose."""
@@ -189,7 +325,7 @@ def test_tree_backup_cuts_the_sum_at_a_non_greedy_action():
 
 @pytest.mark.parametrize(("pair", "kwargs"), [
     (("n-step-td", "q-learning"), {"horizon": 1, "epsilon": 0.01}),
-    (("dyna-mpc", "dyna-q"), {"horizon": 1}),
+    *((("dyna-mpc", "dyna-q"), {"horizon": 1, "dyna_mpc_update": form}) for form in DYNA_MPC_UPDATES),
 ])
 def test_n_equals_one_reduces_exactly(pair, kwargs):
     a = run_tabular(preset_config(pair[0], **kwargs), episodes=40, seed=5)
@@ -205,12 +341,18 @@ def test_compute_accounting_per_real_step():
     dq = run_tabular(preset_config("dyna-q", n_planning=7), episodes=5, seed=0)
     assert dq.agent.value_updates == 8 * dq.total_steps
     assert dq.agent.model_lookups == 7 * dq.total_steps  # the real update reads the real transition
-    dm = run_tabular(preset_config("dyna-mpc", horizon=3, n_planning=7), episodes=5, seed=0)
-    assert dm.agent.value_updates == 8 * dm.total_steps
-    assert 7 * dm.total_steps <= dm.agent.model_lookups <= (7 * 3 + 2) * dm.total_steps
-    rows = dm.episode_rows
-    assert sum(r["model_lookups"] for r in rows) == rows[-1]["cumulative_model_lookups"] == dm.agent.model_lookups
+    sp = run_tabular(preset_config("dyna-mpc", horizon=3, n_planning=7, dyna_mpc_update="sampled-pair"),
+                     episodes=5, seed=0)
+    assert sp.agent.value_updates == 8 * sp.total_steps  # one write per sample
+    assert 7 * sp.total_steps <= sp.agent.model_lookups <= (7 * 3 + 2) * sp.total_steps
+    rows = sp.episode_rows
+    assert sum(r["model_lookups"] for r in rows) == rows[-1]["cumulative_model_lookups"] == sp.agent.model_lookups
     assert all(r["value_updates_per_step"] == 8 for r in rows)
+    for form in ("rollout", "one-step"):
+        dm = run_tabular(preset_config("dyna-mpc", horizon=3, n_planning=7, dyna_mpc_update=form), episodes=5, seed=0)
+        # one write per pair of each rollout: a planning rollout of M pairs reads M outcomes, the real one M - 1
+        assert dm.agent.value_updates == dm.agent.model_lookups + dm.total_steps
+        assert 8 * dm.total_steps < dm.agent.value_updates <= 8 * 3 * dm.total_steps
 
 
 # --- settings -------------------------------------------------------------------------------------------------
@@ -229,6 +371,9 @@ def test_compute_accounting_per_real_step():
     ({"algo": "dyna-q", "sarsa": True}, "sarsa=True applies to n-step-td"),
     ({"algo": "sarsa"}, "algo must be one of"),
     ({"algo": "q-learning", "eval_max_steps": 0}, "eval_max_steps must be > 0"),
+    ({"algo": "dyna-mpc", "dyna_mpc_update": "rollouts"},
+     r"dyna_mpc_update must be one of \['rollout', 'sampled-pair', 'one-step'\], got 'rollouts'"),
+    ({"algo": "dyna-q", "dyna_mpc_update": "one-step"}, "dyna_mpc_update='one-step' applies to dyna-mpc only"),
 ])
 def test_bad_settings_raise_clear_errors(kwargs, message):
     with pytest.raises(ValueError, match=message):
@@ -238,6 +383,8 @@ def test_bad_settings_raise_clear_errors(kwargs, message):
 def test_presets_and_unknown_fields():
     paper = preset_config("dyna-mpc", "paper")
     assert (paper.alpha, paper.gamma, paper.epsilon, paper.n_planning, paper.horizon) == (0.1, 0.9, 0.01, 20, 2)
+    assert paper.dyna_mpc_update == "rollout"  # Algorithm 2 as equ11/equ12 read; the other forms are ablations
+    assert preset_config("dyna-mpc", dyna_mpc_update="one-step").dyna_mpc_update == "one-step"
     assert preset_config("n-step-td", "paper").epsilon == 0.1
     assert preset_config("n-step-td", "tuned").epsilon == 0.01
     assert TabularConfig("q-learning", alpha=1.0).alpha == 1.0  # alpha = 1 is allowed

@@ -7,8 +7,9 @@ over). ``agent.act(s)`` is the greedy policy (the ``Controller`` protocol), ``ag
 behaviour policy. Termination and truncation are kept apart: a truncated episode's targets bootstrap from
 the last state, a terminated one's do not.
 
-Compute accounting: :attr:`TabularAgent.value_updates` counts Q-table writes (real and planning updates),
-:attr:`TabularAgent.model_lookups` counts outcome reads of the tabular model.
+Compute accounting: :attr:`TabularAgent.value_updates` counts Q-table writes (real and planning updates;
+Dyna-MPC's rollout forms write up to N pairs per sample), :attr:`TabularAgent.model_lookups` counts outcome
+reads of the tabular model.
 
 Greedy actions break ties by the lowest action index (deterministic, no random draw); the behaviour policy
 breaks ties uniformly at random, with the run's generator.
@@ -30,8 +31,113 @@ __all__ = [
     "DynaQ",
     "DynaMPC",
     "model_target",
+    "model_rollout",
+    "rollout_targets",
     "make_agent",
 ]
+
+
+def model_rollout(
+    q: np.ndarray,
+    model: TabularModel,
+    s: int,
+    a: int,
+    horizon: int,
+    first: tuple[float, int, bool] | None = None,
+) -> tuple[list[int], list[int], list[float], bool]:
+    """The greedy N-step rollout on the tabular model from the pair ``(s, a)`` (Algorithm 2, tabular form).
+
+    Step 0 is the outcome ``(r_0, s_1, d_0)`` of ``(s, a)``: ``first`` if given (a real transition), else the
+    model's. For ``n = 1, ..., N-1`` it continues with the greedy policy of ``q``, ``a_n = argmax_a Q(s_n, a)``
+    (lowest index on ties), ``(r_n, s_{n+1}, d_n) = model(s_n, a_n)``, and stops early after a terminal step
+    ``d_{n-1}`` or at an unvisited pair ``(s_n, a_n)``, which is never read.
+
+    Parameters
+    ----------
+    q : numpy.ndarray
+        Q table, shape ``(n_states, n_actions)``.
+    model : TabularModel
+        The tabular model; only visited pairs are read.
+    s, a : int
+        The first pair. Without ``first`` it must be visited.
+    horizon : int
+        N >= 1, the most pairs the rollout holds.
+    first : tuple, optional
+        ``(r, s_next, terminated)`` of a real transition from ``(s, a)``, used instead of the model's.
+
+    Returns
+    -------
+    tuple
+        ``(states, actions, rewards, terminated)``: the ``M + 1`` states ``s_0..s_M``, the ``M`` actions and
+        rewards of the pairs ``(s_n, a_n)``, ``1 <= M <= N``, and whether the last step ``d_{M-1}`` was terminal.
+    """
+    if first is None:
+        r, s1, done = model.lookup(s, a)
+    else:
+        r, s1, done = first
+    states, actions, rewards = [int(s), int(s1)], [int(a)], [float(r)]
+    visited = model.visited
+    while len(actions) < horizon and not done:
+        state = states[-1]
+        action = int(q[state].argmax())
+        if not visited[state, action]:
+            break
+        r, s_next, done = model.lookup(state, action)
+        states.append(int(s_next))
+        actions.append(action)
+        rewards.append(float(r))
+    return states, actions, rewards, bool(done)
+
+
+def rollout_targets(
+    q: np.ndarray,
+    states: list[int],
+    rewards: list[float],
+    terminated: bool,
+    gamma: float,
+    form: str = "rollout",
+) -> list[float]:
+    """The targets of the pairs of a rollout (:func:`model_rollout`), from the table ``q`` as it is.
+
+    ``form="rollout"`` gives equ12 for every pair, with the horizon cut to the rollout's ``M`` pairs,
+    ``y_n = sum_{i=n}^{M-1} γ^{i-n} r_i + γ^{M-n} max_a Q(s_M, a)``; ``form="one-step"`` gives equ10's
+    one-step targets ``y_n = r_n + γ max_a Q(s_{n+1}, a)``. Either way a terminal last step drops the bootstrap
+    of the last state.
+
+    Parameters
+    ----------
+    q : numpy.ndarray
+        Q table, shape ``(n_states, n_actions)``.
+    states : list of int
+        ``s_0..s_M``.
+    rewards : list of float
+        ``r_0..r_{M-1}``.
+    terminated : bool
+        Whether the step into ``s_M`` was terminal.
+    gamma : float
+        Discount factor.
+    form : {"rollout", "one-step"}, default "rollout"
+        Which targets.
+
+    Returns
+    -------
+    list of float
+        ``y_0..y_{M-1}``.
+    """
+    m = len(rewards)
+    if len(states) != m + 1 or m < 1:
+        raise ValueError(f"states must hold one more entry than rewards (>= 1), got {len(states)} and {m}")
+    last = 0.0 if terminated else float(q[states[m]].max())
+    if form == "one-step":
+        return [rewards[n] + gamma * (float(q[states[n + 1]].max()) if n + 1 < m else last) for n in range(m)]
+    if form != "rollout":
+        raise ValueError(f"form must be one of ['rollout', 'one-step'], got {form!r}")
+    targets = [0.0] * m
+    y = last
+    for n in range(m - 1, -1, -1):  # y_n = r_n + γ y_{n+1}, with y_M the bootstrap
+        y = rewards[n] + gamma * y
+        targets[n] = y
+    return targets
 
 
 def model_target(
@@ -346,7 +452,7 @@ class DynaQ(TabularAgent):
 
     After each real step the model records it, the real pair gets its update, then ``n_planning`` pairs are
     drawn uniformly (with replacement) from the visited pairs and each gets an update with the model's
-    outcome. :class:`DynaMPC` differs only in the target (:func:`model_target` with N > 1).
+    outcome. :class:`DynaMPC` differs only in :meth:`learn`: what one sample updates, and towards what.
 
     Parameters
     ----------
@@ -365,26 +471,38 @@ class DynaQ(TabularAgent):
     def _target(self, s: int, a: int, first: tuple[float, int, bool] | None = None) -> float:
         return model_target(self.q, self.model, s, a, self.config.horizon, self.config.gamma, first)[0]
 
+    def learn(self, s: int, a: int, first: tuple[float, int, bool] | None = None) -> None:
+        """The update of one sample: the pair ``(s, a)`` towards its target.
+
+        Parameters
+        ----------
+        s, a : int
+            The sampled pair (visited unless ``first`` is given).
+        first : tuple, optional
+            ``(r, s_next, terminated)`` of the real transition from ``(s, a)`` (the real step's update).
+        """
+        self._update(s, a, self._target(s, a, first))
+
     def plan(self, n_updates: int) -> None:
-        """Make ``n_updates`` planning updates of visited pairs drawn uniformly from the model.
+        """Make ``n_updates`` planning samples of visited pairs drawn uniformly from the model, each learnt from.
 
         Parameters
         ----------
         n_updates : int
-            Number of updates (each reads the model at least once).
+            Number of samples (each reads the model at least once; :meth:`learn` says what each one updates).
         """
         pairs = self.model.pairs
         if n_updates <= 0 or not pairs:
             return
         for k in self.rng.integers(0, len(pairs), size=n_updates).tolist():
             s, a = pairs[k]
-            self._update(s, a, self._target(s, a))
+            self.learn(s, a)
 
     def step(self, r: float, s_next: int, terminated: bool, truncated: bool) -> int | None:
         """See :meth:`TabularAgent.step`."""
         s, a, s_next = self._s, self._a, int(s_next)
         self.model.update(s, a, r, s_next, terminated)
-        self._update(s, a, self._target(s, a, first=(float(r), s_next, bool(terminated))))
+        self.learn(s, a, first=(float(r), s_next, bool(terminated)))
         self.plan(self.config.n_planning)
         if terminated or truncated:
             self._s = self._a = None
@@ -394,22 +512,60 @@ class DynaQ(TabularAgent):
 
 
 class DynaMPC(DynaQ):
-    """Dyna-MPC: Dyna-Q whose every update (real and planning) uses the N-step model target of equ12.
+    """Dyna-MPC: Dyna-Q whose every sample (the real step and each planning draw) is one sample of Algorithm 2.
 
-    The target of a pair is :func:`model_target`: its outcome, then N-1 greedy steps on the tabular model,
-    bootstrapped with ``γ^N max_a Q``; the rollout stops at an unvisited pair (bootstrapping there, the pair
-    is never read) and at a terminal state (no bootstrap). For the real pair the first step is the real
-    transition. N = 1 is exactly :class:`DynaQ`.
+    From the sampled pair ``(s_k, a_k)`` the agent rolls the tabular model greedily (:func:`model_rollout`:
+    at most N pairs, stopping after a terminal step and at an unvisited pair, which is never read; for the real
+    step the first step is the real transition), computes the targets from the table as it is before this
+    sample's updates (the tabular ``Q_{ω⁻}``), then writes, by ``config.dyna_mpc_update``:
+
+    * ``"rollout"`` (default; Algorithm 2 with equ11 and equ12): every pair of the rollout,
+      ``Q(s_{k+n}, a_{k+n}) += α γ^n (y_{k+n} - Q(s_{k+n}, a_{k+n}))`` for ``n = 0..M-1``, with ``y_{k+n}``
+      equ12 over the rollout's ``M <= N`` pairs (:func:`rollout_targets`); the factor ``γ^n`` is equ11's weight
+      (a gradient step of size α on equ11 for a table);
+    * ``"sampled-pair"`` (ablation): the sampled pair alone, ``Q(s_k, a_k) += α (y_k - Q(s_k, a_k))``
+      (:func:`model_target`);
+    * ``"one-step"`` (ablation, equ10): every pair of the rollout towards its one-step target,
+      ``Q(s_{k+n}, a_{k+n}) += α (r_{k+n} + γ max_a Q(s_{k+n+1}, a) - Q(s_{k+n}, a_{k+n}))``, unit weights.
+
+    A rollout that visits a pair twice writes it twice, in order. :attr:`value_updates` counts every write, so
+    the rollout forms spend up to N writes per sample. N = 1 is exactly :class:`DynaQ` in every form.
 
     Parameters
     ----------
     config : TabularConfig
-        Settings with ``algo="dyna-mpc"`` (``horizon`` is N).
+        Settings with ``algo="dyna-mpc"`` (``horizon`` is N, ``dyna_mpc_update`` the form).
     n_states, n_actions : int
         Sizes of the discrete spaces.
     rng : numpy.random.Generator
         The run's generator.
     """
+
+    def learn(self, s: int, a: int, first: tuple[float, int, bool] | None = None) -> None:
+        """The update of one sample of Algorithm 2 (see the class docstring for the three forms).
+
+        Parameters
+        ----------
+        s, a : int
+            The sampled pair (visited unless ``first`` is given).
+        first : tuple, optional
+            ``(r, s_next, terminated)`` of the real transition from ``(s, a)`` (the real step's sample).
+        """
+        form = self.config.dyna_mpc_update
+        if form == "sampled-pair":
+            self._update(s, a, self._target(s, a, first))
+            return
+        gamma = self.config.gamma
+        states, actions, rewards, done = model_rollout(self.q, self.model, s, a, self.config.horizon, first)
+        targets = rollout_targets(self.q, states, rewards, done, gamma, "one-step" if form == "one-step" else "rollout")
+        alpha, q = self.config.alpha, self.q
+        weight = 1.0
+        for n, y in enumerate(targets):
+            sn, an = states[n], actions[n]
+            q[sn, an] += alpha * weight * (y - q[sn, an])
+            self.value_updates += 1
+            if form == "rollout":
+                weight *= gamma
 
 
 _AGENTS = {"q-learning": QLearning, "n-step-td": NStepTD, "dyna-q": DynaQ, "dyna-mpc": DynaMPC}

@@ -9,7 +9,10 @@ from typing import Any
 from learned_mpc.options import TABULAR_ALGOS
 from mpc_bridge.checks import check_choice, check_positive
 
-__all__ = ["TABULAR_ALGOS", "TabularConfig", "preset_config"]
+__all__ = ["TABULAR_ALGOS", "DYNA_MPC_UPDATES", "TabularConfig", "preset_config"]
+
+DYNA_MPC_UPDATES = ("rollout", "sampled-pair", "one-step")
+"""Dyna-MPC's update forms (:class:`learned_mpc.tabular.agents.DynaMPC`): the paper's reading first."""
 
 _DEFAULT_HORIZON = {"q-learning": 1, "n-step-td": 3, "dyna-q": 1, "dyna-mpc": 2}
 _PRESETS = ("paper", "tuned")
@@ -54,6 +57,11 @@ class TabularConfig:
     tree_backup: bool = False
     """n-step TD only (n-step Q-learning): cut the n-step sum at the first non-greedy behaviour action and
     bootstrap there (n-step Tree Backup with the greedy target policy, an off-policy-correct target of Q*)."""
+    dyna_mpc_update: str = "rollout"
+    """Dyna-MPC only, one of :data:`DYNA_MPC_UPDATES`: ``"rollout"`` (Algorithm 2, equ11/equ12: every pair of the
+    model rollout towards its N-step target), ``"sampled-pair"`` (the sampled pair alone towards its N-step
+    target) or ``"one-step"`` (equ10: every pair of the rollout towards its one-step target); the last two are
+    ablations."""
     q_init: float = 0.0
     """Initial value of every Q-table entry (0 is optimistic on Cliff Walking, where rewards are negative)."""
     max_episode_steps: int | None = None
@@ -98,6 +106,10 @@ class TabularConfig:
             raise ValueError(f"tree_backup must be True or False, got {self.tree_backup!r}")
         if self.tree_backup and (self.algo != "n-step-td" or self.sarsa):
             raise ValueError("tree_backup=True applies to n-step-td with sarsa=False only")
+        check_choice("dyna_mpc_update", self.dyna_mpc_update, DYNA_MPC_UPDATES)
+        if self.dyna_mpc_update != "rollout" and self.algo != "dyna-mpc":
+            raise ValueError(f"dyna_mpc_update={self.dyna_mpc_update!r} applies to dyna-mpc only, got algo "
+                             f"{self.algo!r}; leave it at 'rollout' (the default)")
         if isinstance(self.q_init, bool) or not isinstance(self.q_init, (int, float)) or not math.isfinite(self.q_init):
             raise ValueError(f"q_init must be a finite number, got {self.q_init!r}")
         self.q_init = float(self.q_init)
