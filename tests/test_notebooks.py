@@ -85,7 +85,25 @@ def _check_06(text: str) -> None:
         assert re.search(label + r"\s+success=True\s+steps=\d+\s+return=\S+\s+collisions=0", text), label
 
 
-CHECKS = {"01": _check_01, "02": _check_02, "03": _check_03, "04": _check_04, "05": _check_05, "06": _check_06}
+def _check_07(text: str) -> None:
+    # a short horizon loses feasibility without a terminal set; with the invariant set (or x_N = 0) it never does
+    rows = {r[0]: tuple(int(v) for v in r[1:]) for r in re.findall(
+        r"^(none N=2|invariant N=2|equality N=2)\s+feasible starts=\s*(\d+)\s+kept feasible=\s*(\d+)\s+"
+        r"lost later=\s*(\d+)$", text, re.M)}
+    assert set(rows) == {"none N=2", "invariant N=2", "equality N=2"}, text
+    assert rows["none N=2"][2] > 0 and rows["invariant N=2"][2] == 0 and rows["equality N=2"][2] == 0
+    assert rows["invariant N=2"][0] > rows["equality N=2"][0] > 0
+    assert "InfeasibleError: bound=x_max step=2 component=0" in text
+    assert _floats(r"max of H x_N - h over every invariant-set plan = (\S+)", text)[0] <= 1e-8
+    # offset-free tracking under mismatch: no offset where the plain MPC keeps one
+    m = re.search(r"plain = (\S+)\s+offset-free = (\S+)", text)
+    assert m and float(m[1]) > 1e-2 and float(m[2]) < 1e-6
+    m = re.search(r"offset-free final input = (\S+)\s+\(the plant's equilibrium input -w = (\S+)\)", text)
+    assert m and float(m[1]) == pytest.approx(float(m[2]), abs=1e-6)
+
+
+CHECKS = {"01": _check_01, "02": _check_02, "03": _check_03, "04": _check_04, "05": _check_05, "06": _check_06,
+          "07": _check_07}
 
 
 def test_there_are_notebooks_and_each_has_a_check():
