@@ -314,3 +314,21 @@ def test_the_registry_toy_env_trains_end_to_end(tmp_path, algo, continuous):
     assert s["first_reach"] == reach
     episodes = read_csv(tmp_path / "toy" / "episodes.csv")
     assert all(int(e["length"]) <= toy_env.MAX_EPISODE_STEPS for e in episodes) and len(episodes) >= 12
+
+
+def test_train_options_identity_round_trip_and_validation(tmp_path):
+    opts = tab(tmp_path / "o", seed=np.int64(104))
+    assert opts.seed == 104 and type(opts.seed) is int
+    ident = opts.identity()
+    assert not {"out", "progress", "resume"} & set(ident) and ident["seed"] == 104
+    assert json.loads(json.dumps(opts.to_dict())) == opts.to_dict()
+    assert TrainOptions.from_dict(json.loads(json.dumps(opts.to_dict()))) == opts
+    assert tab(tmp_path / "other", seed=104, progress=True, resume=False).identity() == ident
+    with pytest.raises(ValueError, match="unknown TrainOptions field"):
+        TrainOptions.from_dict({**opts.to_dict(), "sede": 1})
+    for bad in (-1, True, 1.5):
+        with pytest.raises(ValueError, match="seed must be an integer >= 0"):
+            tab(tmp_path, seed=bad)
+    with pytest.raises(ValueError, match="give at most one of steps and episodes"):
+        tab(tmp_path, overrides={"steps": 100})
+    assert tab(tmp_path, horizon=2, overrides={"horizon": 2}).horizon == 2  # the same value twice is fine
