@@ -44,6 +44,16 @@ def _threshold(env: str) -> float | None:
         return None
 
 
+def _gate_never_opened(folder: Path) -> bool:
+    """Whether a done run logged a model ``gate`` column that stayed at 0 (an MPC variant that never used it)."""
+    path = Path(folder) / "episodes.csv"
+    if not path.is_file():
+        return False
+    gates = [r.get("gate", "") for r in read_csv(path)]
+    values = [float(g) for g in gates if g not in ("", None)]
+    return bool(values) and max(values) <= 0.0
+
+
 def gather(entries: Sequence[StoredRun], store: RunStore, *, study: str) -> tuple[list[dict], list[dict]]:
     """The rows of the done runs, and one status row per run.
 
@@ -89,7 +99,7 @@ def gather(entries: Sequence[StoredRun], store: RunStore, *, study: str) -> tupl
                 status, error, points = "failed", f"done, but {path} is unreadable ({exc})", []
         elif state in ("failed", "foreign"):
             status, error = "failed", store.failure(run) or "failed"
-        runs.append({"study": study, **tags, "status": status, "folder": str(run.folder), "error": error,
+        runs.append({**run.tags, "study": study, **tags, "status": status, "folder": str(run.folder), "error": error,
                      "_run": run, "_points": points})
         rows.extend({"study": study, **tags, **p} for p in points)
     return rows, runs
@@ -273,7 +283,7 @@ def write_report(study: Study, entries: Sequence[StoredRun], store: RunStore, fo
                  f"(SPEC 8: results use seeds {REPORT_SEED_MIN} and up).**", ""]
     done = sum(r["status"] == "done" for r in runs)
     head += [f"Runs: {done} of {len(runs)} done; seeds {', '.join(map(str, seeds))}."
-             + (f" Full preset: {study.cpu_hours} CPU." if study.cpu_hours else ""), "",
+             + (f" Full preset: {study.cpu_hours}." if study.cpu_hours else ""), "",
              "First hold (headline): the first evaluation after which every later one stays at or above the env's "
              "threshold (`mpc_bridge.envs.registry`); never = not within the run, and a median is never when more "
              "than half never hold. AUC = mean evaluation return over the run; IQM and P(improvement) with 95% "
@@ -281,15 +291,23 @@ def write_report(study: Study, entries: Sequence[StoredRun], store: RunStore, fo
              "0.5: agrees / disagrees / inconclusive.", ""]
     text = "\n".join(head) + "\n" + _markdown(table, x)
     failed = {r["_run"].name: r["error"] for r in runs if r["status"] == "failed"}
+    gate_closed = [r["_run"].name for r in runs if r["status"] == "done" and r["_run"].kind == "train"
+                   and str(r["_run"].options.get("algo", "")).endswith("-mpc") and _gate_never_opened(r["_run"].folder)]
     unfinished = [r["_run"].name for r in runs if r["status"] == "not finished"]
     if failed:
         text += "\n## Failed runs (in no table or figure; rerun the study to retry them)\n\n"
         text += "".join(f"- {name}: {err.splitlines()[0] if err else 'failed'}\n" for name, err in failed.items())
     if unfinished:
         text += "\n## Unfinished runs (in no table or figure)\n\n" + "".join(f"- {n}\n" for n in unfinished)
-    atomic_write_text(folder / "summary.md", text)
+    if gate_closed:
+        text += ("\n## Model gate never opened (these runs are their baseline in disguise)\n\n"
+                 + "".join(f"- {n}\n" for n in gate_closed))
     for env in sorted({r["env"] for r in runs if r["status"] == "done"}):
         _plot(runs, env, folder / f"{env.replace('/', '_')}.png", x)
     if study.report is not None:
-        study.report(rows, folder)
+        public = [{**{k: v for k, v in r.items() if not k.startswith("_")}, **r["_m"]} for r in runs]
+        extra = study.report(rows, public, folder)
+        if extra:
+            text += "\n" + extra.rstrip("\n") + "\n"
+    atomic_write_text(folder / "summary.md", text)
     return failed

@@ -91,4 +91,5 @@ STUDY = register_study(Study(
     build=build,
     x_axis="step",
     baselines={"DDPG-MPC N=2": "DDPG", "DDPG-MPC N=3": "DDPG", "DQN-MPC N=2": "DQN", "DQN-MPC N=3": "DQN"},
+    cpu_hours="about 3 CPU h or more (the earlier 75-run protocol with 5 evaluation episodes: 93 min on 2 cores)",
 ))

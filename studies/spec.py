@@ -79,10 +79,12 @@ class Study:
     """Axis the thresholds and curves are counted on: ``"step"`` (env steps) or ``"episode"``."""
     baselines: Mapping[str, str] = field(default_factory=dict)
     """``method -> baseline method`` (same env and buffer tags first): the report's ratio and P(improvement)."""
-    report: Callable[[list[dict[str, Any]], Path], None] | None = None
-    """Optional extra reporting on the gathered rows (figures of the paper), writing into the study folder."""
+    report: Callable[[list[dict[str, Any]], list[dict[str, Any]], Path], str | None] | None = None
+    """Optional extra reporting, ``report(rows, runs, folder)``: ``rows`` of ``results.csv``, ``runs`` one dict per
+    run (its tags, ``status``, ``folder`` and per-run metrics ``first_hold``, ``first_reach``, ``auc``, ``final``
+    for the done ones), writing into the study folder; a returned markdown text is appended to ``summary.md``."""
     cpu_hours: str = ""
-    """The full preset's cost, stated in ``summary.md`` and ``--list`` (SPEC section 8), e.g. ``"~0.3 h"``."""
+    """The full preset's cost, stated in ``summary.md`` (SPEC section 8), e.g. ``"about 0.3 CPU h"``."""
 
     def __post_init__(self) -> None:
         if not self.name or not all(c.isalnum() or c in "-_" for c in self.name):

@@ -17,7 +17,7 @@ from studies.runner import get_study, study_names
 from studies.spec import RunSpec, Study, register_study
 
 ROOT = Path(__file__).resolve().parents[1]
-STUDIES = ("paper-cliffwalking", "sample-efficiency")
+STUDIES = ("paper-cliffwalking", "sample-efficiency", "tabular-cliffwalking")
 
 
 def test_list_and_help_name_every_study(capsys):
@@ -207,6 +207,24 @@ def test_sample_efficiency_quick(tmp_path, capsys):
     assert {r["step"] for r in rows} == {"0", "200", "400", "600"} and {r["seed"] for r in rows} == {"100"}
     summary = (tmp_path / "sample-efficiency" / "summary.md").read_text()
     assert "first hold (steps)" in summary and "P(AUC > baseline)" in summary
+    # in 600 steps the quick MPC variants' model gate never opens: the report says so (and of no baseline)
+    gate = summary.split("## Model gate never opened")[1]
+    assert "DDPG-MPC N=2" in gate and "DQN-MPC N=2" in gate and "| DDPG |" not in gate
     full = get_study("sample-efficiency").build(False, None, None)
     assert len(full) == 5 * 15 and {s.options["seed"] for s in full} == set(range(100, 105))
     assert {s.options["eval_episodes"] for s in full} == {10}
+
+    # The benchmark script is a front-end of the same study: it finds the runs done and reports them, and a
+    # quick run never becomes a results table.
+    import importlib.util
+
+    results = ROOT / "benchmarks" / "RESULTS.md"
+    before = results.read_bytes()
+    spec = importlib.util.spec_from_file_location("bench_se", ROOT / "benchmarks" / "sample_efficiency.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    capsys.readouterr()
+    assert bench.main(["--quick", "--workers", "1", "--out", str(tmp_path)]) == 0
+    out, err = capsys.readouterr()
+    assert "4 of 4 runs already done" in out and "| Pendulum-v1 | DDPG |" in out and "development run" in err
+    assert results.read_bytes() == before

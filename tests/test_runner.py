@@ -191,6 +191,11 @@ def test_paper_cliffwalking_quick_study(tmp_path):
     final = {r["method"]: float(r["eval_return"]) for r in rows if r["episode"] == "60"}
     assert final["dyna-mpc N=6"] == -13.0  # the optimal return of CliffWalking (13 steps of -1)
     assert len(get_study("paper-cliffwalking").build(False, None, None)) == 11 * 10
+    # tabular-cliffwalking's paper rows are the very runs of paper-cliffwalking (shared in the store)
+    store = RunStore(tmp_path / "runs")
+    paper = {store.entry(s).identity for s in get_study("paper-cliffwalking").build(False, 1, None)}
+    fair = {store.entry(s).identity for s in get_study("tabular-cliffwalking").build(False, 1, None)}
+    assert len(paper) == 11 and len(fair) == 26 and paper <= fair
 
 
 @pytest.mark.ray
@@ -203,3 +208,19 @@ def test_ray_backend_matches_local(tmp_path):
         ray.shutdown()
     local_folder = run_study("test-cliff-ray", out=tmp_path / "local", workers=1)
     assert (ray_folder / "results.csv").read_bytes() == (local_folder / "results.csv").read_bytes()
+
+
+def test_sb3_peer_is_a_job_kind_with_the_same_evaluation(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    spec = {"env_id": "CartPole-v1", "algo": "dqn", "steps": 200, "eval_every": 100, "eval_episodes": 2, "seed": 100}
+    a, b = RunStore(tmp_path / "a"), RunStore(tmp_path / "b")
+    for store in (a, b):
+        assert execute_runs([RunSpec("train-sb3", spec)], store, log=lambda s: None) == {}
+    run = a.entry(RunSpec("train-sb3", spec))
+    assert run.tags["method"] == "SB3 DQN"
+    rows = read_csv(run.folder / "eval.csv")
+    assert [r["step"] for r in rows] == ["0", "100", "200"]
+    assert all(1.0 <= float(r["eval_return_mean"]) <= 500.0 for r in rows)  # CartPole-v1's return range
+    # same seed, same result
+    other = b.entry(RunSpec("train-sb3", spec)).folder
+    assert (run.folder / "eval.csv").read_bytes() == (other / "eval.csv").read_bytes()
