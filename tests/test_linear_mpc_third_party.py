@@ -113,3 +113,25 @@ def test_steering_successive_linearisation_on_one_reused_backend_is_exact(solver
         assert r.cost == pytest.approx(qp.objective(exact.z), rel=1e-7, abs=1e-7)
         x = np.array(sl.F(x, r.u[0])).ravel()
     assert worst < 1e-4
+
+
+def test_aircraft_output_tracking_every_backend_agrees_with_the_exact_solve():
+    # python-control's MPT3 aircraft posed with outputs by name: y = C x weighted by Qy = 10 I toward C xd, the
+    # input toward ud (E = diag(3, 2)), |y_0| <= 0.5 (active on the way), along a closed loop
+    from linear_mpc.examples import aircraft
+
+    d = aircraft()
+    y_max = np.array([0.5, np.inf, np.inf, np.inf])
+    kw = dict(C=d["C"], Qy=10.0 * np.eye(4), y_ref=d["C"] @ d["x_ref"], y_min=-y_max, y_max=y_max,
+              u_ref=d["u_ref"], u_min=d["u_min"], u_max=d["u_max"])
+    exact = L.LinearMPC((d["A"], d["B"]), np.zeros((5, 5)), d["E"], 10, solver="osqp", solver_options="strict", **kw)
+    ctrls = {s: L.LinearMPC((d["A"], d["B"]), np.zeros((5, 5)), d["E"], 10, solver=s, **kw) for s in SOLVERS}
+    x, worst, active = d["x0"].copy(), dict.fromkeys(SOLVERS, 0.0), 0
+    for _ in range(40):
+        ref = exact.solve(x)
+        active += bool(np.any(np.abs(ref.x[1:] @ d["C"][0]) > 0.5 - 1e-7))
+        for s, c in ctrls.items():
+            worst[s] = max(worst[s], float(np.abs(c.solve(x).u - ref.u).max()))
+        x = d["A"] @ x + d["B"] @ ref.u[0]
+    assert active > 0
+    assert max(worst.values()) < 1e-4, worst
