@@ -170,7 +170,8 @@ class SuccessiveLinearizationMPC:
         x0 : array_like, shape (n,)
             Current state.
         **kwargs
-            ``x_ref``, ``u_ref``, ``u_prev``, ``constraints``.
+            ``x_ref``, ``u_ref``, ``u_prev`` (default: the last planned first input, 0 at first, the same for
+            every iteration), ``constraints``.
 
         Returns
         -------
@@ -184,6 +185,9 @@ class SuccessiveLinearizationMPC:
             ub = np.tile(np.clip(self.u_lin, self.mpc.u_min, self.mpc.u_max), (self.N, 1))
         else:
             ub = np.vstack([self._plan[1:], self._plan[-1:]])
+        if kwargs.get("u_prev") is None and self.mpc.rate is not None:
+            # the rate penalty's u_{-1} is the last applied (first planned) input, not the previous iterate's
+            kwargs["u_prev"] = self._plan[0] if self._plan is not None else np.zeros(self.m)
         res = None
         for _ in range(self.iterations):
             A, B, c = self._linearize(x0, ub)

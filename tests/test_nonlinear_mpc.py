@@ -175,6 +175,20 @@ def test_successive_linearisation_converges_to_the_nmpc_optimum_with_rate_and_so
     assert b.slack_c[1:].max() > 0.2  # the soft speed row is violated on the way (at k >= 1: the k = 0 rule)
 
 
+def test_successive_linearisation_keeps_the_applied_input_as_u_prev_across_iterations():
+    # closed loop with the default u_prev: every inner iteration must penalise u_0 - (the input applied last
+    # step), as NonlinearMPC does; reusing the previous iterate's first input was 1.07 off at the first step
+    kw = dict(n=2, m=1, u_min=-2.0, u_max=2.0, rate_weight=0.5)
+    G2, E2 = np.diag([1.0, 0.1]), np.array([[0.001]])
+    sl = L.SuccessiveLinearizationMPC(pendulum_step, G2, E2, 15, np.eye(2), iterations=8, solver="daqp", **kw)
+    nm = L.NonlinearMPC(pendulum_step, G2, E2, 15, np.eye(2), **kw)
+    x = np.array([0.3, 0.0])
+    for _ in range(6):
+        a, b = sl.act(x), nm.act(x)
+        np.testing.assert_allclose(a, b, atol=1e-4)
+        x = np.array(nm.F(x, b)).ravel()
+
+
 def test_errors_and_protocol():
     nl = L.NonlinearMPC(linear_step, G, E, N, n=2, m=1, rate_weight=1.0)
     assert isinstance(nl, mpc_bridge.Controller)
