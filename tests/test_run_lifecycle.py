@@ -146,21 +146,19 @@ def test_a_failed_first_checkpoint_leaves_no_folder(tmp_path):
     assert sorted(p.name for p in mine.iterdir()) == ["notes.txt"]  # a folder that existed stays, without our files
 
 
-def test_a_folder_that_is_a_file_or_read_only_is_refused(tmp_path):
+def test_a_folder_that_is_a_file_or_read_only_is_refused(tmp_path, monkeypatch, capsys):
     (tmp_path / "f").write_text("")
     with pytest.raises(ValueError, match="is a file, not a folder"):
         RunFolder(tmp_path / "f", {})
     with pytest.raises(ValueError, match="is a file; give another --out"):
         RunFolder(tmp_path / "f" / "run", {})
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    ro.chmod(0o500)
-    try:
-        if not os.access(ro, os.W_OK):  # root ignores the mode
-            with pytest.raises(ValueError, match="cannot be written"):
-                RunFolder(ro / "run", {})
-    finally:
-        ro.chmod(0o700)
+    # a read-only parent (simulated: the tests may run as root, who may write anywhere)
+    monkeypatch.setattr(runs.os, "access", lambda path, mode: os.fspath(path) != os.fspath(tmp_path))
+    with pytest.raises(ValueError, match=rf"cannot be written \({tmp_path} is not writable\); give another --out"):
+        RunFolder(tmp_path / "new" / "run", {})
+    assert main(["train", "--env", "CliffWalking-v1", "--algo", "q-learning", "--no-progress",
+                 "--out", str(tmp_path / "new")]) == 2
+    assert "is not writable" in capsys.readouterr().err and not (tmp_path / "new").exists()
 
 
 def test_the_kill_hook_stops_right_after_a_checkpoint(tmp_path):

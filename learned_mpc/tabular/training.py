@@ -29,7 +29,7 @@ from learned_mpc.tabular.agents import TabularAgent, make_agent
 from learned_mpc.tabular.config import TabularConfig, preset_config
 from mpc_bridge.adapters import PolicyController
 from mpc_bridge.checks import check_positive
-from mpc_bridge.envs.registry import find_env_spec, make_env
+from mpc_bridge.envs.registry import env_spec, find_env_spec, make_env
 from mpc_bridge.evaluation import episode_seed
 from mpc_bridge.evaluation import evaluate as harness_evaluate
 from mpc_bridge.io import write_csv
@@ -48,8 +48,8 @@ __all__ = [
     "OUTPUTS",
 ]
 
-CLIFF_OPTIMAL_RETURN = -13.0
-"""Optimal undiscounted return of CliffWalking-v1 (13 steps of -1): the greedy-evaluation threshold."""
+CLIFF_OPTIMAL_RETURN = float(env_spec("CliffWalking-v1").threshold)
+"""Optimal undiscounted return of CliffWalking-v1 (13 steps of -1): its registered greedy-evaluation threshold."""
 
 EPISODE_COLUMNS = (
     "episode", "step", "return", "length", "terminated", "value_updates", "model_lookups",
@@ -242,13 +242,13 @@ class TabularRun:
         """Greedy evaluation returns so far, in order."""
         return [row["eval_return_mean"] for row in self.eval_rows]
 
-    def episodes_to_threshold(self, threshold: float = CLIFF_OPTIMAL_RETURN) -> int | None:
+    def episodes_to_threshold(self, threshold: float | None = None) -> int | None:
         """The training episode after which the greedy return holds at or above ``threshold``.
 
         Parameters
         ----------
-        threshold : float, default -13
-            The threshold.
+        threshold : float, optional
+            The threshold; default the env's registered one (``env_spec(env_id).threshold``, -13 on Cliff Walking).
 
         Returns
         -------
@@ -256,6 +256,10 @@ class TabularRun:
             The episode number of the first evaluation from which the threshold holds to the end (see
             :func:`episodes_to_threshold`; with ``eval_every > 1`` evaluations fall every few episodes), or None.
         """
+        if threshold is None:
+            threshold = env_spec(self.env_id).threshold
+            if threshold is None:
+                raise ValueError(f"env {self.env_id!r} has no registered threshold; pass threshold=")
         index = episodes_to_threshold(self.eval_returns(), threshold)
         return None if index is None else int(self.eval_rows[index - 1]["episode"])
 
