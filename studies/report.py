@@ -196,23 +196,35 @@ def _markdown(table: list[dict[str, Any]], x: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _label(key: tuple, varying: list[int]) -> str:
-    parts = [str(key[i]) if GROUP[i] == "method" else f"{GROUP[i]}={key[i]}" for i in varying if key[i] != ""]
-    return " ".join(parts) or str(key[1])
+def _labels(keys: list[tuple]) -> dict[tuple, str]:
+    """Legend names the way the tables do: the method, plus the tags that tell apart rows of the same method."""
+    out = {}
+    for key in keys:
+        same = [k for k in keys if k[1] == key[1]]
+        extra = [f"{GROUP[i].replace('_size', '')} {key[i]}" for i in (2, 3, 4)
+                 if len({k[i] for k in same}) > 1 and key[i] != ""]
+        out[key] = " ".join([str(key[1]), *extra])
+    return out
+
+
+def _groups(runs: list[dict], env: str) -> dict[tuple, list[dict]]:
+    groups: dict[tuple, list[dict]] = {}
+    for r in runs:
+        if r["status"] == "done" and r["env"] == env:
+            groups.setdefault(_key(r), []).append(r)
+    return groups
 
 
 def _plot(runs: list[dict], env: str, path: Path, x: str) -> None:
+    """Learning curves: median and interquartile band per configuration, at most five curves a panel."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    groups: dict[tuple, list[dict]] = {}
-    for r in runs:
-        if r["status"] == "done" and r["env"] == env:
-            groups.setdefault(_key(r), []).append(r)
+    groups = _groups(runs, env)
     keys = list(groups)
-    varying = [i for i in range(1, len(GROUP)) if len({k[i] for k in keys}) > 1] or [1]
+    labels = _labels(keys)
     panels = [keys[i:i + MAX_CURVES] for i in range(0, len(keys), MAX_CURVES)]
     cols = min(len(panels), 3)
     nrows = math.ceil(len(panels) / cols)
@@ -220,18 +232,20 @@ def _plot(runs: list[dict], env: str, path: Path, x: str) -> None:
     colors = plt.get_cmap("tab10")
     thr = _threshold(env)
     for ax, panel in zip(axes.ravel(), panels):
+        lowest = math.inf
         for j, key in enumerate(panel):
             xs = sorted({p[x] for r in groups[key] for p in r["_points"]})
+            lowest = min(lowest, xs[0])
             curves = np.array([[{p[x]: p["eval_return"] for p in r["_points"]}.get(v, np.nan) for v in xs]
                                for r in groups[key]], dtype=float)
             med = np.nanmedian(curves, axis=0)
             lo, hi = np.nanpercentile(curves, 25, axis=0), np.nanpercentile(curves, 75, axis=0)
-            ax.plot(xs, med, color=colors(j), lw=1.4, label=f"{_label(key, varying)} (n={len(curves)})")
+            ax.plot(xs, med, color=colors(j), lw=1.4, label=f"{labels[key]} (n={len(curves)})")
             ax.fill_between(xs, lo, hi, color=colors(j), alpha=0.18, lw=0)
         if thr is not None:
             ax.axhline(thr, color="0.4", lw=0.8, ls="--")
-        if x == "episode":
-            ax.set_xscale("symlog", linthresh=10)
+        if x == "episode" and lowest > 0:
+            ax.set_xscale("log")
         ax.set_xlabel("env steps" if x == "step" else "episodes")
         ax.legend(fontsize=7)
     for ax in axes.ravel()[len(panels):]:
@@ -239,6 +253,37 @@ def _plot(runs: list[dict], env: str, path: Path, x: str) -> None:
     for ax in axes[:, 0]:
         ax.set_ylabel("evaluation return (median, IQR)")
     fig.suptitle(env, fontsize=10)
+    fig.tight_layout()
+    atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=110))
+    plt.close(fig)
+
+
+def _plot_hold(runs: list[dict], env: str, path: Path, x: str) -> None:
+    """First hold per configuration: the median as a point, the range over the seeds that held as a bar."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = _groups(runs, env)
+    keys = list(groups)
+    labels = _labels(keys)
+    fig, ax = plt.subplots(figsize=(6.5, 0.9 + 0.32 * len(keys)))
+    last = max((p[x] for rs in groups.values() for r in rs for p in r["_points"]), default=1)
+    for i, key in enumerate(keys):
+        s = seed_summary([r["_m"]["first_hold"] for r in groups[key]])
+        if not math.isnan(s["min"]):
+            ax.plot([s["min"], s["max"]], [i, i], color="0.55", lw=2)
+        if math.isnan(s["median"]):
+            ax.plot([last], [i], marker=">", color="tab:red", ls="")
+        else:
+            ax.plot([s["median"]], [i], marker="o", color="tab:blue", ls="")
+        ax.text(last, i, f"  never {s['n_never']}/{s['n']}" if s["n_never"] else "", va="center", fontsize=7)
+    ax.set_yticks(range(len(keys)), [labels[k] for k in keys], fontsize=7)
+    ax.invert_yaxis()
+    ax.set_xlim(left=0, right=last * 1.15)
+    ax.set_xlabel(f"first hold ({'env steps' if x == 'step' else 'episodes'}): median (dot, > = never), range (bar)")
+    ax.set_title(f"{env}: threshold {_threshold(env)}", fontsize=9)
     fig.tight_layout()
     atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=110))
     plt.close(fig)
@@ -304,6 +349,8 @@ def write_report(study: Study, entries: Sequence[StoredRun], store: RunStore, fo
                  + "".join(f"- {n}\n" for n in gate_closed))
     for env in sorted({r["env"] for r in runs if r["status"] == "done"}):
         _plot(runs, env, folder / f"{env.replace('/', '_')}.png", x)
+        if _threshold(env) is not None:
+            _plot_hold(runs, env, folder / f"{env.replace('/', '_')}_first_hold.png", x)
     if study.report is not None:
         public = [{**{k: v for k, v in r.items() if not k.startswith("_")}, **r["_m"]} for r in runs]
         extra = study.report(rows, public, folder)
