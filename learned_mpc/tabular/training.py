@@ -127,7 +127,8 @@ class TabularRun:
     env_id : str, default "CliffWalking-v1"
         Gymnasium id of an env with Discrete observation and action spaces.
     seed : int, default 0
-        Seed of the run's generator and of the envs' first reset.
+        Seed of the run's generator and of the training env's first reset; the greedy evaluations run with the
+        harness seed ``episode_seed(seed, 1)``.
     """
 
     def __init__(self, config: TabularConfig, env_id: str = "CliffWalking-v1", seed: int = 0) -> None:
