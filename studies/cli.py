@@ -58,8 +58,19 @@ def _run_study_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``mpc-bridge`` (sub-commands ``train``, ``study``, ``demo``)."""
+def build_parser(*, list_studies: bool = True) -> argparse.ArgumentParser:
+    """The argument parser of ``mpc-bridge`` (sub-commands ``train``, ``study``, ``demo``).
+
+    Parameters
+    ----------
+    list_studies : bool, default True
+        Name the registered studies in ``study --help`` (imports the study catalog).
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The parser.
+    """
     from learned_mpc.run import ALGOS
 
     parser = argparse.ArgumentParser(prog="mpc-bridge", description=__doc__)
@@ -88,7 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
     st = sub.add_parser("study", help="run a study (grid of runs) and write results.csv, summary.md, PNGs",
                         description="Run (or resume) a registered study: its runs live in the run store OUT/runs "
                                     "(keyed by identity, shared between studies), its report in OUT/NAME.",
-                        epilog=_study_list(), formatter_class=argparse.RawDescriptionHelpFormatter)
+                        epilog=_study_list() if list_studies else None,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
     st.add_argument("name", nargs="?", help="the study (see --list)")
     st.add_argument("--list", action="store_true", help="name every study with its one-line description")
     st.add_argument("--quick", action="store_true", help="the study's quick preset (minutes)")
@@ -108,7 +120,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``mpc-bridge`` console script."""
-    args = build_parser().parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser(list_studies="study" in argv).parse_args(argv)
     try:
         if args.command == "train":
             from learned_mpc.run import TrainOptions, train
