@@ -198,11 +198,17 @@ def test_bad_solver_options_raise_value_error_listing_valid_ones(solver):
                                di(solver).solve([0.2, 0.1]).u, atol=1e-6)
 
 
+LOOSE = {"osqp": {"polishing": False, "eps_abs": 1e-4, "eps_rel": 1e-4},
+         "casadi": {"osqp": {"polish": False, "eps_abs": 1e-4, "eps_rel": 1e-4}}, "daqp": None}
+
+
+@pytest.mark.parametrize("loose", [False, True], ids=["default", "loose"])
 @pytest.mark.parametrize("solver", SOLVERS)
-def test_cost_is_the_cost_of_the_returned_plan(solver):
+def test_cost_is_the_cost_of_the_returned_plan(solver, loose):
+    # before: OSQP and CasADi reported the solver's objective (6e-7 relative off the plan at eps 1e-4)
     G, E = np.diag([1.0, 2.0]), np.array([[0.5]])
     mpc = L.LinearMPC((A, B), G, E, 6, "dare", u_min=-1, u_max=1, x_max=[1.0, np.inf], solver=solver,
-                      x_ref=[0.5, 0.0], rate_weight=0.3)
+                      x_ref=[0.5, 0.0], rate_weight=0.3, solver_options=LOOSE[solver] if loose else None)
     r = mpc.solve([0.0, 0.0], u_prev=[0.2])
     dx, du = r.x - [0.5, 0.0], np.diff(np.r_[[[0.2]], r.u], axis=0)
     J = sum(dx[k] @ G @ dx[k] + r.u[k] @ E @ r.u[k] + du[k] @ (0.3 * du[k]) for k in range(6)) + dx[6] @ mpc.P @ dx[6]
