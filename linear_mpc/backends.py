@@ -20,10 +20,11 @@ __all__ = ["Outcome", "OSQPBackend", "DAQPBackend", "CasadiBackend", "make_backe
 
 SOLVERS = ("osqp", "daqp", "casadi")
 
-#: OSQP settings used by default. Without polishing (polishing costs about 1.5-1.8x per step on the OSQP
-#: documentation's quadcopter) and with eps_abs = eps_rel = 1e-8: the first inputs agree with an exact solve to
-#: 1e-4 on the test suite's problems, including near-degenerate ones where a polished eps = 1e-6 solution can fall
-#: back on the unpolished ADMM iterate (OSQP's own eps = 1e-3 is far too loose).
+#: OSQP settings used by default. Without polishing (a second, direct solve per step) and with eps_abs = eps_rel =
+#: 1e-8: the plans agree with an exact solve to 1e-4 on the test suite's problems, including near-degenerate and
+#: successive-linearisation ones where a polished eps = 1e-6 solve falls back on the unpolished ADMM iterate when
+#: polishing fails (1.3e-3 off on python-control's steering example); OSQP's own eps = 1e-3 is far too loose. On the
+#: OSQP documentation's quadcopter the backend costs 0.89-1.12x the documented raw loop (benchmarks/mpc_solvers.py).
 OSQP_DEFAULTS: dict[str, Any] = {
     "eps_abs": 1e-8,
     "eps_rel": 1e-8,
@@ -435,9 +436,10 @@ class CasadiBackend:
     Notes
     -----
     The osqp plugin runs at eps 1e-9 with polishing and *without* a primal warm start: after a change of the
-    constraint matrix (LTV, successive linearisation) a warm-started, polished eps 1e-7 solve could stop at a plan
-    2.6e-3 away from the optimum on python-control's steering example and still report success. CasADi's osqp
-    plugin does not report iterations (``iterations`` is None then).
+    constraint matrix (LTV, successive linearisation) a warm-started, polished eps 1e-7 solve stopped up to 8e-4
+    away from the optimum on python-control's steering example and still reported success
+    (tests/test_linear_mpc_third_party.py). CasADi's osqp plugin does not report iterations (``iterations`` is
+    None then).
     """
 
     name = "casadi"
