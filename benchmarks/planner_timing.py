@@ -54,11 +54,29 @@ PROBLEMS = {
 }
 
 PLANNERS = {
-    "CEM 256x6 float32 (default)": dict(method="cem", samples=256, elites=32, iterations=6),
-    "CEM 512x30 float64 (LQ-exact)": dict(method="cem", samples=512, elites=32, iterations=30, momentum=0.3,
-                                          dtype="float64"),
-    "MPPI 256x6 float32": dict(method="mppi", samples=256, iterations=6, temperature=0.01, noise_std=0.3),
+    "CEM 128x4 + L-BFGS 15 float32 (default)": dict(),
+    "CEM 256x6 float32 (old default)": dict(method="cem", samples=256, elites=32, iterations=6, keep_elites=False,
+                                            grad_steps=0),
+    "CEM 512x30 float64 (old LQ-exact)": dict(method="cem", samples=512, elites=32, iterations=30, momentum=0.3,
+                                              dtype="float64", keep_elites=False, grad_steps=0),
+    "MPPI 256x6 float32": dict(method="mppi", samples=256, iterations=6, temperature=0.01, noise_std=0.3,
+                               grad_steps=0),
 }
+
+# The accuracy sweep (``--sweep``): the LQ checks of tests/test_planner_lq.py, N = 1..10, input bound 10 (not
+# active from the test states), first action against LinearMPC(P="dare") after a reset (no shifted plan).
+SWEEP_SYSTEMS = ("double integrator (n=2, m=1)", "two masses (n=4, m=2)")
+SWEEP_BOUND = 10.0
+SWEEP_CONFIGS = {
+    "CEM 256x32x6 (old default)": dict(samples=256, elites=32, iterations=6, keep_elites=False, grad_steps=0),
+    "CEM 256x32x15": dict(samples=256, elites=32, iterations=15, keep_elites=False, grad_steps=0),
+    **{f"CEM {s}x16x{i}" + (f" + L-BFGS {g}" if g else ""): dict(samples=s, elites=16, iterations=i, grad_steps=g)
+       for s in (64, 128, 256) for i in (2, 4, 8) for g in (0, 10, 15, 25)},
+    "CEM 128x16x30": dict(samples=128, elites=16, iterations=30, grad_steps=0),
+    "CEM 128x16x4 + Adam 15": dict(samples=128, elites=16, iterations=4, grad_steps=15, grad_method="adam"),
+    "CEM 128x16x4 + Adam 50": dict(samples=128, elites=16, iterations=4, grad_steps=50, grad_method="adam"),
+}
+DEFAULT_CONFIG = "CEM 128x16x4 + L-BFGS 15"
 
 
 def lq_callables(problem, dtype):
@@ -103,6 +121,119 @@ def run_loop(env, ctrl, reference, x0s, steps):
     return np.array(times), np.array(cpu), (max(errs) if errs else 0.0), total
 
 
+def _lq_terminal_q(problem, dtype):
+    """SPEC 4's terminal critic ``Q(s, a) = -(s'Gs + a'Ea + (As+Ba)'P(As+Ba))`` and the LQR policy ``-Ks``."""
+    dyn, rew, value = lq_callables(problem, dtype)
+    Kt = torch.as_tensor(problem.gain(), dtype=dtype)
+
+    def q(s, a):
+        return rew(s, a) + value(dyn(s, a))
+
+    def pi(s):
+        return -s @ Kt.T
+
+    return dyn, rew, q, pi
+
+
+def sweep_case(cfg, problem, horizon, states, reference, seed):
+    """First-action errors and per-act CPU / wall ms of one planner configuration on one LQ case."""
+    dyn, rew, q, pi = _lq_terminal_q(problem, torch.float32)
+    space = gym.spaces.Box(-SWEEP_BOUND, SWEEP_BOUND, (problem.m,), np.float32)
+    planner = LearnedMPC(dyn, rew, q, horizon, space, terminal_policy=pi, seed=seed, **cfg)
+    errs, cpu, wall = [], [], []
+    for x, ref in zip(states, reference):
+        planner.reset()
+        a = planner.act(x)
+        cpu.append(planner.cpu_times[-1])
+        wall.append(planner.solve_times[-1])
+        errs.append(float(np.max(np.abs(a - ref)) / max(1.0, np.max(np.abs(ref)))))
+    return errs, cpu, wall
+
+
+def run_sweep(n_states):
+    """The LQ accuracy sweep: every SWEEP_CONFIGS entry, plus CEM alone given the default's CPU time per case."""
+    cases = []
+    for pname in SWEEP_SYSTEMS:
+        A, B, G, E = PROBLEMS[pname][:4]
+        env = gym.make("mpc_bridge/LinearQuadratic-v0", A=A, B=B, G=G, E=E, u_min=-SWEEP_BOUND, u_max=SWEEP_BOUND)
+        problem = env.unwrapped.problem
+        for N in range(1, 11):
+            states = np.random.default_rng(100 + N).uniform(-1.0, 1.0, (n_states, A.shape[0]))
+            mpc = LinearMPC((A, B), G, E, N, P="dare", u_min=-SWEEP_BOUND, u_max=SWEEP_BOUND, solver="daqp")
+            reference = [mpc.control(x) for x in states]
+            cases.append((pname, N, problem, states, reference))
+    table = {}
+    for name, cfg in SWEEP_CONFIGS.items():
+        table[name] = {(p, N): sweep_case(cfg, prob, N, xs, ref, seed=N) for p, N, prob, xs, ref in cases}
+        print(f"{name:32s} " + _sweep_line(table[name]), flush=True)
+    # CEM alone at the default's time: per case, iterations = 4 x (default CPU time / CEM 128x16x4 CPU time)
+    matched = {}
+    for p, N, prob, xs, ref in cases:
+        t_default = np.median(table[DEFAULT_CONFIG][(p, N)][1])
+        t_cem = np.median(table["CEM 128x16x4"][(p, N)][1])
+        iters = max(4, int(round(4 * t_default / t_cem)))
+        matched[(p, N)] = sweep_case(dict(samples=128, elites=16, iterations=iters, grad_steps=0), prob, N, xs, ref,
+                                     seed=N) + (iters,)
+    table["CEM 128x16 alone, the default's CPU time"] = {k: v[:3] for k, v in matched.items()}
+    print(f"{'CEM alone at equal time':32s} " + _sweep_line(table["CEM 128x16 alone, the default's CPU time"])
+          + "  iterations " + " ".join(str(v[3]) for v in matched.values()), flush=True)
+    return table, matched
+
+
+def _sweep_stats(cases):
+    errs = np.concatenate([v[0] for v in cases.values()])
+    cpu = np.concatenate([v[1] for v in cases.values()])
+    wall = np.concatenate([v[2] for v in cases.values()])
+    n10 = [v for (p, N), v in cases.items() if N == 10]
+    worst_by_sys = {p: max(max(v[0]) for (q, N), v in cases.items() if q == p) for p in SWEEP_SYSTEMS}
+    return dict(worst=errs.max(), median=np.median(errs), within=np.mean(errs <= 0.01), cpu=np.median(cpu) * 1e3,
+                wall=np.median(wall) * 1e3, cpu10=np.median(np.concatenate([v[1] for v in n10])) * 1e3,
+                worst_di=worst_by_sys[SWEEP_SYSTEMS[0]], worst_tm=worst_by_sys[SWEEP_SYSTEMS[1]])
+
+
+def _sweep_line(cases):
+    st = _sweep_stats(cases)
+    return (f"worst err {st['worst']:.1e} (n=2 {st['worst_di']:.1e}, n=4 {st['worst_tm']:.1e}) "
+            f"median {st['median']:.1e} within 1% {st['within']:.0%}  CPU ms/act median {st['cpu']:.2f} "
+            f"(N=10: {st['cpu10']:.2f})")
+
+
+def pendulum_step(s, a):
+    """Pendulum-v1's exact step on observations ``(cos th, sin th, th_dot)``, batched torch: ``(s', r)``."""
+    th = torch.atan2(s[:, 1], s[:, 0])
+    thd = s[:, 2]
+    u = a[:, 0].clamp(-2.0, 2.0)
+    new_thd = (thd + (3 * 10.0 / 2 * torch.sin(th) + 3.0 * u) * 0.05).clamp(-8.0, 8.0)
+    new_th = th + new_thd * 0.05
+    reward = -(th**2 + 0.1 * thd**2 + 0.001 * u**2)
+    return torch.stack([torch.cos(new_th), torch.sin(new_th), new_thd], 1), reward
+
+
+def run_pendulum(episodes, horizon=20):
+    """Pendulum-v1 swing-up with the exact model: default vs CEM alone, and CEM alone at the default's time."""
+    from mpc_bridge.evaluation import evaluate
+
+    def zero(s):
+        return torch.zeros(s.shape[0], dtype=s.dtype)
+
+    space = gym.make("Pendulum-v1").action_space
+    rows = {}
+
+    def one(label, **kw):
+        planner = LearnedMPC(pendulum_step, None, zero, horizon, space, seed=0, **kw)
+        res = evaluate(planner, "Pendulum-v1", episodes, 0, label=label).summary()
+        rows[label] = (res["return_mean"], res["return_std"], 1e3 * float(np.median(planner.cpu_times)),
+                       1e3 * float(np.median(planner.solve_times)))
+        print(f"pendulum {label:40s} return {rows[label][0]:8.1f} +- {rows[label][1]:6.1f}  CPU ms/act "
+              f"{rows[label][2]:.2f}", flush=True)
+
+    one("CEM 128x16x4 + L-BFGS 15 (default)")
+    one("CEM 128x16x4", grad_steps=0)
+    iters = max(4, int(round(4 * rows["CEM 128x16x4 + L-BFGS 15 (default)"][2] / rows["CEM 128x16x4"][2])))
+    one(f"CEM 128x16x{iters} (the default's CPU time)", iterations=iters, grad_steps=0)
+    return rows
+
+
 def main(argv=None) -> int:
     """Run the benchmark; write its section of ``benchmarks/RESULTS.md`` unless ``--quick``.
 
@@ -116,8 +247,16 @@ def main(argv=None) -> int:
     parser.add_argument("--starts", type=int, default=3, help="initial states per problem")
     parser.add_argument("--horizons", type=int, nargs="+", default=[5, 10, 20])
     parser.add_argument("--quick", action="store_true", help="a few steps, print only")
+    parser.add_argument("--sweep-only", action="store_true",
+                        help="only the accuracy sweep and the Pendulum comparison, print only")
+    parser.add_argument("--sweep-states", type=int, default=5, help="states per (system, N) in the sweep")
+    parser.add_argument("--pendulum-episodes", type=int, default=3)
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
+    if args.sweep_only:
+        run_sweep(args.sweep_states)
+        run_pendulum(args.pendulum_episodes)
+        return 0
     if args.quick:
         args.steps, args.starts, args.horizons = 5, 1, [5]
 

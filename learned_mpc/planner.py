@@ -725,9 +725,14 @@ class LearnedMPC:
                 if not torch.all(torch.isfinite(grad)):
                     return None  # a diverging rollout: keep the sampled plan (no reason to switch off)
                 if cfg.grad_method == "lbfgs":
+                    # Stop at the iteration budget, or once the gradient has shrunk by eps or the step (or the change
+                    # of the objective) is below eps**2. A looser stop on the objective's change (a few eps |J|)
+                    # saves little and costs accuracy in float32: the gradient resolves the optimum better than
+                    # the objective's round-off does.
+                    eps = torch.finfo(self._dtype).eps
                     opt: torch.optim.Optimizer = torch.optim.LBFGS(
                         [z], lr=1.0, max_iter=cfg.grad_steps, line_search_fn="strong_wolfe",
-                        tolerance_grad=1e-12, tolerance_change=1e-14, history_size=20,
+                        tolerance_grad=float(eps * grad.abs().max()), tolerance_change=eps**2, history_size=20,
                     )
                     first = [loss]
 

@@ -1,15 +1,17 @@
 """LearnedMPC with the true LQ model, reward and terminal value picks equ6's first action (SPEC section 4).
 
-With ``s' = As + Ba``, reward ``-(s'Gs + a'Ea)``, gamma = 1 and terminal value ``-s'Ps`` (P the DARE solution),
-equ8's objective is minus equ6's cost, so both pick the same first action, ``-K s`` for every horizon. The truth
-is ``linear_mpc.LinearMPC(P="dare")`` (DAQP, an exact active-set QP solver) and the bridge's LQR gain.
+With ``s' = As + Ba``, reward ``-(s'Gs + a'Ea)``, gamma = 1 and terminal value ``-s'Ps`` (P the DARE solution), or
+the terminal critic ``Q(s, a) = -(s'Gs + a'Ea + (As+Ba)'P(As+Ba))`` at the LQR policy ``a = -Ks`` (SPEC 4), equ8's
+objective is minus equ6's cost, so both pick the same first action, ``-K s`` for every horizon. The truth is
+``linear_mpc.LinearMPC(P="dare")`` (DAQP, an exact active-set QP solver) and the bridge's LQR gain.
 
-Stated tolerance: with CEM in float64 at 512 samples, 32 elites, 30 iterations, momentum 0.3 and an initial std
-covering the optimum, ``|a - a_mpc|_inf <= 1e-3 max(1, |a_mpc|_inf)`` on problems whose condensed Hessian has a
-condition number up to about 20 (below: the double integrator for N <= 8, the 3-state unstable system for
-N <= 3). A diagonal-Gaussian sampler slows down on worse-conditioned problems (measured: the 3-state system at
-N = 8, condition 279, reaches only about 3e-2 with 1024 samples and 50 iterations). MPPI (fixed covariance)
-reaches ``1e-2 max(1, |a_mpc|_inf)`` on the double integrator for N <= 3.
+Stated tolerance of the defaults (CEM 128 samples x 4 iterations, 16 elites, then L-BFGS for 15 iterations, float32):
+``|a - a_mpc|_inf <= 1e-2 max(1, |a_mpc|_inf)`` on the double integrator and a 4-state system (two coupled masses,
+m = 2) for N = 1..10 and on a 3-state unstable system (m = 2) at N = 3 and 8, from cold (no shifted plan). Sampling
+alone cannot get there on the ill-conditioned cases (its diagonal Gaussian stalls): the same defaults with
+``grad_steps=0`` are off by more than 10% on the 4-state system at N = 10 (measured 0.4-1.0 over N = 1..10, see
+``benchmarks/planner_timing.py --sweep-only``). MPPI (fixed covariance) reaches ``1e-2 max(1, |a_mpc|_inf)`` on the
+double integrator for N <= 3.
 """
 
 import gymnasium as gym
@@ -23,15 +25,22 @@ from linear_mpc import LinearMPC
 from mpc_bridge.lq import LQProblem
 
 DINT = (np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.005], [0.1]]), np.eye(2), np.array([[0.1]]))
+TWO_MASSES = (
+    np.array([[1.0, 0.1, 0.0, 0.0], [-0.1, 0.98, 0.1, 0.0], [0.0, 0.0, 1.0, 0.1], [0.1, 0.0, -0.1, 0.98]]),
+    np.array([[0.005, 0.0], [0.1, 0.0], [0.0, 0.005], [0.0, 0.1]]),
+    np.eye(4),
+    0.1 * np.eye(2),
+)
 UNSTABLE = (
     np.array([[1.1, 0.2, 0.0], [0.0, 0.9, 0.3], [0.1, 0.0, 0.95]]),
     np.array([[1.0, 0.0], [0.0, 0.5], [0.3, 1.0]]),
     np.diag([1.0, 2.0, 0.5]),
     np.diag([0.5, 1.0]),
 )
-SYSTEMS = {"double-integrator": (DINT, 5.0), "unstable-3x2": (UNSTABLE, 1.0)}
+SYSTEMS = {"double-integrator": (DINT, 5.0), "unstable-3x2": (UNSTABLE, 1.0), "two-masses": (TWO_MASSES, 5.0)}
 CEM = dict(samples=512, elites=32, iterations=30, momentum=0.3, dtype="float64")
 TOL = 1e-3
+BOUND = 10.0  # input bound of the defaults test: not active on the optimal plans from its states (checked)
 
 
 def _states(n, k=3, seed=0):
@@ -44,6 +53,55 @@ def _err(a, ref):
 
 def _unbounded(m):
     return gym.spaces.Box(-np.inf, np.inf, (m,), np.float64)
+
+
+def _critic_terminal(problem):
+    """SPEC 4's terminal critic Q*(s, a) with P from the DARE, and the LQR policy pi(s) = -K s (torch, float32)."""
+    dyn, rew, value = problem.torch_model()
+    K = torch.as_tensor(problem.gain(), dtype=torch.float32)
+
+    def q(s, a):
+        return rew(s, a) + value(dyn(s, a))
+
+    def pi(s):
+        return -s @ K.T
+
+    return dyn, rew, q, pi
+
+
+def _defaults_errors(system, horizon, **settings):
+    A, B, G, E = system
+    problem = LQProblem(A, B, G, E)
+    dyn, rew, q, pi = _critic_terminal(problem)
+    space = gym.spaces.Box(-BOUND, BOUND, (B.shape[1],), np.float32)
+    mpc = LinearMPC((A, B), G, E, horizon, P="dare", u_min=-BOUND, u_max=BOUND, solver="daqp")
+    planner = LearnedMPC(dyn, rew, q, horizon, space, terminal_policy=pi, seed=horizon, **settings)
+    errs = []
+    for x in _states(A.shape[0], seed=100 + horizon):
+        res = mpc.solve(x)
+        assert np.max(np.abs(res.u)) < BOUND  # the bound is inactive, so equ6 is the unconstrained LQR
+        assert res.u[0] == pytest.approx(problem.optimal_action(x), abs=1e-6)
+        planner.reset()
+        errs.append(_err(planner.act(x), res.u[0]))
+    return errs
+
+
+@pytest.mark.parametrize("horizon", range(1, 11))
+@pytest.mark.parametrize("system", ["double-integrator", "two-masses"])
+def test_defaults_match_linear_mpc_dare_within_one_percent(system, horizon):
+    errs = _defaults_errors(SYSTEMS[system][0], horizon)
+    assert max(errs) <= 1e-2, errs
+
+
+@pytest.mark.parametrize("horizon", [3, 8])
+def test_defaults_on_the_ill_conditioned_unstable_system(horizon):
+    # N = 8: the condensed Hessian's condition number is 279, where CEM alone stalled near 3e-2.
+    assert max(_defaults_errors(UNSTABLE, horizon)) <= 1e-2
+
+
+def test_sampling_alone_misses_one_percent():
+    # The same defaults without the gradient refinement: the diagonal Gaussian stalls on the 4-state system.
+    assert max(_defaults_errors(TWO_MASSES, 10, grad_steps=0)) > 0.1
 
 
 @pytest.mark.parametrize(
