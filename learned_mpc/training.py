@@ -236,9 +236,9 @@ def train_deep(options: TrainOptions, *, stop_after_checkpoints: int | None = No
     eval_env = None
     try:
         eval_env = make_env(env_id, run.env_kwargs)
+        torch.set_num_threads(config.torch_threads)
         agent = make_agent(algo, env_id, env, config, seed=_seed(seed, 2))
         _check_eval_interval(run)
-        torch.set_num_threads(config.torch_threads)
         with folder:
             return _train(folder, options, config, run, env, eval_env, agent)
     finally:
