@@ -186,14 +186,15 @@ def test_paper_cliffwalking_quick_study(tmp_path):
     rows = read_csv(folder / "results.csv")
     methods = {r["method"] for r in rows}
     assert {"n-step-td n=1", "n-step-td n=6", "dyna-q", "dyna-q 40 planning", "dyna-mpc N=2", "dyna-mpc N=6"} <= methods
-    assert len(rows) == 11 * 60  # 11 methods x 1 seed x a greedy evaluation after each of 60 episodes
+    assert len(rows) == 17 * 60  # 17 methods (6 are update-form ablations) x 1 seed x an evaluation per episode
     assert {r["seed"] for r in rows} == {"100"}  # reporting seeds start at 100
     final = {r["method"]: float(r["eval_return"]) for r in rows if r["episode"] == "60"}
     assert final["dyna-mpc N=6"] == -13.0  # the optimal return of CliffWalking (13 steps of -1)
-    assert len(get_study("paper-cliffwalking").build(False, None, None)) == 11 * 10
+    assert len(get_study("paper-cliffwalking").build(False, None, None)) == 17 * 10
     # tabular-cliffwalking's paper rows are the very runs of paper-cliffwalking (shared in the store)
     store = RunStore(tmp_path / "runs")
-    paper = {store.entry(s).identity for s in get_study("paper-cliffwalking").build(False, 1, None)}
+    paper = {store.entry(s).identity for s in get_study("paper-cliffwalking").build(False, 1, None)
+             if "dyna_mpc_update" not in s.options["overrides"]}  # the update-form ablations are its own
     fair = {store.entry(s).identity for s in get_study("tabular-cliffwalking").build(False, 1, None)}
     assert len(paper) == 11 and len(fair) == 26 and paper <= fair
 
