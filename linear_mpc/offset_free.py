@@ -113,7 +113,8 @@ class OffsetFreeMPC:
     mpc : LinearMPC
         The MPC on the nominal model ``(mpc.A, mpc.B)``; its weights, bounds, rate weight and backend are used
         as they are. Each step it is solved with ``x_ref = x_s``, ``u_ref = u_s`` and the affine dynamics
-        ``(A, B, B_d d_hat)``.
+        ``(A, B, B_d d_hat)``. ``terminal_set="equality"`` then means ``x_N = x_s``; ``"invariant"`` (a set
+        around the origin) is refused, and an ``(H, h)`` set stays where it is, in absolute coordinates.
     setpoint : array_like (n_c,), optional
         Set-point ``r`` of the tracked outputs (default zeros); settable later (:attr:`setpoint`).
     **options
@@ -153,6 +154,9 @@ class OffsetFreeMPC:
             raise TypeError(f"mpc must be a linear_mpc.LinearMPC, got {type(mpc).__name__}")
         import control
 
+        if getattr(mpc, "terminal_set", None) == "invariant":
+            raise ValueError("mpc has terminal_set='invariant', a set around the origin that does not move with the "
+                             "target (x_s, u_s): use terminal_set='equality' (x_N = x_s) or None")
         self.mpc = mpc
         A, B = np.asarray(mpc.A, dtype=float), np.asarray(mpc.B, dtype=float)
         n, m = B.shape

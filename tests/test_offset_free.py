@@ -170,3 +170,19 @@ def test_protocol_determinism_and_errors():
         L.OffsetFreeMPC(mpc, tracked=POSITION, observer_gain=1.0)
     with pytest.raises(TypeError):
         L.OffsetFreeMPC((A2, B2), tracked=POSITION)
+    invariant = L.LinearMPC((A2, B2), G2, E2, 10, "dare", u_min=-1, u_max=1, x_min=[-5, -5], x_max=[5, 5],
+                            terminal_set="invariant")
+    with pytest.raises(ValueError, match="terminal_set='invariant'"):
+        L.OffsetFreeMPC(invariant, tracked=POSITION)
+
+
+def test_equality_terminal_constraint_follows_the_target():
+    def plant(x, u):
+        return A2 @ x + 0.7 * B2 @ (u + 0.3)
+
+    mpc = L.LinearMPC((A2, B2), G2, E2, 20, "dare", u_min=-2, u_max=2, solver="daqp", terminal_set="equality")
+    of = L.OffsetFreeMPC(mpc, setpoint=[1.0], tracked=POSITION)
+    x, _ = run(of, plant, [0.0, 0.0], 300)
+    assert abs(x[0] - 1.0) < 1e-6
+    np.testing.assert_allclose(mpc.solve(of.x_hat, x_ref=of.target[0], u_ref=of.target[1],
+                                         dynamics=(A2, B2, B2 @ of.d_hat)).x[-1], of.target[0], atol=1e-9)
