@@ -96,8 +96,8 @@ def disturbance_model(A: np.ndarray, B: np.ndarray, C: np.ndarray, disturbance: 
         raise ValueError(
             f"disturbance {disturbance if isinstance(disturbance, str) else '(B_d, C_d)'!s}: the augmented system is "
             f"not detectable (rank [[A - I, B_d], [C, C_d]] = {np.linalg.matrix_rank(M)} < n + n_d = {n + nd}); "
-            "an output disturbance cannot be told from an integrating state: use disturbance='input' "
-            "or fewer disturbance channels"
+            "the measurements cannot tell this disturbance from the state (e.g. an output bias on an integrating "
+            "plant): use disturbance='input', or fewer or other disturbance channels"
         )
     return Bd, Cd
 
