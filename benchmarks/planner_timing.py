@@ -7,10 +7,16 @@ controller: median and 90th-percentile wall time of one ``act`` call, the ratio 
 first-action error against DAQP at the same states (``|a - a_mpc|_inf / max(1, |a_mpc|_inf)``) and the
 closed-loop return relative to DAQP's.
 
+Also (written to the same section): the accuracy sweep over the planner's settings on the LQ checks of
+``tests/test_planner_lq.py`` (N = 1..10, double integrator and two masses; the evidence behind the defaults),
+CEM alone given the default's CPU time, and a Pendulum-v1 swing-up with the exact model (default, CEM alone,
+CEM alone at the default's CPU time).
+
 Run::
 
-    /work/venv/bin/python benchmarks/planner_timing.py            # writes the "planner_timing" section
-    /work/venv/bin/python benchmarks/planner_timing.py --quick    # a smoke run, prints only
+    .venv/bin/python benchmarks/planner_timing.py                 # writes the "planner_timing" section
+    .venv/bin/python benchmarks/planner_timing.py --sweep-only    # the sweep and Pendulum only, prints only
+    .venv/bin/python benchmarks/planner_timing.py --quick         # a smoke run, prints only
 """
 
 from __future__ import annotations
@@ -71,7 +77,7 @@ SWEEP_CONFIGS = {
     "CEM 256x32x6 (old default)": dict(samples=256, elites=32, iterations=6, keep_elites=False, grad_steps=0),
     "CEM 256x32x15": dict(samples=256, elites=32, iterations=15, keep_elites=False, grad_steps=0),
     **{f"CEM {s}x16x{i}" + (f" + L-BFGS {g}" if g else ""): dict(samples=s, elites=16, iterations=i, grad_steps=g)
-       for s in (64, 128, 256) for i in (2, 4, 8) for g in (0, 10, 15, 25)},
+       for s in (64, 128, 256) for i in (2, 4, 8) for g in (0, 10, 15)},
     "CEM 128x16x30": dict(samples=128, elites=16, iterations=30, grad_steps=0),
     "CEM 128x16x4 + Adam 15": dict(samples=128, elites=16, iterations=4, grad_steps=15, grad_method="adam"),
     "CEM 128x16x4 + Adam 50": dict(samples=128, elites=16, iterations=4, grad_steps=50, grad_method="adam"),
@@ -293,7 +299,7 @@ def main(argv=None) -> int:
 
     if args.quick:
         return 0
-    cmd = "/work/venv/bin/python benchmarks/planner_timing.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    cmd = ".venv/bin/python benchmarks/planner_timing.py " + " ".join(argv if argv is not None else sys.argv[1:])
     lines = [
         "## planner_timing: LearnedMPC (equ8, sampling) vs LinearMPC (equ6, QP) per control step",
         "",
@@ -313,6 +319,42 @@ def main(argv=None) -> int:
     ]
     for p, N, c, med, p90, cmed, ratio, err, rr in rows:
         lines.append(f"| {p} | {N} | {c} | {med:.3f} | {p90:.3f} | {cmed:.3f} | {ratio:.1f} | {err:.1e} | {rr:.5f} |")
+
+    table, matched = run_sweep(args.sweep_states)
+    pend = run_pendulum(args.pendulum_episodes)
+    lines += [
+        "",
+        "### Accuracy of the planner's settings on the LQ checks (how the defaults were chosen)",
+        "",
+        f"The checks of `tests/test_planner_lq.py`: double integrator and two masses, N = 1..10, {args.sweep_states} "
+        "states per (system, N) from U(-1, 1)^n, |u| <= 10 (inactive), true model and reward, SPEC 4's terminal "
+        "critic `Q*(s, a)` at the LQR policy, float32, first action after a reset (no shifted plan) against "
+        "`LinearMPC(P=\"dare\")` (DAQP). Error `|a - a_mpc|_inf / max(1, |a_mpc|_inf)`. Config `CEM SxExI + "
+        "L-BFGS G`: S samples, E elites, I iterations, then G L-BFGS iterations on the action sequence. CPU ms: "
+        "the planner's thread time per `act`, median over all cases and over the N = 10 cases.",
+        "",
+        "| config | worst err n=2 | worst err n=4 | median err | within 1% | CPU ms/act | CPU ms/act N=10 |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, cases in table.items():
+        st = _sweep_stats(cases)
+        mark = " **(default)**" if name == DEFAULT_CONFIG else ""
+        lines.append(f"| {name}{mark} | {st['worst_di']:.1e} | {st['worst_tm']:.1e} | {st['median']:.1e} | "
+                     f"{st['within']:.0%} | {st['cpu']:.2f} | {st['cpu10']:.2f} |")
+    iters = [v[3] for v in matched.values()]
+    lines += [
+        "",
+        "Equal wall time: the last row gives CEM alone (128x16) as many iterations as the default's measured CPU "
+        f"time per case affords ({min(iters)} to {max(iters)} iterations instead of 4 + L-BFGS).",
+        "",
+        f"Pendulum-v1 swing-up with the exact model, N = 20, no terminal value, {args.pendulum_episodes} episodes "
+        "(evaluation seed 0), mean ± std of the return:",
+        "",
+        "| planner | return | CPU ms/act | wall ms/act |",
+        "|---|---|---|---|",
+    ]
+    for label, (mean, std_, cms, wms) in pend.items():
+        lines.append(f"| {label} | {mean:.1f} ± {std_:.1f} | {cms:.2f} | {wms:.2f} |")
     update_section("planner_timing", "\n".join(lines))
     return 0
 

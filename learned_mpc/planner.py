@@ -430,26 +430,28 @@ class LearnedMPC:
         warm_start: bool = True,
         **kwargs: Any,
     ) -> LearnedMPC:
-        """A planner over a trained DDPG-MPC agent's learned model, reward and critic.
+        """A planner over a trained DDPG-MPC or DQN-MPC agent's learned model, reward and critic.
 
         The prediction model and stage reward are the agent's learned ``model(s, a) -> (s', r)`` (one call per
-        horizon step), the terminal value is its critic at its actor, ``Q(s_N, pi(s_N))`` (the bootstrap of
-        equ12), and the actor's plan warm-starts every step. Terminations in the rollout use the agent's known
-        termination function, or its learned termination head (``logit > 0``) when it has one instead.
+        horizon step). The terminal value is the bootstrap of equ12: for DDPG-MPC the critic at the actor,
+        ``Q(s_N, pi(s_N))``, with the actor's plan as warm start; for DQN-MPC (Discrete actions) ``max_a Q(s_N, a)``,
+        with the greedy policy ``argmax_a Q(s, a)`` as warm start. Terminations in the rollout use the agent's
+        known termination function, or its learned termination head (``logit > 0``) when it has one instead.
 
         Parameters
         ----------
-        agent : learned_mpc.agents.ddpg.DDPGAgent
-            A continuous-action agent with a learned model (``use_model=True``): it needs ``model``,
-            ``actor`` and ``critic``.
+        agent : learned_mpc.agents.ddpg.DDPGAgent or learned_mpc.agents.dqn.DQNAgent
+            An agent with a learned model (``use_model=True``): it needs ``model`` and ``critic`` (and ``actor``
+            when continuous).
         horizon : int
             Planning horizon N.
-        action_space : gymnasium.spaces.Box, optional
-            The env's action space; default a float32 Box on the agent's ``low`` and ``high``.
+        action_space : gymnasium.spaces.Box or gymnasium.spaces.Discrete, optional
+            The env's action space; default a float32 Box on the agent's ``low`` and ``high``, or
+            ``Discrete(agent.n_actions)``.
         gamma : float, optional
             Discount of equ8; default the agent's ``config.gamma``.
         warm_start : bool, default True
-            Use the actor as the proposal (warm start).
+            Use the actor (greedy policy) as the proposal (warm start).
         **kwargs
             Further :class:`LearnedMPC` keywords (``method``, ``seed``, ``config`` and
             :class:`PlannerConfig` fields).
@@ -458,17 +460,20 @@ class LearnedMPC:
         -------
         LearnedMPC
         """
-        for name in ("model", "actor", "critic"):
+        discrete = bool(getattr(agent, "discrete", False))
+        for name in ("model", "critic") if discrete else ("model", "actor", "critic"):
             if getattr(agent, name, None) is None:
                 raise ValueError(
-                    f"agent must have a learned model, an actor and a critic (a DDPG-MPC agent); it has no {name}"
+                    "agent must have a learned model and a critic (and an actor when continuous): a DDPG-MPC or "
+                    f"DQN-MPC agent; it has no {name}"
                 )
-        if getattr(agent, "discrete", False):
-            raise ValueError("agent must act in a continuous (Box) action space; the planner samples real actions")
         reject_unknown("LearnedMPC.from_agent", kwargs, ["method", "seed", "config", *PLANNER_FIELDS])
         if action_space is None:
-            action_space = gym.spaces.Box(np.asarray(agent.low, np.float32), np.asarray(agent.high, np.float32),
-                                          dtype=np.float32)
+            if discrete:
+                action_space = gym.spaces.Discrete(int(agent.n_actions))
+            else:
+                action_space = gym.spaces.Box(np.asarray(agent.low, np.float32), np.asarray(agent.high, np.float32),
+                                              dtype=np.float32)
         if gamma is None:
             gamma = float(agent.config.gamma)
         model = agent.model
@@ -485,6 +490,18 @@ class LearnedMPC:
             def termination(s_next: torch.Tensor) -> torch.Tensor:
                 return last["done"]  # the head of the transition dynamics() just predicted
 
+        if discrete:
+            critic = agent.critic
+            start = int(getattr(action_space, "start", 0))
+
+            def max_q(s: torch.Tensor) -> torch.Tensor:
+                return critic(s).max(1).values
+
+            def greedy(s: torch.Tensor) -> torch.Tensor:
+                return critic(s).argmax(1) + start
+
+            return cls(dynamics, None, max_q, horizon, action_space, gamma=gamma,
+                       proposal=greedy if warm_start else None, termination=termination, **kwargs)
         return cls(dynamics, None, agent.critic, horizon, action_space, gamma=gamma,
                    proposal=agent.actor if warm_start else None, terminal_policy=agent.actor,
                    termination=termination, **kwargs)

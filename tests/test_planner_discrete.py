@@ -215,3 +215,32 @@ def test_cartpole_balances_for_200_steps():
     # and the model is not the one doing the work alone: always pushing right falls within 200 steps
     env.reset(seed=0)
     assert any(env.step(1)[2] for _ in range(200))
+
+
+def test_from_agent_plans_over_a_dqn_mpc_agents_model_and_q():
+    # A (tiny, untrained) DQN-MPC agent on CartPole's dimensions with the known termination: the planner
+    # enumerates 2**3 plans over its learned model with terminal value max_a Q(s_N, a); the objective of its plan,
+    # recomputed by hand from the agent's nets, is the best of all 8.
+    from learned_mpc.agents.dqn import DQNAgent, DQNConfig
+
+    cfg = DQNConfig(use_model=True, horizon=2, hidden=(16, 16), model_hidden=(16, 16), gamma=0.9)
+    agent = DQNAgent(4, 2, cfg, termination_fn=cartpole_done, seed=0)
+    planner = LearnedMPC.from_agent(agent, 3, seed=0)
+    assert isinstance(planner.action_space, gym.spaces.Discrete) and planner.gamma == pytest.approx(0.9)
+    obs = np.array([0.01, -0.02, 0.03, 0.04], dtype=np.float32)
+    a = planner.act(obs)
+    assert a in (0, 1)
+
+    def by_hand(plan):
+        with torch.no_grad():
+            s, total = torch.as_tensor(obs[None]), 0.0
+            for k, ak in enumerate(plan):
+                s, r = agent.model(s, torch.tensor([int(ak)]))
+                total += 0.9**k * r.item()
+                if cartpole.terminated(s[0].numpy()):  # the known termination: no later reward, no bootstrap
+                    return total
+            return total + 0.9**3 * agent.critic(s).max(1).values.item()
+
+    values = {plan: by_hand(plan) for plan in itertools.product((0, 1), repeat=3)}
+    assert planner.last_result.value == pytest.approx(by_hand(planner.last_result.plan), rel=1e-5, abs=1e-5)
+    assert planner.last_result.value == pytest.approx(max(values.values()), rel=1e-5, abs=1e-5)
