@@ -326,10 +326,9 @@ class NonlinearMPC:
             x, u = ca.SX.sym("x", n), ca.SX.sym("u", m)
             J = ca.Function("J", [x, u], [ca.jacobian(self.F(x, u), x), ca.jacobian(self.F(x, u), u)])
             A0, B0 = (np.array(v) for v in J(x_lin, u_lin))
-            if not rate_pd or np.min(np.linalg.eigvalsh(E)) > 1e-12:
-                Pm = dare_terminal(A0, B0, G, E)
-            else:
+            if np.min(np.linalg.eigvalsh(E)) <= 1e-12 * max(1.0, np.abs(E).max()):
                 raise ValueError("P='dare' needs a positive definite E; give P as an array when E is semidefinite")
+            Pm = dare_terminal(A0, B0, G, E)
         elif P is None:
             Pm = np.zeros((n, n))
         else:

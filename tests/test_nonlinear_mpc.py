@@ -108,6 +108,8 @@ def test_rate_only_penalty_equals_linear_mpc_on_the_increment_model():
         L.NonlinearMPC(linear_step, G, np.zeros((1, 1)), N, P, n=2, m=1)
     with pytest.raises(ValueError, match="rate_weight is positive definite"):
         L.NonlinearMPC(linear_step, G, np.zeros((1, 1)), N, P, n=2, m=1, rate_weight=0.0)
+    with pytest.raises(ValueError, match="P='dare' needs a positive definite E"):
+        L.NonlinearMPC(linear_step, G, np.zeros((1, 1)), N, "dare", n=2, m=1, rate_weight=Rd)
 
 
 def test_per_solve_polytopic_values_and_their_reset():
