@@ -3,7 +3,9 @@
 n-step TD (n = 1..6), Dyna-Q and Dyna-MPC (N in {2, 3, 6}) on ``CliffWalking-v1`` with the paper's settings
 (α 0.1, γ 0.9, ε 0.01, 0.1 for n-step TD, 20 planning updates per real step), greedy evaluation after every
 episode, and Dyna-Q at 40 planning updates as the compute-matched peer of Dyna-MPC N = 2 (the same model
-look-ups per real step). Full preset: 10 seeds from 100, 500 episodes; ``--quick``: 2 seeds, 60 episodes.
+look-ups per real step). Dyna-MPC updates every pair of its model rollout (Algorithm 2, equ11/equ12); the
+sampled-pair and equ10 one-step forms are ablation rows; :mod:`studies.cliffwalking_report` draws the small
+multiples and the verdict per claim. Full preset: 10 seeds from 100, 500 episodes; ``--quick``: 2 seeds, 60 episodes.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import numpy as np
 
 from mpc_bridge.io import atomic_write_text, read_csv, write_csv
 from mpc_bridge.metrics import seed_summary
+from studies import cliffwalking_report
 from studies.spec import REPORT_SEED_MIN, RunSpec, Study, register_study
 
 __all__ = ["STUDY", "TABULAR_STUDY", "build", "build_tabular", "GRID", "TABULAR_GRID", "ENV", "compute_report"]
@@ -28,6 +31,8 @@ GRID: tuple[tuple[str, str, int, dict], ...] = (
     ("dyna-q", "dyna-q", 1, {}),
     ("dyna-q 40 planning", "dyna-q", 1, {"n_planning": 40}),
     *((f"dyna-mpc N={N}", "dyna-mpc", N, {}) for N in (2, 3, 6)),
+    *((f"dyna-mpc N={N} {form}", "dyna-mpc", N, {"dyna_mpc_update": form})  # ablations of the update form
+      for form in ("sampled-pair", "one-step") for N in (2, 3, 6)),
 )
 
 # (group, method label, algo, preset, horizon, extra config fields): the benchmark's fair-comparison grid
@@ -157,7 +162,9 @@ STUDY = register_study(Study(
                 "paper settings; first hold counts greedy-evaluation episodes to the optimal return -13.",
     build=build,
     x_axis="episode",
-    baselines={"dyna-mpc N=2": "dyna-q", "dyna-mpc N=3": "dyna-q", "dyna-mpc N=6": "dyna-q"},
+    baselines={"dyna-mpc N=2": "dyna-q", "dyna-mpc N=3": "dyna-q", "dyna-mpc N=6": "dyna-q",
+               **{f"dyna-mpc N={N} {f}": f"dyna-mpc N={N}" for N in (2, 3, 6) for f in ("sampled-pair", "one-step")}},
+    report=cliffwalking_report.report,
     cpu_hours="about 0.15 CPU h (one seed's 11 runs took 49 s of run time on the 2-core machine)",
 ))
 

@@ -194,9 +194,9 @@ def test_quick_then_full_paper_cliffwalking_reports_the_full_runs(tmp_path, caps
     # The reported bug, as a user typed it: the full study must report 500-episode runs, not the quick ones.
     assert main(["study", "paper-cliffwalking", "--quick", "--out", str(tmp_path)]) == 0
     assert main(["study", "paper-cliffwalking", "--seeds", "1", "--out", str(tmp_path)]) == 0
-    assert "0 of 11 runs already done; 11 to run" in capsys.readouterr().out
+    assert "0 of 17 runs already done; 17 to run" in capsys.readouterr().out
     rows = read_csv(tmp_path / "paper-cliffwalking" / "results.csv")
-    assert len(rows) == 11 * 500 and {r["episode"] for r in rows} == {str(e) for e in range(1, 501)}
+    assert len(rows) == 17 * 500 and {r["episode"] for r in rows} == {str(e) for e in range(1, 501)}
 
 
 def test_sample_efficiency_quick(tmp_path, capsys):
