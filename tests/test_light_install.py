@@ -5,10 +5,12 @@ extras) into a fresh virtual environment, and there imports every module of ``mp
 solves an MPC problem on every backend against the closed form of SPEC 3 (no constraints, ``P = DARE``: the first
 input is ``-K x0`` with ``K`` from ``control.dlqr``), asserting that torch, tqdm, Ray and MuJoCo are not installed.
 The venv is made without pip (``venv --without-pip``): this interpreter's pip installs into it (``pip --python``),
-from pip's cache and the configured indexes, with ``--no-compile``; about 10 s on the 2-core machine.
+from pip's cache and the configured indexes, with ``--no-compile``; 18-37 s measured on the shared
+2-core machine (load 6-8).
 
-A second, fast test checks the SPEC 10 fact that ``rliable`` imports (rliable 1.2 pins ``arch<8``; ``arch`` 7.2
-fails to import under pandas 3, so the ``rl`` extra pins ``pandas<3``).
+A fast test imports every module of both packages in this (full) venv and checks that torch, tqdm, Ray, MuJoCo,
+``learned_mpc`` and ``studies`` stay unloaded. Another checks the SPEC 10 fact that ``rliable`` imports
+(rliable 1.2 pins ``arch<8``; ``arch`` 7.2 fails to import under pandas 3, so the ``rl`` extra pins ``pandas<3``).
 """
 
 from __future__ import annotations
@@ -99,6 +101,23 @@ def test_fresh_venv_without_extras_solves_mpc_and_has_no_torch(tmp_path):
     assert inst.returncode == 0, inst.stdout + inst.stderr
     run = subprocess.run([str(py), "-c", LIGHT_SCRIPT], capture_output=True, text=True, cwd=tmp_path, timeout=300)
     assert run.returncode == 0 and "LIGHT-OK" in run.stdout, run.stdout + run.stderr
+
+
+def test_library_modules_do_not_load_torch_even_where_it_is_installed():
+    # every module of mpc_bridge and linear_mpc, imported in a fresh interpreter of this (full) venv
+    code = textwrap.dedent(
+        """
+        import importlib, pkgutil, sys
+        import mpc_bridge, linear_mpc
+        for pkg in (mpc_bridge, linear_mpc):
+            for info in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + "."):
+                importlib.import_module(info.name)
+        print(sorted(m for m in ("torch", "tqdm", "ray", "mujoco", "learned_mpc", "studies") if m in sys.modules))
+        """
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip() == "[]", run.stdout
 
 
 def test_rliable_imports_with_the_pinned_pandas():
