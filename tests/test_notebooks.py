@@ -70,11 +70,17 @@ def _check_04(text: str) -> None:
 def _check_05(text: str) -> None:
     rows = dict(re.findall(r"^(Q-learning|Dyna-Q|Dyna-MPC N=3)\s+(.*)$", text, re.M))
     assert set(rows) == {"Q-learning", "Dyna-Q", "Dyna-MPC N=3"}
-    assert rows["Q-learning"].endswith(" 1.0") and rows["Dyna-Q"].endswith(" 21.0")  # compute accounting
-    assert rows["Dyna-MPC N=3"].endswith(" 21.0")
+    comp = {k: [float(x) for x in v.split()[-2:]] for k, v in rows.items()}  # look-ups, Q writes per step
+    assert comp["Q-learning"] == [0.0, 1.0] and comp["Dyna-Q"] == [20.0, 21.0]  # compute accounting
+    lookups, writes = comp["Dyna-MPC N=3"]  # every rollout pair written: writes = look-ups + 1, up to 3 x 21
+    assert 21.0 < writes <= 63.0 and writes - lookups == pytest.approx(1.0, abs=0.11)
     assert float(rows["Dyna-MPC N=3"].split()[1]) == -13.0  # every seed greedy-optimal after 120 episodes
     m = re.search(r"model_target = (\S+) over (\d+) reward terms;\s+by hand = (\S+) over (\d+)", text)
     assert m and float(m[1]) == pytest.approx(float(m[3])) and m[2] == m[4]
+    m = re.search(r"library (\[.*\])\s+by hand (\[.*\])", text)
+    assert m and m[1] == m[2]
+    m = re.search(r"entries changed: (\d+) \(rollout pairs: (\d+)\);\s+max \|library - by hand\| = (\S+)", text)
+    assert m and m[1] == m[2] and float(m[3]) < 1e-12
 
 
 def _check_06(text: str) -> None:
@@ -94,6 +100,8 @@ def _check_07(text: str) -> None:
     assert rows["none N=2"][2] > 0 and rows["invariant N=2"][2] == 0 and rows["equality N=2"][2] == 0
     assert rows["invariant N=2"][0] > rows["equality N=2"][0] > 0
     assert "InfeasibleError: bound=x_max step=2 component=0" in text
+    m = re.search(r"the invariant-set controller refuses (\d+) of the (\d+) starts the plain one loses", text)
+    assert m and m[1] == m[2] == str(rows["none N=2"][2])
     assert _floats(r"max of H x_N - h over every invariant-set plan = (\S+)", text)[0] <= 1e-8
     # offset-free tracking under mismatch: no offset where the plain MPC keeps one
     m = re.search(r"plain = (\S+)\s+offset-free = (\S+)", text)
@@ -102,8 +110,15 @@ def _check_07(text: str) -> None:
     assert m and float(m[1]) == pytest.approx(float(m[2]), abs=1e-6)
 
 
+def _check_08(text: str) -> None:
+    assert "all seeds >= 100: True" in text
+    assert "medians equal the committed first_hold.csv: True" in text
+    m = re.search(r"verdicts equal the committed summary.md: True \((\d+)/(\d+)\)", text)
+    assert m and m[1] == m[2] and int(m[2]) >= 10
+
+
 CHECKS = {"01": _check_01, "02": _check_02, "03": _check_03, "04": _check_04, "05": _check_05, "06": _check_06,
-          "07": _check_07}
+          "07": _check_07, "08": _check_08}
 
 
 def test_there_are_notebooks_and_each_has_a_check():
