@@ -217,6 +217,18 @@ def test_cartpole_balances_for_200_steps():
     assert any(env.step(1)[2] for _ in range(200))
 
 
+def test_cartpole_balances_with_the_categorical_cem():
+    # N = 10 with enumeration off: the default categorical CEM (128 samples x 4 iterations) plans every step.
+    env = gym.make("CartPole-v1")
+    p = LearnedMPC(cartpole_step, upright_reward, lambda s: torch.zeros(s.shape[0], dtype=s.dtype), 10,
+                   env.action_space, termination=cartpole_done, seed=1, enumerate_max=0)
+    assert not p._enumerate
+    obs, _ = env.reset(seed=1)
+    for _ in range(200):
+        obs, _, terminated, _, _ = env.step(p.act(obs))
+        assert not terminated
+
+
 def test_from_agent_plans_over_a_dqn_mpc_agents_model_and_q():
     # A (tiny, untrained) DQN-MPC agent on CartPole's dimensions with the known termination: the planner
     # enumerates 2**3 plans over its learned model with terminal value max_a Q(s_N, a); the objective of its plan,
