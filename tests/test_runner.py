@@ -225,3 +225,47 @@ def test_sb3_peer_is_a_job_kind_with_the_same_evaluation(tmp_path):
     # same seed, same result
     other = b.entry(RunSpec("train-sb3", spec)).folder
     assert (run.folder / "eval.csv").read_bytes() == (other / "eval.csv").read_bytes()
+
+
+@pytest.mark.ray
+def test_ray_backend_on_a_cluster_at_an_address(tmp_path):
+    # A real local Ray cluster started apart from the study (ray start --head), reached with --address; it is
+    # ended by its own process id, never with `ray stop` (which would end every Ray on the machine).
+    import socket
+    import subprocess
+    import sys
+    import tempfile
+    import time
+    from pathlib import Path
+
+    pytest.importorskip("ray")
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    ray_bin = Path(sys.executable).with_name("ray")
+    short = tempfile.mkdtemp(prefix="ray-", dir="/tmp")  # Ray's unix sockets need a short path
+    head = subprocess.Popen([str(ray_bin), "start", "--head", "--block", f"--port={port}", "--num-cpus=2",
+                             "--node-ip-address=127.0.0.1",
+                             "--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={short}"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:  # wait for the head's GCS port
+            with socket.socket() as sock:
+                if sock.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            time.sleep(0.5)
+        else:
+            pytest.fail("the Ray head did not come up")
+        _study("test-cliff-ray-address", episodes=10, seeds=1)
+        folder = run_study("test-cliff-ray-address", out=tmp_path / "ray", workers=2, backend="ray",
+                           address=f"127.0.0.1:{port}", log=lambda s: None)
+    finally:
+        head.terminate()
+        try:
+            head.wait(30)
+        except subprocess.TimeoutExpired:
+            head.kill()
+        shutil.rmtree(short, ignore_errors=True)
+    local = run_study("test-cliff-ray-address", out=tmp_path / "local", workers=1, log=lambda s: None)
+    assert (folder / "results.csv").read_bytes() == (local / "results.csv").read_bytes()
