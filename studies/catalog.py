@@ -10,7 +10,8 @@ import importlib
 __all__ = ["STUDY_MODULES"]
 
 #: Modules that register a study when imported.
-STUDY_MODULES: tuple[str, ...] = ("studies.paper_cliffwalking", "studies.sample_efficiency")
+STUDY_MODULES: tuple[str, ...] = ("studies.paper_cliffwalking", "studies.sample_efficiency",
+                                  "studies.classical_vs_learned")
 
 for _name in STUDY_MODULES:
     importlib.import_module(_name)

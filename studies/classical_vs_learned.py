@@ -1,0 +1,1291 @@
+"""Study ``classical-vs-learned`` (SPEC 8, study 6): MPC on a known or identified model against MPC-based RL.
+
+Envs: ``Pendulum-v1``, ``CartPole-v1`` (bang-bang), ``mpc_bridge/CartPoleContinuous-v0`` and
+``mpc_bridge/UAVObstacle-v0`` (velocity mode for the classical side, the paper's IFDS mode for the learners).
+Every controller runs through the one harness (:func:`mpc_bridge.evaluation.evaluate`), with the env registry's
+success rule and constraint count (``env_spec(id).success``, ``.constraints``). Controllers:
+
+- **true model** (0 samples): LinearMPC on the true linearisation, successive-linearisation MPC and NMPC on the
+  known model (:mod:`studies.baselines`; the UAV has its keep-out LinearMPC only: no nonlinear UAV MPC exists);
+- **identified** from the transitions a learner sees first at each budget: LinearMPC on a least-squares affine
+  model and NMPC on a pysindy model (:mod:`linear_mpc.identification`; UAV: least squares only, on positions);
+- **learned** (from ``"train"`` runs of the run store, the paper studies' identities at the nominal setting):
+  ``LearnedMPC`` over the learned model and critic of the MPC agent, that agent's greedy policy, and the
+  model-free baseline's policy.
+
+Mismatch: each setting scales the true env's physical parameters (``env_spec(id).scale``) or adds process noise
+(:class:`ProcessNoise`); true-model controllers keep the nominal model, identifiers collect their data in the
+mismatched env, and learners train in it (job kind ``"train-in-setting"``: the same training on the env id
+``cvl/<name>``, which builds the mismatched env; nominal runs stay kind ``"train"``, shared with other studies).
+
+**What "the transitions a learner had seen" means here.** Training runs keep no replay buffer on disk, so the
+identifiers cannot read the learner's transitions. They collect the same number of transitions with the same
+protocol as the learner's first steps: episode ``e`` resets with ``SeedSequence([seed, 0, e])`` and actions are
+drawn uniformly from the run's generator ``SeedSequence([seed, 4])``, as :mod:`learned_mpc.training` does before
+``learning_starts`` (1000 steps). Up to ``learning_starts`` these are exactly the learner's transitions; after
+it the learner acts with its own policy, which cannot be replayed without retraining, so the identifiers keep
+drawing uniform actions (each summary records ``exact_prefix``). The UAV identifiers fly velocity mode, which
+the learners (IFDS mode) never see: their data is the same protocol in the classical action space.
+
+Job kinds registered here: ``"evaluate-controller-mismatch"``, ``"identify-and-evaluate"``, ``"evaluate-learned"``
+and ``"train-in-setting"``. Results: ``results.csv`` with one row per run (``study, env, method, mismatch,
+samples_used, seed, return, success, violations, compute_ms_median, compute_ms_p95`` and more; SPEC 11),
+``episodes.csv`` with one row per episode, three figures and an answer table in ``summary.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from mpc_bridge.checks import check_choice, check_positive
+from mpc_bridge.envs import env_spec, make_env
+from mpc_bridge.envs.registry import find_env_spec, register_env_spec
+from mpc_bridge.io import atomic_write, atomic_write_text, read_csv, read_json, write_csv
+from studies.jobs import EVAL_COLUMNS, register_job
+from studies.spec import REPORT_SEED_MIN, RunSpec, Study, register_study
+
+__all__ = [
+    "STUDY", "build", "FULL", "QUICK", "SETTINGS", "QUICK_SETTINGS", "Setting", "ProcessNoise", "make_setting_env",
+    "setting_env_id", "learner_transitions", "true_controller", "identified_controller", "learned_controller",
+    "TRUE_CONTROLLERS", "IDENTIFIERS", "LEARNERS", "RESULT_COLUMNS", "main_command",
+]
+
+STUDY_NAME = "classical-vs-learned"
+PENDULUM, CARTPOLE, CARTPOLE_C, UAV = ("Pendulum-v1", "CartPole-v1", "mpc_bridge/CartPoleContinuous-v0",
+                                       "mpc_bridge/UAVObstacle-v0")
+ENVS = (PENDULUM, CARTPOLE, CARTPOLE_C, UAV)
+RESULT_COLUMNS = ("study", "env", "method", "kind", "mismatch", "samples_used", "seed", "episodes", "return",
+                  "return_std", "success", "violations", "compute_ms_median", "compute_ms_p95", "notes")
+"""Columns of ``results.csv`` (one row per done run; ``return`` and ``success`` are means over its episodes,
+``violations`` the total)."""
+EPISODE_COLUMNS = ("env", "method", "kind", "mismatch", "samples_used", "seed", "episode", "return", "success",
+                   "violations", "compute_ms_median", "compute_ms_p95")
+LEARNING_STARTS = 1000
+"""The tuned and paper presets' ``learning_starts`` for every env here: the learner's first 1000 actions are uniform."""
+
+
+def _seed(*parts: int) -> int:
+    """The seed rule of :mod:`learned_mpc.training` (``SeedSequence(parts)``, first 32-bit word)."""
+    return int(np.random.SeedSequence([int(p) for p in parts]).generate_state(1)[0])
+
+
+# ------------------------------------------------------------------------------------------------ settings
+@dataclasses.dataclass(frozen=True)
+class Setting:
+    """One mismatch level: physical factors for ``env_spec(id).scale`` and a process-noise std."""
+
+    name: str
+    """Label in tables and figures, e.g. ``"length x4"``."""
+    factors: Mapping[str, float] = dataclasses.field(default_factory=dict)
+    """Scale factors by name (``env_spec(id).scale_factors``)."""
+    noise: float = 0.0
+    """Std of the Gaussian process noise added to the velocity states every step (:class:`ProcessNoise`)."""
+
+    def options(self) -> dict[str, Any]:
+        """The JSON-able form that enters a run's options (``mismatch``, ``factors``, ``noise``)."""
+        return {"mismatch": self.name, "factors": {k: float(v) for k, v in sorted(self.factors.items())},
+                "noise": float(self.noise)}
+
+
+# Levels chosen where nominal control degrades (measured by the true-model controllers; see summary.md and the
+# module docstring of the test): CartPole LinearMPC shrugs off pole mass x20 and fails near length x4 (SPEC 10);
+# Pendulum swing-ups fail already at m x1.5 (SPEC 10), so its levels stay below and at it.
+SETTINGS: dict[str, tuple[Setting, ...]] = {
+    PENDULUM: (Setting("nominal"), Setting("m x1.2", {"m": 1.2}), Setting("m x1.5", {"m": 1.5}),
+               Setting("gain x0.8", {"gain": 0.8}), Setting("noise 0.2", noise=0.2)),
+    CARTPOLE: (Setting("nominal"), Setting("length x3", {"length": 3.0}), Setting("length x4", {"length": 4.0}),
+               Setting("gain x0.3", {"gain": 0.3}), Setting("noise 0.1", noise=0.1)),
+    CARTPOLE_C: (Setting("nominal"), Setting("length x3", {"length": 3.0}), Setting("length x4", {"length": 4.0}),
+                 Setting("gain x0.3", {"gain": 0.3}), Setting("noise 0.1", noise=0.1)),
+    UAV: (Setting("nominal"), Setting("gain x0.5", {"gain": 0.5}), Setting("obstacle x2", {"obstacle_speed": 2.0})),
+}
+"""The full preset's mismatch levels per env (the first is nominal)."""
+QUICK_SETTINGS: dict[str, tuple[Setting, ...]] = {
+    PENDULUM: (Setting("nominal"), Setting("m x1.5", {"m": 1.5})),
+    CARTPOLE: (Setting("nominal"), Setting("length x4", {"length": 4.0})),
+}
+"""The ``--quick`` preset's levels: nominal and the strongest."""
+
+NOISE_INDEX = {"pendulum": (1,), "cartpole": (1, 3)}
+"""Which state components the process noise perturbs, per env family (the velocities)."""
+
+
+class ProcessNoise(gym.Wrapper):
+    """Add Gaussian noise of std ``std`` to the velocity states of the env's internal state after every step.
+
+    For envs whose ``unwrapped.state`` is the physical state (CartPole: ``x, x_dot, theta, theta_dot``;
+    Pendulum: ``theta, theta_dot``); the observation is rebuilt from the perturbed state. Seeded by ``reset(seed=)``.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        A CartPole or Pendulum env (its registered family names the velocity components).
+    std : float
+        Noise std (> 0), in the state's units (m/s, rad/s).
+    """
+
+    def __init__(self, env: gym.Env, std: float) -> None:
+        super().__init__(env)
+        check_positive("std", std)
+        spec = find_env_spec(env.spec.id) if env.spec is not None else None
+        family = None if spec is None else spec.family
+        if family not in NOISE_INDEX:
+            raise ValueError(f"process noise is defined for the families {sorted(NOISE_INDEX)}, got env "
+                             f"{getattr(env.spec, 'id', env)} of family {family!r}")
+        self.std, self.index = float(std), list(NOISE_INDEX[family])
+        self.rng = np.random.default_rng(0)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
+        """Reset the env (and reseed the noise from ``seed``)."""
+        if seed is not None:
+            self.rng = np.random.default_rng([int(seed), 0x5EED])
+        return self.env.reset(seed=seed, options=options)
+
+    def step(self, action: Any) -> Any:
+        """Step, then perturb the velocities of the internal state."""
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        base = self.env.unwrapped
+        state = np.array(base.state, dtype=float)
+        state[self.index] += self.std * self.rng.normal(size=len(self.index))
+        base.state = state
+        obs = base._get_obs() if hasattr(base, "_get_obs") else np.array(state, dtype=np.asarray(obs).dtype)
+        return obs, reward, terminated, truncated, info
+
+
+def make_setting_env(env_id: str, factors: Mapping[str, float] | None = None, noise: float = 0.0,
+                     **make_kwargs: Any) -> gym.Env:
+    """The env ``env_id`` at a mismatch setting: made, scaled (``env_spec(id).scale``), with process noise.
+
+    Parameters
+    ----------
+    env_id : str
+        A registered id.
+    factors : mapping, optional
+        Scale factors (none: nominal).
+    noise : float, default 0.0
+        Process-noise std (0: none).
+    **make_kwargs
+        Keyword arguments of the env (e.g. ``action_mode="velocity"`` for the UAV).
+
+    Returns
+    -------
+    gymnasium.Env
+    """
+    env = make_env(env_id, **make_kwargs)
+    if factors:
+        env = env_spec(env_id).scale(env, **dict(factors))
+    if noise:
+        env = ProcessNoise(env, noise)
+    return env
+
+
+def setting_env_id(env_id: str) -> str:
+    """The gymnasium id ``cvl/<name>`` that builds ``env_id`` at a setting (``base_id``, ``factors``, ``noise``
+    kwargs): what the learners of a mismatched setting train on. Registered on import of this module.
+
+    Parameters
+    ----------
+    env_id : str
+        One of the study's envs.
+
+    Returns
+    -------
+    str
+    """
+    return "cvl/" + env_id.split("/")[-1]
+
+
+def _make_in_setting(base_id: str, factors: Mapping[str, float] | None = None, noise: float = 0.0,
+                     **kwargs: Any) -> gym.Env:
+    return make_setting_env(base_id, factors, noise, **kwargs)
+
+
+def _register_setting_envs() -> None:
+    for env_id in ENVS:
+        new = setting_env_id(env_id)
+        spec = dataclasses.replace(env_spec(env_id), id=new,
+                                   notes=f"{env_id} at a mismatch setting (classical-vs-learned): gymnasium.make("
+                                         f"'{new}', base_id='{env_id}', factors=..., noise=...)")
+        register_env_spec(spec, entry_point=_make_in_setting, replace=True)
+
+
+_register_setting_envs()
+
+
+# --------------------------------------------------------------------------------------- per-env adapters
+def _uav_config() -> Any:
+    from mpc_bridge.envs.uav_config import UAVConfig
+
+    return UAVConfig(action_mode="velocity")
+
+
+def _classical_kwargs(env_id: str) -> dict[str, Any]:
+    return {"action_mode": "velocity"} if env_id == UAV else {}
+
+
+def _episode_options(env_id: str, episodes: int) -> Any:
+    """UAV: the fixed evaluation scenarios 0..episodes-1 (SPEC 6); others: the env's own reset."""
+    return [{"scenario": k} for k in range(episodes)] if env_id == UAV else None
+
+
+def _state_and_input(env_id: str) -> tuple[Callable[[Any], np.ndarray], Callable[[Any], np.ndarray]]:
+    """``(obs -> identification state, env action -> controller input)`` of an env's classical side."""
+    if env_id == PENDULUM:
+        from mpc_bridge.dynamics import pendulum
+
+        return pendulum.obs_to_state, lambda a: np.asarray(a, dtype=float).reshape(1)
+    if env_id in (CARTPOLE, CARTPOLE_C):
+        from mpc_bridge.dynamics import cartpole
+
+        if env_id == CARTPOLE:  # the controller's command: +-10 N (the env's own force_mag may be scaled)
+            force = cartpole.FORCE_MAG
+            return cartpole.obs_to_state, lambda a: np.array([force if int(a) == 1 else -force])
+        return cartpole.obs_to_state, lambda a: np.asarray(a, dtype=float).reshape(1)
+    from mpc_bridge.envs.uav import positions_from_obs
+
+    config = _uav_config()
+    return (lambda obs: positions_from_obs(obs, config)[0],
+            lambda a: config.v_max * np.clip(np.asarray(a, dtype=float).reshape(3), -1.0, 1.0))
+
+
+def _delta_wrap(env_id: str) -> Callable[[np.ndarray], np.ndarray]:
+    if env_id == PENDULUM:
+        from mpc_bridge.dynamics import pendulum
+
+        def wrap(d: np.ndarray) -> np.ndarray:
+            d = d.copy()
+            d[..., 0] = pendulum.angle_normalize(d[..., 0])
+            return d
+
+        return wrap
+    return lambda d: d
+
+
+def learner_transitions(env_id: str, steps: int, seed: int, factors: Mapping[str, float] | None = None,
+                        noise: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``steps`` transitions collected as a learner of seed ``seed`` collects its first ``learning_starts`` ones.
+
+    Episode ``e`` resets with ``SeedSequence([seed, 0, e])``; actions are uniform draws from the generator
+    ``SeedSequence([seed, 4])`` (``integers(n)`` for Discrete, ``uniform(low, high)`` for Box), exactly as
+    :mod:`learned_mpc.training` before learning starts. The UAV flies velocity mode (the classical action space).
+
+    Parameters
+    ----------
+    env_id : str
+        One of the study's envs.
+    steps : int
+        Number of transitions.
+    seed : int
+        The learner's run seed.
+    factors, noise
+        The mismatch setting (see :func:`make_setting_env`).
+
+    Returns
+    -------
+    X, U, X_next : numpy.ndarray
+        Identification states, controller inputs and next states (Pendulum: ``(theta, theta_dot)`` with the
+        angle change wrapped, so ``X_next - X`` is the true change).
+    """
+    check_positive("steps", steps, integer=True)
+    env = make_setting_env(env_id, factors, noise, **_classical_kwargs(env_id))
+    to_state, to_input = _state_and_input(env_id)
+    wrap = _delta_wrap(env_id)
+    rng = np.random.default_rng(_seed(seed, 4))
+    space = env.action_space
+    X, U, Xn = [], [], []
+    episode = 0
+    try:
+        while len(X) < steps:
+            obs, _ = env.reset(seed=_seed(seed, 0, episode))
+            done = False
+            while not done and len(X) < steps:
+                if isinstance(space, gym.spaces.Discrete):
+                    action: Any = int(rng.integers(space.n))
+                else:
+                    action = rng.uniform(space.low.astype(np.float64), space.high.astype(np.float64))
+                nxt, _, terminated, truncated, _ = env.step(action)
+                x, x2 = to_state(obs), to_state(nxt)
+                X.append(x)
+                U.append(to_input(action))
+                Xn.append(x + wrap(x2 - x))
+                obs = nxt
+                done = terminated or truncated
+            episode += 1
+    finally:
+        env.close()
+    return np.array(X, dtype=float), np.array(U, dtype=float), np.array(Xn, dtype=float)
+
+
+# ------------------------------------------------------------------------------------ true-model controllers
+def _cartpole_weights() -> tuple[np.ndarray, np.ndarray, int]:
+    from studies.baselines.cartpole import CartPoleMPCSettings
+
+    s = CartPoleMPCSettings()
+    return np.diag(np.asarray(s.state_weights, dtype=float)), np.array([[s.input_weight]]), s.horizon
+
+
+def _cartpole_action_map(env_id: str) -> Any:
+    from mpc_bridge.adapters import BangBang, ClipToBox
+
+    return BangBang() if env_id == CARTPOLE else ClipToBox([-10.0], [10.0], dtype=np.float32)
+
+
+def _cartpole_nonlinear(env_id: str, kind: str, f: Any, A: np.ndarray, B: np.ndarray) -> Any:
+    """SL-MPC or NMPC (``kind``) on the CartPole model ``f`` with the LinearMPC's weights and a DARE terminal."""
+    from linear_mpc import NonlinearMPC, SuccessiveLinearizationMPC
+    from linear_mpc.mpc import dare_terminal
+    from mpc_bridge.adapters import PolicyController
+    from mpc_bridge.dynamics import cartpole
+
+    G, E, N = _cartpole_weights()
+    P = dare_terminal(A, B, G, E)
+    if kind == "slmpc":
+        mpc = SuccessiveLinearizationMPC(f, G, E, N, P, n=4, m=1, u_min=-10.0, u_max=10.0, fallback="shift")
+    else:
+        mpc = NonlinearMPC(f, G, E, N, P, n=4, m=1, u_min=-10.0, u_max=10.0)
+    return PolicyController(mpc, obs_to_state=cartpole.obs_to_state, action_map=_cartpole_action_map(env_id))
+
+
+def _true_cartpole(kind: str) -> Callable[[str, gym.Env], Any]:
+    def build(env_id: str, env: gym.Env) -> Any:
+        from mpc_bridge.dynamics import cartpole
+        from studies.baselines.cartpole import make_cartpole_mpc
+
+        if kind == "linear":
+            return make_cartpole_mpc(env_id=env_id)
+        A, B = cartpole.linearize()
+        return _cartpole_nonlinear(env_id, kind, lambda x, u: cartpole.step(x, u), A, B)
+
+    return build
+
+
+def _true_pendulum(kind: str) -> Callable[[str, gym.Env], Any]:
+    def build(env_id: str, env: gym.Env) -> Any:
+        from studies.baselines import pendulum as p
+
+        if kind == "linear":
+            return p.make_upright_mpc(horizon=20)
+        return p.make_swingup_slmpc() if kind == "slmpc" else p.make_swingup_nmpc()
+
+    return build
+
+
+def _true_uav(env_id: str, env: gym.Env) -> Any:
+    from studies.baselines.uav import UAVKeepOutMPC
+
+    # Built on the nominal config (the env is scaled only after this, see _evaluate): the controller's model
+    # keeps the nominal speeds; the scenario predictor reads the nominal obstacle path.
+    return UAVKeepOutMPC(config=_uav_config(), env=env)
+
+
+TRUE_CONTROLLERS: dict[str, dict[str, Callable[[str, gym.Env], Any]]] = {
+    PENDULUM: {"LinearMPC (true lin.)": _true_pendulum("linear"), "SL-MPC (true)": _true_pendulum("slmpc"),
+               "NMPC (true)": _true_pendulum("nmpc")},
+    CARTPOLE: {"LinearMPC (true lin.)": _true_cartpole("linear"), "SL-MPC (true)": _true_cartpole("slmpc"),
+               "NMPC (true)": _true_cartpole("nmpc")},
+    CARTPOLE_C: {"LinearMPC (true lin.)": _true_cartpole("linear"), "SL-MPC (true)": _true_cartpole("slmpc"),
+                 "NMPC (true)": _true_cartpole("nmpc")},
+    UAV: {"LinearMPC keep-out (true)": _true_uav},
+}
+"""Env -> label -> ``build(env_id, env) -> Controller`` on the nominal model."""
+
+
+def true_controller(env_id: str, name: str, env: gym.Env) -> Any:
+    """The true-model controller ``name`` of ``env_id`` (see :data:`TRUE_CONTROLLERS`).
+
+    Parameters
+    ----------
+    env_id : str
+        Env id.
+    name : str
+        Controller label.
+    env : gymnasium.Env
+        The (still nominal) env it will control (the UAV's scenario predictor reads it).
+
+    Returns
+    -------
+    Controller
+    """
+    check_choice("env_id", env_id, sorted(TRUE_CONTROLLERS))
+    check_choice(f"controller of {env_id}", name, sorted(TRUE_CONTROLLERS[env_id]))
+    return TRUE_CONTROLLERS[env_id][name](env_id, env)
+
+
+# -------------------------------------------------------------------------------------- identified controllers
+IDENTIFIERS: dict[str, tuple[str, ...]] = {
+    PENDULUM: ("LinearMPC (LS id.)", "NMPC (SINDy id.)"),
+    CARTPOLE: ("LinearMPC (LS id.)", "NMPC (SINDy id.)"),
+    CARTPOLE_C: ("LinearMPC (LS id.)", "NMPC (SINDy id.)"),
+    UAV: ("LinearMPC keep-out (LS id.)",),
+}
+"""Env -> identified-model controller labels."""
+SINDY_ANGLES = {PENDULUM: (0,), CARTPOLE: (2,), CARTPOLE_C: (2,)}
+
+
+class AffineMPC:
+    """LinearMPC on an identified affine model ``x+ = A x + B u + c`` (``dynamics=(A, B, c)`` at every solve).
+
+    Parameters
+    ----------
+    mpc : linear_mpc.LinearMPC
+        Built on ``(A, B)``.
+    c : numpy.ndarray
+        The affine term.
+    """
+
+    def __init__(self, mpc: Any, c: np.ndarray) -> None:
+        self.mpc = mpc
+        N = mpc.N
+        self._dyn = (np.repeat(mpc.A[None], N, 0), np.repeat(mpc.B[None], N, 0), np.repeat(c[None], N, 0))
+
+    def solve(self, x0: Any, **kwargs: Any) -> Any:
+        """:meth:`LinearMPC.solve` with the affine dynamics."""
+        return self.mpc.solve(x0, dynamics=self._dyn, **kwargs)
+
+    def control(self, x0: Any) -> np.ndarray:
+        """First planned input."""
+        return self.solve(x0).u[0].copy()
+
+    def reset(self, seed: int | None = None) -> None:
+        """Forget the warm start."""
+        self.mpc.reset()
+
+
+def _terminal(A: np.ndarray, B: np.ndarray, G: np.ndarray, E: np.ndarray) -> tuple[Any, str]:
+    """DARE terminal weight of an identified model, or none when (A, B) is not stabilisable."""
+    from linear_mpc.mpc import dare_terminal
+
+    try:
+        return dare_terminal(A, B, G, E), "dare"
+    except (ValueError, np.linalg.LinAlgError):
+        return None, "none (identified (A, B) not stabilisable)"
+
+
+def identified_controller(env_id: str, method: str, data: tuple[np.ndarray, np.ndarray, np.ndarray],
+                          env: gym.Env) -> tuple[Any, dict[str, Any]]:
+    """The controller ``method`` on a model identified from ``data`` (transitions of :func:`learner_transitions`).
+
+    Parameters
+    ----------
+    env_id : str
+        Env id.
+    method : str
+        One of ``IDENTIFIERS[env_id]``.
+    data : tuple of numpy.ndarray
+        ``(X, U, X_next)``.
+    env : gymnasium.Env
+        The env it will control (the UAV's scenario predictor reads it).
+
+    Returns
+    -------
+    controller : Controller
+    info : dict
+        What was identified (coefficients, residuals, the terminal weight used).
+    """
+    from linear_mpc import LinearMPC
+    from linear_mpc.identification import fit_linear, fit_sindy
+    from mpc_bridge.adapters import ClipToBox, PolicyController
+
+    check_choice(f"method of {env_id}", method, IDENTIFIERS[env_id])
+    X, U, Xn = data
+    if "SINDy" not in method:
+        model = fit_linear(X, U, Xn)
+        info = {"A": model.A.tolist(), "B": model.B.tolist(), "c": model.c.tolist(),
+                "residual_std": model.residual_std.tolist(), "rank": model.rank}
+        if env_id == PENDULUM:
+            from mpc_bridge.dynamics import pendulum
+            from studies.baselines.pendulum import PendulumMPCSettings
+
+            s = PendulumMPCSettings()
+            G, E = np.diag([s.angle_weight, s.speed_weight]), np.array([[s.input_weight]])
+            P, info["terminal"] = _terminal(model.A, model.B, G, E)
+            mpc = LinearMPC((model.A, model.B), G, E, 20, P, u_min=-2.0, u_max=2.0)
+            ctrl = PolicyController(AffineMPC(mpc, model.c), obs_to_state=pendulum.obs_to_state,
+                                    action_map=ClipToBox([-2.0], [2.0], dtype=np.float32))
+        elif env_id in (CARTPOLE, CARTPOLE_C):
+            from mpc_bridge.dynamics import cartpole
+
+            G, E, N = _cartpole_weights()
+            P, info["terminal"] = _terminal(model.A, model.B, G, E)
+            mpc = LinearMPC((model.A, model.B), G, E, N, P, u_min=-10.0, u_max=10.0)
+            ctrl = PolicyController(AffineMPC(mpc, model.c), obs_to_state=cartpole.obs_to_state,
+                                    action_map=_cartpole_action_map(env_id))
+        else:
+            ctrl = _identified_uav(model, env)
+            info["terminal"] = "10 I (the keep-out MPC's)"
+        return ctrl, info
+    angles = SINDY_ANGLES[env_id]
+    sparse = fit_sindy(X, U, Xn, angles=angles)
+    info = {"features": list(sparse.features), "coefficients": sparse.coefficients.tolist(),
+            "terms": {str(k): v for k, v in sparse.terms().items()}}
+    F = sparse.casadi_function()
+    if env_id == PENDULUM:
+        ctrl = _sindy_pendulum(F)
+        info["terminal"] = "the true-model NMPC's (upright DARE on (sin theta, theta_dot))"
+    else:
+        A, B = _jacobians(F, np.zeros(4), np.zeros(1))
+        G, E, _ = _cartpole_weights()
+        _, info["terminal"] = _terminal(A, B, G, E)
+        if info["terminal"] != "dare":  # fall back to the identified model's stage weight as terminal
+            A, B = np.eye(4), np.zeros((4, 1))
+        ctrl = _cartpole_nonlinear(env_id, "nmpc", F, A, B) if info["terminal"] == "dare" else \
+            _cartpole_nmpc_no_terminal(env_id, F)
+    return ctrl, info
+
+
+def _jacobians(F: Any, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    import casadi as ca
+
+    xs, us = ca.SX.sym("x", x.size), ca.SX.sym("u", u.size)
+    J = ca.Function("J", [xs, us], [ca.jacobian(F(xs, us), xs), ca.jacobian(F(xs, us), us)])
+    A, B = J(x, u)
+    return np.array(A), np.array(B)
+
+
+def _cartpole_nmpc_no_terminal(env_id: str, F: Any) -> Any:
+    from linear_mpc import NonlinearMPC
+    from mpc_bridge.adapters import PolicyController
+    from mpc_bridge.dynamics import cartpole
+
+    G, E, N = _cartpole_weights()
+    mpc = NonlinearMPC(F, G, E, N, None, n=4, m=1, u_min=-10.0, u_max=10.0)
+    return PolicyController(mpc, obs_to_state=cartpole.obs_to_state, action_map=_cartpole_action_map(env_id))
+
+
+def _sindy_pendulum(F: Any) -> Any:
+    """The swing-up NMPC of :mod:`studies.baselines.pendulum` on a SINDy model of ``(theta, theta_dot)``,
+    composed into observation coordinates ``z = (cos, sin, theta_dot)`` (same weights, guesses and restarts)."""
+    import casadi as ca
+
+    from linear_mpc import NonlinearMPC
+    from mpc_bridge.dynamics import pendulum
+    from studies.baselines import pendulum as p
+
+    def z_model(z: Any, u: Any) -> Any:
+        theta = ca.atan2(z[1], z[0])
+        nxt = F(ca.vertcat(theta, z[2]), u)
+        return ca.vertcat(ca.cos(nxt[0]), ca.sin(nxt[0]), nxt[1])
+
+    s = p.PendulumMPCSettings()
+    G3, E, P3 = p._z_weights(s)
+    cands = [NonlinearMPC(z_model, G3, E, s.horizon, P3, n=3, m=1, x_ref=p.Z_REF, u_min=-pendulum.MAX_TORQUE,
+                          u_max=pendulum.MAX_TORQUE) for _ in s.guesses]
+    prime = [(lambda c, x, g=g: c.solve(x, u_ref=[g])) for g in s.guesses]
+    def score(z: np.ndarray, u: np.ndarray) -> float:  # the plan's cost under the identified model
+        total, x = 0.0, np.asarray(z, dtype=float)
+        for uk in np.asarray(u, dtype=float).reshape(-1, 1):
+            d = x - p.Z_REF
+            total += float(d @ G3 @ d + uk @ E @ uk)
+            x = np.asarray(z_fn(x, uk)).ravel()
+        d = x - p.Z_REF
+        return total + float(d @ P3 @ d)
+
+    zs, us = ca.SX.sym("z", 3), ca.SX.sym("u", 1)
+    z_fn = ca.Function("z_sindy", [zs, us], [z_model(zs, us)])
+    return p.MultiStartMPC(cands, score, prime=prime, action_map=p._torque_map(), restart_every=s.restart_every)
+
+
+def _identified_uav(model: Any, env: gym.Env) -> Any:
+    """The keep-out MPC with its point-mass model replaced by the identified ``(A, B, c)``."""
+    from linear_mpc import LinearMPC
+    from studies.baselines.uav import UAVKeepOutMPC
+
+    ctrl = UAVKeepOutMPC(config=_uav_config(), env=env)
+    st = ctrl.settings
+    c = _uav_config()
+    vz = st.speed_fraction * c.v_max * 0.5
+    mpc = LinearMPC(
+        (model.A, model.B), st.position_weight * np.eye(3), st.input_weight * np.eye(3), ctrl.N,
+        st.terminal_weight * np.eye(3), u_min=[-c.v_max, -c.v_max, -vz], u_max=[c.v_max, c.v_max, vz],
+        solver=st.solver, x_ref=np.asarray(c.goal), rate_weight=st.rate_weight if st.rate_weight > 0 else None,
+        constraints=(ctrl._C, ctrl._D, ctrl._lb, ctrl._ub), soft_constraints=True,
+        slack_weights=(st.slack_weight, 0.1 * st.slack_weight),
+    )
+    ctrl.mpc = AffineMPC(mpc, model.c)
+    return ctrl
+
+
+# --------------------------------------------------------------------------------------- learned controllers
+LEARNERS: dict[str, tuple[str, str, int, str]] = {
+    PENDULUM: ("ddpg-mpc", "ddpg", 2, "tuned"),
+    CARTPOLE: ("dqn-mpc", "dqn", 2, "tuned"),
+    CARTPOLE_C: ("ddpg-mpc", "ddpg", 2, "tuned"),
+    UAV: ("ddpg-mpc", "ddpg", 2, "paper"),
+}
+"""Env -> (MPC algorithm, model-free baseline, horizon N, preset): the paper studies' learners."""
+ROLES = ("planner", "policy")
+
+
+def learned_controller(agent: Any, role: str, seed: int = 0, **planner: Any) -> Any:
+    """A trained agent as a controller: ``"planner"`` (``LearnedMPC`` over its model and critic) or ``"policy"``.
+
+    Parameters
+    ----------
+    agent : DQNAgent or DDPGAgent
+        From :func:`learned_mpc.training.load_agent`.
+    role : {"planner", "policy"}
+        Which controller.
+    seed : int, default 0
+        Seed of the planner's sampling.
+    **planner
+        :class:`learned_mpc.planner.PlannerConfig` fields for the planner (default: the planner's defaults).
+
+    Returns
+    -------
+    Controller
+    """
+    from learned_mpc.training import greedy_controller
+
+    check_choice("role", role, ROLES)
+    if role == "policy":
+        return greedy_controller(agent)
+    from learned_mpc.planner import LearnedMPC
+
+    if agent.model is None:
+        raise ValueError("role 'planner' needs an agent with a learned model (an -mpc algorithm)")
+    N = int(agent.config.horizon)
+    if not agent.discrete:
+        return LearnedMPC.from_agent(agent, N, seed=seed, **planner)
+    return LearnedMPC(agent.model, None, agent.value, N, gym.spaces.Discrete(agent.action_dim),
+                      gamma=float(agent.config.gamma), termination=agent.learner.termination_fn, seed=seed, **planner)
+
+
+class HoldOnFailure:
+    """A controller that holds its last action when the wrapped MPC's solver fails (counted in ``failures``).
+
+    An NMPC whose IPOPT stops early (``linear_mpc.MPCError``) would otherwise end the whole evaluation; holding the
+    last action (the first step: the zero action of the env) is the opt-in fallback of SPEC 3, reported per run.
+
+    Parameters
+    ----------
+    controller : Controller
+        The controller.
+    space : gymnasium.spaces.Space
+        The env's action space (for the first step's zero action).
+    """
+
+    def __init__(self, controller: Any, space: gym.spaces.Space) -> None:
+        self.controller = controller
+        self._zero = (0 if isinstance(space, gym.spaces.Discrete)
+                      else np.zeros(space.shape, dtype=space.dtype))
+        self.failures = 0
+        self._last: Any = None
+
+    def reset(self, seed: int | None = None) -> None:
+        """Reset the controller and forget the last action."""
+        self.controller.reset(seed=seed)
+        self._last = None
+
+    def act(self, obs: Any) -> Any:
+        """The controller's action, or the last one if its solver failed."""
+        from linear_mpc import MPCError
+
+        try:
+            self._last = self.controller.act(obs)
+        except MPCError:
+            self.failures += 1
+            if self._last is None:
+                self._last = self._zero
+            if hasattr(self.controller, "reset"):  # drop a warm start that led the solver astray
+                self.controller.reset()
+        return self._last
+
+
+# ------------------------------------------------------------------------------------------------- the jobs
+def _evaluate(env_id: str, build: Callable[[gym.Env], Any], setting: Mapping[str, Any], episodes: int, seed: int,
+              *, classical: bool, label: str) -> tuple[Any, Any]:
+    """Make the env, build the controller on it (nominal), apply the setting, and run the harness."""
+    from mpc_bridge.evaluation import evaluate
+
+    kwargs = _classical_kwargs(env_id) if classical else {}
+    env = make_env(env_id, **kwargs)
+    ctrl = HoldOnFailure(build(env), env.action_space) if classical else build(env)
+    if setting["factors"]:
+        env = env_spec(env_id).scale(env, **setting["factors"])
+    if setting["noise"]:
+        env = ProcessNoise(env, setting["noise"])
+    spec = env_spec(env_id)
+    try:
+        res = evaluate(ctrl, env, episodes=episodes, seed=seed, success_fn=spec.success, violation_fn=spec.constraints,
+                       options=_episode_options(env_id, episodes), label=label)
+    finally:
+        env.close()
+    return res, ctrl
+
+
+def _write_eval(folder: Path, res: Any, meta: Mapping[str, Any]) -> dict[str, Any]:
+    rows = [{**meta, **r} for r in res.to_rows()]
+    write_csv(Path(folder) / "episodes.csv", rows)
+    s = res.summary()
+    write_csv(Path(folder) / "eval.csv", [{"step": int(meta.get("samples_used", 0)), "episode": 0,
+                                            "eval_return_mean": s["return_mean"], "eval_return_std": s["return_std"]}],
+              EVAL_COLUMNS)
+    return {**meta, **s}
+
+
+def _setting_fields(options: Mapping[str, Any]) -> dict[str, Any]:
+    factors = options.get("factors", {}) or {}
+    if not isinstance(factors, Mapping):
+        raise ValueError(f"factors must be a mapping of scale factors, got {factors!r}")
+    noise = float(options.get("noise", 0.0))
+    if noise < 0 or not math.isfinite(noise):
+        raise ValueError(f"noise must be a finite number >= 0, got {noise!r}")
+    return {"mismatch": str(options.get("mismatch", "nominal")),
+            "factors": {str(k): float(v) for k, v in sorted(factors.items())}, "noise": noise}
+
+
+def _common(kind: str, options: Mapping[str, Any], allowed: set[str], required: set[str]) -> dict[str, Any]:
+    unknown = sorted(set(options) - allowed - {"progress", "resume", "out"})
+    if unknown:
+        raise ValueError(f"options of job kind {kind!r} have unknown field(s) {unknown}; valid: {sorted(allowed)}")
+    missing = sorted(required - set(options))
+    if missing:
+        raise ValueError(f"options of job kind {kind!r} miss required field(s) {missing}")
+    env_id = check_choice("env_id", options["env_id"], list(ENVS))
+    out = {"env_id": env_id, **_setting_fields(options),
+           "episodes": int(check_positive("episodes", options.get("episodes", 10), integer=True)),
+           "seed": int(check_positive("seed", options.get("seed", REPORT_SEED_MIN), strict=False, integer=True))}
+    return out
+
+
+_SETTING_KEYS = {"mismatch", "factors", "noise", "episodes", "seed", "env_id"}
+
+
+def _tags(options: dict[str, Any], method: str, samples: int) -> dict[str, Any]:
+    return {"env": options["env_id"], "method": method, "horizon": "", "model": options["mismatch"],
+            "buffer_size": samples, "seed": options["seed"]}
+
+
+# evaluate-controller-mismatch
+def _ctrl_normalise(options: Mapping[str, Any]) -> dict[str, Any]:
+    out = _common("evaluate-controller-mismatch", options, _SETTING_KEYS | {"controller"}, {"env_id", "controller"})
+    out["controller"] = check_choice(f"controller of {out['env_id']}", options["controller"],
+                                     sorted(TRUE_CONTROLLERS[out["env_id"]]))
+    return out
+
+
+def _run_ctrl(options: dict[str, Any], folder: Path) -> dict[str, Any]:
+    """Job ``"evaluate-controller-mismatch"``: a true-model controller in the env at a setting."""
+    import torch
+
+    torch.set_num_threads(1)
+    env_id, name = options["env_id"], options["controller"]
+    res, ctrl = _evaluate(env_id, lambda env: true_controller(env_id, name, env), options, options["episodes"],
+                          options["seed"], classical=True, label=name)
+    meta = {"env": env_id, "method": name, "kind": "true model", "mismatch": options["mismatch"], "samples_used": 0,
+            "seed_run": options["seed"], "solver_failures": ctrl.failures,
+            "notes": f"{ctrl.failures} failed solves (last action held)" if ctrl.failures else ""}
+    return _write_eval(folder, res, meta)
+
+
+# identify-and-evaluate
+def _id_normalise(options: Mapping[str, Any]) -> dict[str, Any]:
+    out = _common("identify-and-evaluate", options, _SETTING_KEYS | {"method", "samples", "data_seed"},
+                  {"env_id", "method", "samples"})
+    out["method"] = check_choice(f"method of {out['env_id']}", options["method"], list(IDENTIFIERS[out["env_id"]]))
+    out["samples"] = int(check_positive("samples", options["samples"], integer=True))
+    out["data_seed"] = int(check_positive("data_seed", options.get("data_seed", out["seed"]), strict=False,
+                                          integer=True))
+    return out
+
+
+def _run_id(options: dict[str, Any], folder: Path) -> dict[str, Any]:
+    """Job ``"identify-and-evaluate"``: collect the learner-protocol transitions, identify, evaluate."""
+    import torch
+
+    from mpc_bridge.io import write_json
+
+    torch.set_num_threads(1)
+    env_id, method = options["env_id"], options["method"]
+    data = learner_transitions(env_id, options["samples"], options["data_seed"], options["factors"], options["noise"])
+    info: dict[str, Any] = {}
+
+    def build(env: gym.Env) -> Any:
+        ctrl, found = identified_controller(env_id, method, data, env)
+        info.update(found)
+        return ctrl
+
+    res, ctrl = _evaluate(env_id, build, options, options["episodes"], options["seed"], classical=True, label=method)
+    exact = min(options["samples"], LEARNING_STARTS) if env_id != UAV else 0
+    write_json(Path(folder) / "model.json", info)
+    meta = {"env": env_id, "method": method, "kind": "identified", "mismatch": options["mismatch"],
+            "samples_used": options["samples"], "seed_run": options["seed"], "exact_prefix": exact,
+            "solver_failures": ctrl.failures, "terminal": info.get("terminal", ""),
+            "notes": f"identified from {options['samples']} learner-protocol transitions (first {exact} the "
+                     "learner's own)" + (f"; {ctrl.failures} failed solves (held)" if ctrl.failures else "")}
+    return _write_eval(folder, res, meta)
+
+
+# train-in-setting
+def _train_in_setting_normalise(options: Mapping[str, Any]) -> dict[str, Any]:
+    from studies.jobs import JOBS
+
+    return JOBS["train"].normalise(options)
+
+
+def _train_in_setting_tags(options: dict[str, Any]) -> dict[str, Any]:
+    from studies.jobs import JOBS
+
+    return JOBS["train"].tags(options)
+
+
+def _run_train_in_setting(options: dict[str, Any], folder: Path) -> Any:
+    """Job ``"train-in-setting"``: the ``"train"`` job on a ``cvl/`` env id (registered by importing this module)."""
+    from studies.jobs import JOBS
+
+    return JOBS["train"].run(options, folder)
+
+
+# evaluate-learned
+def train_options(env_id: str, algo: str, steps: int, seed: int, setting: Setting | Mapping[str, Any],
+                  *, quick: bool = False) -> tuple[str, dict[str, Any]]:
+    """The training run of a learner at a budget and setting: ``(kind, TrainOptions fields)``.
+
+    Nominal settings give kind ``"train"`` on the env itself with the paper studies' options (so the run store
+    shares them: Pendulum at 20k steps is the sample-efficiency study's run); mismatched settings give kind
+    ``"train-in-setting"`` on :func:`setting_env_id` with the setting in ``overrides["env_kwargs"]``.
+
+    Parameters
+    ----------
+    env_id : str
+        Env id.
+    algo : str
+        Algorithm (see :data:`LEARNERS`).
+    steps : int
+        Budget in env steps.
+    seed : int
+        Run seed.
+    setting : Setting or mapping
+        The mismatch setting (its :meth:`Setting.options` form).
+    quick : bool, default False
+        The quick networks, and learning from step 100 (budgets of a few hundred steps).
+
+    Returns
+    -------
+    tuple
+        ``(kind, options)``.
+    """
+    s = setting.options() if isinstance(setting, Setting) else dict(setting)
+    mpc_algo, _, horizon, preset = LEARNERS[env_id]
+    overrides: dict[str, Any] = {}
+    if env_id == CARTPOLE and not quick:  # the sample-efficiency study's exploration rule for the tuned DQN
+        overrides["eps_decay_steps"] = max(0, int(0.16 * steps) - 1000)
+    if quick:
+        overrides["learning_starts"] = 100
+    opts: dict[str, Any] = {"env_id": env_id, "algo": algo, "steps": int(steps), "seed": int(seed),
+                            "eval_every": 500 if not quick else max(100, steps // 2),
+                            "eval_episodes": 10 if not quick else 2, "quick": quick}
+    if preset != "tuned":
+        opts["preset"] = preset
+    if algo == mpc_algo:
+        opts["horizon"] = horizon
+    nominal = not s["factors"] and not s["noise"]
+    if nominal:
+        if overrides:
+            opts["overrides"] = overrides
+        return "train", opts
+    env_kwargs = {"base_id": env_id, "factors": s["factors"], "noise": s["noise"]}
+    opts["env_id"] = setting_env_id(env_id)
+    opts["overrides"] = {**overrides, "env_kwargs": env_kwargs}
+    return "train-in-setting", opts
+
+
+def _learned_normalise(options: Mapping[str, Any]) -> dict[str, Any]:
+    from studies.jobs import canonical_options
+
+    out = _common("evaluate-learned", options, _SETTING_KEYS | {"train_kind", "train", "role", "method", "planner"},
+                  {"env_id", "train", "role", "method"})
+    planner = dict(options.get("planner", {}) or {})
+    from learned_mpc.planner import PlannerConfig
+
+    PlannerConfig(**planner)  # validates the names and values
+    out["planner"] = {k: planner[k] for k in sorted(planner)}
+    out["role"] = check_choice("role", options["role"], ROLES)
+    out["train_kind"] = check_choice("train_kind", options.get("train_kind", "train"), ("train", "train-in-setting"))
+    out["train"] = canonical_options(out["train_kind"], options["train"])
+    out["method"] = str(options["method"])
+    return out
+
+
+def _run_learned(options: dict[str, Any], folder: Path) -> dict[str, Any]:
+    """Job ``"evaluate-learned"``: load the training run from the same run store and evaluate a controller of it."""
+    import torch
+
+    from learned_mpc.training import load_agent
+    from studies.store import RunStore
+
+    torch.set_num_threads(1)
+    store = RunStore(Path(folder).parent)
+    run = store.entry(RunSpec(options["train_kind"], options["train"]))
+    if store.state(run) != "done":
+        raise ValueError(f"the training run {run.folder.name} is not done in {store.root} (state "
+                         f"{store.state(run)}); run the study again: training runs come first")
+    agent = load_agent(run.folder)
+    env_id, method = options["env_id"], options["method"]
+    res, _ = _evaluate(env_id, lambda env: learned_controller(agent, options["role"], seed=options["seed"],
+                                                              **options["planner"]),
+                       options, options["episodes"], options["seed"], classical=False, label=method)
+    summary = read_json(run.folder / "summary.json")
+    meta = {"env": env_id, "method": method, "kind": "learned", "mismatch": options["mismatch"],
+            "samples_used": int(summary.get("steps", options["train"]["steps"])), "seed_run": options["seed"],
+            "train_run": run.folder.name, "notes": f"agent of {run.folder.name}"}
+    return _write_eval(folder, res, meta)
+
+
+register_job("evaluate-controller-mismatch", _run_ctrl, normalise=_ctrl_normalise,
+             tags=lambda o: _tags(o, o["controller"], 0))
+register_job("identify-and-evaluate", _run_id, normalise=_id_normalise,
+             tags=lambda o: _tags(o, o["method"], o["samples"]))
+register_job("evaluate-learned", _run_learned, normalise=_learned_normalise,
+             tags=lambda o: _tags(o, o["method"], o["train"]["steps"]))
+register_job("train-in-setting", _run_train_in_setting, normalise=_train_in_setting_normalise,
+             tags=_train_in_setting_tags)
+
+
+# ------------------------------------------------------------------------------------------------ the grid
+FULL = {"envs": ENVS, "seeds": 3, "budgets": (1000, 5000, 20_000), "episodes": 10, "settings": SETTINGS,
+        "mismatch_budgets": (20_000,), "quick": False}
+"""The full preset: every env and level, 3 seeds from 100, budgets 1k / 5k / 20k (learners at mismatched levels at
+20k only), 10 evaluation episodes per run."""
+QUICK = {"envs": (CARTPOLE, PENDULUM), "seeds": 1, "budgets": (300, 600), "episodes": 2, "settings": QUICK_SETTINGS,
+         "mismatch_budgets": (600,), "quick": True,
+         "skip": {(PENDULUM, "NMPC (true)"), (PENDULUM, "NMPC (SINDy id.)"), (CARTPOLE, "NMPC (true)")},
+         "planner": {"iterations": 2, "grad_steps": 0}}
+"""The ``--quick`` preset (minutes): CartPole-v1 and Pendulum-v1, nominal and the strongest level, budgets of 300 and
+600 steps with the quick networks, 2 episodes, one seed; the slow NMPCs on the true model and Pendulum's SINDy NMPC
+are left out, and the planner runs 2 CEM iterations without the gradient refinement."""
+
+
+def _learned_methods(env_id: str) -> list[tuple[str, str, str]]:
+    mpc_algo, base_algo, horizon, _ = LEARNERS[env_id]
+    return [(mpc_algo, "planner", f"LearnedMPC ({mpc_algo.upper()} N={horizon})"),
+            (mpc_algo, "policy", f"policy ({mpc_algo.upper()} N={horizon})"),
+            (base_algo, "policy", f"model-free ({base_algo.upper()})")]
+
+
+def build(quick: bool, seeds: int | None, first_seed: int | None = None) -> list[RunSpec]:
+    """The study's runs: training runs first (the evaluations of learned controllers need them done), then the rest.
+
+    Parameters
+    ----------
+    quick : bool
+        The :data:`QUICK` preset instead of :data:`FULL`.
+    seeds : int, optional
+        Number of seeds (default the preset's).
+    first_seed : int, optional
+        First seed (default 100).
+
+    Returns
+    -------
+    list of RunSpec
+    """
+    preset = QUICK if quick else FULL
+    start = REPORT_SEED_MIN if first_seed is None else first_seed
+    skip = preset.get("skip", set())
+    train: list[RunSpec] = []
+    rest: list[RunSpec] = []
+    for seed in range(start, start + (seeds or preset["seeds"])):
+        for env_id in preset["envs"]:
+            for k, setting in enumerate(preset["settings"][env_id]):
+                s = setting.options()
+                base = {"env_id": env_id, **s, "episodes": preset["episodes"], "seed": seed}
+                for name in TRUE_CONTROLLERS[env_id]:
+                    if (env_id, name) not in skip:
+                        rest.append(RunSpec("evaluate-controller-mismatch", {**base, "controller": name}))
+                budgets = preset["budgets"] if k == 0 else preset["mismatch_budgets"]
+                for budget in preset["budgets"]:
+                    for method in IDENTIFIERS[env_id]:
+                        if (env_id, method) not in skip:
+                            rest.append(RunSpec("identify-and-evaluate", {**base, "method": method, "samples": budget,
+                                                                          "data_seed": seed}))
+                for budget in budgets:
+                    for algo, role, label in _learned_methods(env_id):
+                        kind, opts = train_options(env_id, algo, budget, seed, setting, quick=preset["quick"])
+                        spec = RunSpec(kind, opts)
+                        if spec not in train:
+                            train.append(spec)
+                        extra = {"planner": preset["planner"]} if role == "planner" and preset.get("planner") else {}
+                        rest.append(RunSpec("evaluate-learned", {**base, "train_kind": kind, "train": opts,
+                                                                 "role": role, "method": label, **extra}))
+    return train + rest
+
+
+# ------------------------------------------------------------------------------------------------ the report
+def _interval(values: Sequence[float]) -> tuple[float, float, float]:
+    from mpc_bridge.metrics import iqm_interval
+
+    v = np.asarray(values, dtype=float)
+    if v.size < 2:
+        x = float(v.mean()) if v.size else float("nan")
+        return x, x, x
+    return iqm_interval({"x": v}, reps=500)["x"]
+
+
+def _rows(runs: list[dict[str, Any]]) -> tuple[list[dict], list[dict]]:
+    table, episodes = [], []
+    for r in runs:
+        if r.get("status") != "done":
+            continue
+        folder = Path(r["folder"])
+        summ = read_json(folder / "summary.json")
+        if "seed_run" not in summ:  # a training run: no evaluation rows of its own
+            continue
+        eps = read_csv(folder / "episodes.csv")
+        for e in eps:
+            episodes.append({"env": summ["env"], "method": summ["method"], "kind": summ["kind"],
+                             "mismatch": summ["mismatch"], "samples_used": summ["samples_used"],
+                             "seed": summ["seed_run"], "episode": e["episode"], "return": float(e["return"]),
+                             "success": e["success"], "violations": e["violations"],
+                             "compute_ms_median": e["compute_ms_median"], "compute_ms_p95": e["compute_ms_p95"]})
+        table.append({"study": STUDY_NAME, "env": summ["env"], "method": summ["method"], "kind": summ["kind"],
+                      "mismatch": summ["mismatch"], "samples_used": summ["samples_used"], "seed": summ["seed_run"],
+                      "episodes": summ["episodes"], "return": summ["return_mean"], "return_std": summ["return_std"],
+                      "success": summ["success_rate"], "violations": summ["violations"],
+                      "compute_ms_median": summ["compute_ms_median"], "compute_ms_p95": summ["compute_ms_p95"],
+                      "notes": summ.get("notes", "")})
+    return table, episodes
+
+
+def _group(episodes: list[dict]) -> dict[tuple, list[dict]]:
+    out: dict[tuple, list[dict]] = {}
+    for e in episodes:
+        out.setdefault((e["env"], e["kind"], e["method"], e["mismatch"], int(e["samples_used"])), []).append(e)
+    return out
+
+
+def _stats(eps: list[dict]) -> dict[str, float]:
+    ret = [e["return"] for e in eps]
+    succ = [1.0 if str(e["success"]) in ("True", "1", "1.0") else 0.0 for e in eps if str(e["success"]) != ""]
+    iqm, lo, hi = _interval(ret)
+    comp = [float(e["compute_ms_median"]) for e in eps]
+    return {"mean": float(np.mean(ret)), "iqm": iqm, "lo": lo, "hi": hi, "n": len(ret),
+            "success": float(np.mean(succ)) if succ else float("nan"),
+            "compute": float(np.median(comp)) if comp else float("nan")}
+
+
+_STYLE = {"true model": "--", "identified": "-", "learned": "-"}
+
+
+def _plot_panels(path: Path, panels: list[tuple[str, list[tuple[str, Any, Any, str]], list[tuple[str, float]]]],
+                 xlabel: str, xlog: bool = False, xticks: list[str] | None = None) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cols = 2
+    rows = math.ceil(len(panels) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(6.0 * cols, 3.9 * rows), squeeze=False)
+    colors = plt.get_cmap("tab10")
+    for ax, (title, curves, refs) in zip(axes.ravel(), panels):
+        j = 0
+        for label, xs, ys, marker in curves[:5]:
+            xs, ys = np.asarray(xs, dtype=float), np.asarray(ys, dtype=float)
+            lo, hi = ys[:, 1], ys[:, 2]
+            ax.errorbar(xs, ys[:, 0], yerr=[ys[:, 0] - lo, hi - ys[:, 0]], color=colors(j), marker=marker, ms=4,
+                        lw=1.4, capsize=3, label=label, ls="-" if len(xs) > 1 else "none")
+            j += 1
+        for label, y in refs[: max(0, 5 - len(curves[:5]))]:
+            ax.axhline(y, color=colors(j), ls="--", lw=1.2, label=f"{label} (0 samples)")
+            j += 1
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("return (IQM, 95% CI)")
+        if xlog:
+            ax.set_xscale("log")
+        if xticks is not None:
+            ax.set_xticks(range(len(xticks)))
+            ax.set_xticklabels(xticks, fontsize=7, rotation=20)
+        ax.legend(fontsize=6.5)
+    for ax in axes.ravel()[len(panels):]:
+        ax.set_visible(False)
+    fig.tight_layout()
+    atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=100))
+    plt.close(fig)
+
+
+def _figures(folder: Path, groups: dict[tuple, list[dict]]) -> list[str]:
+    envs = sorted({k[0] for k in groups})
+    stats = {k: _stats(v) for k, v in groups.items()}
+    made = []
+    # 1. return vs samples (nominal): identified panel and learned panel per env, true-model references.
+    panels = []
+    for env in envs:
+        refs = [(k[2], s["iqm"]) for k, s in stats.items()
+                if k[0] == env and k[1] == "true model" and k[3] == "nominal"]
+        for kind in ("identified", "learned"):
+            methods = sorted({k[2] for k in stats if k[0] == env and k[1] == kind and k[3] == "nominal"})
+            curves = []
+            for m in methods:
+                pts = sorted((k[4], s) for k, s in stats.items() if k[0] == env and k[2] == m and k[3] == "nominal")
+                curves.append((m, [p[0] for p in pts], [(p[1]["iqm"], p[1]["lo"], p[1]["hi"]) for p in pts], "o"))
+            if curves:
+                panels.append((f"{env}, nominal: {kind}", curves, refs))
+    if panels:
+        _plot_panels(folder / "return_vs_samples.png", panels, "samples used (env steps)", xlog=True)
+        made.append("return_vs_samples.png")
+    # 2. return vs compute per step (nominal, largest budget of each method)
+    panels = []
+    for env in envs:
+        for kinds in (("true model", "identified"), ("learned",)):
+            curves = []
+            for m in sorted({k[2] for k in stats if k[0] == env and k[1] in kinds and k[3] == "nominal"}):
+                keys = sorted((k for k in stats if k[0] == env and k[2] == m and k[3] == "nominal"), key=lambda k: k[4])
+                s = stats[keys[-1]]
+                curves.append((f"{m} @ {keys[-1][4]}", [max(s["compute"], 1e-3)], [(s["iqm"], s["lo"], s["hi"])], "s"))
+            if curves:
+                panels.append((f"{env}, nominal: {' + '.join(kinds)}", curves[:5], []))
+    if panels:
+        _plot_panels(folder / "return_vs_compute.png", panels, "compute per control step, median (ms)", xlog=True)
+        made.append("return_vs_compute.png")
+    # 3. return vs mismatch (largest budget available at every level)
+    panels = []
+    for env in envs:
+        levels = [lv for lv in _level_order(env) if any(k[0] == env and k[3] == lv for k in stats)]
+        for kinds in (("true model", "identified"), ("learned",)):
+            curves = []
+            for m in sorted({k[2] for k in stats if k[0] == env and k[1] in kinds}):
+                xs, ys = [], []
+                for i, lv in enumerate(levels):
+                    keys = sorted((k for k in stats if k[0] == env and k[2] == m and k[3] == lv), key=lambda k: k[4])
+                    if keys:
+                        s = stats[keys[-1]]
+                        xs.append(i)
+                        ys.append((s["iqm"], s["lo"], s["hi"]))
+                if xs:
+                    curves.append((m, xs, ys, "o"))
+            if curves:
+                panels.append((f"{env}: {' + '.join(kinds)} (largest budget)", curves[:5], []))
+    if panels:
+        levels_all = {env: [lv for lv in _level_order(env) if any(k[0] == env and k[3] == lv for k in stats)]
+                      for env in envs}
+        _plot_mismatch(folder / "return_vs_mismatch.png", panels, levels_all)
+        made.append("return_vs_mismatch.png")
+    return made
+
+
+def _plot_mismatch(path: Path, panels: list, levels: dict[str, list[str]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cols = 2
+    rows = math.ceil(len(panels) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(6.0 * cols, 3.9 * rows), squeeze=False)
+    colors = plt.get_cmap("tab10")
+    for ax, (title, curves, _) in zip(axes.ravel(), panels):
+        env = title.split(":")[0]
+        for j, (label, xs, ys, marker) in enumerate(curves):
+            ys = np.asarray(ys, dtype=float)
+            ax.errorbar(np.asarray(xs) + 0.04 * (j - 2), ys[:, 0], yerr=[ys[:, 0] - ys[:, 1], ys[:, 2] - ys[:, 0]],
+                        color=colors(j), marker=marker, ms=4, lw=1.2, capsize=3, label=label)
+        ax.set_xticks(range(len(levels[env])))
+        ax.set_xticklabels(levels[env], fontsize=7, rotation=15)
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("mismatch setting of the true env")
+        ax.set_ylabel("return (IQM, 95% CI)")
+        ax.legend(fontsize=6.5)
+    for ax in axes.ravel()[len(panels):]:
+        ax.set_visible(False)
+    fig.tight_layout()
+    atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=100))
+    plt.close(fig)
+
+
+def _level_order(env: str) -> list[str]:
+    names = [s.name for s in SETTINGS.get(env, ())] + [s.name for s in QUICK_SETTINGS.get(env, ())]
+    return list(dict.fromkeys(names))
+
+
+def _answer(groups: dict[tuple, list[dict]]) -> str:
+    """Per env and mismatch level: the controller to deploy at each budget (the best IQM return among the
+    true-model controllers and those that used at most that many samples), with its interval and the runner-up."""
+    stats = {k: _stats(v) for k, v in groups.items()}
+    lines = []
+    for env in sorted({k[0] for k in stats}):
+        budgets = sorted({k[4] for k in stats if k[0] == env and k[4] > 0})
+        levels = [lv for lv in _level_order(env) if any(k[0] == env and k[3] == lv for k in stats)]
+        lines += [f"### {env}", "", "| mismatch | " + " | ".join(f"at {b} samples" for b in budgets) + " |",
+                  "|---|" + "---|" * len(budgets)]
+        for lv in levels:
+            cells = []
+            for b in budgets:
+                cands = {}
+                for k, s in stats.items():
+                    if k[0] != env or k[3] != lv or k[4] > b:
+                        continue
+                    if k[4] == 0 or k[4] == b or (k[1] == "learned" and k[4] <= b):
+                        prev = cands.get(k[2])
+                        if prev is None or k[4] > prev[0]:
+                            cands[k[2]] = (k[4], s)
+                if not cands:
+                    cells.append("—")
+                    continue
+                ranked = sorted(cands.items(), key=lambda kv: -kv[1][1]["iqm"])
+                (m1, (n1, s1)) = ranked[0]
+                text = f"**{m1}** {s1['iqm']:.1f} [{s1['lo']:.1f}, {s1['hi']:.1f}], success {s1['success']:.2f}"
+                if len(ranked) > 1:
+                    m2, (n2, s2) = ranked[1]
+                    tie = s2["hi"] >= s1["lo"]
+                    text += (f"; {'tie with' if tie else 'ahead of'} {m2} {s2['iqm']:.1f} "
+                             f"[{s2['lo']:.1f}, {s2['hi']:.1f}]")
+                cells.append(text)
+            lines.append(f"| {lv} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder: Path) -> str:
+    folder = Path(folder)
+    table, episodes = _rows(runs)
+    write_csv(folder / "results.csv", table, RESULT_COLUMNS)
+    write_csv(folder / "episodes.csv", episodes, EPISODE_COLUMNS)
+    # the runner's generic learning-curve figures do not fit this study (one point per run): replaced below
+    for png in folder.glob("*.png"):
+        if png.name not in ("return_vs_samples.png", "return_vs_compute.png", "return_vs_mismatch.png"):
+            png.unlink()
+    groups = _group(episodes)
+    made = _figures(folder, groups) if groups else []
+    study_json = folder / "study.json"
+    quick = bool(read_json(study_json).get("quick")) if study_json.is_file() else False
+    out = ["## classical-vs-learned: the answer", ""]
+    if quick:
+        out += ["**QUICK PRESET: a smoke test of the pipeline (tiny budgets, quick networks, 2 episodes, one seed). "
+                "These are not the study's results.**", ""]
+    out += ["Which controller to deploy, per env, mismatch level and sample budget: the highest interquartile-mean "
+            "return among the true-model controllers (0 samples) and the identified / learned ones that used at most "
+            "that budget; brackets are 95% stratified-bootstrap intervals (rliable via `mpc_bridge.metrics`) over the "
+            "evaluation episodes of all seeds; 'tie with' when the runner-up's interval reaches the winner's.", "",
+            _answer(groups), "",
+            "Notes: the `results.csv` of this study is one row per run with the SPEC 11 columns (the runner's generic "
+            "table above reads `model` as the mismatch level and `buffer` as the samples used). Identifiers use the "
+            "learner's first-step protocol (exact up to 1000 steps, uniform actions after; see the study module's "
+            "docstring). Compute is the median wall-clock time of `act` per control step on a shared 2-core machine.",
+            "", "Figures: " + ", ".join(f"`{m}`" for m in made), ""]
+    text = "\n".join(out)
+    atomic_write_text(folder / "answer.md", text)
+    return text
+
+
+def main_command(quick: bool = False) -> str:
+    """The exact command of the full (or quick) study with one worker."""
+    return ("mpc-bridge study classical-vs-learned " + ("--quick " if quick else "") + "--workers 1 --out runs")
+
+
+STUDY = register_study(Study(
+    name=STUDY_NAME,
+    description="Classical MPC (true, least-squares and SINDy models) against MPC-RL (LearnedMPC, policy, "
+                "model-free) at equal samples and under model mismatch on Pendulum, CartPole and the UAV.",
+    build=build,
+    x_axis="step",
+    report=_report,
+    cpu_hours="not yet measured (full run pending)",
+))
