@@ -33,7 +33,7 @@ from mpc_bridge.checks import check_choice, check_positive
 from mpc_bridge.io import write_json
 from studies.jobs import job_kind
 from studies.spec import REPORT_SEED_MIN, STUDIES, RunSpec, Study
-from studies.store import RunStore, StoredRun
+from studies.store import LOCK_FILE, RunStore, StoredRun
 
 __all__ = ["execute_runs", "run_study", "study_names", "get_study", "RunsFailed", "STORE_FOLDER"]
 
@@ -99,8 +99,25 @@ def _die_with_parent(parent: int) -> None:
 
 
 def _run_task(kind_fn: Callable, options: dict[str, Any], folder: str) -> Any:
-    """Run one job (module-level: picklable for the pool and Ray)."""
-    return kind_fn(dict(options), Path(folder))
+    """Run one job (module-level: picklable for the pool and Ray), holding the run folder's lock.
+
+    Two studies sharing a store may ask for the same run at the same time: the second finds the folder locked
+    (an ``flock`` the system releases when its holder dies) and fails with a clear message instead of writing
+    into a run in progress.
+    """
+    path = Path(folder)
+    path.mkdir(parents=True, exist_ok=True)
+    with open(path / LOCK_FILE, "a") as lock:
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - no flock (Windows): run unguarded
+            return kind_fn(dict(options), path)
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise RuntimeError(f"run folder {path} is being computed by another process; rerun this study when "
+                               "it is done") from None
+        return kind_fn(dict(options), path)
 
 
 def _worker(tasks: Any, results: Any, parent: int) -> None:

@@ -27,10 +27,10 @@ from mpc_bridge.io import read_json, write_json
 from studies.jobs import canonical_options, job_kind
 from studies.spec import RunSpec
 
-__all__ = ["RunStore", "StoredRun", "identity", "STATES"]
+__all__ = ["RunStore", "StoredRun", "identity", "STATES", "LOCK_FILE"]
 
 STATES = ("new", "partial", "done", "failed", "foreign")
-JOB_FILE, FAILED_FILE, SUMMARY_FILE = "job.json", "failed.json", "summary.json"
+JOB_FILE, FAILED_FILE, SUMMARY_FILE, LOCK_FILE = "job.json", "failed.json", "summary.json", ".lock"
 LABEL_TAGS = ("method",)
 """Tags a :class:`RunSpec` may set over the ones its options give (the row's label); others only add."""
 
@@ -160,7 +160,7 @@ class RunStore:
             return "done"
         if (folder / FAILED_FILE).exists():
             return "failed"
-        others = {p.name for p in folder.iterdir()} - {JOB_FILE}
+        others = {p.name for p in folder.iterdir()} - {JOB_FILE, LOCK_FILE}
         return "partial" if others else "new"
 
     def foreign_reason(self, run: StoredRun) -> str:

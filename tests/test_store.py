@@ -132,3 +132,18 @@ def test_any_registered_job_kind_runs(tmp_path):
     finally:
         JOBS.pop("test-echo")
         JOBS.pop("test-boom")
+
+
+def test_a_run_in_progress_elsewhere_is_not_entered(tmp_path):
+    import fcntl
+
+    store = RunStore(tmp_path)
+    spec = RunSpec("train", BASE)
+    run = store.entry(spec)
+    store.claim(run)
+    with open(run.folder / ".lock", "a") as held:  # another process computing this run holds its lock
+        fcntl.flock(held, fcntl.LOCK_EX)
+        failures = execute_runs([spec], store, log=lambda s: None)
+    assert "being computed by another process" in failures[run.identity]
+    assert not (run.folder / "eval.csv").exists()
+    assert execute_runs([spec], store, log=lambda s: None) == {} and store.state(run) == "done"
