@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from mpc_bridge.io import atomic_write, atomic_write_text, read_csv, write_csv
-from mpc_bridge.metrics import first_hold, probability_of_improvement, seed_summary, verdict
+from mpc_bridge.metrics import DEFAULT_REPS, first_hold, probability_of_improvement, seed_summary, verdict
 
 __all__ = ["report", "PANELS", "CLAIMS", "hold_by_run", "claim_rows"]
 
@@ -91,7 +91,8 @@ def _scores(holds: dict[int, float], never: float) -> np.ndarray:
     return np.array([-(never if math.isnan(h) else h) for _, h in sorted(holds.items())], dtype=float)
 
 
-def claim_rows(rows: Sequence[dict[str, Any]], claims: Sequence[tuple[str, str, str]] = CLAIMS) -> list[dict[str, Any]]:
+def claim_rows(rows: Sequence[dict[str, Any]], claims: Sequence[tuple[str, str, str]] = CLAIMS, *,
+               reps: int = DEFAULT_REPS) -> list[dict[str, Any]]:
     """Each claim's medians, P(method holds earlier than baseline) with its interval, and the verdict.
 
     Parameters
@@ -100,6 +101,8 @@ def claim_rows(rows: Sequence[dict[str, Any]], claims: Sequence[tuple[str, str, 
         ``results.csv`` rows.
     claims : sequence of (claim, method, baseline)
         Default :data:`CLAIMS`.
+    reps : int, default 2000
+        Bootstrap replications of each interval (the report's: :data:`mpc_bridge.metrics.DEFAULT_REPS`).
 
     Returns
     -------
@@ -116,7 +119,7 @@ def claim_rows(rows: Sequence[dict[str, Any]], claims: Sequence[tuple[str, str, 
         if method not in holds or base not in holds:
             out.append({**row, "verdict": "not run"})
             continue
-        p, lo, hi = probability_of_improvement(_scores(holds[method], never), _scores(holds[base], never))
+        p, lo, hi = probability_of_improvement(_scores(holds[method], never), _scores(holds[base], never), reps=reps)
         out.append({**row, "method_hold": seed_summary(list(holds[method].values())),
                     "baseline_hold": seed_summary(list(holds[base].values())), "p": p, "low": lo, "high": hi,
                     "verdict": verdict(lo, hi, 0.5)})

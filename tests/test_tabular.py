@@ -1,5 +1,7 @@
 """Tabular suite: targets against hand-computed values, model discipline, settings, learning on Cliff Walking."""
 
+import math
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -506,3 +508,30 @@ def test_evaluation_every_k_episodes_maps_the_threshold_to_episodes():
     assert every.eval_returns() == full.eval_returns()[4::5]  # evaluation does not disturb training
     index = episodes_to_threshold(every.eval_returns())
     assert index is not None and every.episodes_to_threshold() == 5 * index
+
+
+# --- the paper-cliffwalking report: first hold and verdicts from results.csv rows ---------------------------------
+def _rows(method, holds_at, episodes=20, seeds=range(100, 110)):
+    """Curves at -100 until episode ``h`` (per seed), then -13 to the end; ``None``: never reaches -13."""
+    return [{"method": method, "seed": s, "episode": e, "eval_return": -13.0 if h is not None and e >= h else -100.0}
+            for s, h in zip(seeds, holds_at) for e in range(1, episodes + 1)]
+
+
+def test_report_claims_read_first_hold_with_rliable_intervals():
+    from studies.cliffwalking_report import claim_rows, hold_by_run
+
+    rows = (_rows("fast", [2] * 10) + _rows("slow", [15] * 10) + _rows("never", [None] * 10)  # never: later than any
+            + _rows("mixed", [2, 15] * 5))
+    holds = hold_by_run(rows)
+    assert holds["fast"] == dict.fromkeys(range(100, 110), 2.0) and holds["slow"][105] == 15.0
+    assert all(math.isnan(h) for h in holds["never"].values())
+    claims = [("fast before slow", "fast", "slow"), ("never before never", "never", "never"),
+              ("mixed before slow", "mixed", "slow"), ("fast before absent", "fast", "absent")]
+    out = {c["claim"]: c for c in claim_rows(rows, claims, reps=100)}
+    assert (out["fast before slow"]["p"], out["fast before slow"]["verdict"]) == (1.0, "agrees")
+    assert (out["never before never"]["p"], out["never before never"]["verdict"]) == (0.5, "disagrees")  # a tie
+    # half the seeds earlier, half tied: P = 0.5 * 1 + 0.5 * 0.5 = 0.75, the interval straddles 0.5 or not
+    assert out["mixed before slow"]["p"] == pytest.approx(0.75)
+    assert out["mixed before slow"]["low"] <= 0.75 <= out["mixed before slow"]["high"]
+    assert out["fast before absent"]["verdict"] == "not run"
+    assert out["fast before slow"]["method_hold"]["median"] == 2.0
