@@ -111,7 +111,18 @@ def register_job(
 
 
 def job_kind(kind: str) -> JobKind:
-    """The registered kind ``kind``; ``ValueError`` listing the registered kinds if unknown."""
+    """The registered job kind ``kind``.
+
+    Parameters
+    ----------
+    kind : str
+        The kind's name.
+
+    Returns
+    -------
+    JobKind
+        The kind; an unknown name raises ``ValueError`` listing the registered kinds.
+    """
     if kind not in JOBS:
         raise ValueError(f"kind must be a registered job kind, one of {sorted(JOBS)}, got {kind!r} "
                          "(register one with studies.jobs.register_job)")

@@ -106,7 +106,22 @@ def gather(entries: Sequence[StoredRun], store: RunStore, *, study: str) -> tupl
 
 
 def run_metrics(points: Sequence[dict], threshold: float | None, x: str) -> dict[str, float]:
-    """:func:`mpc_bridge.metrics.curve_metrics` of one run's evaluation points on axis ``x``."""
+    """The protocol metrics of one run's curve (:func:`mpc_bridge.metrics.curve_metrics`).
+
+    Parameters
+    ----------
+    points : sequence of dict
+        The run's evaluation points (``step``, ``episode``, ``eval_return``).
+    threshold : float or None
+        The env's threshold (None: the threshold metrics are never).
+    x : {"step", "episode"}
+        The axis the threshold metrics count.
+
+    Returns
+    -------
+    dict
+        ``first_reach``, ``first_hold``, ``auc``, ``final``.
+    """
     return curve_metrics([p[x] for p in points], [p["eval_return"] for p in points], threshold)
 
 

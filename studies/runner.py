@@ -63,13 +63,30 @@ def _load_catalog() -> None:
 
 
 def study_names() -> list[str]:
-    """The registered study names, sorted (the built-in ones included)."""
+    """The registered study names, sorted (the built-in ones of :mod:`studies.catalog` included).
+
+    Returns
+    -------
+    list of str
+        The names.
+    """
     _load_catalog()
     return sorted(STUDIES)
 
 
 def get_study(name: str) -> Study:
-    """The registered study ``name``; an unknown name raises ``ValueError`` listing the studies."""
+    """The registered study ``name``.
+
+    Parameters
+    ----------
+    name : str
+        A study name (:func:`study_names`).
+
+    Returns
+    -------
+    Study
+        The study; an unknown name raises ``ValueError`` listing the studies.
+    """
     names = study_names()
     if name not in STUDIES:
         raise ValueError(f"name must be a registered study, one of {names}, got {name!r} (mpc-bridge study --list)")

@@ -131,10 +131,18 @@ class RunStore:
         return {"kind": run.kind, "options": run.options, "identity": run.identity}
 
     def recorded_identity(self, run: StoredRun) -> str | None:
-        """The identity the folder's ``job.json`` records (recomputed from its kind and options), or None.
+        """The identity the folder's ``job.json`` records (recomputed from its kind and options).
 
-        A ``job.json`` that cannot be read, or whose identity field disagrees with its own kind and options,
-        records no identity this store accepts (``"corrupt"`` is returned).
+        Parameters
+        ----------
+        run : StoredRun
+            The run whose folder to read.
+
+        Returns
+        -------
+        str or None
+            The identity; None without a ``job.json``; ``"corrupt"`` when it cannot be read or its identity
+            field disagrees with its own kind and options.
         """
         path = run.folder / JOB_FILE
         if not path.is_file():
@@ -147,7 +155,18 @@ class RunStore:
         return recomputed if rec.get("identity") == recomputed else "corrupt"
 
     def state(self, run: StoredRun) -> str:
-        """One of :data:`STATES` (see the module docstring)."""
+        """The run's state in the store.
+
+        Parameters
+        ----------
+        run : StoredRun
+            The run.
+
+        Returns
+        -------
+        str
+            One of :data:`STATES` (see the module docstring).
+        """
         folder = run.folder
         if not folder.exists():
             return "new"
@@ -164,7 +183,18 @@ class RunStore:
         return "partial" if others else "new"
 
     def foreign_reason(self, run: StoredRun) -> str:
-        """Why a ``"foreign"`` folder is not this run, with the way out."""
+        """Why a ``"foreign"`` folder is not this run, with the way out.
+
+        Parameters
+        ----------
+        run : StoredRun
+            The run.
+
+        Returns
+        -------
+        str
+            One line naming the folder.
+        """
         recorded = self.recorded_identity(run)
         what = ("has files but no job.json" if recorded is None else
                 "has an unreadable or inconsistent job.json" if recorded == "corrupt" else
@@ -174,7 +204,15 @@ class RunStore:
     def claim(self, run: StoredRun) -> Path:
         """Prepare the folder for an attempt: write ``job.json`` if missing, clear an earlier ``failed.json``.
 
-        Raises ``ValueError`` (with :meth:`foreign_reason`) for a ``"foreign"`` folder.
+        Parameters
+        ----------
+        run : StoredRun
+            The run.
+
+        Returns
+        -------
+        pathlib.Path
+            Its folder. Raises ``ValueError`` (with :meth:`foreign_reason`) for a ``"foreign"`` folder.
         """
         st = self.state(run)
         if st == "foreign":
@@ -185,18 +223,45 @@ class RunStore:
         return run.folder
 
     def finish(self, run: StoredRun, summary: Mapping[str, Any] | None) -> None:
-        """Write ``summary.json`` from the job's return value unless the job wrote it (the done marker, last)."""
+        """Write ``summary.json`` (the done marker, last) from the job's return value unless the job wrote it.
+
+        Parameters
+        ----------
+        run : StoredRun
+            The run.
+        summary : mapping or None
+            What the job returned (JSON-able).
+        """
         if not (run.folder / SUMMARY_FILE).exists():
             write_json(run.folder / SUMMARY_FILE, dict(summary or {}))
 
     def record_failure(self, run: StoredRun, error: str) -> None:
-        """Record a failed attempt in ``failed.json`` (a foreign folder is left untouched)."""
+        """Record a failed attempt in ``failed.json`` (a foreign folder is left untouched).
+
+        Parameters
+        ----------
+        run : StoredRun
+            The run.
+        error : str
+            The error (first line: type and message; then the traceback).
+        """
         if self.state(run) == "foreign":
             return
         write_json(run.folder / FAILED_FILE, {"error": str(error), "identity": run.identity})
 
     def failure(self, run: StoredRun) -> str | None:
-        """The recorded error of a failed run, or None."""
+        """The recorded error of a failed (or foreign) run.
+
+        Parameters
+        ----------
+        run : StoredRun
+            The run.
+
+        Returns
+        -------
+        str or None
+            The error text, None if the run is not failed.
+        """
         if self.state(run) == "foreign":
             return self.foreign_reason(run)
         path = run.folder / FAILED_FILE
@@ -208,5 +273,16 @@ class RunStore:
             return "failed (failed.json unreadable)"
 
     def summary(self, run: StoredRun) -> dict[str, Any]:
-        """The ``summary.json`` of a done run."""
+        """The ``summary.json`` of a done run.
+
+        Parameters
+        ----------
+        run : StoredRun
+            A done run.
+
+        Returns
+        -------
+        dict
+            Its summary.
+        """
         return dict(read_json(run.folder / SUMMARY_FILE))
