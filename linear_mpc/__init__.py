@@ -31,7 +31,8 @@ is ``u[0]``. Controller protocol: ``reset(seed=None)``, ``act(obs)``.
   status), ``ValueError`` for bad input, ``TypeError`` for unknown keywords. ``fallback="hold"|"shift"`` turns a
   failure into a reported fallback plan.
 - :class:`SuccessiveLinearizationMPC` and :class:`NonlinearMPC` take ``f(x, u)`` (a ``casadi.Function`` or a
-  callable on CasADi symbols; discrete, or continuous with ``dt`` and RK4).
+  callable on CasADi symbols; discrete, or continuous with ``dt`` and RK4). ``NonlinearMPC`` (IPOPT, bounds met
+  exactly) takes LinearMPC's ``rate_weight``, ``constraints``, ``soft_x``, ``soft_constraints`` and ``slack_weights``.
 - :func:`create_mpc_iosystem` / ``mpc.to_iosystem()``: a discrete-time ``control.NonlinearIOSystem`` (input: state,
   output: ``u_0``) for ``control.feedback(plant, ctrl, sign=1)`` and ``control.input_output_response``.
 - :class:`OffsetFreeMPC`: offset-free tracking (disturbance model, Kalman filter from ``control.dlqe``, target
