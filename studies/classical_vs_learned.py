@@ -94,17 +94,21 @@ class Setting:
                 "noise": float(self.noise)}
 
 
-# Levels chosen where nominal control degrades (measured by the true-model controllers; see summary.md and the
-# module docstring of the test): CartPole LinearMPC shrugs off pole mass x20 and fails near length x4 (SPEC 10);
-# Pendulum swing-ups fail already at m x1.5 (SPEC 10), so its levels stay below and at it.
+# Levels chosen where nominal control degrades, measured with the true-model controllers (3 episodes, seed 100;
+# results/classical-vs-learned/mismatch_range.md): CartPole-v1's bang-bang LinearMPC holds 500 at pole length x3,
+# pole mass x20 and force gain x0.15, fails at length x4 (43) and under velocity noise 0.2 (38; 0.1: 383); on the
+# continuous variant it holds at length x2.5 and gain x0.5, fails at length x3 (254) and gain x0.3 (362). Pendulum's
+# SL-MPC swing-up holds at m x1.3 and gain x0.8, fails at m x1.5 (-943) and gain x0.7 (-855), noise 0.1 halves its
+# success. The UAV keep-out MPC flies gain x0.5 cleanly (slower) and collides on 2 of 5 flights at obstacle x2.
 SETTINGS: dict[str, tuple[Setting, ...]] = {
-    PENDULUM: (Setting("nominal"), Setting("m x1.2", {"m": 1.2}), Setting("m x1.5", {"m": 1.5}),
-               Setting("gain x0.8", {"gain": 0.8}), Setting("noise 0.2", noise=0.2)),
+    PENDULUM: (Setting("nominal"), Setting("m x1.3", {"m": 1.3}), Setting("m x1.5", {"m": 1.5}),
+               Setting("gain x0.7", {"gain": 0.7}), Setting("noise 0.1", noise=0.1)),
     CARTPOLE: (Setting("nominal"), Setting("length x3", {"length": 3.0}), Setting("length x4", {"length": 4.0}),
-               Setting("gain x0.3", {"gain": 0.3}), Setting("noise 0.1", noise=0.1)),
-    CARTPOLE_C: (Setting("nominal"), Setting("length x3", {"length": 3.0}), Setting("length x4", {"length": 4.0}),
+               Setting("noise 0.1", noise=0.1), Setting("noise 0.2", noise=0.2)),
+    CARTPOLE_C: (Setting("nominal"), Setting("length x2.5", {"length": 2.5}), Setting("length x3", {"length": 3.0}),
                  Setting("gain x0.3", {"gain": 0.3}), Setting("noise 0.1", noise=0.1)),
-    UAV: (Setting("nominal"), Setting("gain x0.5", {"gain": 0.5}), Setting("obstacle x2", {"obstacle_speed": 2.0})),
+    UAV: (Setting("nominal"), Setting("gain x0.5", {"gain": 0.5}), Setting("obstacle x2", {"obstacle_speed": 2.0}),
+          Setting("obstacle x3", {"obstacle_speed": 3.0})),
 }
 """The full preset's mismatch levels per env (the first is nominal)."""
 QUICK_SETTINGS: dict[str, tuple[Setting, ...]] = {
