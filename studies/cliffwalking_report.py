@@ -5,8 +5,8 @@ Figures (tidy CSV ``fig4a_curves.csv`` / ``first_hold.csv`` behind each):
 - ``fig4a.png``: one panel per question, at most five curves each, median with an interquartile band over
   seeds: n-step TD n = 1..3 and n = 4..6; Dyna-Q against Dyna-MPC (every pair of the rollout, the paper's
   reading); the three update forms of Dyna-MPC at N = 2, 3 and 6, each next to Dyna-Q;
-- ``first_hold.png``: first hold (headline) per method, median as a point and the seeds' range as a bar,
-  never-holding seeds counted to the right of the run.
+- ``first_hold.csv``: first hold (headline) per method, median and the seeds' range (the runner draws it as
+  points with ranges in ``CliffWalking-v1_first_hold.png``).
 
 Claims (the paper's text on Fig. 4a), each read on first hold with :func:`mpc_bridge.metrics.probability_of_improvement`
 (rliable, 95% stratified bootstrap) of the score ``-first_hold`` (a run that never holds scores ``-(episodes + 1)``,
@@ -208,54 +208,33 @@ def _plot_curves(rows: Sequence[dict[str, Any]], folder: Path) -> None:
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("training episode")
         ax.legend(fontsize=7, loc="lower right", framealpha=0.9)
-    axes[0, 0].set_ylim(low - 5, 0)  # shared y; never clipped: a band below -100 shows
+    axes[0, 0].set_ylim(-105, 0)  # shared y
+    clipped = f"; y clipped at -105 (lowest band value {low:.0f})" if low < -105 else ""
     for ax in axes.ravel()[len(panels):]:
         ax.set_visible(False)
     for ax in axes[:, 0]:
         ax.set_ylabel("greedy return (median, IQR)")
-    fig.suptitle("CliffWalking-v1 (paper Fig. 4a): greedy evaluation after every episode; dashed grey line -13",
-                 fontsize=10)
+    fig.suptitle("CliffWalking-v1 (paper Fig. 4a): greedy evaluation after every episode; dashed grey line -13"
+                 + clipped, fontsize=10)
     fig.tight_layout()
     atomic_write(folder / "fig4a.png", lambda fh: fig.savefig(fh, format="png", dpi=110))
     plt.close(fig)
     write_csv(folder / "fig4a_curves.csv", tidy, ("panel", "method", "episode", "median", "q25", "q75"))
 
 
-def _plot_holds(rows: Sequence[dict[str, Any]], folder: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+def _hold_table(rows: Sequence[dict[str, Any]], folder: Path) -> None:
+    """``first_hold.csv``: per method the seeds, how many never hold, the median and range of first hold."""
     holds = hold_by_run(rows)
-    never = 1 + max(int(r["episode"]) for r in rows)
-    methods = list(holds)
     tidy = []
-    fig, ax = plt.subplots(figsize=(7.5, 0.32 * len(methods) + 1.2))
-    for i, m in enumerate(methods):
-        s = seed_summary(list(holds[m].values()))
+    for m, h in holds.items():
+        s = seed_summary(list(h.values()))
         tidy.append({"method": m, "seeds": s["n"], "never": s["n_never"], "median": s["median"], "min": s["min"],
                      "max": s["max"]})
-        y = len(methods) - 1 - i
-        if not math.isnan(s["min"]):
-            ax.plot([s["min"], s["max"]], [y, y], color="0.5", lw=2)
-        med = never if math.isnan(s["median"]) else s["median"]
-        ax.plot([med], [y], "o", color="C3" if math.isnan(s["median"]) else "k")
-        ax.text(never * 1.12, y, f"{s['n'] - s['n_never']}/{s['n']} hold", va="center", fontsize=7)
-    ax.axvline(never, color="C3", lw=0.8, ls=":")
-    ax.set_yticks(range(len(methods)), methods[::-1], fontsize=8)
-    ax.set_xscale("log")
-    ax.set_xlim(0.8, never * 2.2)
-    ax.set_xlabel(f"first hold of -13 (training episodes; median ●, seeds' range ▬; red at {never}: never)")
-    ax.set_title("CliffWalking-v1: episodes until the greedy return holds the optimum", fontsize=10)
-    fig.tight_layout()
-    atomic_write(folder / "first_hold.png", lambda fh: fig.savefig(fh, format="png", dpi=110))
-    plt.close(fig)
     write_csv(folder / "first_hold.csv", tidy, ("method", "seeds", "never", "median", "min", "max"))
 
 
 def report(rows: list[dict[str, Any]], *rest: Any) -> str:
-    """The study's extra report: ``fig4a.png``, ``first_hold.png``, their CSVs and ``claims.md``.
+    """The study's extra report: ``fig4a.png`` and its CSV, ``first_hold.csv`` and ``claims.md``.
 
     Parameters
     ----------
@@ -277,14 +256,14 @@ def report(rows: list[dict[str, Any]], *rest: Any) -> str:
     if not rows:
         return ""
     _plot_curves(rows, folder)
-    _plot_holds(rows, folder)
+    _hold_table(rows, folder)
     lines = ["## Verdicts per paper claim (first hold, the headline)", "",
              "P = P(method's first hold is earlier than the baseline's) over seeds, from rliable with a 95% "
              "stratified bootstrap interval (`mpc_bridge.metrics.probability_of_improvement`); a seed that never "
              "holds counts as later than any that does, ties count one half. Verdict (`mpc_bridge.metrics.verdict`) "
              "against 0.5: agrees when the whole interval is above, disagrees when it is at or below, "
-             "inconclusive when it straddles. Figures: `fig4a.png` (curves), `first_hold.png` (points with "
-             "ranges).", ""]
+             "inconclusive when it straddles. Figures: `fig4a.png` (curves, small multiples), "
+             "`CliffWalking-v1_first_hold.png` (first hold as points with ranges).", ""]
     lines += _claims_markdown("Paper claims (Fig. 4a text)", claim_rows(rows, CLAIMS))[2:]
     lines += [""] + _claims_markdown("Ablation: Dyna-MPC's update form (not a paper claim)",
                                      claim_rows(rows, ABLATIONS))
