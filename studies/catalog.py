@@ -11,7 +11,8 @@ __all__ = ["STUDY_MODULES"]
 
 #: Modules that register a study when imported.
 STUDY_MODULES: tuple[str, ...] = ("studies.paper_cliffwalking", "studies.sample_efficiency",
-                                  "studies.classical_vs_learned")
+                                  "studies.classical_vs_learned",
+                                  "studies.paper_deep")
 
 for _name in STUDY_MODULES:
     importlib.import_module(_name)

@@ -1,0 +1,1036 @@
+"""The paper's deep studies: ``paper-cartpole`` (Fig. 4b-c), ``paper-pendulum`` (4d-e), ``paper-humanoid``
+(4f-g) and ``paper-uav`` (Fig. 6), each a grid of runs in the run store and one report (SPEC section 8).
+
+Every grid crosses what the paper's comparisons confound: the model (``P/R`` separate, equ17, or ``PR``
+joint, equ71), the horizon N, the replay buffer (the paper's ratio: half for CartPole / Pendulum, a tenth for
+Humanoid / the UAV; and equal to the baseline's), and the preset (the paper's Table 1, ``"paper"``, and the
+tuned one); the authors' released code is one row (``as-coded``: one-step targets per imagined step, unit
+weights, rollout from the predicted state). The tuned rows of CartPole-v1 and Pendulum-v1 are the very runs
+of the ``sample-efficiency`` study (same options, same identity: the run store computes them once).
+
+Each run logs the model's training loss, its held-out error, the gate and the imagined terms' weight
+(``episodes.csv``); the report adds to the runner's tables the model-loss curves (Fig. 4c, 4e, 6b), the
+fraction of training each run spent with its gate open (a run whose gate never opened is flagged: it is its
+baseline in disguise) and one verdict per paper claim, read off rliable's probability of improvement.
+
+The UAV runs are job kind ``"uav-flights"``: the ``"train"`` run (kept in the store under its own identity, so
+any study sharing it shares the compute), then the greedy policy flown on the 20 evaluation scenarios and the
+paper's test obstacle, at the end and at fixed training episodes (the paper shows 7 and 23; those agents are
+the runs of the same options stopped after that many episodes, which train bit for bit like the first
+episodes of the long run). The best constant action and the keep-out MPC are job kind ``"uav-reference"``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mpc_bridge.checks import check_choice, check_positive
+from mpc_bridge.io import atomic_write, read_csv, read_json, write_csv
+from studies.jobs import EVAL_COLUMNS, register_job
+from studies.spec import REPORT_SEED_MIN, RunSpec, Study, register_study
+
+__all__ = ["Row", "PAPER_STUDIES", "UAV", "gate_fraction", "gate_never_opened", "deep_report", "build_study",
+           "UAV_FLIGHT_COLUMNS", "BEST_CONSTANT_ACTION", "claims_of"]
+
+UAV = "mpc_bridge/UAVObstacle-v0"
+MAX_CURVES = 5
+"""Curves per figure panel (SPEC section 8)."""
+MIN_VERDICT_RUNS = 3
+"""Fewest runs a side for a verdict: with fewer, a bootstrap interval says nothing."""
+BEST_CONSTANT_ACTION = [1.0, 1.0, 1.0]
+"""The UAV's best constant action (``results/uav/constant_actions.md``: 20/20 evaluation scenarios, -31.36)."""
+UAV_FLIGHT_COLUMNS = ("stage", "episode", "scenario", "success", "collisions", "return", "steps", "path_length",
+                      "time_to_goal", "min_clearance")
+"""Columns of a UAV run's ``flights.csv``: one row per flight (``stage`` ``final`` or ``episode E``)."""
+PATH_COLUMNS = ("stage", "episode", "scenario", "t", "x", "y", "z")
+
+
+# ------------------------------------------------------------------------------------------------ the grid
+@dataclass(frozen=True)
+class Row:
+    """One method of a study's grid (a configuration; its seeds are its runs)."""
+
+    label: str
+    """Method label in the tables and legends, e.g. ``"DQN-MPC N=2 PR (paper)"``."""
+    env: str
+    """Gymnasium id."""
+    algo: str
+    """``dqn``, ``dqn-mpc``, ``ddpg`` or ``ddpg-mpc``."""
+    preset: str = "paper"
+    """``"paper"`` or ``"tuned"``."""
+    horizon: int | None = None
+    """N (MPC variants only)."""
+    model: str = "separate"
+    """``"separate"`` (P/R) or ``"joint"`` (PR)."""
+    buffer_size: int | None = None
+    """Replay capacity (``None``: the preset's)."""
+    overrides: Mapping[str, Any] = field(default_factory=dict)
+    """Config overrides (``env_kwargs`` for env fields)."""
+    budget: Mapping[str, int] = field(default_factory=dict)
+    """``steps`` or ``episodes``, ``eval_every``, ``eval_episodes``."""
+    claim: str = ""
+    """Role in the paper's claims: ``base``, ``ratio``, ``equal``, ``joint``, ``as-coded``, ``ablation``, ..."""
+
+    def options(self, seed: int, quick: bool) -> dict[str, Any]:
+        """The ``"train"`` options of this row's run with ``seed`` (spelled as :mod:`studies.sample_efficiency`
+        spells its runs, so equal runs have equal identities)."""
+        opts: dict[str, Any] = {"env_id": self.env, "algo": self.algo}
+        if self.horizon is not None:
+            opts["horizon"] = self.horizon
+        if self.buffer_size is not None:
+            opts["buffer_size"] = self.buffer_size
+        opts.update(dict(self.budget))
+        opts.update({"seed": seed, "quick": quick, "overrides": dict(self.overrides)})
+        if self.preset != "tuned":
+            opts["preset"] = self.preset
+        if self.model != "separate":
+            opts["model"] = self.model
+        return opts
+
+
+AS_CODED = {"target_mode": "as-coded", "rollout_start": "predicted"}
+"""The authors' released code (SPEC section 5): one-step targets per imagined step, unit weights, predicted start."""
+
+
+def _model_grid(env: str, mpc: str, preset: str, horizons: Sequence[int], ratio_buffer: int, equal_buffer: int,
+                budget: Mapping[str, int], suffix: str, overrides: Mapping[str, Any] | None = None,
+                models: Sequence[str] = ("separate", "joint")) -> list[Row]:
+    rows = []
+    name = mpc.upper()
+    for model in models:
+        tag = "P/R" if model == "separate" else "PR"
+        for n in horizons:
+            for claim, buf in (("ratio", ratio_buffer), ("equal", equal_buffer)):
+                if claim == "equal" and buf == ratio_buffer:
+                    continue
+                extra = "" if claim == "ratio" else " equal buffer"
+                rows.append(Row(f"{name} N={n} {tag}{extra}{suffix}", env, mpc, preset, n, model, buf,
+                                dict(overrides or {}), budget, f"{claim} {model}"))
+    return rows
+
+
+# CartPole and Pendulum: the paper preset on the paper's env (CartPole-v0: 200-step cap, threshold 195), the
+# tuned preset on the runs of sample-efficiency (CartPole-v1 / Pendulum-v1).
+def _cartpole_rows(quick: bool) -> list[Row]:
+    if quick:
+        b = {"steps": 400, "eval_every": 200, "eval_episodes": 2}
+        fast = {"learning_starts": 100, "gate_every": 50}
+        return [Row("DQN (paper)", "CartPole-v0", "dqn", "paper", None, "separate", 10_000, fast, b, "base"),
+                Row("DQN-MPC N=2 P/R (paper)", "CartPole-v0", "dqn-mpc", "paper", 2, "separate", 5000, fast, b,
+                    "ratio separate"),
+                Row("DQN-MPC N=2 PR (paper)", "CartPole-v0", "dqn-mpc", "paper", 2, "joint", 5000, fast, b,
+                    "ratio joint"),
+                Row("DQN-MPC N=2 as-coded (paper)", "CartPole-v0", "dqn-mpc", "paper", 2, "separate", 5000,
+                    {**fast, **AS_CODED}, b, "as-coded")]
+    paper = {"episodes": 500, "eval_every": 2000, "eval_episodes": 10}
+    rows = [Row("DQN (paper)", "CartPole-v0", "dqn", "paper", None, "separate", 10_000, {}, paper, "base")]
+    rows += _model_grid("CartPole-v0", "dqn-mpc", "paper", (2, 3), 5000, 10_000, paper, " (paper)")
+    rows.append(Row("DQN-MPC N=2 as-coded (paper)", "CartPole-v0", "dqn-mpc", "paper", 2, "separate", 5000, AS_CODED,
+                    paper, "as-coded"))
+    rows += _tuned_rows("CartPole-v1", "dqn", "dqn-mpc", 50_000, 2000)
+    return rows
+
+
+def _tuned_rows(env: str, base: str, mpc: str, steps: int, every: int) -> list[Row]:
+    """The tuned rows: ``sample-efficiency``'s runs (preset buffer and 5k) plus the joint model."""
+    b = {"steps": steps, "eval_every": every, "eval_episodes": 10}
+    over = {"eps_decay_steps": max(0, int(0.16 * steps) - 1000)} if base == "dqn" else {}
+    rows = []
+    for buf, what in ((None, ""), (5000, " buffer 5k")):
+        rows.append(Row(f"{base.upper()}{what} (tuned)", env, base, "tuned", None, "separate", buf, over, b,
+                        "base" if buf is None else "base small"))
+        for model in ("separate", "joint"):
+            for n in (2, 3):
+                tag = "P/R" if model == "separate" else "PR"
+                rows.append(Row(f"{mpc.upper()} N={n} {tag}{what} (tuned)", env, mpc, "tuned", n, model, buf, over, b,
+                                f"{'equal' if buf is None else 'small'} {model}"))
+    return rows
+
+
+def _pendulum_rows(quick: bool) -> list[Row]:
+    env = "Pendulum-v1"
+    if quick:
+        b = {"steps": 400, "eval_every": 200, "eval_episodes": 2}
+        fast = {"learning_starts": 100, "gate_every": 50}
+        return [Row("DDPG (paper)", env, "ddpg", "paper", None, "separate", 10_000, fast, b, "base"),
+                Row("DDPG-MPC N=2 P/R (paper)", env, "ddpg-mpc", "paper", 2, "separate", 5000, fast, b,
+                    "ratio separate"),
+                Row("DDPG-MPC N=2 PR (paper)", env, "ddpg-mpc", "paper", 2, "joint", 5000, fast, b, "ratio joint"),
+                Row("DDPG-MPC N=2 as-coded (paper)", env, "ddpg-mpc", "paper", 2, "separate", 5000,
+                    {**fast, **AS_CODED}, b, "as-coded")]
+    paper = {"episodes": 200, "eval_every": 1000, "eval_episodes": 10}
+    rows = [Row("DDPG (paper)", env, "ddpg", "paper", None, "separate", 10_000, {}, paper, "base")]
+    rows += _model_grid(env, "ddpg-mpc", "paper", (2, 3), 5000, 10_000, paper, " (paper)")
+    rows.append(Row("DDPG-MPC N=2 as-coded (paper)", env, "ddpg-mpc", "paper", 2, "separate", 5000, AS_CODED, paper,
+                    "as-coded"))
+    rows += _tuned_rows(env, "ddpg", "ddpg-mpc", 20_000, 500)
+    return rows
+
+
+HUMANOID = "Humanoid-v5"
+HUMANOID_CUT = {"steps": 1_000_000, "seeds": 5, "buffer": "1e6 (DDPG) / 1e5 (DDPG-MPC, a tenth) and 1e6 (equal)"}
+"""The full preset against the paper: the paper trains ~520 episodes over 4 trials (SPEC 9: buffer 1e6 / 1e5,
+N = 3); here 1M env steps on 5 seeds from 100, evaluation every 10k steps over 10 episodes."""
+
+
+def _humanoid_rows(quick: bool) -> list[Row]:
+    if quick:
+        b = {"steps": 300, "eval_every": 150, "eval_episodes": 1}
+        fast = {"learning_starts": 100, "gate_every": 50}
+        return [Row("DDPG (paper)", HUMANOID, "ddpg", "paper", None, "separate", 1_000_000, fast, b, "base"),
+                Row("DDPG-MPC N=3 PR (paper)", HUMANOID, "ddpg-mpc", "paper", 3, "joint", 100_000, fast, b,
+                    "ratio joint")]
+    b = {"steps": HUMANOID_CUT["steps"], "eval_every": 10_000, "eval_episodes": 10}
+    rows = [Row("DDPG (paper)", HUMANOID, "ddpg", "paper", None, "separate", 1_000_000, {}, b, "base")]
+    rows += _model_grid(HUMANOID, "ddpg-mpc", "paper", (3,), 100_000, 1_000_000, b, " (paper)")
+    rows.append(Row("DDPG-MPC N=3 as-coded (paper)", HUMANOID, "ddpg-mpc", "paper", 3, "separate", 100_000, AS_CODED,
+                    b, "as-coded"))
+    return rows
+
+
+# The UAV. The paper preset trains 30 episodes; the study trains 150 (about 6.8k env steps; the evaluation
+# return had flattened near -18 by then on dev seed 0) and evaluates every 500 env steps on 10 training resets.
+UAV_EPISODES = 150
+UAV_SNAPSHOTS = (7, 23)
+UAV_TUNED = {"env_kwargs": {"heading_in_obs": True}}
+"""The tuned UAV rows: what the gate study found (see ``results/paper-uav/summary.md``)."""
+
+
+def _uav_rows(quick: bool) -> list[Row]:
+    if quick:
+        b = {"episodes": 6, "eval_every": 120, "eval_episodes": 1}
+        fast = {"learning_starts": 60, "train_freq": 10, "gradient_steps": 10, "gate_every": 20,
+                "validation_fraction": 0.25, "env_kwargs": {"max_steps": 40}}
+        return [Row("DDPG (paper)", UAV, "ddpg", "paper", None, "separate", 1_000_000, fast, b, "base"),
+                Row("DDPG-MPC N=2 PR (paper)", UAV, "ddpg-mpc", "paper", 2, "joint", 100_000, fast, b, "ratio joint"),
+                Row("DDPG-MPC N=2 PR eps_m=1e9", UAV, "ddpg-mpc", "paper", 2, "joint", 100_000,
+                    {**fast, "eps_m": 1e9}, b, "ablation")]
+    b = {"episodes": UAV_EPISODES, "eval_every": 500, "eval_episodes": 10}
+    rows = [Row("DDPG (paper)", UAV, "ddpg", "paper", None, "separate", 1_000_000, {}, b, "base")]
+    rows += _model_grid(UAV, "ddpg-mpc", "paper", (2,), 100_000, 1_000_000, b, " (paper)", models=("joint",))
+    rows.append(Row("DDPG-MPC N=2 P/R (paper)", UAV, "ddpg-mpc", "paper", 2, "separate", 100_000, {}, b,
+                    "ratio separate"))
+    rows.append(Row("DDPG-MPC N=2 as-coded (paper)", UAV, "ddpg-mpc", "paper", 2, "joint", 100_000, AS_CODED, b,
+                    "as-coded"))
+    rows += [Row("DDPG heading_in_obs", UAV, "ddpg", "paper", None, "separate", 1_000_000, UAV_TUNED, b,
+                 "tuned base"),
+             Row("DDPG-MPC N=2 PR heading_in_obs", UAV, "ddpg-mpc", "paper", 2, "joint", 100_000, UAV_TUNED, b,
+                 "tuned ratio joint")]
+    return rows
+
+
+def _uav_ablation_rows() -> list[Row]:
+    """The obvious fixes, each a named row (fewer seeds: see the study's ``build``)."""
+    b = {"episodes": UAV_EPISODES, "eval_every": 500, "eval_episodes": 10}
+    out = []
+    for name, over in (("collision_terminates", {"env_kwargs": {"collision_terminates": True}}),
+                       ("noise 0.1", {"exploration_noise": 0.1, "noise_final": 0.05}),
+                       ("eps_m=0.1", {"eps_m": 0.1})):
+        out.append(Row(f"DDPG-MPC N=2 PR {name}", UAV, "ddpg-mpc", "paper", 2, "joint", 100_000, over, b,
+                       "ablation"))
+    return out
+
+
+# ------------------------------------------------------------------------------------------ job kinds (UAV)
+def _store_run(store_root: Path, options: dict[str, Any]) -> dict[str, Any]:
+    """Run (or find done) the ``"train"`` run of ``options`` in the store at ``store_root``; its folder."""
+    from studies.jobs import job_kind
+    from studies.store import RunStore
+
+    store = RunStore(store_root)
+    entry = store.entry(RunSpec("train", options))
+    if store.state(entry) != "done":
+        store.claim(entry)
+        summary = job_kind("train").run(dict(entry.options), entry.folder)
+        store.finish(entry, summary if isinstance(summary, dict) else None)
+    return {"folder": entry.folder, "identity": entry.identity}
+
+
+def _fly(controller: Any, env: Any, labels: Sequence[Any]) -> tuple[list[dict], list[dict]]:
+    """Fly ``controller`` on the scenarios ``labels``: one metrics row per flight, and the flown paths."""
+    from mpc_bridge.envs.uav import obstacle_state
+    from mpc_bridge.evaluation import evaluate
+    from studies.baselines.uav import path_metrics
+
+    rows, paths = [], []
+    cfg = env.unwrapped.config
+    for label in labels:
+        res = evaluate(controller, env, episodes=1, options={"scenario": label})
+        ep = res.episodes[0]
+        path = np.asarray(env.unwrapped.path, dtype=float)
+        t = cfg.dt * np.arange(len(path))
+        obst, _ = obstacle_state(env.unwrapped.scenario, t)
+        clear = np.linalg.norm(path[:, :2] - obst[:, :2], axis=1) - cfg.collision_radius
+        m = path_metrics(path, clear, cfg.dt, bool(ep.last_info.get("reached_goal", False)))
+        rows.append({"scenario": label, "success": int(bool(ep.success)), "collisions": int(ep.collisions),
+                     "return": float(ep.ret), "steps": int(ep.length), **m})
+        if label == "test":
+            paths += [{"scenario": label, "t": float(ti), "x": p[0], "y": p[1], "z": p[2]} for ti, p in zip(t, path)]
+    return rows, paths
+
+
+def _uav_labels(n: int) -> list[Any]:
+    return [*range(n), "test"]
+
+
+def _flights_normalise(options: Mapping[str, Any]) -> dict[str, Any]:
+    from studies.jobs import canonical_options
+
+    unknown = sorted(set(options) - {"train", "scenarios", "snapshots"})
+    if unknown:
+        raise ValueError(f"options of job kind 'uav-flights' have unknown field(s) {unknown}; valid: "
+                         "['scenarios', 'snapshots', 'train']")
+    if "train" not in options or not isinstance(options["train"], Mapping):
+        raise ValueError("options of job kind 'uav-flights' need 'train': the options of a 'train' run on the UAV")
+    train = canonical_options("train", options["train"])
+    if train["env_id"] != UAV:
+        raise ValueError(f"train.env_id of a 'uav-flights' run must be {UAV!r}, got {train['env_id']!r}")
+    scenarios = int(check_positive("scenarios", options.get("scenarios", 20), integer=True))
+    snaps = options.get("snapshots", [])
+    if not isinstance(snaps, (list, tuple)):
+        raise ValueError(f"snapshots must be a list of episode counts, got {snaps!r}")
+    snaps = sorted({int(check_positive("snapshots[i]", s, integer=True)) for s in snaps})
+    if train["episodes"] is None or any(s >= train["episodes"] for s in snaps):
+        raise ValueError(f"snapshots must be episode counts below the run's episodes ({train['episodes']}), got "
+                         f"{snaps}; give train.episodes")
+    return {"train": train, "scenarios": scenarios, "snapshots": snaps}
+
+
+def _flights_tags(options: dict[str, Any]) -> dict[str, Any]:
+    from studies.jobs import job_kind
+
+    return job_kind("train").tags(options["train"])
+
+
+def _run_flights(options: dict[str, Any], folder: Path) -> dict[str, Any]:
+    """The ``"uav-flights"`` job: the train run (and its snapshot runs), then the greedy flights."""
+    import torch
+
+    from learned_mpc.training import greedy_controller, load_agent, make_env
+
+    torch.set_num_threads(1)
+    folder = Path(folder)
+    train = dict(options["train"])
+    stages = [("final", train["episodes"], train)]
+    for e in options["snapshots"]:
+        stages.append((f"episode {e}", e, {**train, "episodes": e}))
+    flights, paths, idents = [], [], {}
+    main = None
+    for stage, episodes, opts in stages:
+        run = _store_run(folder.parent, opts)
+        idents[stage] = run["identity"]
+        if stage == "final":
+            main = run["folder"]
+        agent = load_agent(run["folder"])
+        env = make_env(UAV, read_json(run["folder"] / "config.json")["run"].get("env_kwargs"))
+        try:
+            rows, pts = _fly(greedy_controller(agent), env, _uav_labels(options["scenarios"]))
+        finally:
+            env.close()
+        flights += [{"stage": stage, "episode": episodes, **r} for r in rows]
+        paths += [{"stage": stage, "episode": episodes, **p} for p in pts]
+    for name in ("eval.csv", "episodes.csv", "timing.csv"):
+        if (main / name).is_file():
+            atomic_write(folder / name, lambda fh, src=main / name: fh.write(src.read_bytes()))
+    write_csv(folder / "flights.csv", flights, UAV_FLIGHT_COLUMNS)
+    write_csv(folder / "paths.csv", paths, PATH_COLUMNS)
+    final = [r for r in flights if r["stage"] == "final"]
+    summary = dict(read_json(main / "summary.json"))
+    summary = {k: v for k, v in summary.items() if not k.endswith(("_csv", "_json")) and k != "agent"}
+    return {**summary, "train_runs": idents, **_flight_summary(final)}
+
+
+def _flight_summary(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    ev = [r for r in rows if str(r["scenario"]) != "test"]
+    test = [r for r in rows if str(r["scenario"]) == "test"]
+    ok = [r for r in ev if int(r["success"])]
+    return {"eval_success": int(sum(int(r["success"]) for r in ev)), "eval_scenarios": len(ev),
+            "eval_collision_flights": int(sum(int(r["collisions"]) > 0 for r in ev)),
+            "eval_return_mean": float(np.mean([float(r["return"]) for r in ev])) if ev else math.nan,
+            "test_success": int(test[0]["success"]) if test else 0,
+            "test_collisions": int(test[0]["collisions"]) if test else 0,
+            "path_length_mean": float(np.mean([float(r["path_length"]) for r in ok])) if ok else math.nan,
+            "time_to_goal_mean": float(np.mean([float(r["time_to_goal"]) for r in ok])) if ok else math.nan}
+
+
+REFERENCES = ("constant", "keepout-mpc")
+
+
+def _reference_normalise(options: Mapping[str, Any]) -> dict[str, Any]:
+    unknown = sorted(set(options) - {"controller", "action", "scenarios"})
+    if unknown:
+        raise ValueError(f"options of job kind 'uav-reference' have unknown field(s) {unknown}; valid: "
+                         "['action', 'controller', 'scenarios']")
+    ctrl = check_choice("controller", options.get("controller"), REFERENCES)
+    out: dict[str, Any] = {"controller": ctrl,
+                           "scenarios": int(check_positive("scenarios", options.get("scenarios", 20), integer=True))}
+    if ctrl == "constant":
+        action = [float(a) for a in options.get("action", BEST_CONSTANT_ACTION)]
+        if len(action) != 3 or any(abs(a) > 1 for a in action):
+            raise ValueError(f"action must be 3 numbers in [-1, 1], got {options.get('action')!r}")
+        out["action"] = action
+    return out
+
+
+def _reference_tags(options: dict[str, Any]) -> dict[str, Any]:
+    label = (f"constant action {options['action']}" if options["controller"] == "constant" else "keep-out MPC")
+    return {"env": UAV, "method": label, "horizon": "", "model": "", "buffer_size": ""}
+
+
+def _run_reference(options: dict[str, Any], folder: Path) -> dict[str, Any]:
+    """The ``"uav-reference"`` job: the best constant action (ifds) or the keep-out MPC (velocity mode)."""
+    import gymnasium as gym
+
+    import mpc_bridge  # noqa: F401  (registers the env)
+    from studies.baselines.uav import ConstantAction, UAVKeepOutMPC
+
+    folder = Path(folder)
+    if options["controller"] == "constant":
+        env = gym.make(UAV)
+        ctrl = ConstantAction(options["action"])
+    else:
+        env = gym.make(UAV, action_mode="velocity")
+        ctrl = UAVKeepOutMPC(env=env)
+    try:
+        rows, pts = _fly(ctrl, env, _uav_labels(options["scenarios"]))
+    finally:
+        env.close()
+    s = _flight_summary(rows)
+    write_csv(folder / "flights.csv", [{"stage": "final", "episode": 0, **r} for r in rows], UAV_FLIGHT_COLUMNS)
+    write_csv(folder / "paths.csv", [{"stage": "final", "episode": 0, **p} for p in pts], PATH_COLUMNS)
+    ret = [float(r["return"]) for r in rows if str(r["scenario"]) != "test"]
+    write_csv(folder / "eval.csv", [{"step": 0, "episode": 0, "eval_return_mean": float(np.mean(ret)),
+                                     "eval_return_std": float(np.std(ret))}], EVAL_COLUMNS)
+    return s
+
+
+register_job("uav-flights", _run_flights, normalise=_flights_normalise, tags=_flights_tags)
+register_job("uav-reference", _run_reference, normalise=_reference_normalise, tags=_reference_tags)
+
+
+# ---------------------------------------------------------------------------------------------- the report
+def _episodes(folder: str | Path) -> list[dict[str, Any]]:
+    path = Path(folder) / "episodes.csv"
+    return read_csv(path) if path.is_file() else []
+
+
+def _f(v: Any) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def gate_fraction(episodes: Sequence[Mapping[str, Any]]) -> float:
+    """Fraction of a run's updates made with the model gate open (each episode's updates at its logged gate).
+
+    Parameters
+    ----------
+    episodes : sequence of mapping
+        Rows of ``episodes.csv`` (``gate`` 0/1 at the episode's end, ``updates`` in the episode).
+
+    Returns
+    -------
+    float
+        In [0, 1]; ``nan`` when the run made no update or logged no gate.
+    """
+    gates = np.array([_f(r.get("gate")) for r in episodes])
+    upd = np.array([_f(r.get("updates")) for r in episodes])
+    keep = np.isfinite(gates) & np.isfinite(upd)
+    if not keep.any() or upd[keep].sum() <= 0:
+        return math.nan
+    return float((gates[keep] * upd[keep]).sum() / upd[keep].sum())
+
+
+def gate_never_opened(episodes: Sequence[Mapping[str, Any]]) -> bool:
+    """Whether an MPC run's logged gate stayed shut for its whole run (its baseline in disguise).
+
+    Parameters
+    ----------
+    episodes : sequence of mapping
+        Rows of ``episodes.csv``.
+
+    Returns
+    -------
+    bool
+        True when a gate column was logged and never 1.
+    """
+    g = [_f(r.get("gate")) for r in episodes]
+    g = [v for v in g if math.isfinite(v)]
+    return bool(g) and max(g) <= 0.0
+
+
+def _is_mpc(run: Mapping[str, Any]) -> bool:
+    return str(run.get("method", "")).find("-MPC") >= 0 or str(run.get("method", "")).endswith("-mpc")
+
+
+def _groups(runs: Sequence[Mapping[str, Any]], env: str | None = None) -> dict[str, list[Mapping[str, Any]]]:
+    out: dict[str, list[Mapping[str, Any]]] = {}
+    for r in runs:
+        if r["status"] == "done" and (env is None or r["env"] == env):
+            out.setdefault(str(r["method"]), []).append(r)
+    return out
+
+
+def _series(episodes: Sequence[Mapping[str, Any]], x: str, y: str) -> tuple[np.ndarray, np.ndarray]:
+    xs = np.array([_f(r.get(x)) for r in episodes])
+    ys = np.array([_f(r.get(y)) for r in episodes])
+    keep = np.isfinite(xs) & np.isfinite(ys)
+    return xs[keep], ys[keep]
+
+
+def _band(curves: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Median and interquartile band of curves on a common grid (each interpolated inside its own range)."""
+    lo = min(c[0][0] for c in curves)
+    hi = max(c[0][-1] for c in curves)
+    grid = np.linspace(lo, hi, 60)
+    m = np.array([np.where((grid >= c[0][0]) & (grid <= c[0][-1]), np.interp(grid, c[0], c[1]), np.nan)
+                  for c in curves])
+    with np.errstate(all="ignore"), _quiet():
+        return grid, np.nanmedian(m, 0), np.nanpercentile(m, 25, 0), np.nanpercentile(m, 75, 0)
+
+
+class _quiet:
+    def __enter__(self) -> None:
+        import warnings
+
+        self._w = warnings.catch_warnings()
+        self._w.__enter__()
+        warnings.simplefilter("ignore", RuntimeWarning)
+
+    def __exit__(self, *exc: Any) -> None:
+        self._w.__exit__(*exc)
+
+
+def _plot_model_loss(runs: Sequence[Mapping[str, Any]], env: str, path: Path, x: str, eps_m: float) -> bool:
+    """Model training loss and held-out error per MPC method (Fig. 4c, 4e, 6b): median and IQR over seeds."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    xcol = "step" if x == "step" else "episode"
+    groups = {m: rs for m, rs in _groups(runs, env).items() if any(_is_mpc(r) for r in rs)}
+    data = {}
+    for method, rs in groups.items():
+        eps = [_episodes(r["folder"]) for r in rs]
+        tr = [_series(e, xcol, "model_loss") for e in eps]
+        va = [_series(e, xcol, "model_val_error") for e in eps]
+        tr = [c for c in tr if c[0].size > 1]
+        va = [c for c in va if c[0].size > 1]
+        if tr or va:
+            data[method] = (tr, va)
+    if not data:
+        return False
+    keys = list(data)
+    panels = [keys[i:i + MAX_CURVES] for i in range(0, len(keys), MAX_CURVES)]
+    fig, axes = plt.subplots(len(panels), 2, figsize=(11, 3.6 * len(panels)), squeeze=False)
+    colors = plt.get_cmap("tab10")
+    for row, panel in zip(axes, panels):
+        for j, method in enumerate(panel):
+            for ax, curves in zip(row, data[method]):
+                if not curves:
+                    continue
+                g, med, q1, q3 = _band(curves)
+                ax.plot(g, med, color=colors(j), lw=1.3, label=f"{method} (n={len(curves)})")
+                ax.fill_between(g, q1, q3, color=colors(j), alpha=0.18, lw=0)
+        row[0].set_title("model training loss (normalised, per update, episode mean)", fontsize=9)
+        row[1].set_title(f"held-out normalised model error (gate opens below eps_m = {eps_m:g})", fontsize=9)
+        row[1].axhline(eps_m, color="0.3", ls="--", lw=0.8)
+        for ax in row:
+            ax.set_yscale("log")
+            ax.set_xlabel("env steps" if xcol == "step" else "episodes")
+            ax.legend(fontsize=7)
+    fig.suptitle(f"{env}: learned model", fontsize=10)
+    fig.tight_layout()
+    atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=110))
+    plt.close(fig)
+    return True
+
+
+def _fmt(v: Any, digits: int = 3) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "never"
+    return f"{v:.{digits}g}" if isinstance(v, float) else str(v)
+
+
+def _gate_table(runs: Sequence[Mapping[str, Any]]) -> tuple[str, list[str]]:
+    lines = ["| env | method | buffer | runs | gate open (fraction of updates): median [min, max] | never opened |",
+             "|---|---|---|---|---|---|"]
+    flagged = []
+    for (env, method), rs in _by_env_method(runs).items():
+        if not any(_is_mpc(r) for r in rs):
+            continue
+        fr, never = [], 0
+        for r in rs:
+            e = _episodes(r["folder"])
+            fr.append(gate_fraction(e))
+            if gate_never_opened(e):
+                never += 1
+                flagged.append(f"{method} seed={r.get('seed')} ({Path(r['folder']).name}): gate never opened; "
+                               "this run is its baseline in disguise")
+        v = np.array([f for f in fr if math.isfinite(f)])
+        cell = f"{np.median(v):.3f} [{v.min():.3f}, {v.max():.3f}]" if v.size else "no updates"
+        buf = _fmt(rs[0].get("buffer_size"))
+        lines.append(f"| {env} | {method} | {buf} | {len(rs)} | {cell} | {never}/{len(rs)} |")
+    return "\n".join(lines) + "\n", flagged
+
+
+def _by_env_method(runs: Sequence[Mapping[str, Any]]) -> dict[tuple[str, str], list[Mapping[str, Any]]]:
+    out: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
+    for r in runs:
+        if r["status"] == "done":
+            out.setdefault((str(r["env"]), str(r["method"])), []).append(r)
+    return out
+
+
+def _threshold_table(runs: Sequence[Mapping[str, Any]], x: str) -> str:
+    from mpc_bridge.metrics import seed_summary
+
+    unit = "steps" if x == "step" else "episodes"
+    lines = [f"| env | method | buffer | runs | first hold ({unit}): median [min, max] | never held | "
+             "first reach: median [min, max] | never reached |", "|---|---|---|---|---|---|---|---|"]
+    for (env, method), rs in _by_env_method(runs).items():
+        h = seed_summary([_f(r.get("first_hold")) for r in rs])
+        q = seed_summary([_f(r.get("first_reach")) for r in rs])
+        if all(math.isnan(_f(r.get("threshold"))) for r in rs):
+            continue
+
+        def cell(s: dict) -> str:
+            rng = "" if math.isnan(s["min"]) else f" [{_fmt(s['min'], 4)}, {_fmt(s['max'], 4)}]"
+            return _fmt(s["median"], 4) + rng
+
+        lines.append(f"| {env} | {method} | {_fmt(rs[0].get('buffer_size'))} | {len(rs)} | {cell(h)} | "
+                     f"{h['n_never']}/{h['n']} | {cell(q)} | {q['n_never']}/{q['n']} |")
+    return "\n".join(lines) + "\n"
+
+
+@dataclass(frozen=True)
+class Claim:
+    """A claim of the paper, read as ``P(score of x > score of y)`` against 0.5."""
+
+    text: str
+    x: str
+    y: str
+    greater: bool = True
+    """``True``: the claim is that x beats y; ``False``: that x does not beat y."""
+
+
+def claims_of(rows: Sequence[Row]) -> list[Claim]:
+    """The paper's claims over a grid: MPC at the paper's buffer beats the baseline; the same at an equal
+    buffer (the confound removed); the joint model beats the separate one; an extra step does not help; the
+    released code's targets match the equations' (as-coded vs the multistep row).
+
+    Parameters
+    ----------
+    rows : sequence of Row
+        The grid.
+
+    Returns
+    -------
+    list of Claim
+    """
+    out: list[Claim] = []
+    by = {r.label: r for r in rows}
+    bases = {(r.env, r.preset, r.overrides.get("env_kwargs", {}).get("heading_in_obs", False)): r for r in rows
+             if r.claim in ("base", "tuned base")}
+    for r in rows:
+        kw = r.overrides.get("env_kwargs", {}).get("heading_in_obs", False)
+        base = bases.get((r.env, r.preset, kw))
+        if base is None or r.algo == base.algo:
+            continue
+        if r.claim.endswith("ratio joint") or r.claim.endswith("ratio separate") or r.claim.startswith("equal") \
+                or r.claim == "as-coded" or r.claim.startswith("small"):
+            what = ("the paper's buffer" if "ratio" in r.claim else "an equal buffer" if "equal" in r.claim
+                    else "a 5k buffer" if "small" in r.claim else "as coded")
+            out.append(Claim(f"{r.label} beats {base.label} ({what}; paper: the MPC variant needs fewer samples)",
+                             r.label, base.label))
+    for r in rows:
+        if r.model == "joint" and r.label.replace(" PR", " P/R") in by:
+            out.append(Claim(f"{r.label} beats {r.label.replace(' PR', ' P/R')} (paper: the joint model PR is better)",
+                             r.label, r.label.replace(" PR", " P/R")))
+        if r.horizon == 3 and r.label.replace("N=3", "N=2") in by and r.env.startswith("CartPole"):
+            out.append(Claim(f"{r.label} does not beat {r.label.replace('N=3', 'N=2')} (paper: an extra step does "
+                             "not reduce the samples further)", r.label, r.label.replace("N=3", "N=2"), greater=False))
+    return out
+
+
+def _auc_by_method(runs: Sequence[Mapping[str, Any]], env: str | None = None) -> dict[str, np.ndarray]:
+    out = {}
+    for m, rs in _groups(runs, env).items():
+        v = np.array([_f(r.get("auc")) for r in rs])
+        v = v[np.isfinite(v)]
+        if v.size:
+            out[m] = v
+    return out
+
+
+def _verdicts(runs: Sequence[Mapping[str, Any]], claims: Sequence[Claim], score: dict[str, np.ndarray],
+              what: str) -> str:
+    from mpc_bridge.metrics import probability_of_improvement, verdict
+
+    lines = [f"| claim | P({what} of x > y) [95% CI] | runs x / y | verdict |", "|---|---|---|---|"]
+    n = 0
+    for c in claims:
+        if c.x not in score or c.y not in score:
+            continue
+        n += 1
+        if min(score[c.x].size, score[c.y].size) < MIN_VERDICT_RUNS:
+            lines.append(f"| {c.text} | — | {score[c.x].size} / {score[c.y].size} | too few runs for a verdict "
+                         f"(needs {MIN_VERDICT_RUNS} a side) |")
+            continue
+        p = probability_of_improvement(score[c.x], score[c.y])
+        v = verdict(p[1], p[2], 0.5, greater=c.greater)
+        lines.append(f"| {c.text} | {p[0]:.2f} [{p[1]:.2f}, {p[2]:.2f}] | {score[c.x].size} / {score[c.y].size} | "
+                     f"{v} |")
+    if not n:
+        return "_no claim has finished runs on both sides yet_\n"
+    return "\n".join(lines) + "\n"
+
+
+def deep_report(rows_: Sequence[Row], study_name: str, x: str, eps_m: float = 0.05
+                ) -> Any:
+    """The report hook of a deep study: model-loss figures, gate table and flags, threshold table, verdicts.
+
+    Parameters
+    ----------
+    rows_ : sequence of Row
+        The full grid (for the claims).
+    study_name : str
+        Study name (titles).
+    x : {"step", "episode"}
+        Axis of the curves.
+    eps_m : float, default 0.05
+        The gate bound drawn on the held-out error panel.
+
+    Returns
+    -------
+    callable
+        ``report(rows, runs, folder) -> markdown`` (:attr:`studies.spec.Study.report`).
+    """
+
+    def report(result_rows: list[dict], runs: list[dict], folder: Path) -> str:
+        folder = Path(folder)
+        text = ["## Steps to threshold per method (from `runs.csv`)", "", _threshold_table(runs, x)]
+        gate, flagged = _gate_table(runs)
+        text += ["## Model gate: fraction of training with the gate open", "",
+                 "Per run: the updates of each episode counted at the gate state logged at its end "
+                 "(`episodes.csv`).", "", gate]
+        if flagged:
+            text += ["**Gate never opened (baseline in disguise):**", ""] + [f"- {f}" for f in flagged] + [""]
+        for env in sorted({r["env"] for r in runs if r["status"] == "done"}):
+            name = f"{env.replace('/', '_')}_model_loss.png"
+            if _plot_model_loss(runs, env, folder / name, x, eps_m):
+                text += [f"Model-loss curves: `{name}`.", ""]
+        if study_name == "paper-uav":
+            text += [_uav_section(result_rows, runs, folder)]
+        text += [_cpu_line(runs)]
+        text += ["## Verdict per paper claim", "",
+                 "Score: each run's area under its evaluation curve (mean evaluation return over the run); "
+                 "P(improvement) with its 95% stratified bootstrap interval from rliable "
+                 "(`mpc_bridge.metrics`); agrees / disagrees / inconclusive against 0.5.", "",
+                 _verdicts(runs, claims_of(rows_), _auc_by_method(runs), "AUC")]
+        return "\n".join(text)
+
+    return report
+
+
+# ------------------------------------------------------------------------------------------ the UAV report
+def _flights(folder: str | Path) -> list[dict[str, Any]]:
+    path = Path(folder) / "flights.csv"
+    return read_csv(path) if path.is_file() else []
+
+
+def _cpu_line(runs: Sequence[Mapping[str, Any]]) -> str:
+    """The compute of the done runs: the sum of their recorded wall times (one torch thread, one worker)."""
+    total, n, seen = 0.0, 0, set()
+    for r in runs:
+        if r["status"] != "done":
+            continue
+        folder = Path(r["folder"])
+        try:
+            summ = read_json(folder / "summary.json")
+        except (OSError, ValueError):
+            continue
+        folders = [folder]
+        folders += [folder.parent / f"train-{i[:16]}" for k, i in summ.get("train_runs", {}).items() if k != "final"]
+        for f in folders:
+            if f in seen:
+                continue
+            seen.add(f)
+            try:
+                w = _f(read_json(f / "summary.json").get("wall_time_s"))
+            except (OSError, ValueError):
+                continue
+            if math.isfinite(w):
+                total, n = total + w, n + 1
+    return (f"## Compute\n\nCPU time of the done runs: {total / 3600:.2f} h ({total:.0f} s wall over {n} training "
+            "runs, one torch thread each, one run at a time on a shared 2-core machine; references not counted).\n")
+
+
+def _uav_threshold(result_rows: Sequence[Mapping[str, Any]], bar: float) -> str:
+    from mpc_bridge.metrics import curve_metrics, seed_summary
+
+    curves: dict[str, dict[Any, list[tuple[float, float]]]] = {}
+    for r in result_rows:
+        if str(r["method"]).startswith(("constant", "keep-out")):
+            continue
+        curves.setdefault(str(r["method"]), {}).setdefault(r["seed"], []).append((float(r["episode"]),
+                                                                                  float(r["eval_return"])))
+    lines = [f"Episodes to the bar's return (the training evaluation, 10 training resets, against {bar:.4g}): ", "",
+             "| method | runs | first hold (episodes): median [min, max] | never held | first reach: median "
+             "[min, max] | never reached |", "|---|---|---|---|---|---|"]
+    for method, by_seed in curves.items():
+        ms = [curve_metrics([p[0] for p in pts], [p[1] for p in pts], bar) for pts in by_seed.values()]
+        h = seed_summary([m["first_hold"] for m in ms])
+        q = seed_summary([m["first_reach"] for m in ms])
+
+        def cell(d: dict) -> str:
+            return _fmt(d["median"], 4) + ("" if math.isnan(d["min"]) else f" [{_fmt(d['min'], 4)}, "
+                                                                          f"{_fmt(d['max'], 4)}]")
+
+        lines.append(f"| {method} | {len(ms)} | {cell(h)} | {h['n_never']}/{h['n']} | {cell(q)} | "
+                     f"{q['n_never']}/{q['n']} |")
+    return "\n".join(lines) + "\n"
+
+
+def _uav_section(result_rows: Sequence[Mapping[str, Any]], runs: Sequence[Mapping[str, Any]], folder: Path) -> str:
+    from mpc_bridge.metrics import iqm_interval, verdict
+
+    groups = _groups(runs)
+    const = [r for m, rs in groups.items() if m.startswith("constant action") for r in rs]
+    bar = math.nan
+    if const:
+        f = [r for r in _flights(const[0]["folder"]) if r["stage"] == "final" and r["scenario"] != "test"]
+        bar = float(np.mean([_f(r["return"]) for r in f])) if f else math.nan
+    lines = ["## UAV: the greedy policy on the 20 evaluation scenarios and the test obstacle", "",
+             f"The bar (SPEC 8): success >= 0.9 on the evaluation list and a mean evaluation return above the best "
+             f"constant action's ({_fmt(bar, 4)}). Learned rows: medians over seeds [min, max] of the final policy.",
+             "", "| method | runs | eval success /20 | flights with a collision | test obstacle ok | "
+             "mean eval return | IQM [95% CI] | beats the constant action? | path length (m) | time to goal (s) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    scores: dict[str, np.ndarray] = {}
+    for method, rs in groups.items():
+        per = []
+        for r in rs:
+            f = [x for x in _flights(r["folder"]) if x["stage"] == "final"]
+            if f:
+                per.append(_flight_summary(f))
+        if not per:
+            continue
+
+        def med(key: str, digits: int = 3, per: list = per) -> str:
+            v = np.array([p[key] for p in per], dtype=float)
+            v = v[np.isfinite(v)]
+            if not v.size:
+                return "—"
+            return f"{_fmt(float(np.median(v)), digits)}" + (f" [{_fmt(float(v.min()), digits)}, "
+                                                             f"{_fmt(float(v.max()), digits)}]" if v.size > 1 else "")
+
+        ret = np.array([p["eval_return_mean"] for p in per])
+        scores[method] = ret
+        if ret.size > 1 and math.isfinite(bar):
+            iq = iqm_interval({"m": ret})["m"]
+            iqs = f"{iq[0]:.4g} [{iq[1]:.4g}, {iq[2]:.4g}]"
+            beats = verdict(iq[1], iq[2], bar)
+        else:
+            iqs, beats = "—", ("—" if not math.isfinite(bar) else ("yes" if ret.mean() > bar else "no"))
+        lines.append(f"| {method} | {len(per)} | {med('eval_success')} | {med('eval_collision_flights')} | "
+                     f"{sum(p['test_success'] for p in per)}/{len(per)} | {med('eval_return_mean', 4)} | {iqs} | "
+                     f"{beats} | {med('path_length_mean')} | {med('time_to_goal_mean')} |")
+    if math.isfinite(bar):
+        lines += ["", _uav_threshold(result_rows, bar)]
+    name = "paths_test_obstacle.png"
+    if _plot_paths(runs, folder / name):
+        lines += ["", f"Flown paths on the test obstacle (first reporting seed, top view): `{name}`."]
+    return "\n".join(lines) + "\n"
+
+
+def _plot_paths(runs: Sequence[Mapping[str, Any]], path: Path) -> bool:
+    """Top view of the test-obstacle flights: one panel per training stage, at most five methods a panel."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mpc_bridge.envs.uav import UAVConfig, obstacle_state
+    from mpc_bridge.envs.uav_scenarios import resolve_scenario
+
+    groups = _groups(runs)
+    picks: dict[str, dict[str, np.ndarray]] = {}
+    refs: dict[str, np.ndarray] = {}
+    for method, rs in groups.items():
+        r = min(rs, key=lambda r: r["seed"] if isinstance(r.get("seed"), int) else -1)
+        p = Path(r["folder"]) / "paths.csv"
+        if not p.is_file():
+            continue
+        pts = read_csv(p)
+        for stage in dict.fromkeys(x["stage"] for x in pts):
+            xyz = np.array([[_f(x["x"]), _f(x["y"]), _f(x["z"])] for x in pts if x["stage"] == stage])
+            if method.startswith(("constant", "keep-out")):
+                refs[method] = xyz
+            else:
+                picks.setdefault(stage, {})[method] = xyz
+    if not picks and not refs:
+        return False
+    stages = sorted(picks, key=lambda s: (s == "final", _f(s.split()[-1]) if s != "final" else 0)) or ["final"]
+    fig, axes = plt.subplots(1, len(stages), figsize=(5.0 * len(stages), 4.2), squeeze=False)
+    cfg = UAVConfig()
+    scn = resolve_scenario("test", cfg)
+    track, _ = obstacle_state(scn, np.linspace(0, 40, 400))
+    for ax, stage in zip(axes[0], stages):
+        curves = {**dict(list(picks.get(stage, {}).items())[: MAX_CURVES - min(2, len(refs))]),
+                  **dict(list(refs.items())[:2])}
+        ax.plot(track[:, 0], track[:, 1], "--", color="tab:red", lw=0.8, label="obstacle track")
+        for k, (m, xyz) in enumerate(curves.items()):
+            ax.plot(xyz[:, 0], xyz[:, 1], lw=1.4, color=plt.get_cmap("tab10")(k), label=m,
+                    ls=":" if m in refs else "-")
+            t_hit = np.arange(len(xyz)) * cfg.dt
+            o, _ = obstacle_state(scn, t_hit)
+            d = np.linalg.norm(xyz[:, :2] - o[:, :2], axis=1)
+            i = int(np.argmin(d))
+            ax.add_patch(plt.Circle(o[i, :2], cfg.obstacle_radius, color=plt.get_cmap("tab10")(k), alpha=0.15))
+        ax.plot(*cfg.start[:2], "o", color="tab:green")
+        ax.plot(*cfg.goal[:2], "*", color="black", ms=10)
+        ax.set_aspect("equal")
+        ax.set_title(f"test obstacle, policy after {stage}" if stage != "final" else "test obstacle, final policy",
+                     fontsize=9)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.legend(fontsize=6, loc="lower left")
+    fig.suptitle("UAV flights on the paper's test obstacle (shaded: the obstacle at closest approach)", fontsize=10)
+    fig.tight_layout()
+    atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=110))
+    plt.close(fig)
+    return True
+
+
+# ----------------------------------------------------------------------------------------------- the studies
+def build_study(rows_fn: Any, *, seeds_full: int, seeds_quick: int = 1, extra: Any = None,
+                rows_outermost: bool = False) -> Any:
+    """A ``Study.build`` over a grid of :class:`Row`: seeds outermost (an interrupted study has whole seeds done),
+    or rows outermost (the grid's first rows get all their seeds first: the headline comparison before the rest).
+
+    Parameters
+    ----------
+    rows_fn : callable
+        ``rows_fn(quick) -> list of Row``.
+    seeds_full, seeds_quick : int
+        Default seed counts of the presets.
+    extra : callable, optional
+        ``extra(quick, seeds, start) -> list of RunSpec`` (reference rows first, ablations last).
+    rows_outermost : bool, default False
+        Loop order of the grid.
+
+    Returns
+    -------
+    callable
+        ``build(quick, seeds, first_seed) -> list of RunSpec``.
+    """
+
+    def build(quick: bool, seeds: int | None, first_seed: int | None = None) -> list[RunSpec]:
+        start = REPORT_SEED_MIN if first_seed is None else int(first_seed)
+        n = int(seeds or (seeds_quick if quick else seeds_full))
+        seeds_ = range(start, start + n)
+        rows = rows_fn(quick)
+        pairs = [(r, s) for r in rows for s in seeds_] if rows_outermost else [(r, s) for s in seeds_ for r in rows]
+        specs = [_spec(row, seed, quick) for row, seed in pairs]
+        if extra is not None:
+            more = extra(quick, n, start)
+            refs = [s for s in more if s.kind == "uav-reference"]
+            specs = refs + specs + [s for s in more if s.kind != "uav-reference"]
+        return specs
+
+    return build
+
+
+def _spec(row: Row, seed: int, quick: bool) -> RunSpec:
+    opts = row.options(seed, quick)
+    if row.env == UAV:
+        return RunSpec("uav-flights", {"train": opts, "scenarios": 2 if quick else 20,
+                                       "snapshots": [] if quick else list(UAV_SNAPSHOTS)}, {"method": row.label})
+    return RunSpec("train", opts, {"method": row.label})
+
+
+UAV_ABLATION_SEEDS = 2
+"""Seeds of the UAV ablation rows (the cheap fixes tried; the headline rows use the preset's seed count)."""
+
+
+def _uav_extra(quick: bool, seeds: int, start: int) -> list[RunSpec]:
+    refs = [RunSpec("uav-reference", {"controller": "constant", "action": BEST_CONSTANT_ACTION,
+                                      "scenarios": 2 if quick else 20}),
+            RunSpec("uav-reference", {"controller": "keepout-mpc", "scenarios": 2 if quick else 20})]
+    if quick:
+        return refs
+    abl = [_spec(row, seed, False) for seed in range(start, start + min(seeds, UAV_ABLATION_SEEDS))
+           for row in _uav_ablation_rows()]
+    return refs + abl
+
+
+def _all_rows(rows_fn: Any, *more: Any) -> Any:
+    def rows(quick: bool) -> list[Row]:
+        out = list(rows_fn(quick))
+        for m in more:
+            out += list(m()) if not quick else []
+        return out
+
+    return rows
+
+
+_CP = register_study(Study(
+    name="paper-cartpole",
+    description="Fig. 4b-c: DQN vs DQN-MPC N=2,3 (P/R and PR models, the paper's half buffer and equal, paper "
+                "preset on CartPole-v0 and tuned on CartPole-v1, the as-coded row): returns, model loss, gate.",
+    build=build_study(_cartpole_rows, seeds_full=5),
+    x_axis="step",
+    baselines={},
+    report=deep_report(_cartpole_rows(False), "paper-cartpole", "step"),
+    cpu_hours="not measured in full; about 27 runs a seed (paper preset 500 episodes, tuned 50k steps), "
+              "roughly 6-10 CPU h for 5 seeds (the tuned rows shared with sample-efficiency)",
+))
+
+_PD = register_study(Study(
+    name="paper-pendulum",
+    description="Fig. 4d-e: DDPG vs DDPG-MPC N=2,3 (P/R and PR models, the paper's half buffer and equal, paper and "
+                "tuned presets on Pendulum-v1, the as-coded row): returns, model loss, gate.",
+    build=build_study(_pendulum_rows, seeds_full=5),
+    x_axis="step",
+    baselines={},
+    report=deep_report(_pendulum_rows(False), "paper-pendulum", "step"),
+    cpu_hours="not measured in full; about 27 runs a seed (paper preset 200 episodes = 40k steps, tuned 20k steps), "
+              "roughly 10-15 CPU h for 5 seeds (the tuned rows shared with sample-efficiency)",
+))
+
+_HO = register_study(Study(
+    name="paper-humanoid",
+    description="Fig. 4f-g: DDPG vs DDPG-MPC N=3 on Humanoid-v5 (a tenth of the buffer and equal, P/R and PR, the "
+                "as-coded row); 1M steps x 5 seeds: a cluster job (--backend ray).",
+    build=build_study(_humanoid_rows, seeds_full=5),
+    x_axis="step",
+    baselines={},
+    report=deep_report(_humanoid_rows(False), "paper-humanoid", "step"),
+    cpu_hours="not run here; 6 rows x 5 seeds x 1M steps, roughly 30 runs of a CPU day each (DDPG 256-256-128, "
+              "one update per step): run it with --backend ray on a cluster",
+))
+
+_UAV_ROWS = _all_rows(_uav_rows, _uav_ablation_rows)
+_UV = register_study(Study(
+    name="paper-uav",
+    description="Fig. 6: DDPG vs DDPG-MPC N=2 on mpc_bridge/UAVObstacle-v0 (a tenth of the buffer and equal, PR and "
+                "P/R, as-coded, heading_in_obs, the fixes as ablations), the best constant action and keep-out MPC.",
+    build=build_study(_uav_rows, seeds_full=5, extra=_uav_extra, rows_outermost=True),
+    x_axis="episode",
+    baselines={},
+    report=deep_report(_UAV_ROWS(False), "paper-uav", "episode"),
+    cpu_hours="see the CPU time line below (sum of the runs' wall times on one worker)",
+))
+
+PAPER_STUDIES = ("paper-cartpole", "paper-pendulum", "paper-humanoid", "paper-uav")
+"""The studies this module registers."""
+
