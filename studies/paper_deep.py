@@ -198,8 +198,15 @@ def _humanoid_rows(quick: bool) -> list[Row]:
 # return had flattened near -18 by then on dev seed 0) and evaluates every 500 env steps on 10 training resets.
 UAV_EPISODES = 150
 UAV_SNAPSHOTS = (7, 23)
-UAV_TUNED = {"env_kwargs": {"heading_in_obs": True}}
-"""The tuned UAV rows: what the gate study found (see ``results/paper-uav/summary.md``)."""
+UAV_HEADING = {"env_kwargs": {"heading_in_obs": True}}
+"""The 12-D state (the unit previous displacement appended): the kinematic limits' missing input."""
+UAV_GATE_FIX = {"eps_m": 0.15}
+"""The gate bound the UAV's model can meet. The held-out error is the mean over the outputs of the squared error
+of each state change divided by its variance (like 1 - R^2). On dev seed 0 (150 episodes, DDPG-MPC N=2 P/R, 9-D)
+it ended at 0.108; per output, on 1500 fresh transitions of that policy: the obstacle velocity's change 0.32 and
+0.20 (a circling obstacle's angular rate is in no state: irreducible), the goal offset's 0.21, 0.19, 0.11 (the
+heading the kinematic limits act on is not in the 9-D state), the reward 0.61 (the arrival bonus). The two
+obstacle-velocity outputs alone contribute 0.05 to the mean: eps_m = 0.05 cannot be met by construction."""
 
 
 def _uav_rows(quick: bool) -> list[Row]:
@@ -212,17 +219,20 @@ def _uav_rows(quick: bool) -> list[Row]:
                 Row("DDPG-MPC N=2 PR eps_m=1e9", UAV, "ddpg-mpc", "paper", 2, "joint", 100_000,
                     {**fast, "eps_m": 1e9}, b, "ablation")]
     b = {"episodes": UAV_EPISODES, "eval_every": 500, "eval_episodes": 10}
-    rows = [Row("DDPG (paper)", UAV, "ddpg", "paper", None, "separate", 1_000_000, {}, b, "base")]
-    rows += _model_grid(UAV, "ddpg-mpc", "paper", (2,), 100_000, 1_000_000, b, " (paper)", models=("joint",))
-    rows.append(Row("DDPG-MPC N=2 P/R (paper)", UAV, "ddpg-mpc", "paper", 2, "separate", 100_000, {}, b,
-                    "ratio separate"))
-    rows.append(Row("DDPG-MPC N=2 as-coded (paper)", UAV, "ddpg-mpc", "paper", 2, "joint", 100_000, AS_CODED, b,
-                    "as-coded"))
-    rows += [Row("DDPG heading_in_obs", UAV, "ddpg", "paper", None, "separate", 1_000_000, UAV_TUNED, b,
-                 "tuned base"),
-             Row("DDPG-MPC N=2 PR heading_in_obs", UAV, "ddpg-mpc", "paper", 2, "joint", 100_000, UAV_TUNED, b,
-                 "tuned ratio joint")]
-    return rows
+    # In priority order (the study runs rows outermost): the headline pair, the gate fix, then the rest.
+    return [
+        Row("DDPG (paper)", UAV, "ddpg", "paper", None, "separate", 1_000_000, {}, b, "base"),
+        Row("DDPG-MPC N=2 PR (paper)", UAV, "ddpg-mpc", "paper", 2, "joint", 100_000, {}, b, "ratio joint"),
+        Row("DDPG-MPC N=2 PR eps_m=0.15", UAV, "ddpg-mpc", "paper", 2, "joint", 100_000, UAV_GATE_FIX, b,
+            "ratio joint gate"),
+        Row("DDPG-MPC N=2 P/R (paper)", UAV, "ddpg-mpc", "paper", 2, "separate", 100_000, {}, b, "ratio separate"),
+        Row("DDPG-MPC N=2 as-coded (paper)", UAV, "ddpg-mpc", "paper", 2, "joint", 100_000, AS_CODED, b, "as-coded"),
+        Row("DDPG-MPC N=2 PR equal buffer (paper)", UAV, "ddpg-mpc", "paper", 2, "joint", 1_000_000, {}, b,
+            "equal joint"),
+        Row("DDPG heading_in_obs", UAV, "ddpg", "paper", None, "separate", 1_000_000, UAV_HEADING, b, "tuned base"),
+        Row("DDPG-MPC N=2 PR heading_in_obs eps_m=0.15", UAV, "ddpg-mpc", "paper", 2, "joint", 100_000,
+            {**UAV_HEADING, **UAV_GATE_FIX}, b, "tuned ratio joint gate"),
+    ]
 
 
 def _uav_ablation_rows() -> list[Row]:
@@ -638,21 +648,22 @@ def claims_of(rows: Sequence[Row]) -> list[Claim]:
     """
     out: list[Claim] = []
     by = {r.label: r for r in rows}
-    bases = {(r.env, r.preset, r.overrides.get("env_kwargs", {}).get("heading_in_obs", False)): r for r in rows
-             if r.claim in ("base", "tuned base")}
+
+    def key(r: Row) -> tuple:
+        heading = bool(r.overrides.get("env_kwargs", {}).get("heading_in_obs", False))
+        return (r.env, r.preset, heading, "small" in r.claim)
+
+    bases = {key(r): r for r in rows if r.claim.startswith(("base", "tuned base"))}
     for r in rows:
-        kw = r.overrides.get("env_kwargs", {}).get("heading_in_obs", False)
-        base = bases.get((r.env, r.preset, kw))
-        if base is None or r.algo == base.algo:
+        base = bases.get(key(r))
+        if base is None or not r.algo.endswith("-mpc") or r.claim == "ablation":
             continue
-        if r.claim.endswith("ratio joint") or r.claim.endswith("ratio separate") or r.claim.startswith("equal") \
-                or r.claim == "as-coded" or r.claim.startswith("small"):
-            what = ("the paper's buffer" if "ratio" in r.claim else "an equal buffer" if "equal" in r.claim
-                    else "a 5k buffer" if "small" in r.claim else "as coded")
-            out.append(Claim(f"{r.label} beats {base.label} ({what}; paper: the MPC variant needs fewer samples)",
-                             r.label, base.label))
+        what = ("the paper's buffer" if "ratio" in r.claim else "an equal buffer" if "equal" in r.claim
+                else "a 5k buffer, as the baseline's" if "small" in r.claim else "the released code's targets")
+        out.append(Claim(f"{r.label} beats {base.label} ({what}; paper: the MPC variant needs fewer samples)",
+                         r.label, base.label))
     for r in rows:
-        if r.model == "joint" and r.label.replace(" PR", " P/R") in by:
+        if r.model == "joint" and " PR" in r.label and r.label.replace(" PR", " P/R") in by:
             out.append(Claim(f"{r.label} beats {r.label.replace(' PR', ' P/R')} (paper: the joint model PR is better)",
                              r.label, r.label.replace(" PR", " P/R")))
         if r.horizon == 3 and r.label.replace("N=3", "N=2") in by and r.env.startswith("CartPole"):
