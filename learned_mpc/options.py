@@ -49,8 +49,9 @@ class TrainOptions:
     """Run folder: ``eval.csv``, ``episodes.csv``, ``config.json`` and checkpoints are written here. Stored
     resolved (absolute), so a relative and an absolute spelling of one folder are the same run; never part of
     the run's identity."""
-    horizon: int | None = None
-    """Model horizon N of the multi-step target (equ12) or n of n-step TD; ``None``: the algorithm's default."""
+    horizon: int | str | None = None
+    """Model horizon N of the multi-step target (equ12) or n of n-step TD; ``None``: the algorithm's default;
+    ``"auto"`` (dqn-mpc, ddpg-mpc): chosen during training (:mod:`learned_mpc.proxies`)."""
     model: str = "separate"
     """Learned model kind: ``"separate"`` (P_θ and R_τ, equ17) or ``"joint"`` (PR_ψ, equ71)."""
     buffer_size: int | None = None
@@ -88,7 +89,9 @@ class TrainOptions:
         if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral) or self.seed < 0:
             raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
         self.seed = int(self.seed)
-        if self.horizon is not None:
+        if self.horizon == "auto" and self.algo not in ("dqn-mpc", "ddpg-mpc"):
+            raise ValueError(f"horizon 'auto' needs algo dqn-mpc or ddpg-mpc, got {self.algo!r}; give an integer")
+        if self.horizon is not None and self.horizon != "auto":
             check_positive("horizon", self.horizon, integer=True)
         if self.steps is not None and self.episodes is not None:
             raise ValueError("give at most one of steps and episodes")

@@ -133,7 +133,7 @@ def build_settings(
     *,
     preset: str = "tuned",
     quick: bool = False,
-    horizon: int | None = None,
+    horizon: int | str | None = None,
     model: str = "separate",
     buffer_size: int | None = None,
     steps: int | None = None,
@@ -154,9 +154,9 @@ def build_settings(
         Preset.
     quick : bool, default False
         Small networks and budget.
-    horizon : int, optional
+    horizon : int or "auto", optional
         N of the MPC variants (default :data:`DEFAULT_HORIZON`, or the preset's); must be 1 or ``None``
-        for the baselines.
+        for the baselines. ``"auto"`` (MPC variants): start at 1, the training loop sets N.
     model : {"separate", "joint"}, default "separate"
         Learned model kind.
     buffer_size : int, optional
@@ -190,6 +190,8 @@ def build_settings(
         run_fields = {**{k: v for k, v in run_fields.items() if k not in ("steps", "episodes")}, **_QUICK_RUN}
     if horizon is not None and not mpc and horizon != 1:
         raise ValueError(f"horizon must be 1 (or not given) for {algo!r}, got {horizon}; use {algo}-mpc")
+    if horizon == "auto":  # chosen during training by learned_mpc.proxies; starts at N = 1
+        horizon = 1
     agent_fields["use_model"] = mpc
     agent_fields["horizon"] = (horizon if horizon is not None else agent_fields.get("horizon", DEFAULT_HORIZON)) \
         if mpc else 1

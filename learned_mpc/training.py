@@ -11,6 +11,10 @@ The folder's lifecycle (record, checkpoints, resume, the done marker, wall time)
 - ``episodes.csv``: ``episode, step, return, length`` and ``q_loss, actor_loss, model_loss`` (means over
   the episode's updates), ``model_val_error`` (the gate's held-out error), ``gate`` (0/1), ``weight`` (the
   ramp of the imagined terms), ``updates``;
+- ``proxies.csv`` and ``proxy_buckets.csv`` (MPC variants only): the horizon bound's proxies at every
+  evaluation point (:class:`learned_mpc.proxies.DeepProxyLog`: ``eps_m``, ``eps_pi``, the slope's bucket data,
+  both argmins and the ``horizon`` in use); with ``horizon="auto"`` the log sets N at every evaluation point to
+  the argmin of the Thm 4.3 form (``K`` = the updates of one evaluation interval, N in 1..6);
 - ``timing.csv``: ``episode, step, wall_time`` (seconds of the run so far, over every session). Kept apart
   because it is the only output that differs between two runs with the same seed: ``eval.csv`` and
   ``episodes.csv`` are bit-for-bit identical on the same machine, and a resumed run writes the same bytes as
@@ -21,7 +25,8 @@ The folder's lifecycle (record, checkpoints, resume, the done marker, wall time)
 Checkpoint state (``torch.save``, inside the lifecycle's envelope): ``algo``, ``env_id``, ``agent`` (the
 agent's ``state_dict``: networks, target networks, optimisers, model and its optimiser, gate state, its
 generators), ``buffer`` (filled slots, pointers, sampler state), ``rng`` (the exploration generator's
-state), ``torch_rng``, the counters (``step``, ``episode``, ``next_eval``, ``last_checkpoint``, ``evals``)
+state), ``torch_rng``, ``proxies`` (the proxy log's state, or ``None``), the counters (``step``, ``episode``,
+``next_eval``, ``last_checkpoint``, ``evals``)
 and the CSV rows so far. ``agent.pt`` holds ``format``, ``algo``, ``env_id``, ``config`` (the agent config
 as a dict), ``obs_dim``, ``action`` (``n`` for discrete, ``low``/``high`` for boxes) and ``agent`` (the
 state dict). :func:`load_agent` rebuilds the agent from either; the agent exposes ``model``
@@ -45,6 +50,7 @@ import torch
 from learned_mpc.buffer import ReplayBuffer
 from learned_mpc.options import TrainOptions
 from learned_mpc.presets import RunSettings, build_settings
+from learned_mpc.proxies import BUCKET_COLUMNS, PROXY_COLUMNS, DeepProxyLog
 from learned_mpc.termination import termination_for
 from mpc_bridge.adapters import PolicyController
 from mpc_bridge.envs.registry import find_env_spec
@@ -61,7 +67,7 @@ EVAL_COLUMNS = ("step", "episode", "eval_return_mean", "eval_return_std")
 EPISODE_COLUMNS = ("episode", "step", "return", "length", "q_loss", "actor_loss", "model_loss", "model_val_error",
                    "gate", "weight", "updates")
 TIMING_COLUMNS = ("episode", "step", "wall_time")
-OUTPUTS = ("eval.csv", "episodes.csv", "timing.csv", "agent.pt")
+OUTPUTS = ("eval.csv", "episodes.csv", "timing.csv", "agent.pt", "proxies.csv", "proxy_buckets.csv")
 """Files a deep run writes besides ``config.json``, its checkpoint and ``summary.json``."""
 _FORMAT = 1
 
@@ -256,6 +262,7 @@ def _train(folder: RunFolder, options: TrainOptions, config: Any, run: RunSettin
     buffer = ReplayBuffer(config.buffer_size, obs_dim, act_dim, discrete, config.validation_fraction,
                           seed=_seed(seed, 3))
     rng = np.random.default_rng(_seed(seed, 4))
+    proxies = _proxy_log(agent, buffer, env, options, seed)
     state: dict[str, Any] = {"step": 0, "episode": 0, "next_eval": 0, "last_checkpoint": 0, "evals": 0,
                              "eval_rows": [], "episode_rows": [], "timing_rows": []}
     if folder.state() == "partial":
@@ -264,6 +271,8 @@ def _train(folder: RunFolder, options: TrainOptions, config: Any, run: RunSettin
             buffer.load_state_dict(ckpt["buffer"])
             rng.bit_generator.state = ckpt["rng"]
             torch.set_rng_state(ckpt["torch_rng"])
+            if proxies is not None and ckpt.get("proxies") is not None:
+                proxies.load_state_dict(ckpt["proxies"])
             state.clear()
             state.update(ckpt["state"])
 
@@ -282,18 +291,26 @@ def _train(folder: RunFolder, options: TrainOptions, config: Any, run: RunSettin
         state["eval_rows"].append({"step": state["step"], "episode": state["episode"], "eval_return_mean": mean,
                                    "eval_return_std": std})
         state["evals"] += 1
+        if proxies is not None:
+            learner = agent.learner
+            proxies.measure(state["step"], episode=state["episode"], updates=agent.updates,
+                            gate=int(learner.gate_open))
 
     def write_csvs() -> None:
         write_csv(folder.output("eval.csv"), state["eval_rows"], EVAL_COLUMNS)
         write_csv(folder.output("episodes.csv"), state["episode_rows"], EPISODE_COLUMNS)
         write_csv(folder.output("timing.csv"), state["timing_rows"], TIMING_COLUMNS)
+        if proxies is not None:
+            write_csv(folder.output("proxies.csv"), proxies.rows, PROXY_COLUMNS)
+            write_csv(folder.output("proxy_buckets.csv"), proxies.bucket_rows, BUCKET_COLUMNS)
 
     def checkpoint() -> None:
         state["last_checkpoint"] = state["step"]
         write_csvs()
         folder.save_checkpoint({"algo": algo, "env_id": env_id, "agent": agent.state_dict(),
                                 "buffer": buffer.state_dict(), "rng": rng.bit_generator.state,
-                                "torch_rng": torch.get_rng_state(), "state": state})
+                                "torch_rng": torch.get_rng_state(), "state": state,
+                                "proxies": None if proxies is None else proxies.state_dict()})
 
     total = run.steps if run.steps is not None else run.episodes
     from tqdm import tqdm
@@ -372,6 +389,26 @@ def _train(folder: RunFolder, options: TrainOptions, config: Any, run: RunSettin
                "eval_csv": str(folder.path / "eval.csv"), "episodes_csv": str(folder.path / "episodes.csv"),
                "config_json": str(folder.config_path), "agent": str(agent_path)}
     return folder.finish(summary)
+
+
+def _proxy_log(agent: Any, buffer: ReplayBuffer, env: gym.Env, options: TrainOptions, seed: int
+               ) -> DeepProxyLog | None:
+    """The proxy log of an MPC variant (``None`` for a baseline); with ``horizon="auto"`` it sets the agent's N."""
+    if agent.learner is None or not 0.0 < agent.config.gamma < 1.0:
+        return None
+    space = env.action_space
+    action_range = None if agent.discrete else (space.high - space.low).astype(np.float64)
+
+    def set_horizon(n: int) -> None:
+        agent.config.horizon = int(n)  # the agents read config.horizon at every update (model_targets)
+
+    if agent.discrete:
+        def policy(s: torch.Tensor) -> torch.Tensor:
+            return agent.critic(s).argmax(1)
+    else:
+        policy = agent.actor
+    return DeepProxyLog(buffer, agent.model.dynamics, policy, agent.config.gamma, action_range, _seed(seed, 5),
+                        auto=options.horizon == "auto", set_horizon=set_horizon, horizon=agent.config.horizon)
 
 
 def load_agent(run_dir: str | Path) -> Any:

@@ -1,0 +1,82 @@
+"""Study horizon-bound: the grid, the tabular proxy job (resumable), and the --quick study end to end."""
+
+import functools
+
+import numpy as np
+import pytest
+
+import learned_mpc.tabular.training as tabular_training
+from mpc_bridge.io import read_csv
+from mpc_bridge.runs import RunKilled
+from mpc_bridge.theory import mbpo_bound, mbpo_bound_prime
+from studies.cli import main
+from studies.horizon_bound import BOUND_COLUMNS, HORIZONS, TABULAR_KIND, _run_tabular, build
+from studies.jobs import canonical_options
+
+
+def test_full_grid_n_1_to_6_auto_seeds_from_100_equal_buffers():
+    specs = build(False, None)
+    deep = [s for s in specs if s.kind == "train"]
+    tab = [s for s in specs if s.kind == TABULAR_KIND]
+    assert len(deep) == 3 * 7 * 5 and len(tab) == 6 * 10
+    for env, algo in (("Pendulum-v1", "ddpg-mpc"), ("CartPole-v1", "dqn-mpc"), ("mpc_bridge/UAVObstacle-v0", "ddpg-mpc")):
+        runs = [s.options for s in deep if s.options["env_id"] == env]
+        assert {o["algo"] for o in runs} == {algo}
+        assert sorted({str(o["horizon"]) for o in runs}) == [*map(str, HORIZONS), "auto"]
+        assert sorted({o["seed"] for o in runs}) == list(range(100, 105))
+        assert len({o.get("buffer_size") for o in runs}) == 1  # one buffer for every N of an env
+    assert sorted({s.options["horizon"] for s in tab}) == list(HORIZONS)
+    assert sorted({s.options["seed"] for s in tab}) == list(range(100, 110))
+    with pytest.raises(ValueError, match="runs dyna-mpc"):
+        canonical_options(TABULAR_KIND, {"env_id": "CliffWalking-v1", "algo": "dyna-q"})
+
+
+def _tab_options(n=2):
+    return canonical_options(TABULAR_KIND, {"env_id": "CliffWalking-v1", "algo": "dyna-mpc", "horizon": n,
+                                            "episodes": 30, "seed": 100, "preset": "paper"})
+
+
+def test_tabular_proxy_job_resumes_to_the_same_rows(tmp_path, monkeypatch):
+    full = tmp_path / "a"
+    full.mkdir()
+    _run_tabular(_tab_options(), full)
+    rows = read_csv(full / "proxies.csv")
+    assert [int(r["episode"]) for r in rows] == list(range(1, 31))  # every evaluation point (every episode)
+    assert all(r["slope"] == "0.0" for r in rows) and all(0 <= float(r["eps_m"]) <= 1 for r in rows)
+    killed = tmp_path / "b"
+    killed.mkdir()
+    real = tabular_training.train_tabular
+    monkeypatch.setattr(tabular_training, "train_tabular", functools.partial(real, stop_after_checkpoints=1))
+    with pytest.raises(RunKilled):  # killed at its checkpoint of episode 25, before that episode's row
+        _run_tabular(_tab_options(), killed)
+    assert int(read_csv(killed / "proxies.csv")[-1]["episode"]) == 24
+    monkeypatch.setattr(tabular_training, "train_tabular", real)
+    _run_tabular(_tab_options(), killed)
+    assert (killed / "proxies.csv").read_bytes() == (full / "proxies.csv").read_bytes()
+    assert (killed / "eval.csv").read_bytes() == (full / "eval.csv").read_bytes()
+
+
+def test_quick_study_writes_bound_csv_summary_and_figures(tmp_path, capsys):
+    assert main(["study", "horizon-bound", "--quick", "--workers", "1", "--out", str(tmp_path)]) == 0
+    folder = tmp_path / "horizon-bound"
+    rows = read_csv(folder / "bound.csv")
+    assert tuple(rows[0]) == BOUND_COLUMNS
+    text = (folder / "summary.md").read_text()
+    for env in ("Pendulum-v1", "CliffWalking-v1"):
+        assert (folder / f"bound_{env}.png").stat().st_size > 10_000
+        env_rows = [r for r in rows if r["env"] == env and r["N"] != "auto"]
+        assert [int(r["N"]) for r in env_rows] == list(HORIZONS)
+        c = np.array([float(r["C_printed"]) for r in env_rows])
+        assert np.all(np.diff(c) > 0)  # SPEC 7: the printed bound increases in N for any proxies
+        r1 = env_rows[0]
+        g, ep, em, emp = (float(r1[k]) for k in ("gamma", "eps_pi", "eps_m", "eps_m_prime"))
+        assert c == pytest.approx(mbpo_bound(np.array(HORIZONS, float), g, ep, em))
+        assert [float(r["C_thm43"]) for r in env_rows] == pytest.approx(
+            mbpo_bound_prime(np.array(HORIZONS, float), g, ep, emp))
+        assert env_rows[0]["auc_median"] and env_rows[1]["auc_median"]  # the quick grid's N = 1, 2 were measured
+        assert f"### {env}" in text
+    assert text.count("argmin of equ15 as printed: **N = 1**") == 2
+    assert text.count("argmin of the Thm 4.3 form") == 2 and text.count("measured best N by AUC") == 2
+    assert "horizon='auto'" in text and any(r["N"] == "auto" for r in rows)
+    proxies = read_csv(folder / "proxies.csv")
+    assert {r["env"] for r in proxies} == {"Pendulum-v1", "CliffWalking-v1"}
