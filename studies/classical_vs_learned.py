@@ -436,6 +436,9 @@ SINDY_ANGLES = {PENDULUM: (0,), CARTPOLE: (2,), CARTPOLE_C: (2,)}
 class AffineMPC:
     """LinearMPC on an identified affine model ``x+ = A x + B u + c`` (``dynamics=(A, B, c)`` at every solve).
 
+    Used where the controller owns the constraint rows of the state (the UAV keep-out MPC); elsewhere
+    :func:`_augmented` folds ``c`` into an LTI model, which needs no per-solve matrix update.
+
     Parameters
     ----------
     mpc : linear_mpc.LinearMPC
@@ -460,6 +463,26 @@ class AffineMPC:
     def reset(self, seed: int | None = None) -> None:
         """Forget the warm start."""
         self.mpc.reset()
+
+
+def _augmented(model: Any, G: np.ndarray, E: np.ndarray, N: int, u_bound: float,
+               obs_to_state: Callable[[Any], np.ndarray]) -> tuple[Any, Callable[[Any], np.ndarray], str]:
+    """LinearMPC on ``(x, 1)``: ``[[A, c], [0, 1]]``, ``[B; 0]``, no weight on the constant; terminal weight the
+    DARE solution of the identified ``(A, B)`` (none when it is not stabilisable) with a zero row and column."""
+    from linear_mpc import LinearMPC
+
+    n, m = model.B.shape
+    At = np.block([[model.A, model.c[:, None]], [np.zeros((1, n)), np.ones((1, 1))]])
+    Bt = np.vstack([model.B, np.zeros((1, m))])
+    Gt = np.zeros((n + 1, n + 1))
+    Gt[:n, :n] = G
+    P, note = _terminal(model.A, model.B, G, E)
+    Pt = None
+    if P is not None:
+        Pt = np.zeros((n + 1, n + 1))
+        Pt[:n, :n] = P
+    mpc = LinearMPC((At, Bt), Gt, E, N, Pt, u_min=-u_bound, u_max=u_bound)
+    return mpc, (lambda obs: np.append(obs_to_state(obs), 1.0)), note
 
 
 def _terminal(A: np.ndarray, B: np.ndarray, G: np.ndarray, E: np.ndarray) -> tuple[Any, str]:
@@ -493,7 +516,6 @@ def identified_controller(env_id: str, method: str, data: tuple[np.ndarray, np.n
     info : dict
         What was identified (coefficients, residuals, the terminal weight used).
     """
-    from linear_mpc import LinearMPC
     from linear_mpc.identification import fit_linear, fit_sindy
     from mpc_bridge.adapters import ClipToBox, PolicyController
 
@@ -509,18 +531,14 @@ def identified_controller(env_id: str, method: str, data: tuple[np.ndarray, np.n
 
             s = PendulumMPCSettings()
             G, E = np.diag([s.angle_weight, s.speed_weight]), np.array([[s.input_weight]])
-            P, info["terminal"] = _terminal(model.A, model.B, G, E)
-            mpc = LinearMPC((model.A, model.B), G, E, 20, P, u_min=-2.0, u_max=2.0)
-            ctrl = PolicyController(AffineMPC(mpc, model.c), obs_to_state=pendulum.obs_to_state,
-                                    action_map=ClipToBox([-2.0], [2.0], dtype=np.float32))
+            mpc, to_state, info["terminal"] = _augmented(model, G, E, 20, 2.0, pendulum.obs_to_state)
+            ctrl = PolicyController(mpc, obs_to_state=to_state, action_map=ClipToBox([-2.0], [2.0], dtype=np.float32))
         elif env_id in (CARTPOLE, CARTPOLE_C):
             from mpc_bridge.dynamics import cartpole
 
             G, E, N = _cartpole_weights()
-            P, info["terminal"] = _terminal(model.A, model.B, G, E)
-            mpc = LinearMPC((model.A, model.B), G, E, N, P, u_min=-10.0, u_max=10.0)
-            ctrl = PolicyController(AffineMPC(mpc, model.c), obs_to_state=cartpole.obs_to_state,
-                                    action_map=_cartpole_action_map(env_id))
+            mpc, to_state, info["terminal"] = _augmented(model, G, E, N, 10.0, cartpole.obs_to_state)
+            ctrl = PolicyController(mpc, obs_to_state=to_state, action_map=_cartpole_action_map(env_id))
         else:
             ctrl = _identified_uav(model, env)
             info["terminal"] = "10 I (the keep-out MPC's)"
@@ -1273,7 +1291,9 @@ def _report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder: Path
             "table above reads `model` as the mismatch level and `buffer` as the samples used). Identifiers use the "
             "learner's first-step protocol (exact up to 1000 steps, uniform actions after; see the study module's "
             "docstring). Compute is the median wall-clock time of `act` per control step on a shared 2-core machine.",
-            "", "Figures: " + ", ".join(f"`{m}`" for m in made), ""]
+            "", "Figures: " + ", ".join(f"`{m}`" for m in made), "",
+            f"Full preset: `{main_command(False)}` (one worker; {FULL_CPU_HOURS})." + (
+                " **The full run is pending: only this quick preset has been run.**" if quick else ""), ""]
     text = "\n".join(out)
     atomic_write_text(folder / "answer.md", text)
     return text
@@ -1284,6 +1304,10 @@ def main_command(quick: bool = False) -> str:
     return ("mpc-bridge study classical-vs-learned " + ("--quick " if quick else "") + "--workers 1 --out runs")
 
 
+FULL_CPU_HOURS = ("about 18 CPU hours, estimated (not measured) from the quick run's per-step costs: 162 training "
+                  "runs of up to 20k steps and 696 evaluation runs of 10 episodes; LearnedMPC and the NMPCs dominate")
+"""The full preset's cost as stated in ``summary.md``."""
+
 STUDY = register_study(Study(
     name=STUDY_NAME,
     description="Classical MPC (true, least-squares and SINDy models) against MPC-RL (LearnedMPC, policy, "
@@ -1291,5 +1315,5 @@ STUDY = register_study(Study(
     build=build,
     x_axis="step",
     report=_report,
-    cpu_hours="not yet measured (full run pending)",
+    cpu_hours="~18 h estimated, not yet run",
 ))
