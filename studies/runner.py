@@ -137,8 +137,12 @@ def _run_task(kind_fn: Callable, options: dict[str, Any], folder: str) -> Any:
         return kind_fn(dict(options), path)
 
 
-def _worker(tasks: Any, results: Any, parent: int) -> None:
-    """A pool worker: runs tasks until the ``None`` sentinel; errors go back as text."""
+def _worker(tasks: Any, results: Any, parent: int, slots: Any, slot: int) -> None:
+    """A pool worker: runs tasks until the ``None`` sentinel; errors go back as text.
+
+    ``slots[slot]`` (shared memory, written before a task starts) tells the parent which task this worker is
+    in, should it die there (a queue message could be lost with the process).
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and ends the workers
     _die_with_parent(parent)
     while True:
@@ -146,7 +150,7 @@ def _worker(tasks: Any, results: Any, parent: int) -> None:
         if task is None:
             return
         index, fn, options, folder = task
-        results.put(("start", index, os.getpid()))
+        slots[slot] = index
         try:
             summary = _run_task(fn, options, folder)
             results.put(("ok", index, summary))
@@ -168,19 +172,23 @@ _Done = Callable[[int, "str | None", Any], None]
 
 
 class _Pool:
-    """``workers`` spawn processes fed from a queue; all of them are ended by :meth:`close`."""
+    """``workers`` spawn processes fed from a queue (and restarted when one dies in a task); :meth:`close` ends
+    them all."""
 
-    def __init__(self, workers: int) -> None:
+    def __init__(self, workers: int, tasks: int) -> None:
         self.ctx = mp.get_context("spawn")
         self.tasks = self.ctx.Queue()
         self.results = self.ctx.Queue()
-        self.procs: list[Any] = []
+        self.slots = self.ctx.Array("i", [-1] * (workers + tasks), lock=False)  # task index per worker
+        self.procs: dict[int, Any] = {}  # slot -> process
         self.finished = False
         for _ in range(workers):
             self._start()
 
     def _start(self) -> None:
-        p = self.ctx.Process(target=_worker, args=(self.tasks, self.results, os.getpid()), daemon=True)
+        slot = max(self.procs, default=-1) + 1  # slots are never reused
+        p = self.ctx.Process(target=_worker, args=(self.tasks, self.results, os.getpid(), self.slots, slot),
+                             daemon=True)
         # Start it with SIGINT ignored (inherited through exec, kept by Python): a Ctrl-C in the terminal
         # reaches the whole process group, and only the parent must act on it.
         main = threading.current_thread() is threading.main_thread()
@@ -190,18 +198,19 @@ class _Pool:
         finally:
             if main:
                 signal.signal(signal.SIGINT, previous)
-        self.procs.append(p)
+        self.procs[slot] = p
 
     def close(self) -> None:
+        procs = list(self.procs.values())
         if self.finished:  # every task reported back: the workers are leaving on their sentinels
             deadline = time.monotonic() + 5.0
-            for p in self.procs:
+            for p in procs:
                 p.join(max(0.0, deadline - time.monotonic()))
-        for p in self.procs:
+        for p in procs:
             if p.is_alive():
                 p.terminate()
         deadline = time.monotonic() + 5.0
-        for p in self.procs:
+        for p in procs:
             p.join(max(0.0, deadline - time.monotonic()))
             if p.is_alive():
                 p.kill()
@@ -215,32 +224,31 @@ class _Pool:
             self.tasks.put((i, fn, options, folder))
         for _ in self.procs:
             self.tasks.put(None)
-        running: dict[int, int] = {}  # pid -> task index
         remaining = set(range(len(jobs)))
+        reaped: set[int] = set()
         while remaining:
             try:
                 msg, index, payload = self.results.get(timeout=0.5)
             except queue.Empty:
-                for p in list(self.procs):
-                    if p.exitcode is not None and p.pid in running:  # died in a run (killed, out of memory)
-                        index = running.pop(p.pid)
+                for slot, p in list(self.procs.items()):
+                    if p.exitcode is None or slot in reaped:
+                        continue
+                    reaped.add(slot)
+                    index = self.slots[slot]
+                    if p.exitcode != 0 and index in remaining:  # died in a run (killed, out of memory)
                         remaining.discard(index)
-                        self.procs.remove(p)
                         done(index, f"worker died (exit code {p.exitcode}) while running this job", None)
                         if remaining:
                             self._start()
                             self.tasks.put(None)
-                if remaining and not any(p.is_alive() for p in self.procs):
+                if remaining and not any(p.is_alive() for p in self.procs.values()):
                     for index in sorted(remaining):
                         done(index, "every worker died before this job reported back", None)
                     remaining.clear()
                 continue
-            if msg == "start":
-                running[payload] = index
-                continue
-            running = {pid: i for pid, i in running.items() if i != index}
-            remaining.discard(index)
-            done(index, payload if msg == "error" else None, payload if msg == "ok" else None)
+            if index in remaining:
+                remaining.discard(index)
+                done(index, payload if msg == "error" else None, payload if msg == "ok" else None)
         self.finished = True
 
 
@@ -355,7 +363,7 @@ def execute_runs(
             else:
                 done(i, None, summary)
     else:
-        pool = _Pool(min(workers, len(jobs)))
+        pool = _Pool(min(workers, len(jobs)), len(jobs))
         try:
             pool.run(jobs, done)
         finally:

@@ -115,6 +115,27 @@ def _boom(options, folder):
     raise RuntimeError(f"boom {options['n']}")
 
 
+def _die(options, folder):
+    import os
+
+    os._exit(3)  # a worker killed in a run (out of memory, kill -9)
+
+
+def test_a_worker_that_dies_fails_its_run_only(tmp_path):
+    register_job("test-echo", _echo)
+    register_job("test-die", _die)
+    try:
+        store = RunStore(tmp_path)
+        specs = [RunSpec("test-die", {"n": 1}), *(RunSpec("test-echo", {"a": float(i), "b": 0.0}) for i in range(3))]
+        failures = execute_runs(specs, store, workers=2, log=lambda s: None)
+        dead = store.entry(specs[0])
+        assert list(failures) == [dead.identity] and "worker died (exit code 3)" in failures[dead.identity]
+        assert [store.state(store.entry(s)) for s in specs] == ["failed", "done", "done", "done"]
+    finally:
+        JOBS.pop("test-echo")
+        JOBS.pop("test-die")
+
+
 def test_any_registered_job_kind_runs(tmp_path):
     register_job("test-echo", _echo)
     register_job("test-boom", _boom)
