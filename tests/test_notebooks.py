@@ -117,8 +117,16 @@ def _check_08(text: str) -> None:
     assert m and m[1] == m[2] and int(m[2]) >= 10
 
 
+def _check_10(text: str) -> None:
+    # the printed bound (and equ16) is increasing: argmin 1 everywhere; the derivative's closed form and lower bound
+    assert "printed C: argmin 1 on all 36 grid points: True" in text and "equ16: argmin 1 on all 36" in text
+    assert _floats(r"finite difference\| = (\S+)", text)[0] < 1e-5
+    assert _floats(r"bracket - \(1-g\)\(1 \+ e_m/e_pi\) = (\S+)", text)[0] >= 0
+    assert text.count("(floor/ceil of N_c: True)") == 4
+
+
 CHECKS = {"01": _check_01, "02": _check_02, "03": _check_03, "04": _check_04, "05": _check_05, "06": _check_06,
-          "07": _check_07, "08": _check_08}
+          "07": _check_07, "08": _check_08, "10": _check_10}
 
 
 def test_there_are_notebooks_and_each_has_a_check():
