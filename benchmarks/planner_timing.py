@@ -342,10 +342,17 @@ def main(argv=None) -> int:
         lines.append(f"| {name}{mark} | {st['worst_di']:.1e} | {st['worst_tm']:.1e} | {st['median']:.1e} | "
                      f"{st['within']:.0%} | {st['cpu']:.2f} | {st['cpu10']:.2f} |")
     iters = [v[3] for v in matched.values()]
+    st_def = _sweep_stats(table[DEFAULT_CONFIG])
+    st_eq = _sweep_stats(table["CEM 128x16 alone, the default's CPU time"])
+    st_30 = _sweep_stats(table["CEM 128x16x30"])
     lines += [
         "",
         "Equal wall time: the last row gives CEM alone (128x16) as many iterations as the default's measured CPU "
-        f"time per case affords ({min(iters)} to {max(iters)} iterations instead of 4 + L-BFGS).",
+        f"time per case affords ({min(iters)} to {max(iters)} iterations instead of 4 + L-BFGS); its realised median "
+        f"was {st_eq['cpu']:.2f} ms against the default's {st_def['cpu']:.2f} ms (timings on a loaded machine), so "
+        f"`CEM 128x16x30` ({st_30['cpu']:.2f} ms) is the other equal-time point. Worst errors of sampling alone at "
+        f"about the default's cost: {max(st_eq['worst'], 0):.1e} and {st_30['worst']:.1e}, against "
+        f"{st_def['worst']:.1e} for the default.",
         "",
         f"Pendulum-v1 swing-up with the exact model, N = 20, no terminal value, {args.pendulum_episodes} episodes "
         "(evaluation seed 0), mean ± std of the return:",
@@ -355,6 +362,13 @@ def main(argv=None) -> int:
     ]
     for label, (mean, std_, cms, wms) in pend.items():
         lines.append(f"| {label} | {mean:.1f} ± {std_:.1f} | {cms:.2f} | {wms:.2f} |")
+    (d_mean, _, d_cpu, _), (c_mean, _, c_cpu, _) = list(pend.values())[:2]
+    lines += [
+        "",
+        f"Here the refinement moves the mean return by {d_mean - c_mean:+.1f} (well inside the spread over episodes) "
+        f"for {d_cpu / c_cpu:.1f}x the CPU time per step of CEM alone: on a non-convex swing-up the sampling does "
+        "the work, so pass `grad_steps=0` where the return, not the plan's optimality, is what counts.",
+    ]
     update_section("planner_timing", "\n".join(lines))
     return 0
 

@@ -30,8 +30,19 @@ and ``act`` returns a numpy integer.
 The first action of the best plan is applied (receding horizon); the compute time of every ``act`` call is
 recorded in ``last_solve_time``, ``solve_times`` (wall clock) and ``cpu_times``.
 
-Accuracy and cost of the defaults (measured, see ``benchmarks/planner_timing.py --sweep`` and
-``tests/test_planner_lq.py``): DEFAULTS_NOTE
+Defaults and what they cost (measured with ``.venv/bin/python benchmarks/planner_timing.py``, section
+``planner_timing`` of ``benchmarks/RESULTS.md``; 2-core shared x86 machine at load average about 12, one torch
+thread, CPU time of the planner's thread; ``tests/test_planner_lq.py`` checks the accuracy): CEM with 128
+samples, 16 elites (kept across iterations), 4 iterations, then 15 L-BFGS iterations on the action sequence,
+float32. On the LQ checks of SPEC 4 (double integrator and a 4-state two-mass system, N = 1..10, true model
+and reward, terminal critic ``Q*`` at the LQR policy, first action from cold against ``LinearMPC(P="dare")``,
+error ``|a - a_mpc|_inf / max(1, |a_mpc|_inf)``) the worst error over 100 states is 1.1e-3 (median 7e-5), at
+a median 14.7 ms CPU per ``act`` (31.6 ms at N = 10). Sampling alone does not get within 1% on these checks at
+any tried budget: the old default (CEM 256x6, 3.3 ms) is up to 51% off; CEM 128x16x30 (12.2 ms) and CEM alone
+given the default's CPU time are up to 13% and 17% off (the diagonal Gaussian stalls on the ill-conditioned
+long horizons); Adam instead of L-BFGS is up to 18% (15 steps) or 3.2% (50 steps, 56 ms) off. The refinement
+does not pay on a Pendulum-v1 swing-up with the exact model (N = 20: return -233 with it, -237 without, within
+the spread over episodes, at 10x the CPU time per step): pass ``grad_steps=0`` for such problems.
 """
 
 from __future__ import annotations
@@ -87,7 +98,9 @@ class PlannerConfig:
     """Weight of the old distribution in each refit, ``mean <- momentum mean + (1 - momentum) new`` and the same
     for the std, or for the categorical probabilities (0 <= momentum < 1)."""
     grad_steps: int = 15
-    """Box: steps of the gradient refinement after the sampling search (>= 0; 0 turns it off)."""
+    """Box: iterations of the gradient refinement after the sampling search (>= 0; 0 turns it off). On by default
+    because the LQ checks need it (module docstring); it costs about 15 forward-backward passes through the
+    rollout per step, and ``grad_steps=0`` is the cheaper choice on non-convex problems where it does not pay."""
     grad_method: str = "lbfgs"
     """Optimiser of the refinement: one of ``"adam"`` or ``"lbfgs"`` (torch's L-BFGS, strong-Wolfe line
     search; ``grad_steps`` is its iteration budget)."""
@@ -413,6 +426,7 @@ class LearnedMPC:
         self._seed = seed
         self._generator.manual_seed(seed if seed is not None else int(np.random.SeedSequence().entropy % 2**63))
         self._plan: torch.Tensor | None = None
+        self._plans_cache: torch.Tensor | None = None  # Discrete enumeration: every plan, built on first use
         self.last_solve_time: float | None = None
         self.solve_times: list[float] = []
         self.cpu_times: list[float] = []
@@ -586,7 +600,7 @@ class LearnedMPC:
             if self.discrete:
                 best_plan, best_value, evaluations = self._optimise_discrete(s0)
             else:
-                best_plan, best_value, evaluations, std = self._optimise_box(s0)
+                best_plan, best_value, evaluations = self._optimise_box(s0)
         if not self.discrete and self.config.grad_steps > 0 and self.gradient_error is None:
             out = self._refine(s0, best_plan)
             if out is not None:
@@ -661,7 +675,7 @@ class LearnedMPC:
         return candidates
 
     # ------------------------------------------------------------------ continuous actions
-    def _optimise_box(self, s0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, int, torch.Tensor]:
+    def _optimise_box(self, s0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, int]:
         cfg = self.config
         cands = self._warm_starts(s0) or [self._center.expand(self.horizon, self._std0.shape[0]).clone()]
         stacked = torch.stack(cands)
@@ -707,7 +721,7 @@ class LearnedMPC:
         evaluations += 1
         if final[0] > best_value:
             best_plan, best_value = mean, final[0]
-        return best_plan, best_value, evaluations, std
+        return best_plan, best_value, evaluations
 
     def _refine(self, s0: torch.Tensor, plan: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, int] | None:
         """Gradient ascent on ``J`` from ``plan`` (projected onto the box); ``None`` if the model has no gradient.
@@ -797,7 +811,7 @@ class LearnedMPC:
 
     def _optimise_discrete(self, s0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, int]:
         if self._enumerate:
-            if getattr(self, "_plans_cache", None) is None:
+            if self._plans_cache is None:
                 self._plans_cache = self._all_plans()
             plans = self._plans_cache
             values = self._returns(s0, plans)
