@@ -71,7 +71,7 @@ def gather(entries: Sequence[StoredRun], store: RunStore, *, study: str) -> tupl
     rows : list of dict
         Long-format rows with :data:`RESULT_COLUMNS`, from done runs only.
     runs : list of dict
-        One row per distinct (identity, tags) with ``status`` in {"done", "failed", "not finished"}, the
+        One row per distinct (identity, tags) with ``status`` in {"done", "no curve", "failed", "not finished"}, the
         ``folder``, the ``error`` of a failed run and the ``StoredRun`` under ``"_run"``.
     """
     rows: list[dict] = []
@@ -85,7 +85,9 @@ def gather(entries: Sequence[StoredRun], store: RunStore, *, study: str) -> tupl
         tags = {k: run.tags.get(k, "") for k in TAGS}
         state = store.state(run)
         status, error, points = "not finished", "", []
-        if state == "done":
+        if state == "done" and not (run.folder / "eval.csv").exists():
+            status = "no curve"  # a job that tabulates nothing (no eval.csv): done, in no table or figure
+        elif state == "done":
             path = run.folder / "eval.csv"
             try:
                 points = read_csv(path)
@@ -341,7 +343,7 @@ def write_report(study: Study, entries: Sequence[StoredRun], store: RunStore, fo
     if development:
         head += [f"**DEVELOPMENT: seeds below {REPORT_SEED_MIN} ({_num(seeds[0])}..); this is no results table "
                  f"(SPEC 8: results use seeds {REPORT_SEED_MIN} and up).**", ""]
-    done = sum(r["status"] == "done" for r in runs)
+    done = sum(r["status"] in ("done", "no curve") for r in runs)
     head += [f"Runs: {done} of {len(runs)} done; seeds {', '.join(map(str, seeds))}."
              + (f" Full preset: {study.cpu_hours}." if study.cpu_hours else ""), "",
              "First hold (headline): the first evaluation after which every later one stays at or above the env's "

@@ -168,3 +168,22 @@ def test_a_run_in_progress_elsewhere_is_not_entered(tmp_path):
     assert "being computed by another process" in failures[run.identity]
     assert not (run.folder / "eval.csv").exists()
     assert execute_runs([spec], store, log=lambda s: None) == {} and store.state(run) == "done"
+
+
+def _quiet(options, folder):
+    return {"n": options["n"]}
+
+
+def test_a_job_without_a_curve_is_done_not_failed(tmp_path):
+    from studies.runner import run_study
+    from studies.spec import Study, register_study
+
+    register_job("test-quiet", _quiet)
+    try:
+        register_study(Study("test-quiet", "a job kind that writes no eval.csv",
+                             lambda quick, seeds, first: [RunSpec("test-quiet", {"n": 1})]))
+        folder = run_study("test-quiet", out=tmp_path, workers=1, log=lambda s: None)  # no RunsFailed
+        assert [r["status"] for r in read_csv(folder / "runs.csv")] == ["no curve"]
+        assert "Runs: 1 of 1 done" in (folder / "summary.md").read_text()
+    finally:
+        JOBS.pop("test-quiet")
