@@ -8,12 +8,20 @@ Both normalise their inputs, predict the state change ``s' - s`` (normalised), a
 one-hot vectors. The losses are computed on normalised outputs (each output divided by its standard
 deviation in the replay buffer), so state dimensions and the reward are on one scale. An optional learned
 termination head ``(s, a) -> P(s' terminal)`` serves environments with no known termination function.
+
+Precision (:data:`PRECISIONS`): every net keeps fp32 weights. Under ``"bf16-mixed"`` the agents run the
+forward and backward passes of their training updates inside :func:`autocast`, where the hidden-to-hidden
+products of every :func:`mlp` run in bf16, while its first and last layers (:class:`FP32Linear`) stay in
+fp32: values, actions and model predictions leave a net in fp32 (the losses reduce in fp32), and the thin
+products of a few-dimensional input, which bf16 makes slower, are left alone.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -21,9 +29,54 @@ from torch import nn
 
 from mpc_bridge.checks import check_choice, check_positive
 
-__all__ = ["mlp", "adam", "DynamicsModel"]
+__all__ = ["mlp", "adam", "autocast", "FP32Linear", "DynamicsModel", "PRECISIONS"]
 
 _STD_FLOOR = 1e-4
+
+PRECISIONS = ("fp32", "bf16-mixed")
+"""Training precisions of the deep agents: ``"fp32"`` everywhere, or bf16 autocast for the update's forward and
+backward passes with fp32 weights, optimiser state, output layers, targets and loss reductions."""
+
+
+def autocast(precision: str, device: Any = "cpu") -> contextlib.AbstractContextManager:
+    """The context of a training pass at ``precision``: bf16 autocast on ``device``, or nothing for fp32.
+
+    Parameters
+    ----------
+    precision : {"fp32", "bf16-mixed"}
+        One of :data:`PRECISIONS`.
+    device : str or torch.device, default "cpu"
+        Device whose autocast to enter (its type is used).
+    """
+    check_choice("precision", precision, PRECISIONS)
+    if precision == "fp32":
+        return contextlib.nullcontext()
+    return torch.autocast(torch.device(device).type, dtype=torch.bfloat16)
+
+
+class FP32Linear(nn.Linear):
+    """The first and last layers of an :func:`mlp`: an ``nn.Linear`` that computes in fp32 even under autocast.
+
+    Outside autocast it is ``nn.Linear`` exactly. Under autocast its input (bf16 after a bf16 layer) is cast
+    to fp32 and the product runs in fp32 with the fp32 weights. At the output this keeps a Q value, an action
+    or a predicted state change at fp32 resolution (a bf16 Q of -500 would be quantised to steps of 2); at
+    the input it keeps the raw observation unrounded, and a product with a few-dimensional input is slower in
+    bf16 than in fp32 on CPU (measured: 256x4x400 about 3x slower).
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``x W^T + b``, in fp32 under autocast.
+
+        Parameters
+        ----------
+        x : torch.Tensor
+            ``(..., in_features)`` input.
+        """
+        device = x.device.type
+        if not torch.is_autocast_enabled(device):
+            return F.linear(x, self.weight, self.bias)
+        with torch.autocast(device, enabled=False):
+            return F.linear(x.float(), self.weight, self.bias)
 
 
 def mlp(
@@ -51,14 +104,17 @@ def mlp(
         left untouched. The initialisation is torch's own ``nn.Linear`` one (Kaiming-uniform weights, uniform
         biases), in the same order, so a generator seeded with ``s`` gives the same network as
         ``torch.manual_seed(s)`` followed by ``mlp(...)`` without one.
+
+    The first and the last layer are :class:`FP32Linear` (fp32 under autocast; the same parameters and
+    state-dict keys as ``nn.Linear``), so under autocast only the hidden-to-hidden products are bf16.
     """
     device = "meta" if generator is not None else None  # on "meta", nn.Linear's own init draws nothing
     layers: list[nn.Module] = []
     last = in_dim
-    for h in hidden:
-        layers += [nn.Linear(last, int(h), device=device), activation()]
+    for i, h in enumerate(hidden):
+        layers += [(FP32Linear if i == 0 else nn.Linear)(last, int(h), device=device), activation()]
         last = int(h)
-    layers.append(nn.Linear(last, out_dim, device=device))
+    layers.append(FP32Linear(last, out_dim, device=device))
     net = nn.Sequential(*layers)
     if generator is not None:
         net = net.to_empty(device="cpu")

@@ -15,7 +15,8 @@ Read top to bottom (as in CleanRL), in the order things happen:
    ``value``.
 3. **One update** (:meth:`ValueAgent.update`): sample a minibatch -> one model step and the gate -> targets
    (TD or model) -> the critic loss of equ11 -> the actor step, if any -> the target networks (Polyak with
-   ``tau < 1``, else a hard copy every ``target_update_interval`` updates).
+   ``tau < 1``, else a hard copy every ``target_update_interval`` updates). With ``precision="bf16-mixed"``
+   the model, critic and actor passes run under :meth:`ValueAgent.autocast`; targets stay fp32.
 4. **Checkpoints.** :meth:`ValueAgent.state_dict` holds the networks, target networks, optimisers, the
    update counter, the sampling generator and the model learner, so a restored agent continues bit for bit.
 """
@@ -23,6 +24,7 @@ Read top to bottom (as in CleanRL), in the order things happen:
 from __future__ import annotations
 
 import abc
+import contextlib
 import copy
 from typing import Any, ClassVar, NamedTuple
 
@@ -40,7 +42,7 @@ from learned_mpc.agents.common import (
     td_targets,
 )
 from learned_mpc.buffer import ReplayBuffer
-from learned_mpc.models import adam
+from learned_mpc.models import adam, autocast
 from learned_mpc.targets import multistep_loss
 from learned_mpc.termination import TerminationFn
 from mpc_bridge.checks import check_positive
@@ -230,6 +232,12 @@ class ValueAgent(abc.ABC):
         """
         return None
 
+    def autocast(self) -> contextlib.AbstractContextManager:
+        """The context of the update's forward passes: bf16 autocast under ``precision="bf16-mixed"``, else
+        nothing (see :func:`learned_mpc.models.autocast`). Enter it once per pass: leaving it drops the
+        bf16 copies of the weights, so a pass after an optimiser step sees the new weights."""
+        return autocast(self.config.precision)
+
     # -- targets -------------------------------------------------------------------------------------------
     @torch.no_grad()
     def td_targets(self, b: dict[str, torch.Tensor]) -> Targets:
@@ -275,7 +283,8 @@ class ValueAgent(abc.ABC):
         b = buffer.sample(cfg.batch_size)
         t = self.targets(b)
         B, N = t.y.shape
-        q = self.q_values(t.states.flatten(0, 1), t.actions.flatten(0, 1)).view(B, N)
+        with self.autocast():  # one forward for the B x N stacked rows; fp32 out of the output layer
+            q = self.q_values(t.states.flatten(0, 1), t.actions.flatten(0, 1)).view(B, N)
         critic_loss = multistep_loss(q, t.y, t.valid, t.gamma, t.weights)
         self.critic_optimizer.zero_grad(set_to_none=True)
         critic_loss.backward()

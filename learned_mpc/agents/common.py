@@ -17,7 +17,7 @@ from typing import Any, NamedTuple
 import torch
 
 from learned_mpc.buffer import ReplayBuffer
-from learned_mpc.models import DynamicsModel, adam
+from learned_mpc.models import PRECISIONS, DynamicsModel, adam, autocast
 from learned_mpc.targets import multistep_targets
 from learned_mpc.termination import TerminationFn
 from mpc_bridge.checks import check_choice, check_positive
@@ -81,6 +81,10 @@ class AgentConfig:
     """Clip the critic's gradient norm to this (0: no clipping)."""
     torch_threads: int = 1
     """``torch.set_num_threads`` for the run."""
+    precision: str = "fp32"
+    """Training precision, one of :data:`learned_mpc.models.PRECISIONS`: ``"fp32"``, or ``"bf16-mixed"`` (bf16
+    autocast for the forward and backward passes of the critic, actor and model updates; fp32 weights,
+    optimiser state, output layers, targets, model rollouts, gate and loss reductions). Acting is fp32."""
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.gamma < 1.0:
@@ -97,6 +101,7 @@ class AgentConfig:
         check_choice("rollout_start", self.rollout_start, ("real", "predicted"))
         check_choice("target_mode", self.target_mode, ("multistep", "as-coded"))
         check_choice("termination", self.termination, ("auto", "learned", "none"))
+        check_choice("precision", self.precision, PRECISIONS)
         self.hidden = _sizes("hidden", self.hidden)
         self.model_hidden = _sizes("model_hidden", self.model_hidden)
         if not 0.0 <= self.validation_fraction < 0.5:
@@ -261,7 +266,8 @@ class ModelLearner:
         if self.updates % cfg.normalizer_every == 0:
             self.model.set_normalization(buffer.statistics())
         batch = buffer.sample(cfg.batch_size, split="train")
-        loss = self.model.loss(batch)
+        with autocast(cfg.precision):  # the nets' output layers are fp32, so the loss reduces in fp32
+            loss = self.model.loss(batch)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()

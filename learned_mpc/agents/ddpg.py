@@ -278,7 +278,9 @@ class DDPGAgent(ValueAgent):
             The update's real minibatch.
         """
         self.critic.requires_grad_(False)  # the actor's gradient needs no critic weight gradients
-        actor_loss = -self.critic(b["obs"], self.actor(b["obs"])).mean()
+        with self.autocast():
+            q = self.critic(b["obs"], self.actor(b["obs"]))
+        actor_loss = -q.mean()
         self.actor_optimizer.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_optimizer.step()
