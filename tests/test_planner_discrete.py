@@ -171,12 +171,12 @@ def test_discrete_bad_settings(kwargs, match):
 
 # ---------------------------------------------------------------------- CartPole-v1, known model
 def cartpole_step(s, a):
-    """CartPole-v1's step on a batch: the numpy model of :mod:`mpc_bridge.dynamics.cartpole`, wrapped.
+    """CartPole-v1's step on a batch: the torch branch of :mod:`mpc_bridge.dynamics.cartpole` (batched).
 
     Action 1 pushes with +10 N, action 0 with -10 N (the env's rule).
     """
-    force = np.where(a.numpy() == 1, cartpole.FORCE_MAG, -cartpole.FORCE_MAG)[:, None]
-    return torch.as_tensor(cartpole.step(s.numpy().astype(float), force), dtype=s.dtype)
+    force = torch.where(a == 1, cartpole.FORCE_MAG, -cartpole.FORCE_MAG).to(s.dtype)[:, None]
+    return cartpole.step(s, force)
 
 
 def upright_reward(s, a):
@@ -185,7 +185,7 @@ def upright_reward(s, a):
 
 
 def cartpole_done(s):
-    return torch.as_tensor(cartpole.terminated(s.numpy()))
+    return cartpole.terminated(s)
 
 
 def test_cartpole_model_matches_the_env():
@@ -218,10 +218,10 @@ def test_cartpole_balances_for_200_steps():
 
 
 def test_cartpole_balances_with_the_categorical_cem():
-    # N = 10 with enumeration off: the default categorical CEM (128 samples x 4 iterations) plans every step.
+    # N = 10 with enumeration off: a categorical CEM of 64 samples x 3 iterations (16 elites) plans every step.
     env = gym.make("CartPole-v1")
     p = LearnedMPC(cartpole_step, upright_reward, lambda s: torch.zeros(s.shape[0], dtype=s.dtype), 10,
-                   env.action_space, termination=cartpole_done, seed=1, enumerate_max=0)
+                   env.action_space, termination=cartpole_done, seed=1, enumerate_max=0, samples=64, iterations=3)
     assert not p._enumerate
     obs, _ = env.reset(seed=1)
     for _ in range(200):
