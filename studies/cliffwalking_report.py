@@ -50,6 +50,8 @@ CLAIMS: tuple[tuple[str, str, str], ...] = (
     ("Dyna-MPC N=6 holds it in fewer episodes than n-step TD n=6", "dyna-mpc N=6", "n-step-td n=6"),
     ("Dyna-MPC: larger N, fewer episodes (N=3 before N=2)", "dyna-mpc N=3", "dyna-mpc N=2"),
     ("Dyna-MPC: larger N, fewer episodes (N=6 before N=3)", "dyna-mpc N=6", "dyna-mpc N=3"),
+    ("Dyna-MPC N=6 improves on N=2 (the paper: a limited improvement, at more compute; see the compute table)",
+     "dyna-mpc N=6", "dyna-mpc N=2"),
     ("Dyna-Q converges faster than Q-learning (n-step TD n=1)", "dyna-q", "n-step-td n=1"),
     ("n-step TD: larger n rises to convergence faster (n=6 before n=1)", "n-step-td n=6", "n-step-td n=1"),
 )
@@ -59,6 +61,12 @@ ABLATIONS: tuple[tuple[str, str, str], ...] = tuple(
     (f"N={n}: every rollout pair (equ12) before {other}", f"dyna-mpc N={n}", f"dyna-mpc N={n} {other}")
     for n in (2, 3, 6) for other in ("sampled-pair", "one-step"))
 """The update-form ablation read the same way (no paper claim: the paper states only Algorithm 2)."""
+
+COMPUTE_MATCHED: tuple[tuple[str, str, str], ...] = (
+    ("Dyna-MPC N=2 holds it before Dyna-Q with 40 planning samples (about the same look-ups and Q writes per step)",
+     "dyna-mpc N=2", "dyna-q 40 planning"),
+)
+"""The compute-matched question (SPEC 5: report model updates per real step next to returns)."""
 
 
 def _runs(rows: Sequence[dict[str, Any]]) -> dict[tuple[str, int], list[tuple[int, float]]]:
@@ -267,6 +275,7 @@ def report(rows: list[dict[str, Any]], *rest: Any) -> str:
     lines += _claims_markdown("Paper claims (Fig. 4a text)", claim_rows(rows, CLAIMS))[2:]
     lines += [""] + _claims_markdown("Ablation: Dyna-MPC's update form (not a paper claim)",
                                      claim_rows(rows, ABLATIONS))
+    lines += [""] + _claims_markdown("Compute-matched (not a paper claim)", claim_rows(rows, COMPUTE_MATCHED))
     compute = _compute_lines(runs)
     if compute:
         lines += [""] + compute

@@ -165,7 +165,7 @@ STUDY = register_study(Study(
     baselines={"dyna-mpc N=2": "dyna-q", "dyna-mpc N=3": "dyna-q", "dyna-mpc N=6": "dyna-q",
                **{f"dyna-mpc N={N} {f}": f"dyna-mpc N={N}" for N in (2, 3, 6) for f in ("sampled-pair", "one-step")}},
     report=cliffwalking_report.report,
-    cpu_hours="about 0.15 CPU h (one seed's 11 runs took 49 s of run time on the 2-core machine)",
+    cpu_hours="about 0.07 CPU h (242 s user + sys for the 170 runs and the report, `/usr/bin/time -v`, one worker)",
 ))
 
 TABULAR_STUDY = register_study(Study(
