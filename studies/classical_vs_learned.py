@@ -554,11 +554,9 @@ def identified_controller(env_id: str, method: str, data: tuple[np.ndarray, np.n
     else:
         A, B = _jacobians(F, np.zeros(4), np.zeros(1))
         G, E, _ = _cartpole_weights()
-        _, info["terminal"] = _terminal(A, B, G, E)
-        if info["terminal"] != "dare":  # fall back to the identified model's stage weight as terminal
-            A, B = np.eye(4), np.zeros((4, 1))
-        ctrl = _cartpole_nonlinear(env_id, "nmpc", F, A, B) if info["terminal"] == "dare" else \
-            _cartpole_nmpc_no_terminal(env_id, F)
+        _, info["terminal"] = _terminal(A, B, G, E)  # DARE at the identified model's upright Jacobians
+        ctrl = (_cartpole_nonlinear(env_id, "nmpc", F, A, B) if info["terminal"] == "dare"
+                else _cartpole_nmpc_no_terminal(env_id, F))
     return ctrl, info
 
 
@@ -1095,8 +1093,28 @@ def _stats(eps: list[dict]) -> dict[str, float]:
 _STYLE = {"true model": "--", "identified": "-", "learned": "-"}
 
 
+_FAMILY_STYLE = (("(true lin.)", 0, "o"), ("keep-out (true)", 0, "o"), ("SL-MPC (true)", 1, "o"),
+                 ("NMPC (true)", 2, "o"), ("(LS id.)", 3, "o"), ("(SINDy id.)", 4, "s"), ("LearnedMPC", 5, "^"),
+                 ("policy", 6, "v"), ("model-free", 9, "D"))
+"""Method label fragment -> (tab10 colour, marker): one style per kind of controller in every panel and figure."""
+
+
+def _style(name: str) -> tuple[Any, str]:
+    import matplotlib.pyplot as plt
+
+    for frag, k, marker in _FAMILY_STYLE:
+        if frag in name:
+            return plt.get_cmap("tab10")(k), marker
+    return plt.get_cmap("tab10")(7), "x"
+
+
+def _colors(names: Sequence[str]) -> dict[str, Any]:
+    """One colour per method name, the same in every panel and figure (by kind of controller)."""
+    return {n: _style(n)[0] for n in set(names)}
+
+
 def _plot_panels(path: Path, panels: list[tuple[str, list[tuple[str, Any, Any, str]], list[tuple[str, float]]]],
-                 xlabel: str, xlog: bool = False, xticks: list[str] | None = None) -> None:
+                 xlabel: str, xlog: bool = False, xticks: list[str] | None = None, plain_ticks: bool = False) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -1105,32 +1123,65 @@ def _plot_panels(path: Path, panels: list[tuple[str, list[tuple[str, Any, Any, s
     cols = 2
     rows = math.ceil(len(panels) / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(6.0 * cols, 3.9 * rows), squeeze=False)
-    colors = plt.get_cmap("tab10")
+    names = sorted({c[0].split(" @ ")[0] for _, curves, refs in panels for c in curves} |
+                   {r[0] for _, _, refs in panels for r in refs})
+    color = _colors(names)
     for ax, (title, curves, refs) in zip(axes.ravel(), panels):
-        j = 0
-        for label, xs, ys, marker in curves[:5]:
+        ticks: set[float] = set()
+        for label, xs, ys, _marker in curves[:5]:
             xs, ys = np.asarray(xs, dtype=float), np.asarray(ys, dtype=float)
             lo, hi = ys[:, 1], ys[:, 2]
-            ax.errorbar(xs, ys[:, 0], yerr=[ys[:, 0] - lo, hi - ys[:, 0]], color=colors(j), marker=marker, ms=4,
-                        lw=1.4, capsize=3, label=label, ls="-" if len(xs) > 1 else "none")
-            j += 1
-        for label, y in refs[: max(0, 5 - len(curves[:5]))]:
-            ax.axhline(y, color=colors(j), ls="--", lw=1.2, label=f"{label} (0 samples)")
-            j += 1
+            name = label.split(" @ ")[0]
+            mk = _style(name)[1]
+            ax.errorbar(xs, ys[:, 0], yerr=[ys[:, 0] - lo, hi - ys[:, 0]], color=color[name], marker=mk,
+                        ms=7 if mk == "s" else 5, mfc="none" if mk == "s" else color[name], lw=1.4, capsize=3,
+                        label=label, ls="-" if len(xs) > 1 else "none")
+            ticks.update(xs.tolist())
+        best = sorted(refs, key=lambda r: -r[1])  # the strongest references first
+        for k, (label, y) in enumerate(best[: max(0, 5 - len(curves[:5]))]):
+            ax.axhline(y, color=color[label], ls=(0, (4, 2 + k)), lw=1.2, label=f"{label} (0 samples)")
         ax.set_title(title, fontsize=9)
         ax.set_xlabel(xlabel)
         ax.set_ylabel("return (IQM, 95% CI)")
         if xlog:
             ax.set_xscale("log")
+            if plain_ticks and ticks:
+                ax.set_xticks(sorted(ticks))
+                ax.set_xticklabels([f"{t:g}" for t in sorted(ticks)], fontsize=7)
+                ax.minorticks_off()
         if xticks is not None:
             ax.set_xticks(range(len(xticks)))
             ax.set_xticklabels(xticks, fontsize=7, rotation=20)
         ax.legend(fontsize=6.5)
     for ax in axes.ravel()[len(panels):]:
         ax.set_visible(False)
+    _share_per_env(axes.ravel()[: len(panels)], [p[0] for p in panels], share_x=xticks is None and not plain_ticks)
+    if xlog and not plain_ticks:
+        from matplotlib.ticker import FuncFormatter, NullFormatter
+
+        for ax in axes.ravel()[: len(panels)]:
+            ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+            ax.xaxis.set_minor_formatter(NullFormatter())
     fig.tight_layout()
     atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=100))
     plt.close(fig)
+
+
+def _share_per_env(axes: Sequence[Any], titles: Sequence[str], *, share_x: bool) -> None:
+    """The panels of one env (titles start with the env id) get one y range (and one x range), so they compare."""
+    groups: dict[str, list[Any]] = {}
+    for ax, title in zip(axes, titles):
+        groups.setdefault(title.split(",")[0].split(":")[0], []).append(ax)
+    for group in groups.values():
+        lo = min(ax.get_ylim()[0] for ax in group)
+        hi = max(ax.get_ylim()[1] for ax in group)
+        for ax in group:
+            ax.set_ylim(lo, hi)
+        if share_x:
+            xlo = min(ax.get_xlim()[0] for ax in group)
+            xhi = max(ax.get_xlim()[1] for ax in group)
+            for ax in group:
+                ax.set_xlim(xlo, xhi)
 
 
 def _figures(folder: Path, groups: dict[tuple, list[dict]]) -> list[str]:
@@ -1151,7 +1202,8 @@ def _figures(folder: Path, groups: dict[tuple, list[dict]]) -> list[str]:
             if curves:
                 panels.append((f"{env}, nominal: {kind}", curves, refs))
     if panels:
-        _plot_panels(folder / "return_vs_samples.png", panels, "samples used (env steps)", xlog=True)
+        _plot_panels(folder / "return_vs_samples.png", panels, "samples used (env steps)", xlog=True,
+                     plain_ticks=True)
         made.append("return_vs_samples.png")
     # 2. return vs compute per step (nominal, largest budget of each method)
     panels = []
@@ -1202,13 +1254,15 @@ def _plot_mismatch(path: Path, panels: list, levels: dict[str, list[str]]) -> No
     cols = 2
     rows = math.ceil(len(panels) / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(6.0 * cols, 3.9 * rows), squeeze=False)
-    colors = plt.get_cmap("tab10")
+    color = _colors([c[0] for _, curves, _ in panels for c in curves])
     for ax, (title, curves, _) in zip(axes.ravel(), panels):
         env = title.split(":")[0]
-        for j, (label, xs, ys, marker) in enumerate(curves):
+        for j, (label, xs, ys, _marker) in enumerate(curves):
             ys = np.asarray(ys, dtype=float)
+            mk = _style(label)[1]
             ax.errorbar(np.asarray(xs) + 0.04 * (j - 2), ys[:, 0], yerr=[ys[:, 0] - ys[:, 1], ys[:, 2] - ys[:, 0]],
-                        color=colors(j), marker=marker, ms=4, lw=1.2, capsize=3, label=label)
+                        color=color[label], marker=mk, ms=7 if mk == "s" else 5,
+                        mfc="none" if mk == "s" else color[label], lw=1.2, capsize=3, label=label)
         ax.set_xticks(range(len(levels[env])))
         ax.set_xticklabels(levels[env], fontsize=7, rotation=15)
         ax.set_title(title, fontsize=9)
@@ -1217,6 +1271,7 @@ def _plot_mismatch(path: Path, panels: list, levels: dict[str, list[str]]) -> No
         ax.legend(fontsize=6.5)
     for ax in axes.ravel()[len(panels):]:
         ax.set_visible(False)
+    _share_per_env(axes.ravel()[: len(panels)], [p[0] for p in panels], share_x=False)
     fig.tight_layout()
     atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=100))
     plt.close(fig)
