@@ -352,7 +352,8 @@ def _run_flights(options: dict[str, Any], folder: Path) -> dict[str, Any]:
     write_csv(folder / "paths.csv", paths, PATH_COLUMNS)
     final = [r for r in flights if r["stage"] == "final"]
     summary = dict(read_json(main / "summary.json"))
-    summary = {k: v for k, v in summary.items() if not k.endswith(("_csv", "_json")) and k != "agent"}
+    summary = {k: v for k, v in summary.items() if not k.endswith(("_csv", "_json")) and k not in ("agent", "files",
+                                                                                                   "out")}
     return {**summary, "train_runs": idents, **_flight_summary(final)}
 
 
@@ -965,7 +966,7 @@ def _spec(row: Row, seed: int, quick: bool) -> RunSpec:
     opts = row.options(seed, quick)
     if row.env == UAV:
         return RunSpec("uav-flights", {"train": opts, "scenarios": 2 if quick else 20,
-                                       "snapshots": [] if quick else list(UAV_SNAPSHOTS)}, {"method": row.label})
+                                       "snapshots": [3] if quick else list(UAV_SNAPSHOTS)}, {"method": row.label})
     return RunSpec("train", opts, {"method": row.label})
 
 
@@ -1045,3 +1046,60 @@ _UV = register_study(Study(
 PAPER_STUDIES = ("paper-cartpole", "paper-pendulum", "paper-humanoid", "paper-uav")
 """The studies this module registers."""
 
+
+
+# --------------------------------------------------------------------------------------- the gate, per output
+def model_error_by_output(run_dir: str | Path, *, episodes: int = 40, noise: float = 0.3, seed: int = 7
+                          ) -> dict[str, Any]:
+    """Held-out normalised squared error of a trained UAV model, per output (what the gate averages).
+
+    Fresh transitions come from the run's greedy policy with Gaussian action noise on training resets
+    ``1000 + i``; each output's squared error is divided by the model's own output variance, so the mean over
+    the outputs is the gate's measure (:meth:`learned_mpc.models.DynamicsModel.validation_error`).
+
+    Parameters
+    ----------
+    run_dir : str or path-like
+        A finished ``ddpg-mpc`` run folder on the UAV (``agent.pt`` and ``config.json``).
+    episodes : int, default 40
+        Episodes of fresh transitions.
+    noise : float, default 0.3
+        Standard deviation of the action noise (actions in [-1, 1]).
+    seed : int, default 7
+        Seed of the noise.
+
+    Returns
+    -------
+    dict
+        ``per_output`` (list: the state changes in observation order, then the reward), ``mean``,
+        ``transitions``.
+    """
+    import torch
+
+    from learned_mpc.training import load_agent, make_env
+
+    check_positive("episodes", episodes, integer=True)
+    check_positive("noise", noise, strict=False)
+    run_dir = Path(run_dir)
+    agent = load_agent(run_dir)
+    if agent.model is None:
+        raise ValueError(f"run_dir {run_dir} holds a baseline (no learned model); give a ddpg-mpc run")
+    env = make_env(UAV, read_json(run_dir / "config.json")["run"].get("env_kwargs"))
+    rng = np.random.default_rng(seed)
+    cols: dict[str, list] = {"obs": [], "actions": [], "rewards": [], "next_obs": []}
+    try:
+        for i in range(episodes):
+            obs, _ = env.reset(seed=1000 + i)
+            done = False
+            while not done:
+                a = np.clip(agent.act(obs) + rng.normal(0.0, noise, 3), -1.0, 1.0)
+                nxt, r, term, trunc, _ = env.step(a)
+                for k, v in zip(cols, (obs, a, r, nxt)):
+                    cols[k].append(v)
+                obs, done = nxt, term or trunc
+    finally:
+        env.close()
+    batch = {k: torch.as_tensor(np.array(v), dtype=torch.float32) for k, v in cols.items()}
+    with torch.no_grad():
+        e = agent.model.normalized_errors(batch).square().mean(0).numpy()
+    return {"per_output": [float(x) for x in e], "mean": float(e.mean()), "transitions": len(cols["obs"])}
