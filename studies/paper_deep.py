@@ -200,13 +200,16 @@ UAV_EPISODES = 150
 UAV_SNAPSHOTS = (7, 23)
 UAV_HEADING = {"env_kwargs": {"heading_in_obs": True}}
 """The 12-D state (the unit previous displacement appended): the kinematic limits' missing input."""
-UAV_GATE_FIX = {"eps_m": 0.15}
+UAV_GATE_FIX = {"eps_m": 0.2}
 """The gate bound the UAV's model can meet. The held-out error is the mean over the outputs of the squared error
 of each state change divided by its variance (like 1 - R^2). On dev seed 0 (150 episodes, DDPG-MPC N=2 P/R, 9-D)
 it ended at 0.108; per output, on 1500 fresh transitions of that policy: the obstacle velocity's change 0.32 and
 0.20 (a circling obstacle's angular rate is in no state: irreducible), the goal offset's 0.21, 0.19, 0.11 (the
 heading the kinematic limits act on is not in the 9-D state), the reward 0.61 (the arrival bonus). The two
-obstacle-velocity outputs alone contribute 0.05 to the mean: eps_m = 0.05 cannot be met by construction."""
+obstacle-velocity outputs alone contribute 0.05 to the mean: eps_m = 0.05 cannot be met by construction. With
+the joint model (the paper's for the UAV) the held-out error sat at 0.13-0.16 from episode 60 on, so eps_m = 0.15
+flickered (gate open for 49% of the updates, each reopening restarting the ramp); 0.2 is met from about episode
+35 on."""
 
 
 def _uav_rows(quick: bool) -> list[Row]:
@@ -219,18 +222,18 @@ def _uav_rows(quick: bool) -> list[Row]:
                 Row("DDPG-MPC N=2 PR eps_m=1e9", UAV, "ddpg-mpc", "paper", 2, "joint", 100_000,
                     {**fast, "eps_m": 1e9}, b, "ablation")]
     b = {"episodes": UAV_EPISODES, "eval_every": 500, "eval_episodes": 10}
-    # In priority order (the study runs rows outermost): the headline pair, the gate fix, then the rest.
+    # In priority order: the headline pair and the gate fix (seeds outermost), then the rest (rows outermost).
     return [
         Row("DDPG (paper)", UAV, "ddpg", "paper", None, "separate", 1_000_000, {}, b, "base"),
         Row("DDPG-MPC N=2 PR (paper)", UAV, "ddpg-mpc", "paper", 2, "joint", 100_000, {}, b, "ratio joint"),
-        Row("DDPG-MPC N=2 PR eps_m=0.15", UAV, "ddpg-mpc", "paper", 2, "joint", 100_000, UAV_GATE_FIX, b,
+        Row("DDPG-MPC N=2 PR eps_m=0.2", UAV, "ddpg-mpc", "paper", 2, "joint", 100_000, UAV_GATE_FIX, b,
             "ratio joint gate"),
         Row("DDPG-MPC N=2 P/R (paper)", UAV, "ddpg-mpc", "paper", 2, "separate", 100_000, {}, b, "ratio separate"),
         Row("DDPG-MPC N=2 as-coded (paper)", UAV, "ddpg-mpc", "paper", 2, "joint", 100_000, AS_CODED, b, "as-coded"),
         Row("DDPG-MPC N=2 PR equal buffer (paper)", UAV, "ddpg-mpc", "paper", 2, "joint", 1_000_000, {}, b,
             "equal joint"),
         Row("DDPG heading_in_obs", UAV, "ddpg", "paper", None, "separate", 1_000_000, UAV_HEADING, b, "tuned base"),
-        Row("DDPG-MPC N=2 PR heading_in_obs eps_m=0.15", UAV, "ddpg-mpc", "paper", 2, "joint", 100_000,
+        Row("DDPG-MPC N=2 PR heading_in_obs eps_m=0.2", UAV, "ddpg-mpc", "paper", 2, "joint", 100_000,
             {**UAV_HEADING, **UAV_GATE_FIX}, b, "tuned ratio joint gate"),
     ]
 
@@ -925,7 +928,7 @@ def _plot_paths(runs: Sequence[Mapping[str, Any]], path: Path) -> bool:
 
 # ----------------------------------------------------------------------------------------------- the studies
 def build_study(rows_fn: Any, *, seeds_full: int, seeds_quick: int = 1, extra: Any = None,
-                rows_outermost: bool = False) -> Any:
+                rows_outermost: int = 0) -> Any:
     """A ``Study.build`` over a grid of :class:`Row`: seeds outermost (an interrupted study has whole seeds done),
     or rows outermost (the grid's first rows get all their seeds first: the headline comparison before the rest).
 
@@ -937,8 +940,9 @@ def build_study(rows_fn: Any, *, seeds_full: int, seeds_quick: int = 1, extra: A
         Default seed counts of the presets.
     extra : callable, optional
         ``extra(quick, seeds, start) -> list of RunSpec`` (reference rows first, ablations last).
-    rows_outermost : bool, default False
-        Loop order of the grid.
+    rows_outermost : int, default 0
+        Loop order: 0 puts seeds outermost for the whole grid; k > 0 runs the first k rows seeds outermost (the
+        headline block: every seed of it comparable as soon as it is done), then the other rows rows outermost.
 
     Returns
     -------
@@ -951,7 +955,8 @@ def build_study(rows_fn: Any, *, seeds_full: int, seeds_quick: int = 1, extra: A
         n = int(seeds or (seeds_quick if quick else seeds_full))
         seeds_ = range(start, start + n)
         rows = rows_fn(quick)
-        pairs = [(r, s) for r in rows for s in seeds_] if rows_outermost else [(r, s) for s in seeds_ for r in rows]
+        k = rows_outermost or len(rows)
+        pairs = [(r, s) for s in seeds_ for r in rows[:k]] + [(r, s) for r in rows[k:] for s in seeds_]
         specs = [_spec(row, seed, quick) for row, seed in pairs]
         if extra is not None:
             more = extra(quick, n, start)
@@ -1036,7 +1041,7 @@ _UV = register_study(Study(
     name="paper-uav",
     description="Fig. 6: DDPG vs DDPG-MPC N=2 on mpc_bridge/UAVObstacle-v0 (a tenth of the buffer and equal, PR and "
                 "P/R, as-coded, heading_in_obs, the fixes as ablations), the best constant action and keep-out MPC.",
-    build=build_study(_uav_rows, seeds_full=5, extra=_uav_extra, rows_outermost=True),
+    build=build_study(_uav_rows, seeds_full=5, extra=_uav_extra, rows_outermost=3),
     x_axis="episode",
     baselines={},
     report=deep_report(_UAV_ROWS(False), "paper-uav", "episode"),

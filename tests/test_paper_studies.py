@@ -76,7 +76,7 @@ def test_uav_grid_references_snapshots_and_ablations(tmp_path):
     assert kinds[:2] == ["uav-reference", "uav-reference"]  # cheap reference rows first
     labels = {s.tags.get("method") for s in specs}
     for need in ("DDPG (paper)", "DDPG-MPC N=2 PR (paper)", "DDPG-MPC N=2 PR equal buffer (paper)",
-                 "DDPG-MPC N=2 as-coded (paper)", "DDPG-MPC N=2 PR heading_in_obs eps_m=0.15",
+                 "DDPG-MPC N=2 as-coded (paper)", "DDPG-MPC N=2 PR heading_in_obs eps_m=0.2",
                  "DDPG-MPC N=2 PR collision_terminates", "DDPG-MPC N=2 PR noise 0.1"):
         assert need in labels
     flights = [s for s in specs if s.kind == "uav-flights"]
@@ -85,9 +85,11 @@ def test_uav_grid_references_snapshots_and_ablations(tmp_path):
     mpc = [s for s in flights if s.tags["method"] == "DDPG-MPC N=2 PR (paper)"][0].options["train"]
     assert base["buffer_size"] == 10 * mpc["buffer_size"]  # a tenth (SPEC 8)
     assert base["buffer_size"] == _resolved_buffer(pd._uav_rows(False)[0])
-    # rows outermost: the headline pair has all its seeds before the next row starts
-    order = [s.tags["method"] for s in flights]
-    assert order[:10] == ["DDPG (paper)"] * 5 + ["DDPG-MPC N=2 PR (paper)"] * 5
+    # the headline block (DDPG, DDPG-MPC, the gate fix) seed by seed, then the other rows one row at a time
+    order = [(s.tags["method"], s.options["train"]["seed"]) for s in flights]
+    head = ["DDPG (paper)", "DDPG-MPC N=2 PR (paper)", "DDPG-MPC N=2 PR eps_m=0.2"]
+    assert order[:15] == [(m, seed) for seed in range(100, 105) for m in head]
+    assert order[15:20] == [("DDPG-MPC N=2 P/R (paper)", seed) for seed in range(100, 105)]
 
 
 def test_flights_options_are_checked():
