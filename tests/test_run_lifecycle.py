@@ -264,7 +264,7 @@ def test_deep_resume_wall_time_and_more_steps(tmp_path):
     timing = read_csv(tmp_path / "k" / "timing.csv")
     assert float(timing[-1]["wall_time"]) > ckpt["wall_time_s"]  # the timing column runs on across sessions
     assert "wall_time" not in resumed and resumed["steps"] == full["steps"] == 500
-    names = ("config.json", "eval.csv", "episodes.csv", "timing.csv", "agent.pt")
+    names = ("config.json", "eval.csv", "episodes.csv", "timing.csv", "agent.pt", "proxies.csv", "proxy_buckets.csv")
     assert sorted(p.name for p in (tmp_path / "k").iterdir()) == sorted((*names, "summary.json"))  # no checkpoint
     last = (tmp_path / "k" / "summary.json").stat().st_mtime_ns
     assert all((tmp_path / "k" / n).stat().st_mtime_ns <= last for n in names)  # the done marker is written last
