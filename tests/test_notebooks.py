@@ -125,8 +125,21 @@ def _check_10(text: str) -> None:
     assert text.count("(floor/ceil of N_c: True)") == 4
 
 
+def _check_09(text: str) -> None:
+    # least squares on the mismatched env's transitions finds the long-pole plant, not the nominal model
+    m = re.search(r"long-pole truth: max \|A - A_true\| = (\S+)\s+max \|B - B_true\| = (\S+)", text)
+    n = re.search(r"nominal model:\s+max \|A - A_nom\| = (\S+)\s+max \|B - B_nom\| = (\S+)", text)
+    assert m and n, text
+    assert float(m[1]) < 1e-2 and float(m[2]) < 1e-3
+    assert float(m[1]) < 0.1 * float(n[1]) and float(m[2]) < 0.1 * float(n[2])
+    ret = dict(re.findall(r"^(true-model LinearMPC|LS-identified LinearMPC).*?return=(\S+)", text, re.M))
+    assert float(ret["true-model LinearMPC"]) < 200.0 and float(ret["LS-identified LinearMPC"]) == 500.0
+    m = re.search(r"^(\d+) rows of CartPole-v1 in the committed quick results", text, re.M)
+    assert m and int(m[1]) > 0
+
+
 CHECKS = {"01": _check_01, "02": _check_02, "03": _check_03, "04": _check_04, "05": _check_05, "06": _check_06,
-          "07": _check_07, "08": _check_08, "10": _check_10}
+          "07": _check_07, "08": _check_08, "09": _check_09, "10": _check_10}
 
 
 def test_there_are_notebooks_and_each_has_a_check():
