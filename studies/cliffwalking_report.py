@@ -180,6 +180,7 @@ def _plot_curves(rows: Sequence[dict[str, Any]], folder: Path) -> None:
     import matplotlib.pyplot as plt
 
     runs = _runs(rows)
+    holds = hold_by_run(rows)
     methods = list(dict.fromkeys(m for m, _ in runs))
     tidy = []
     style = {}
@@ -213,6 +214,10 @@ def _plot_curves(rows: Sequence[dict[str, Any]], folder: Path) -> None:
                         for x, a, b, c in zip(xs, med, lo, hi))
         ax.axhline(THRESHOLD, color="0.4", lw=0.8, ls="--")
         ax.set_xscale("log")
+        last = [h for m in ms for h in holds[m].values()]
+        if all(h <= 80 for h in last):  # nan compares False: a panel with a run that never holds shows it all
+            ax.set_xlim(0.9, 100)
+            title += f"\n(episodes 1-100; every run holds -13 from episode {max(last):g} at the latest)"
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("training episode")
         ax.legend(fontsize=7, loc="lower right", framealpha=0.9)
