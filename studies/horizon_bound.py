@@ -44,6 +44,9 @@ TABULAR_KIND = "train-tabular-proxies"
 
 PENDULUM, CARTPOLE, UAV, CLIFF = "Pendulum-v1", "CartPole-v1", "mpc_bridge/UAVObstacle-v0", "CliffWalking-v1"
 
+PAPER_N_STAR = {PENDULUM: 2, CARTPOLE: 2, UAV: 2}
+"""The paper's N* "from" equ15/equ16 (CartPole, Pendulum; the UAV runs N = 2); it states none for Cliff Walking."""
+
 FULL: dict[str, Any] = {
     "deep_seeds": 5, "tabular_seeds": 10, "auto": True,
     "envs": {
@@ -279,6 +282,9 @@ def bound_table(runs: list[dict[str, Any]], points: list[dict[str, Any]]) -> tup
                 d["p_best_vs_next"] = (order[1], probability_of_improvement(auc[order[0]], auc[order[1]]))
             if "auto" in auc:
                 d["p_auto_vs_best"] = probability_of_improvement(auc["auto"], auc[order[0]])
+            star = str(PAPER_N_STAR.get(env, ""))
+            if star in auc and star != order[0]:
+                d["p_best_vs_star"] = probability_of_improvement(auc[order[0]], auc[star])
         fh = {k: v for k, v in holds.items() if k != "auto" and np.isfinite(v["median"])}
         d["best_hold"] = min(fh, key=lambda k: fh[k]["median"]) if fh else None
         walls = {str(n): float(np.median([_wall(r["folder"]) for r in done if r["horizon"] == n])) for n in labels}
@@ -380,6 +386,31 @@ def _plot(env: str, d: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def _verdicts(env: str, d: dict[str, Any]) -> list[str]:
+    from mpc_bridge.metrics import verdict
+
+    star = PAPER_N_STAR.get(env)
+    if star is None:
+        return ["- paper claim: none (the paper states no N* for this env)"]
+    out = []
+    if "argmin_C" in d:
+        word = "agrees" if d["argmin_C"] == star else "disagrees"
+        out.append(f"- paper claim 'equ15/equ16 give N* = {star}': **{word}**"
+                   f" (the printed bound's argmin from the measured proxies is N = {d['argmin_C']}; the Thm 4.3 form's "
+                   f"is N = {d['argmin_C_prime']})")
+    best = d.get("best_auc")
+    if best is not None:
+        if best == str(star):
+            out.append(f"- paper claim 'N* = {star} learns best' (AUC): **agrees** (N = {star} has the highest IQM)")
+        elif "p_best_vs_star" in d:
+            p, lo, hi = d["p_best_vs_star"]
+            v = verdict(lo, hi, 0.5)
+            word = {"agrees": "disagrees", "disagrees": "agrees", "inconclusive": "inconclusive"}[v]
+            out.append(f"- paper claim 'N* = {star} learns best' (AUC): **{word}** (P(N={best} > N={star}) = {p:.2f} "
+                       f"[{lo:.2f}, {hi:.2f}])")
+    return out
+
+
 def _env_text(env: str, d: dict[str, Any]) -> str:
     lines = [f"### {env}", ""]
     if "C" in d:
@@ -400,8 +431,9 @@ def _env_text(env: str, d: dict[str, Any]) -> str:
             nxt, (p, plo, phi) = d["p_best_vs_next"]
             from mpc_bridge.metrics import verdict
 
-            text += (f"; P(N={d['best_auc']} > N={nxt}) = {p:.2f} [{plo:.2f}, {phi:.2f}] "
-                     f"({verdict(plo, phi, 0.5)} that it beats the runner-up)")
+            beats = {"agrees": "beats the runner-up", "inconclusive": "inconclusive against the runner-up",
+                     "disagrees": "does not beat the runner-up"}[verdict(plo, phi, 0.5)]
+            text += f"; P(N={d['best_auc']} > N={nxt}) = {p:.2f} [{plo:.2f}, {phi:.2f}] ({beats})"
         lines.append(text)
     bh = d.get("best_hold")
     if bh is not None:
@@ -428,6 +460,7 @@ def _env_text(env: str, d: dict[str, Any]) -> str:
             text += (f"; median wall time {d['wall']['auto']:.0f} s against {np.median(fixed_walls):.0f} s for a "
                      "fixed N (one run, this machine)")
         lines.append(text)
+    lines += _verdicts(env, d)
     return "\n".join(lines) + "\n"
 
 
