@@ -135,3 +135,25 @@ def test_dqn_mpc_bf16_is_deterministic_and_close_to_fp32():
     with torch.no_grad():
         qa, qc = a.critic(s), c.critic(s)
     assert float((qa - qc).abs().max() / qc.abs().max()) < 0.02
+
+
+def test_parity_study_shares_the_fp32_runs_and_reports_parity_quick(tmp_path, capsys):
+    from mpc_bridge.io import read_csv
+    from studies.runner import get_study
+    from studies.store import identity
+
+    study = get_study("precision-parity")
+    full = study.build(False, None, None)
+    assert len(full) == 5 * 8 and min(s.options["seed"] for s in full) == 100
+    shared = {identity(s.kind, s.options) for s in get_study("sample-efficiency").build(False, None, None)}
+    fp32 = [s for s in full if s.tags["method"].endswith(" fp32")]
+    bf16 = [s for s in full if s.tags["method"].endswith(" bf16")]
+    assert all(identity(s.kind, s.options) in shared for s in fp32)  # computed once for both studies
+    assert all(s.options["overrides"]["precision"] == "bf16-mixed" for s in bf16)
+    assert main(["study", "precision-parity", "--quick", "--workers", "1", "--out", str(tmp_path)]) == 0
+    runs = read_csv(tmp_path / "precision-parity" / "runs.csv")
+    assert len(runs) == 8 and all(r["status"] == "done" for r in runs)
+    summary = (tmp_path / "precision-parity" / "summary.md").read_text()
+    table = summary[summary.index("## Parity of bf16-mixed"):]
+    for method in ("| DDPG |", "| DDPG-MPC N=2 |", "| DQN |", "| DQN-MPC N=2 |"):
+        assert method in table
