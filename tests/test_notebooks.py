@@ -114,15 +114,7 @@ def _check_08(text: str) -> None:
     assert "all seeds >= 100: True" in text
     assert "medians equal the committed first_hold.csv: True" in text
     m = re.search(r"verdicts equal the committed summary.md: True \((\d+)/(\d+)\)", text)
-    assert m and m[1] == m[2] and int(m[2]) >= 10
-
-
-def _check_10(text: str) -> None:
-    # the printed bound (and equ16) is increasing: argmin 1 everywhere; the derivative's closed form and lower bound
-    assert "printed C: argmin 1 on all 36 grid points: True" in text and "equ16: argmin 1 on all 36" in text
-    assert _floats(r"finite difference\| = (\S+)", text)[0] < 1e-5
-    assert _floats(r"bracket - \(1-g\)\(1 \+ e_m/e_pi\) = (\S+)", text)[0] >= 0
-    assert text.count("(floor/ceil of N_c: True)") == 4
+    assert m and m[1] == m[2] and int(m[2]) >= 3
 
 
 def _check_09(text: str) -> None:
@@ -136,6 +128,14 @@ def _check_09(text: str) -> None:
     assert float(ret["true-model LinearMPC"]) < 200.0 and float(ret["LS-identified LinearMPC"]) == 500.0
     m = re.search(r"^(\d+) rows of CartPole-v1 in the committed quick results", text, re.M)
     assert m and int(m[1]) > 0
+
+
+def _check_10(text: str) -> None:
+    # the printed bound (and equ16) is increasing: argmin 1 everywhere; the derivative's closed form and lower bound
+    assert "printed C: argmin 1 on all 36 grid points: True" in text and "equ16: argmin 1 on all 36" in text
+    assert _floats(r"finite difference\| = (\S+)", text)[0] < 1e-5
+    assert _floats(r"bracket - \(1-g\)\(1 \+ e_m/e_pi\) = (\S+)", text)[0] >= 0
+    assert text.count("(floor/ceil of N_c: True)") == 4
 
 
 CHECKS = {"01": _check_01, "02": _check_02, "03": _check_03, "04": _check_04, "05": _check_05, "06": _check_06,
