@@ -238,6 +238,24 @@ def _uav_rows(quick: bool) -> list[Row]:
     ]
 
 
+UAV_NOTES = f"""## Cuts and notes (paper-uav)
+
+- Budget: {UAV_EPISODES} episodes a run (about 7k env steps); the paper trains 30 (SPEC 9). The paper preset otherwise
+  (256-256 nets, Adam 1e-3, gamma 0.99, tau 0.005, batch 128, 50 updates every 50 steps, noise 0.3 decaying to 0.05
+  over 10k steps). Evaluation every 500 env steps on 10 training resets (x axis: episodes).
+- Buffers: 1e6 (DDPG) and 1e5 (DDPG-MPC, the paper's tenth) and 1e6 (equal). At 7k steps neither buffer ever fills,
+  so the paper's ratio and the equal buffer are the same experiment at this budget (the equal-buffer row is run
+  late, as a check, not as evidence).
+- The gate: at the repository's default eps_m = 0.05 the UAV model's gate cannot open (see
+  `gate_investigation.md`: the obstacle-velocity outputs of a circling obstacle are unpredictable from the state
+  and alone put 0.05 into the gate's mean). The row `eps_m=0.2` is the fix; its gate-open fraction is in the gate
+  table above.
+- Flown paths at training episodes {", ".join(map(str, UAV_SNAPSHOTS))}: the agents of the same options stopped
+  after that many episodes (their `episodes.csv` equals the long run's first rows, checked on seed 100).
+- Resume / finish: `mpc-bridge study paper-uav --workers 1 --out results` (done runs are skipped).
+"""
+
+
 def _uav_ablation_rows() -> list[Row]:
     """The obvious fixes, each a named row (fewer seeds: see the study's ``build``)."""
     b = {"episodes": UAV_EPISODES, "eval_every": 500, "eval_episodes": 10}
@@ -744,7 +762,7 @@ def deep_report(rows_: Sequence[Row], study_name: str, x: str, eps_m: float = 0.
             if _plot_model_loss(runs, env, folder / name, x, eps_m):
                 text += [f"Model-loss curves: `{name}`.", ""]
         if study_name == "paper-uav":
-            text += [_uav_section(result_rows, runs, folder)]
+            text += [_uav_section(result_rows, runs, folder), UAV_NOTES]
         text += [_cpu_line(runs)]
         text += ["## Verdict per paper claim", "",
                  "Score: each run's area under its evaluation curve (mean evaluation return over the run); "
