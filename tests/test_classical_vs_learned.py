@@ -138,3 +138,19 @@ def test_quick_preset_true_linear_mpc_balances_nominal_cartpole_and_fails_at_len
     lin = {r["mismatch"]: r for r in rows if r["env"] == "CartPole-v1" and r["method"] == "LinearMPC (true lin.)"}
     assert float(lin["nominal"]["return"]) == 500.0 and float(lin["nominal"]["success"]) == 1.0
     assert float(lin["length x4"]["return"]) < 200.0 and float(lin["length x4"]["success"]) == 0.0
+
+
+def test_uav_identified_path_with_the_true_point_mass_flies_like_the_true_model_controller():
+    """The keep-out MPC with its model swapped for an AffineModel: given the true (I, dt I, 0) it is the same MPC."""
+    from linear_mpc.identification import AffineModel
+
+    dt = cvl._uav_config().dt
+    true = AffineModel(A=np.eye(3), B=dt * np.eye(3), c=np.zeros(3), residual_std=np.zeros(3),
+                       stderr=np.zeros((3, 7)), samples=0, rank=7)
+    nominal = cvl.Setting("nominal").options()
+    ours, _ = cvl._evaluate(cvl.UAV, lambda env: cvl._identified_uav(true, env), nominal, 1, 100, classical=True,
+                            label="identified")
+    ref, _ = cvl._evaluate(cvl.UAV, lambda env: cvl.true_controller(cvl.UAV, "LinearMPC keep-out (true)", env),
+                           nominal, 1, 100, classical=True, label="true")
+    assert ours.episodes[0].success and ref.episodes[0].success
+    assert ours.returns[0] == pytest.approx(ref.returns[0], abs=1e-3)
