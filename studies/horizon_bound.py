@@ -249,9 +249,12 @@ def bound_table(runs: list[dict[str, Any]], points: list[dict[str, Any]]) -> tup
     digest: dict[str, dict[str, Any]] = {}
     for env in sorted({r["env"] for r in runs if r.get("status") == "done"}):
         done = [r for r in runs if r["env"] == env and r.get("status") == "done"]
-        fixed_pts = [p for p in points if p["env"] == env and p["horizon"] != "auto"
-                     and np.isfinite(p["eps_pi"]) and np.isfinite(p["eps_m_prime"])]
-        d: dict[str, Any] = {"points": len(fixed_pts)}
+        defined = [p for p in points if p["env"] == env and p["horizon"] != "auto"
+                   and np.isfinite(p["eps_pi"]) and np.isfinite(p["eps_m_prime"])]
+        # the bound is about a policy-improvement step: points where the greedy policy did not move (eps_pi = 0:
+        # before learning starts, or after convergence) bound nothing and are counted apart
+        fixed_pts = [p for p in defined if p["eps_pi"] > 0]
+        d: dict[str, Any] = {"points": len(fixed_pts), "still": len(defined) - len(fixed_pts)}
         if fixed_pts:
             gamma = float(np.median([p["gamma"] for p in fixed_pts]))
             med = {k: float(np.median([p[k] for p in fixed_pts])) for k in ("eps_m", "eps_pi", "eps_m_prime")}
@@ -415,10 +418,11 @@ def _env_text(env: str, d: dict[str, Any]) -> str:
     lines = [f"### {env}", ""]
     if "C" in d:
         med, q = d["median"], d["quartiles"]
-        lines.append(f"Proxies over {d['points']} points (seeds x evaluation points, fixed-N runs), median [IQR]: "
+        lines.append(f"Proxies over {d['points']} points (seeds x evaluation points of the fixed-N runs where the "
+                     f"greedy policy moved, eps_pi > 0; {d['still']} more points had eps_pi = 0), median [IQR]: "
                      + ", ".join(f"{k} {_num(med[k])} [{_num(q[k][0])}, {_num(q[k][1])}]"
                                  for k in ("eps_m", "eps_pi", "eps_m_prime")) + f"; gamma {d['gamma']:g}.")
-        share = ", ".join(f"N={n}: {s:.0%}" for n, s in zip(HORIZONS, d["share_C_prime"]) if s > 0)
+        share = ", ".join(f"N={n}: {s:.1%}" for n, s in zip(HORIZONS, d["share_C_prime"]) if s > 0)
         lines += ["", f"- argmin of equ15 as printed: **N = {d['argmin_C']}** (at {d['share_C'][0]:.0%} of the "
                       f"points N = 1)",
                   f"- argmin of the Thm 4.3 form: **N = {d['argmin_C_prime']}** (per point: {share})"]
