@@ -242,7 +242,7 @@ UAV_NOTES = f"""## Cuts and notes (paper-uav)
 
 - Budget: {UAV_EPISODES} episodes a run (about 7k env steps); the paper trains 30 (SPEC 9). The paper preset otherwise
   (256-256 nets, Adam 1e-3, gamma 0.99, tau 0.005, batch 128, 50 updates every 50 steps, noise 0.3 decaying to 0.05
-  over 10k steps). Evaluation every 500 env steps on 10 training resets (x axis: episodes).
+  over 10k steps). Evaluation every 500 env steps on 10 training resets (x axis: env steps, so that seeds align).
 - Buffers: 1e6 (DDPG) and 1e5 (DDPG-MPC, the paper's tenth) and 1e6 (equal). At 7k steps neither buffer ever fills,
   so the paper's ratio and the equal buffer are the same experiment at this budget (the equal-buffer row is run
   late, as a check, not as evidence).
@@ -807,30 +807,76 @@ def _cpu_line(runs: Sequence[Mapping[str, Any]]) -> str:
             "runs, one torch thread each, one run at a time on a shared 2-core machine; references not counted).\n")
 
 
-def _uav_threshold(result_rows: Sequence[Mapping[str, Any]], bar: float) -> str:
-    from mpc_bridge.metrics import curve_metrics, seed_summary
-
-    curves: dict[str, dict[Any, list[tuple[float, float]]]] = {}
+def _uav_curves(result_rows: Sequence[Mapping[str, Any]]) -> dict[str, dict[Any, np.ndarray]]:
+    """Learned rows' training-evaluation curves: ``method -> seed -> (k, 3) array of step, episode, return``."""
+    curves: dict[str, dict[Any, list]] = {}
     for r in result_rows:
         if str(r["method"]).startswith(("constant", "keep-out")):
             continue
-        curves.setdefault(str(r["method"]), {}).setdefault(r["seed"], []).append((float(r["episode"]),
-                                                                                  float(r["eval_return"])))
-    lines = [f"Episodes to the bar's return (the training evaluation, 10 training resets, against {bar:.4g}): ", "",
-             "| method | runs | first hold (episodes): median [min, max] | never held | first reach: median "
-             "[min, max] | never reached |", "|---|---|---|---|---|---|"]
-    for method, by_seed in curves.items():
-        ms = [curve_metrics([p[0] for p in pts], [p[1] for p in pts], bar) for pts in by_seed.values()]
+        curves.setdefault(str(r["method"]), {}).setdefault(r["seed"], []).append(
+            (float(r["step"]), float(r["episode"]), float(r["eval_return"])))
+    return {m: {k: np.array(sorted(v)) for k, v in by.items()} for m, by in curves.items()}
+
+
+def _uav_threshold(result_rows: Sequence[Mapping[str, Any]], bar: float) -> str:
+    from mpc_bridge.metrics import curve_metrics, seed_summary
+
+    lines = [f"Steps to the bar's return on the training evaluation (10 training resets, against {bar:.4g}); the "
+             "episode counts of the same points in the last column:", "",
+             "| method | runs | first hold (env steps): median [min, max] | never held | first reach (env steps): "
+             "median [min, max] | never reached | first hold (episodes): median [min, max] |",
+             "|---|---|---|---|---|---|---|"]
+    for method, by_seed in _uav_curves(result_rows).items():
+        ms = [curve_metrics(c[:, 0], c[:, 2], bar) for c in by_seed.values()]
+        me = [curve_metrics(c[:, 1], c[:, 2], bar) for c in by_seed.values()]
         h = seed_summary([m["first_hold"] for m in ms])
         q = seed_summary([m["first_reach"] for m in ms])
+        he = seed_summary([m["first_hold"] for m in me])
 
         def cell(d: dict) -> str:
             return _fmt(d["median"], 4) + ("" if math.isnan(d["min"]) else f" [{_fmt(d['min'], 4)}, "
                                                                           f"{_fmt(d['max'], 4)}]")
 
         lines.append(f"| {method} | {len(ms)} | {cell(h)} | {h['n_never']}/{h['n']} | {cell(q)} | "
-                     f"{q['n_never']}/{q['n']} |")
+                     f"{q['n_never']}/{q['n']} | {cell(he)} |")
     return "\n".join(lines) + "\n"
+
+
+def _plot_uav_returns(result_rows: Sequence[Mapping[str, Any]], refs: Mapping[str, float], path: Path) -> bool:
+    """Training-evaluation return per learned row (median, IQR over seeds), the reference rows as lines."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    curves = _uav_curves(result_rows)
+    if not curves:
+        return False
+    keys = list(curves)
+    panels = [keys[i:i + MAX_CURVES] for i in range(0, len(keys), MAX_CURVES)]
+    fig, axes = plt.subplots(1, len(panels), figsize=(6.2 * len(panels), 4.2), squeeze=False, sharey=True)
+    for ax, panel in zip(axes[0], panels):
+        for j, m in enumerate(panel):
+            cs = [(c[:, 0], c[:, 2]) for c in curves[m].values() if len(c) > 1]
+            if not cs:
+                continue
+            g, med, q1, q3 = _band(cs)
+            ax.plot(g, med, color=_COLORS[j], lw=1.4, label=f"{m} (n={len(cs)})")
+            ax.fill_between(g, q1, q3, color=_COLORS[j], alpha=0.18, lw=0)
+        for k, (name, v) in enumerate(refs.items()):
+            ax.axhline(v, color="0.25", ls=("--", ":")[k % 2], lw=0.9, label=f"{name} ({v:.1f}, 20 scenarios)")
+        ax.set_xlabel("env steps")
+        ax.legend(fontsize=7)
+    axes[0, 0].set_ylabel("evaluation return, 10 training resets (median, IQR)")
+    fig.suptitle("mpc_bridge/UAVObstacle-v0: learning curves against the reference controllers", fontsize=10)
+    fig.tight_layout()
+    atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=110))
+    plt.close(fig)
+    return True
+
+
+_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown")
+"""Curve colours (red is the obstacle's)."""
 
 
 def _uav_section(result_rows: Sequence[Mapping[str, Any]], runs: Sequence[Mapping[str, Any]], folder: Path) -> str:
@@ -868,20 +914,33 @@ def _uav_section(result_rows: Sequence[Mapping[str, Any]], runs: Sequence[Mappin
 
         ret = np.array([p["eval_return_mean"] for p in per])
         scores[method] = ret
-        if ret.size > 1 and math.isfinite(bar):
+        if ret.size >= MIN_VERDICT_RUNS and math.isfinite(bar):
             iq = iqm_interval({"m": ret})["m"]
             iqs = f"{iq[0]:.4g} [{iq[1]:.4g}, {iq[2]:.4g}]"
             beats = verdict(iq[1], iq[2], bar)
         else:
-            iqs, beats = "—", ("—" if not math.isfinite(bar) else ("yes" if ret.mean() > bar else "no"))
+            iqs, beats = "—", "—"
+            if math.isfinite(bar):
+                ref = method.startswith(("constant", "keep-out"))
+                beats = ("yes" if ret.mean() > bar else "no") + ("" if ref else f" (n={ret.size}: no interval)")
         lines.append(f"| {method} | {len(per)} | {med('eval_success')} | {med('eval_collision_flights')} | "
                      f"{sum(p['test_success'] for p in per)}/{len(per)} | {med('eval_return_mean', 4)} | {iqs} | "
                      f"{beats} | {med('path_length_mean')} | {med('time_to_goal_mean')} |")
     if math.isfinite(bar):
         lines += ["", _uav_threshold(result_rows, bar)]
+    refs = {}
+    for m, rs in groups.items():
+        if m.startswith(("constant", "keep-out")):
+            f = [r for r in _flights(rs[0]["folder"]) if r["stage"] == "final" and r["scenario"] != "test"]
+            refs[m] = float(np.mean([_f(r["return"]) for r in f])) if f else math.nan
+    if _plot_uav_returns(result_rows, {k: v for k, v in refs.items() if math.isfinite(v)},
+                         folder / "uav_returns.png"):
+        lines += ["", "Learning curves against the references: `uav_returns.png`."]
     name = "paths_test_obstacle.png"
     if _plot_paths(runs, folder / name):
-        lines += ["", f"Flown paths on the test obstacle (first reporting seed, top view): `{name}`."]
+        lines += ["", f"Flown paths on the test obstacle (first reporting seed, top view): `{name}`. The agents learn "
+                  "from env step 1000 on (about episode 22): at episode 7 every learned row still flies its initial "
+                  "actor, so DDPG and DDPG-MPC of one seed fly the same path there."]
     return "\n".join(lines) + "\n"
 
 
@@ -920,15 +979,15 @@ def _plot_paths(runs: Sequence[Mapping[str, Any]], path: Path) -> bool:
     for ax, stage in zip(axes[0], stages):
         curves = {**dict(list(picks.get(stage, {}).items())[: MAX_CURVES - min(2, len(refs))]),
                   **dict(list(refs.items())[:2])}
-        ax.plot(track[:, 0], track[:, 1], "--", color="tab:red", lw=0.8, label="obstacle track")
+        ax.plot(track[:, 0], track[:, 1], "--", color="tab:red", lw=0.8, label="obstacle track (centre)")
         for k, (m, xyz) in enumerate(curves.items()):
-            ax.plot(xyz[:, 0], xyz[:, 1], lw=1.4, color=plt.get_cmap("tab10")(k), label=m,
+            ax.plot(xyz[:, 0], xyz[:, 1], lw=1.4, color=_COLORS[k], label=m,
                     ls=":" if m in refs else "-")
             t_hit = np.arange(len(xyz)) * cfg.dt
             o, _ = obstacle_state(scn, t_hit)
             d = np.linalg.norm(xyz[:, :2] - o[:, :2], axis=1)
             i = int(np.argmin(d))
-            ax.add_patch(plt.Circle(o[i, :2], cfg.obstacle_radius, color=plt.get_cmap("tab10")(k), alpha=0.15))
+            ax.add_patch(plt.Circle(o[i, :2], cfg.obstacle_radius, color=_COLORS[k], alpha=0.15))
         ax.plot(*cfg.start[:2], "o", color="tab:green")
         ax.plot(*cfg.goal[:2], "*", color="black", ms=10)
         ax.set_aspect("equal")
@@ -1060,9 +1119,9 @@ _UV = register_study(Study(
     description="Fig. 6: DDPG vs DDPG-MPC N=2 on mpc_bridge/UAVObstacle-v0 (a tenth of the buffer and equal, PR and "
                 "P/R, as-coded, heading_in_obs, the fixes as ablations), the best constant action and keep-out MPC.",
     build=build_study(_uav_rows, seeds_full=5, extra=_uav_extra, rows_outermost=3),
-    x_axis="episode",
+    x_axis="step",
     baselines={},
-    report=deep_report(_UAV_ROWS(False), "paper-uav", "episode"),
+    report=deep_report(_UAV_ROWS(False), "paper-uav", "step"),
     cpu_hours="see the CPU time line below (sum of the runs' wall times on one worker)",
 ))
 
