@@ -54,7 +54,8 @@ from studies.spec import REPORT_SEED_MIN, RunSpec, Study, register_study
 __all__ = [
     "STUDY", "build", "FULL", "QUICK", "SETTINGS", "QUICK_SETTINGS", "Setting", "ProcessNoise", "make_setting_env",
     "setting_env_id", "learner_transitions", "true_controller", "identified_controller", "learned_controller",
-    "TRUE_CONTROLLERS", "IDENTIFIERS", "LEARNERS", "RESULT_COLUMNS", "main_command",
+    "TRUE_CONTROLLERS", "IDENTIFIERS", "LEARNERS", "RESULT_COLUMNS", "main_command", "evaluate_in_setting",
+    "HoldOnFailure", "AffineMPC", "train_options",
 ]
 
 STUDY_NAME = "classical-vs-learned"
@@ -384,7 +385,7 @@ def _true_pendulum(kind: str) -> Callable[[str, gym.Env], Any]:
 def _true_uav(env_id: str, env: gym.Env) -> Any:
     from studies.baselines.uav import UAVKeepOutMPC
 
-    # Built on the nominal config (the env is scaled only after this, see _evaluate): the controller's model
+    # Built on the nominal config (the env is scaled only after this, see evaluate_in_setting): the controller's model
     # keeps the nominal speeds; the scenario predictor reads the nominal obstacle path.
     return UAVKeepOutMPC(config=_uav_config(), env=env)
 
@@ -719,9 +720,35 @@ class HoldOnFailure:
 
 
 # ------------------------------------------------------------------------------------------------- the jobs
-def _evaluate(env_id: str, build: Callable[[gym.Env], Any], setting: Mapping[str, Any], episodes: int, seed: int,
-              *, classical: bool, label: str) -> tuple[Any, Any]:
-    """Make the env, build the controller on it (nominal), apply the setting, and run the harness."""
+def evaluate_in_setting(env_id: str, build: Callable[[gym.Env], Any], setting: Mapping[str, Any], episodes: int,
+                        seed: int, *, classical: bool, label: str) -> tuple[Any, Any]:
+    """Make the env, build the controller on it (still nominal), apply the setting, and run the harness.
+
+    Parameters
+    ----------
+    env_id : str
+        One of the study's envs.
+    build : callable
+        ``build(env) -> Controller``, called before the env is scaled (so a controller that reads the env's
+        configuration, the UAV's keep-out MPC, keeps the nominal one).
+    setting : mapping
+        ``{"factors": {...}, "noise": float}`` (:meth:`Setting.options`).
+    episodes : int
+        Episodes (the UAV flies the fixed evaluation scenarios ``0 .. episodes-1``).
+    seed : int
+        Evaluation seed of :func:`mpc_bridge.evaluation.evaluate`.
+    classical : bool
+        The classical side: the UAV in velocity mode, and the controller wrapped in :class:`HoldOnFailure`.
+    label : str
+        Row label.
+
+    Returns
+    -------
+    result : mpc_bridge.evaluation.EvaluationResult
+        With the registry's success rule and constraint count.
+    controller : Controller
+        The controller that ran (``.failures`` on the classical side).
+    """
     from mpc_bridge.evaluation import evaluate
 
     kwargs = _classical_kwargs(env_id) if classical else {}
@@ -797,8 +824,8 @@ def _run_ctrl(options: dict[str, Any], folder: Path) -> dict[str, Any]:
 
     torch.set_num_threads(1)
     env_id, name = options["env_id"], options["controller"]
-    res, ctrl = _evaluate(env_id, lambda env: true_controller(env_id, name, env), options, options["episodes"],
-                          options["seed"], classical=True, label=name)
+    res, ctrl = evaluate_in_setting(env_id, lambda env: true_controller(env_id, name, env), options,
+                                    options["episodes"], options["seed"], classical=True, label=name)
     meta = {"env": env_id, "method": name, "kind": "true model", "mismatch": options["mismatch"], "samples_used": 0,
             "seed_run": options["seed"], "solver_failures": ctrl.failures,
             "notes": f"{ctrl.failures} failed solves (last action held)" if ctrl.failures else ""}
@@ -832,7 +859,8 @@ def _run_id(options: dict[str, Any], folder: Path) -> dict[str, Any]:
         info.update(found)
         return ctrl
 
-    res, ctrl = _evaluate(env_id, build, options, options["episodes"], options["seed"], classical=True, label=method)
+    res, ctrl = evaluate_in_setting(env_id, build, options, options["episodes"], options["seed"], classical=True,
+                                    label=method)
     exact = min(options["samples"], LEARNING_STARTS) if env_id != UAV else 0
     write_json(Path(folder) / "model.json", info)
     meta = {"env": env_id, "method": method, "kind": "identified", "mismatch": options["mismatch"],
@@ -949,7 +977,7 @@ def _run_learned(options: dict[str, Any], folder: Path) -> dict[str, Any]:
                          f"{store.state(run)}); run the study again: training runs come first")
     agent = load_agent(run.folder)
     env_id, method = options["env_id"], options["method"]
-    res, _ = _evaluate(env_id, lambda env: learned_controller(agent, options["role"], seed=options["seed"],
+    res, _ = evaluate_in_setting(env_id, lambda env: learned_controller(agent, options["role"], seed=options["seed"],
                                                               **options["planner"]),
                        options, options["episodes"], options["seed"], classical=False, label=method)
     summary = read_json(run.folder / "summary.json")

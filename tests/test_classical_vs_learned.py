@@ -148,9 +148,10 @@ def test_uav_identified_path_with_the_true_point_mass_flies_like_the_true_model_
     true = AffineModel(A=np.eye(3), B=dt * np.eye(3), c=np.zeros(3), residual_std=np.zeros(3),
                        stderr=np.zeros((3, 7)), samples=0, rank=7)
     nominal = cvl.Setting("nominal").options()
-    ours, _ = cvl._evaluate(cvl.UAV, lambda env: cvl._identified_uav(true, env), nominal, 1, 100, classical=True,
-                            label="identified")
-    ref, _ = cvl._evaluate(cvl.UAV, lambda env: cvl.true_controller(cvl.UAV, "LinearMPC keep-out (true)", env),
-                           nominal, 1, 100, classical=True, label="true")
+    ours, _ = cvl.evaluate_in_setting(cvl.UAV, lambda env: cvl._identified_uav(true, env), nominal, 1, 100,
+                                      classical=True, label="identified")
+    ref, _ = cvl.evaluate_in_setting(
+        cvl.UAV, lambda env: cvl.true_controller(cvl.UAV, "LinearMPC keep-out (true)", env), nominal, 1, 100,
+        classical=True, label="true")
     assert ours.episodes[0].success and ref.episodes[0].success
     assert ours.returns[0] == pytest.approx(ref.returns[0], abs=1e-3)
