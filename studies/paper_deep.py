@@ -252,6 +252,9 @@ UAV_NOTES = f"""## Cuts and notes (paper-uav)
   table above.
 - Flown paths at training episodes {", ".join(map(str, UAV_SNAPSHOTS))}: the agents of the same options stopped
   after that many episodes (their `episodes.csv` equals the long run's first rows, checked on seed 100).
+- The obvious fixes, each a named row on 2 seeds, last in the order: `collision_terminates`, exploration `noise
+  0.1`, `eps_m=0.1` (and `heading_in_obs` above, on 5). A reward-scale row is not in the grid: neither the env's
+  config nor the agents' has a reward-scale setting (adding one is another work stream's file).
 - Resume / finish: `mpc-bridge study paper-uav --workers 1 --out results` (done runs are skipped).
 """
 

@@ -132,7 +132,7 @@ def _summary(folder):
 def test_uav_quick_runs_flags_the_shut_gate_and_flies_the_scenarios(tmp_path):
     folder = run_study("paper-uav", out=tmp_path, quick=True, workers=1, log=lambda s: None)
     for name in ("results.csv", "runs.csv", "summary.md", "mpc_bridge_UAVObstacle-v0.png",
-                 "mpc_bridge_UAVObstacle-v0_model_loss.png", "paths_test_obstacle.png"):
+                 "mpc_bridge_UAVObstacle-v0_model_loss.png", "paths_test_obstacle.png", "uav_returns.png"):
         assert (folder / name).is_file(), name
     text = _summary(folder)
     shut = text.split("**Gate never opened")[1].split("\n## ")[0]
