@@ -34,6 +34,9 @@ OSQP_DEFAULTS: dict[str, Any] = {
     "polishing": False,
     "warm_starting": True,
     "verbose": False,
+    # OSQP's default (0) adapts rho on a schedule measured in seconds (a fraction of the set-up time), so two
+    # identical solves can take different iterates: a fixed interval keeps "same input, same plan" exact.
+    "adaptive_rho_interval": 25,
 }
 
 #: Named setting presets per backend (``solver_options="strict"``); a dict of settings is merged over "default".
@@ -181,12 +184,20 @@ class OSQPBackend:
         self._version = qp.matrix_version
         self._structure = qp.structure_version
         self._q_version = qp.q_version
+        self._pristine = True  # set up and not solved since
+        self._stale = False  # reset() asks the next solve to start afresh
 
     def solve(self) -> Outcome:
-        """Update the vectors (and matrix values when changed), solve, and classify the status."""
+        """Update the vectors (and matrix values when changed), solve, and classify the status.
+
+        OSQP scales the problem once, with the data it is set up with (the matrices and q), and adapts its step
+        size as it solves. So the first solve after a set-up or a :meth:`reset` sets OSQP up on the data it
+        solves: a reset controller then repeats a fresh one bit for bit (same input, same plan).
+        """
         qp = self.qp
-        if qp.structure_version != self._structure:
-            self._setup()  # the sparsity pattern grew (LTV nonzeros outside the model's pattern)
+        changed = qp.matrix_version != self._version or qp.q_version != self._q_version
+        if self._stale or (self._pristine and changed) or qp.structure_version != self._structure:
+            self._setup()
         if qp.matrix_version != self._version:
             self.prob.update(Ax=qp.A.data)
             self._version = qp.matrix_version
@@ -196,6 +207,7 @@ class OSQPBackend:
         else:
             self.prob.update(l=qp.l, u=qp.u)
         res = self.prob.solve(raise_error=False)
+        self._pristine = False
         info = res.info
         if info.status_val == self._solved:
             return Outcome(res.x, "optimal", info.status, int(info.iter))
@@ -204,8 +216,8 @@ class OSQPBackend:
         return Outcome(None, kind, info.status, int(info.iter))
 
     def reset(self) -> None:
-        """Forget the warm start (zero primal and dual iterates)."""
-        self.prob.warm_start(x=np.zeros(self.qp.nz), y=np.zeros(self.qp.n_con))
+        """Forget what earlier solves left (warm start, adapted rho, scaling): the next solve starts afresh."""
+        self._stale = not self._pristine
 
 
 _DAQP_FLAGS = {

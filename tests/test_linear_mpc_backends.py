@@ -167,3 +167,21 @@ def test_polytopic_constraints_hold_and_agree(solver):
     assert np.all(val[1:, 0] >= lb[1:, 0] - 1e-6)
     assert np.any(np.isclose(val[1:, 0], lb[1:, 0], atol=1e-5))  # the rows bind
     np.testing.assert_allclose(r.u, ref.solve(x0).u, atol=1e-4)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_reset_controller_repeats_a_fresh_one_bit_for_bit(solver):
+    """Same input, same plan: after reset() a closed loop repeats a fresh controller's exactly. (OSQP's default
+    adapts rho on a wall-clock schedule, and the adapted rho used to survive reset(): plans then differed by 1e-9.)"""
+    d = quadcopter()
+    runs = []
+    for mpc in (quad_mpc(solver)[0],) * 2 + (quad_mpc(solver)[0],):
+        mpc.reset()
+        x, us = np.zeros(12), []
+        for _ in range(8):
+            u = mpc.control(x)
+            us.append(u)
+            x = d["A"] @ x + d["B"] @ u
+        runs.append(np.array(us))
+    np.testing.assert_array_equal(runs[0], runs[1])  # the same object after reset()
+    np.testing.assert_array_equal(runs[0], runs[2])  # a fresh object
