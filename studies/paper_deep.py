@@ -617,6 +617,17 @@ def _gate_table(runs: Sequence[Mapping[str, Any]]) -> tuple[str, list[str]]:
     return "\n".join(lines) + "\n", flagged
 
 
+def _state_table(runs: Sequence[Mapping[str, Any]]) -> str:
+    """Per row of the grid: how many of its runs are done, not finished, failed (a partial study says so)."""
+    counts: dict[tuple[str, str], dict[str, int]] = {}
+    for r in runs:
+        c = counts.setdefault((str(r["env"]), str(r["method"])), {"done": 0, "not finished": 0, "failed": 0})
+        c[r["status"]] = c.get(r["status"], 0) + 1
+    lines = ["## State of the grid", "", "| env | method | done | not finished | failed |", "|---|---|---|---|---|"]
+    lines += [f"| {e} | {m} | {c['done']} | {c['not finished']} | {c['failed']} |" for (e, m), c in counts.items()]
+    return "\n".join(lines) + "\n"
+
+
 def _by_env_method(runs: Sequence[Mapping[str, Any]]) -> dict[tuple[str, str], list[Mapping[str, Any]]]:
     out: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
     for r in runs:
@@ -753,7 +764,10 @@ def deep_report(rows_: Sequence[Row], study_name: str, x: str, eps_m: float = 0.
 
     def report(result_rows: list[dict], runs: list[dict], folder: Path) -> str:
         folder = Path(folder)
-        text = ["## Steps to threshold per method (from `runs.csv`)", "", _threshold_table(runs, x)]
+        text = [_state_table(runs)]
+        table = _threshold_table(runs, x)
+        if table.count("\n") > 2:  # rows beyond the header: the env has a registered threshold
+            text += ["## Steps to threshold per method (from `runs.csv`)", "", table]
         gate, flagged = _gate_table(runs)
         text += ["## Model gate: fraction of training with the gate open", "",
                  "Per run: the updates of each episode counted at the gate state logged at its end "
