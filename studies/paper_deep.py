@@ -1102,8 +1102,8 @@ _CP = register_study(Study(
     x_axis="step",
     baselines={},
     report=deep_report(_cartpole_rows(False), "paper-cartpole", "step"),
-    cpu_hours="not measured in full; about 27 runs a seed (paper preset 500 episodes, tuned 50k steps), "
-              "roughly 6-10 CPU h for 5 seeds (the tuned rows shared with sample-efficiency)",
+    cpu_hours="not measured (not run in full): 20 runs a seed, 10 of the paper preset (CartPole-v0, 500 episodes) "
+              "and 10 tuned (CartPole-v1, 50k steps; 6 of them are sample-efficiency's runs)",
 ))
 
 _PD = register_study(Study(
@@ -1114,8 +1114,8 @@ _PD = register_study(Study(
     x_axis="step",
     baselines={},
     report=deep_report(_pendulum_rows(False), "paper-pendulum", "step"),
-    cpu_hours="not measured in full; about 27 runs a seed (paper preset 200 episodes = 40k steps, tuned 20k steps), "
-              "roughly 10-15 CPU h for 5 seeds (the tuned rows shared with sample-efficiency)",
+    cpu_hours="not measured (not run in full): 20 runs a seed, 10 of the paper preset (200 episodes = 40k steps) and "
+              "10 tuned (20k steps; 6 of them are sample-efficiency's runs)",
 ))
 
 _HO = register_study(Study(
@@ -1126,8 +1126,8 @@ _HO = register_study(Study(
     x_axis="step",
     baselines={},
     report=deep_report(_humanoid_rows(False), "paper-humanoid", "step"),
-    cpu_hours="not run here; 6 rows x 5 seeds x 1M steps, roughly 30 runs of a CPU day each (DDPG 256-256-128, "
-              "one update per step): run it with --backend ray on a cluster",
+    cpu_hours="not measured (not run here): 6 rows x 5 seeds = 30 runs of 1M env steps with one update per step; "
+              "run it with --backend ray on a cluster",
 ))
 
 _UAV_ROWS = _all_rows(_uav_rows, _uav_ablation_rows)
