@@ -98,7 +98,8 @@ def mlp(
     out_dim : int
         Output size.
     activation : type of torch.nn.Module, default torch.nn.ReLU
-        Hidden activation.
+        Hidden activation (``nn.ReLU`` is applied in place on the layer's fresh output: the same values, one
+        allocation and pass less per layer).
     generator : torch.Generator, optional
         Draw the initial weights from this generator instead of the process-wide torch RNG, which is then
         left untouched. The initialisation is torch's own ``nn.Linear`` one (Kaiming-uniform weights, uniform
@@ -112,7 +113,9 @@ def mlp(
     layers: list[nn.Module] = []
     last = in_dim
     for i, h in enumerate(hidden):
-        layers += [(FP32Linear if i == 0 else nn.Linear)(last, int(h), device=device), activation()]
+        # in place: a linear layer's backward does not need its output, and the copy is saved (same values)
+        act = nn.ReLU(inplace=True) if activation is nn.ReLU else activation()
+        layers += [(FP32Linear if i == 0 else nn.Linear)(last, int(h), device=device), act]
         last = int(h)
     layers.append(FP32Linear(last, out_dim, device=device))
     net = nn.Sequential(*layers)
