@@ -503,6 +503,12 @@ def report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder: Path)
     for env, d in digest.items():
         _plot(env, d, folder / f"bound_{env.replace('/', '_')}.png")
         parts.append(_env_text(env, d))
+    pending = sorted({r["env"] for r in runs if r.get("status") != "done"})
+    if pending:
+        n = sum(r.get("status") != "done" for r in runs)
+        parts.append(f"**Pending:** {n} runs not finished, on {', '.join(pending)}; no number above comes from them. "
+                     "The full study: `mpc-bridge study horizon-bound --workers 2 --out results` (finished runs in "
+                     "the store are reused).\n")
     return "\n".join(parts)
 
 
