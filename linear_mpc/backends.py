@@ -479,6 +479,7 @@ class CasadiBackend:
                 "max_iter": 100000,
                 "polish": True,
                 "verbose": False,
+                "adaptive_rho_interval": 25,  # not OSQP's wall-clock schedule: same input, same plan
             }
         elif plugin == "proxqp":
             defaults["proxqp"] = {"eps_abs": 1e-9, "eps_rel": 0.0, "max_iter": 10000}
@@ -508,6 +509,7 @@ class CasadiBackend:
             raise ValueError(f"solver_options for casadi's {self.plugin!r} conic plugin were refused: "
                              f"{' '.join(s.strip() for s in msg if s.strip())[:800]}") from exc
         self._structure = self.qp.structure_version
+        self._used = False
         self._set_A()
 
     def _set_A(self) -> None:
@@ -525,6 +527,7 @@ class CasadiBackend:
         if self._z is not None and self.plugin != "osqp":
             args["x0"] = self._z
         sol = self.solver(**args)
+        self._used = True
         st = self.solver.stats()
         status = str(st.get("return_status", "unknown"))
         it = st.get("iter_count", st.get("n_iter"))
@@ -540,8 +543,11 @@ class CasadiBackend:
         return Outcome(None, kind, status, it)
 
     def reset(self) -> None:
-        """Forget the warm start."""
+        """Forget the warm start, and the plugin's own solver state (the osqp plugin keeps its workspace, scaling
+        and adapted rho between calls): a rebuilt function repeats a fresh controller bit for bit."""
         self._z = None
+        if self._used:
+            self._build()
 
 
 def make_backend(name: str, qp: QPData, options: Any = None, plugin: str | None = None):

@@ -171,17 +171,32 @@ def test_polytopic_constraints_hold_and_agree(solver):
 
 @pytest.mark.parametrize("solver", SOLVERS)
 def test_reset_controller_repeats_a_fresh_one_bit_for_bit(solver):
-    """Same input, same plan: after reset() a closed loop repeats a fresh controller's exactly. (OSQP's default
-    adapts rho on a wall-clock schedule, and the adapted rho used to survive reset(): plans then differed by 1e-9.)"""
-    d = quadcopter()
-    runs = []
-    for mpc in (quad_mpc(solver)[0],) * 2 + (quad_mpc(solver)[0],):
+    """Same input, same plan: after reset() a closed loop repeats a fresh controller's exactly, also when the
+    polytopic rows change every step (OSQP scales a problem with the data it was set up with and adapts rho as
+    it solves; before the fix a reset UAV keep-out MPC was 3e-9 off a fresh one)."""
+    A, B = np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.005], [0.1]])
+    N = 8
+
+    def rows(k):  # a half-plane that turns with k: x1 + a_k x2 <= 1
+        C = np.zeros((N + 1, 1, 2))
+        C[:, 0] = [1.0, 0.3 + 0.1 * np.sin(k)]
+        return C, np.zeros((N, 1, 1)), np.full((N + 1, 1), -np.inf), np.ones((N + 1, 1))
+
+    def make():
+        return L.LinearMPC((A, B), np.eye(2), np.array([[0.1]]), N, "dare", u_min=-2, u_max=2, solver=solver,
+                           x_ref=np.array([2.0, 0.0]), rate_weight=np.array([[1.0]]), constraints=rows(0),
+                           soft_constraints=True)
+
+    def loop(mpc):
         mpc.reset()
-        x, us = np.zeros(12), []
-        for _ in range(8):
-            u = mpc.control(x)
+        x, us = np.array([-1.0, 0.0]), []
+        for k in range(12):
+            u = mpc.solve(x, constraints=rows(k)).u[0]
             us.append(u)
-            x = d["A"] @ x + d["B"] @ u
-        runs.append(np.array(us))
-    np.testing.assert_array_equal(runs[0], runs[1])  # the same object after reset()
-    np.testing.assert_array_equal(runs[0], runs[2])  # a fresh object
+            x = A @ x + B @ u
+        return np.array(us)
+
+    reused = make()
+    first, again, fresh = loop(reused), loop(reused), loop(make())
+    np.testing.assert_array_equal(first, again)  # the same object after reset()
+    np.testing.assert_array_equal(first, fresh)  # a fresh object
