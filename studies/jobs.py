@@ -60,6 +60,9 @@ class JobKind:
     tags: Callable[[dict[str, Any]], dict[str, Any]]
     """Tag columns the canonical options give (``env``, ``method``, ``horizon``, ``model``, ``buffer_size``,
     ``seed``)."""
+    version: int = 1
+    """Results version of the kind's code: bump it when a code change changes what a run with the same options
+    produces, so stored runs of the old code are never taken for the new ones (it enters the identity)."""
 
 
 JOBS: dict[str, JobKind] = {}
@@ -79,6 +82,7 @@ def register_job(
     *,
     normalise: Callable[[Mapping[str, Any]], dict[str, Any]] | None = None,
     tags: Callable[[dict[str, Any]], dict[str, Any]] | None = None,
+    version: int = 1,
 ) -> JobKind:
     """Register a job kind (a later registration of the same kind replaces it).
 
@@ -95,6 +99,8 @@ def register_job(
         options as given, minus :data:`PRESENTATION_FIELDS`.
     tags : callable, optional
         ``tags(canonical options) -> dict`` of tag columns. Default: ``env`` and ``seed`` if present.
+    version : int, default 1
+        Results version of ``fn``'s code (see :attr:`JobKind.version`); part of every run's identity.
 
     Returns
     -------
@@ -105,7 +111,9 @@ def register_job(
         raise ValueError(f"kind must be letters, digits or '-', got {kind!r}")
     if not callable(fn):
         raise ValueError(f"fn of job kind {kind!r} must be callable as fn(options, folder)")
-    job = JobKind(kind, fn, normalise or _identity_options, tags or _default_tags)
+    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+        raise ValueError(f"version of job kind {kind!r} must be an integer >= 1, got {version!r}")
+    job = JobKind(kind, fn, normalise or _identity_options, tags or _default_tags, version)
     JOBS[kind] = job
     return job
 

@@ -51,7 +51,11 @@ def identity(kind: str, options: Mapping[str, Any]) -> str:
         64 hex digits.
     """
     canon = canonical_options(kind, options)
-    text = json.dumps({"kind": kind, "options": canon}, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    record: dict[str, Any] = {"kind": kind, "options": canon}
+    version = job_kind(kind).version
+    if version != 1:  # version 1 hashes as before versions existed, so the runs stored then stay valid
+        record["version"] = version
+    text = json.dumps(record, sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 

@@ -187,3 +187,20 @@ def test_a_job_without_a_curve_is_done_not_failed(tmp_path):
         assert "Runs: 1 of 1 done" in (folder / "summary.md").read_text()
     finally:
         JOBS.pop("test-quiet")
+
+
+def test_a_results_version_bump_makes_another_run():
+    """Bumping a kind's results version (a code change that changes what the same options produce) gives new
+    identities, so a stored run of the old code is never reported as the new code's; version 1 hashes as before."""
+    job = JOBS["train"]
+    before = identity("train", BASE)
+    try:
+        register_job("train", job.run, normalise=job.normalise, tags=job.tags, version=2)
+        canon = canonical_options("train", BASE)
+        text = json.dumps({"kind": "train", "options": canon, "version": 2}, sort_keys=True, separators=(",", ":"))
+        assert identity("train", BASE) == hashlib.sha256(text.encode()).hexdigest() != before
+    finally:
+        JOBS["train"] = job
+    assert identity("train", BASE) == before
+    with pytest.raises(ValueError, match="version of job kind 'x' must be an integer >= 1"):
+        register_job("x", job.run, version=0)
