@@ -363,8 +363,10 @@ def _true_cartpole(kind: str) -> Callable[[str, gym.Env], Any]:
         from mpc_bridge.dynamics import cartpole
         from studies.baselines.cartpole import make_cartpole_mpc
 
-        if kind == "linear":
-            return make_cartpole_mpc(env_id=env_id)
+        if kind == "linear":  # DAQP, as the identified LinearMPC: equal solvers for a fair compute column
+            from studies.baselines.cartpole import CartPoleMPCSettings
+
+            return make_cartpole_mpc(CartPoleMPCSettings(solver="daqp"), env_id=env_id)
         A, B = cartpole.linearize()
         return _cartpole_nonlinear(env_id, kind, lambda x, u: cartpole.step(x, u), A, B)
 
@@ -375,8 +377,8 @@ def _true_pendulum(kind: str) -> Callable[[str, gym.Env], Any]:
     def build(env_id: str, env: gym.Env) -> Any:
         from studies.baselines import pendulum as p
 
-        if kind == "linear":
-            return p.make_upright_mpc(horizon=20)
+        if kind == "linear":  # DAQP, as the identified LinearMPC
+            return p.make_upright_mpc(p.PendulumMPCSettings(solver="daqp"), horizon=20)
         return p.make_swingup_slmpc() if kind == "slmpc" else p.make_swingup_nmpc()
 
     return build
@@ -469,7 +471,10 @@ class AffineMPC:
 def _augmented(model: Any, G: np.ndarray, E: np.ndarray, N: int, u_bound: float,
                obs_to_state: Callable[[Any], np.ndarray]) -> tuple[Any, Callable[[Any], np.ndarray], str]:
     """LinearMPC on ``(x, 1)``: ``[[A, c], [0, 1]]``, ``[B; 0]``, no weight on the constant; terminal weight the
-    DARE solution of the identified ``(A, B)`` (none when it is not stabilisable) with a zero row and column."""
+    DARE solution of the identified ``(A, B)`` (none when it is not stabilisable) with a zero row and column.
+
+    Solved with DAQP (condensed, active set): OSQP needs about 10x the iterations on this augmented problem (the
+    constant's unit mode; measured 4325 against 450 on CartPole), so the true-model LinearMPC runs on DAQP too."""
     from linear_mpc import LinearMPC
 
     n, m = model.B.shape
@@ -482,7 +487,7 @@ def _augmented(model: Any, G: np.ndarray, E: np.ndarray, N: int, u_bound: float,
     if P is not None:
         Pt = np.zeros((n + 1, n + 1))
         Pt[:n, :n] = P
-    mpc = LinearMPC((At, Bt), Gt, E, N, Pt, u_min=-u_bound, u_max=u_bound)
+    mpc = LinearMPC((At, Bt), Gt, E, N, Pt, u_min=-u_bound, u_max=u_bound, solver="daqp")
     return mpc, (lambda obs: np.append(obs_to_state(obs), 1.0)), note
 
 
