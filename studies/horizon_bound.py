@@ -422,10 +422,11 @@ def _env_text(env: str, d: dict[str, Any]) -> str:
                      f"greedy policy moved, eps_pi > 0; {d['still']} more points had eps_pi = 0), median [IQR]: "
                      + ", ".join(f"{k} {_num(med[k])} [{_num(q[k][0])}, {_num(q[k][1])}]"
                                  for k in ("eps_m", "eps_pi", "eps_m_prime")) + f"; gamma {d['gamma']:g}.")
-        share = ", ".join(f"N={n}: {s:.1%}" for n, s in zip(HORIZONS, d["share_C_prime"]) if s > 0)
-        lines += ["", f"- argmin of equ15 as printed: **N = {d['argmin_C']}** (at {d['share_C'][0]:.0%} of the "
-                      f"points N = 1)",
-                  f"- argmin of the Thm 4.3 form: **N = {d['argmin_C_prime']}** (per point: {share})"]
+        share = ", ".join(f"N={n} at {round(s * d['points'])}" for n, s in zip(HORIZONS, d["share_C_prime"]) if s > 0)
+        ones = round(d["share_C"][0] * d["points"])
+        lines += ["", f"- argmin of equ15 as printed: **N = {d['argmin_C']}** (N = 1 at {ones} of the {d['points']} "
+                      "points)",
+                  f"- argmin of the Thm 4.3 form: **N = {d['argmin_C_prime']}** (per point: {share} of them)"]
     else:
         lines.append("No proxy points (no done run logged a defined eps_pi).")
     if d.get("best_auc") is not None:
@@ -520,6 +521,7 @@ STUDY = register_study(Study(
     build=build,
     x_axis="step",
     report=report,
-    cpu_hours="deep envs: 3 x 7 x 5 = 105 runs, hours (not yet measured here); Cliff Walking 60 runs, see "
-              "summary",
+    cpu_hours="Cliff Walking: 60 runs, 1925 s of run time (33 min wall, 1 worker, on the shared 2-core machine at "
+              "load ~12); deep envs: 105 runs, not measured in full (a 1500-step Pendulum smoke run with the full "
+              "networks took 126 s at that load, so the deep part is of the order of 10-20 CPU h)",
 ))
