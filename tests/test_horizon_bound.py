@@ -19,7 +19,8 @@ def test_full_grid_n_1_to_6_auto_seeds_from_100_equal_buffers():
     deep = [s for s in specs if s.kind == "train"]
     tab = [s for s in specs if s.kind == TABULAR_KIND]
     assert len(deep) == 3 * 7 * 5 and len(tab) == 6 * 10
-    for env, algo in (("Pendulum-v1", "ddpg-mpc"), ("CartPole-v1", "dqn-mpc"), ("mpc_bridge/UAVObstacle-v0", "ddpg-mpc")):
+    deep_envs = (("Pendulum-v1", "ddpg-mpc"), ("CartPole-v1", "dqn-mpc"), ("mpc_bridge/UAVObstacle-v0", "ddpg-mpc"))
+    for env, algo in deep_envs:
         runs = [s.options for s in deep if s.options["env_id"] == env]
         assert {o["algo"] for o in runs} == {algo}
         assert sorted({str(o["horizon"]) for o in runs}) == [*map(str, HORIZONS), "auto"]
