@@ -12,6 +12,15 @@ from typing import Any
 __all__ = ["main", "build_parser"]
 
 
+def _parse_horizon(text: str) -> int | str:
+    if text == "auto":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--horizon expects a positive integer or 'auto', got {text!r}") from None
+
+
 def _parse_override(text: str) -> tuple[str, Any]:
     if "=" not in text:
         raise argparse.ArgumentTypeError(f"--set expects KEY=VALUE, got {text!r}")
@@ -79,7 +88,8 @@ def build_parser(*, list_studies: bool = True) -> argparse.ArgumentParser:
     tr = sub.add_parser("train", help="train one agent and write eval.csv, episodes.csv, config.json")
     tr.add_argument("--env", required=True, help="gymnasium id, e.g. CartPole-v1")
     tr.add_argument("--algo", required=True, choices=ALGOS)
-    tr.add_argument("--horizon", type=int, default=None, help="model horizon N (or n of n-step TD)")
+    tr.add_argument("--horizon", type=_parse_horizon, default=None,
+                    help="model horizon N (or n of n-step TD); 'auto' (dqn-mpc, ddpg-mpc): N chosen during training")
     tr.add_argument("--model", choices=("separate", "joint"), default="separate")
     tr.add_argument("--buffer-size", type=int, default=None)
     budget = tr.add_mutually_exclusive_group()

@@ -40,11 +40,22 @@ def test_train_writes_eval_episodes_and_config(tmp_path, capsys):
     (["--env", "CartPole-v1", "--algo", "dqn", "--horizon", "3"], "dqn-mpc"),
     (["--env", "CartPole-v1", "--algo", "dqn", "--set", "bogus=1"], "bogus"),
     (["--env", "CartPole-v1", "--algo", "dqn", "--set", "gamma=1.5"], "gamma"),
+    (["--env", "CartPole-v1", "--algo", "dqn", "--horizon", "auto"], "auto"),
 ])
 def test_bad_configurations_get_clear_errors(tmp_path, capsys, args, message):
     rc = main(["train", *args, "--steps", "100", "--no-progress", "--out", str(tmp_path / "x")])
     assert rc == 2
     assert message in capsys.readouterr().err
+
+
+def test_horizon_auto_reaches_the_config_and_garbage_is_one_line(tmp_path, capsys):
+    out = tmp_path / "auto"
+    assert main(["train", "--env", "CartPole-v1", "--algo", "dqn-mpc", "--horizon", "auto", "--quick", "--steps", "300",
+                 "--eval-every", "300", "--no-progress", "--out", str(out)]) == 0
+    assert json.loads((out / "config.json").read_text())["options"]["horizon"] == "auto"
+    with pytest.raises(SystemExit) as exc:
+        main(["train", "--env", "CartPole-v1", "--algo", "dqn-mpc", "--horizon", "two", "--out", str(tmp_path / "y")])
+    assert exc.value.code == 2 and "positive integer or 'auto'" in capsys.readouterr().err
 
 
 def test_unknown_algorithm_is_rejected(tmp_path, capsys):
