@@ -36,12 +36,32 @@ ENV = "Pendulum-v1"
 START = 400  # learning starts (env steps of random actions before the first update)
 
 
-def run_ours(algo: str, horizon: int | None, steps: int, seed: int, precision: str = "fp32") -> float:
-    """Steps/s of one of our runs (tuned Pendulum preset, [400, 300], batch 256) at ``precision``."""
+CLOCK = {"cpu": time.process_time, "wall": time.perf_counter}
+"""``--clock``: CPU seconds of this process (default: on a shared machine, time-slicing by other users'
+processes does not count; with one torch thread this is the wall time of an unloaded core) or wall seconds."""
+
+
+class _Clock:
+    """``time`` as seen by :mod:`mpc_bridge.runs`, with ``perf_counter`` replaced by the benchmark's clock."""
+
+    def __init__(self, clock) -> None:
+        self.perf_counter = clock
+
+    def __getattr__(self, name: str):
+        return getattr(time, name)
+
+
+def run_ours(algo: str, horizon: int | None, steps: int, seed: int, precision: str = "fp32",
+             clock: str = "cpu") -> float:
+    """Steps/s of one of our runs (tuned Pendulum preset, [400, 300], batch 256) at ``precision``, on the run's
+    own ``timing.csv`` (whose clock is ``clock``)."""
+    from unittest import mock
+
+    import mpc_bridge.runs
     from learned_mpc.run import TrainOptions, train
     from mpc_bridge.io import read_csv
 
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, mock.patch.object(mpc_bridge.runs, "time", _Clock(CLOCK[clock])):
         total = START + 200 + steps  # evaluations (one episode) only at step 0 and the last step
         train(TrainOptions(env_id=ENV, algo=algo, out=Path(tmp) / "run", horizon=horizon, steps=total,
                            seed=seed, eval_every=total, eval_episodes=1, progress=False,
@@ -53,8 +73,9 @@ def run_ours(algo: str, horizon: int | None, steps: int, seed: int, precision: s
     return (int(last["step"]) - int(first["step"])) / (float(last["wall_time"]) - float(first["wall_time"]))
 
 
-def run_sb3(steps: int, seed: int) -> float:
-    """Steps/s of Stable-Baselines3 DDPG with the same networks and schedule."""
+def run_sb3(steps: int, seed: int, clock: str = "cpu") -> float:
+    """Steps/s of Stable-Baselines3 DDPG with the same networks and schedule, on ``clock``."""
+    now = CLOCK[clock]
     import gymnasium as gym
     from stable_baselines3 import DDPG
     from stable_baselines3.common.callbacks import BaseCallback
@@ -67,7 +88,7 @@ def run_sb3(steps: int, seed: int) -> float:
 
         def _on_step(self) -> bool:
             if self.num_timesteps % 200 == 0:
-                self.marks.append((self.num_timesteps, time.perf_counter()))
+                self.marks.append((self.num_timesteps, now()))
             return True
 
     env = gym.make(ENV)
@@ -75,9 +96,9 @@ def run_sb3(steps: int, seed: int) -> float:
                  tau=0.005, gamma=0.98, train_freq=1, gradient_steps=1,
                  action_noise=NormalActionNoise(np.zeros(1), 0.1 * np.ones(1)),
                  policy_kwargs={"net_arch": [400, 300]}, seed=seed, device="cpu", verbose=0)
-    clock = Clock()
-    model.learn(START + 200 + steps, callback=clock)
-    marks = [m for m in clock.marks if m[0] > START]
+    marks_cb = Clock()
+    model.learn(START + 200 + steps, callback=marks_cb)
+    marks = [m for m in marks_cb.marks if m[0] > START]
     return (marks[-1][0] - marks[0][0]) / (marks[-1][1] - marks[0][1])
 
 
@@ -121,20 +142,20 @@ def update_gemms(horizon: int | None, obs: int = 3, act: int = 1, batch: int = 2
     return g
 
 
-def gemm_floor(horizon: int | None, precision: str = "fp32", repeats: int = 200) -> float:
+def gemm_floor(horizon: int | None, precision: str = "fp32", repeats: int = 100, clock: str = "cpu") -> float:
     """Steps/s if a step cost only its matrix products, each in the dtype ``precision`` runs it in (timed here,
-    one thread): the arithmetic bound of that precision."""
+    one thread, on ``clock``): the arithmetic bound of that precision."""
     mats = []
     for m, k, n, bf16 in update_gemms(horizon):
         dtype = torch.bfloat16 if bf16 and precision == "bf16-mixed" else torch.float32
         mats.append((torch.randn(m, k).to(dtype), torch.randn(k, n).to(dtype)))
     for a, b in mats:
         torch.mm(a, b)
-    t0 = time.perf_counter()
+    t0 = CLOCK[clock]()
     for _ in range(repeats):
         for a, b in mats:
             torch.mm(a, b)
-    return repeats / (time.perf_counter() - t0)
+    return repeats / (CLOCK[clock]() - t0)
 
 
 def profile(algo: str, precision: str, steps: int = 100, rows: int = 15) -> str:
@@ -174,13 +195,14 @@ PRECISION_LABEL = {"fp32": "fp32", "bf16-mixed": "bf16"}
 
 
 def methods(horizons: list[int]) -> dict[str, tuple]:
-    """``label -> (callable(steps, seed), horizon or None, precision)`` of the benchmark, SB3 last."""
+    """``label -> (callable(steps, seed, clock), horizon or None, precision)`` of the benchmark, SB3 last."""
     out: dict[str, tuple] = {}
     for h in [None, *horizons]:
         for precision in ("fp32", "bf16-mixed"):
             name = ("ours DDPG" if h is None else f"ours DDPG-MPC N={h}") + f" {PRECISION_LABEL[precision]}"
             algo = "ddpg" if h is None else "ddpg-mpc"
-            out[name] = (lambda steps, seed, a=algo, hh=h, p=precision: run_ours(a, hh, steps, seed, p), h, precision)
+            out[name] = (lambda steps, seed, clock, a=algo, hh=h, p=precision: run_ours(a, hh, steps, seed, p, clock),
+                         h, precision)
     out["SB3 DDPG"] = (run_sb3, None, None)
     return out
 
@@ -195,6 +217,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--profile", choices=("ddpg", "ddpg-mpc"), default=None,
                         help="print the top costs of one training step of this algorithm and exit")
     parser.add_argument("--precision", choices=tuple(PRECISION_LABEL), default="fp32", help="with --profile")
+    parser.add_argument("--clock", choices=tuple(CLOCK), default="cpu",
+                        help="cpu: process CPU seconds (default, for a shared machine); wall: wall seconds")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     if args.profile:
@@ -203,25 +227,36 @@ def main(argv: list[str] | None = None) -> int:
     table = methods(args.horizons)
     load = os.getloadavg()[0]
     rates: dict[str, list[float]] = {name: [] for name in table}
+    bounds: dict[str, list[float]] = {name: [] for name, (_, _, p) in table.items() if p is not None}
     for rep in range(args.repeats):
         for name, (fn, _, _) in table.items():
-            rates[name].append(fn(args.steps, rep))
+            rates[name].append(fn(args.steps, rep, args.clock))
             print(json.dumps({"method": name, "repeat": rep, "steps_per_s": rates[name][-1]}), flush=True)
-    load = max(load, os.getloadavg()[0])
-    floor = {name: statistics.median(gemm_floor(h, p) for _ in range(3))
-             for name, (_, h, p) in table.items() if p is not None}
+        for name, (_, h, p) in table.items():  # the bounds of this repeat, next to its runs
+            if p is not None:
+                bounds[name].append(gemm_floor(h, p, clock=args.clock))
+        load = max(load, os.getloadavg()[0])
+    sb3 = rates["SB3 DDPG"]
     med = {name: statistics.median(v) for name, v in rates.items()}
-    sb3 = med["SB3 DDPG"]
+    # ratios within a repeat (the same minutes of the shared machine), then their median
+    ratio = {name: statistics.median(x / y for x, y in zip(v, sb3)) for name, v in rates.items()}
+    floor = {name: statistics.median(v) for name, v in bounds.items()}
+    floor_ratio = {name: statistics.median(x / y for x, y in zip(v, sb3)) for name, v in bounds.items()}
     flags = f" --horizons {' '.join(map(str, args.horizons))}" if args.horizons != [2] else ""
+    flags += " --clock wall" if args.clock == "wall" else ""
+    clock_text = ("CPU seconds of the benchmark's process (`time.process_time`; time-slicing by other processes "
+                  "does not count, contention for the cores' caches and units still does)" if args.clock == "cpu"
+                  else "wall seconds")
     lines = [
         "## RL training throughput (Pendulum-v1)",
         "",
         f"`python benchmarks/rl_throughput.py --steps {args.steps} --repeats {args.repeats}{flags}`; {machine_line()}; "
-        f"load average (1 min) up to {load:.1f} on the shared machine.",
+        f"load average (1 min) up to {load:.1f} on the shared machine; clock: {clock_text}.",
         "",
         "Env steps per second while training: actor/critic [400, 300], batch 256, one update per env step, one "
         f"torch thread, learning from step {START}; measured over {args.steps} steps after the first episode "
-        "past learning starts; median of the repeats (methods interleaved). DDPG-MPC also trains a 128-128 model "
+        "past learning starts; median of the repeats (methods interleaved); 'vs SB3': the median over repeats of "
+        "the ratio within a repeat. DDPG-MPC also trains a 128-128 model "
         "at every update. 'bf16' is `--set precision=bf16-mixed`: bf16 autocast for the hidden-to-hidden products "
         "of the critic, actor and model updates; fp32 weights, optimiser state, first and last layers, targets "
         "and model rollouts. Targets: our DDPG >= 1.5x SB3 DDPG, DDPG-MPC N = 2 >= 1.0x. 'GEMM bound': the "
@@ -234,8 +269,8 @@ def main(argv: list[str] | None = None) -> int:
         "|---|---|---|---|---|---|",
     ]
     for name, v in rates.items():
-        fl = f"{floor[name]:.0f} | {floor[name] / sb3:.2f}x" if name in floor else "- | -"
-        lines.append(f"| {name} | {med[name]:.0f} | {', '.join(f'{x:.0f}' for x in v)} | {med[name] / sb3:.2f}x "
+        fl = f"{floor[name]:.0f} | {floor_ratio[name]:.2f}x" if name in floor else "- | -"
+        lines.append(f"| {name} | {med[name]:.0f} | {', '.join(f'{x:.0f}' for x in v)} | {ratio[name]:.2f}x "
                      f"| {fl} |")
     text = "\n".join(lines)
     print(text)
