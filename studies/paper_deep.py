@@ -543,7 +543,8 @@ class _quiet:
         self._w.__exit__(*exc)
 
 
-def _plot_model_loss(runs: Sequence[Mapping[str, Any]], env: str, path: Path, x: str, eps_m: float) -> bool:
+def _plot_model_loss(runs: Sequence[Mapping[str, Any]], env: str, path: Path, x: str,
+                     eps_m: Sequence[float]) -> bool:
     """Model training loss and held-out error per MPC method (Fig. 4c, 4e, 6b): median and IQR over seeds."""
     import matplotlib
 
@@ -575,9 +576,12 @@ def _plot_model_loss(runs: Sequence[Mapping[str, Any]], env: str, path: Path, x:
                 g, med, q1, q3 = _band(curves)
                 ax.plot(g, med, color=colors(j), lw=1.3, label=f"{method} (n={len(curves)})")
                 ax.fill_between(g, q1, q3, color=colors(j), alpha=0.18, lw=0)
-        row[0].set_title("model training loss (normalised, per update, episode mean)", fontsize=9)
-        row[1].set_title(f"held-out normalised model error (gate opens below eps_m = {eps_m:g})", fontsize=9)
-        row[1].axhline(eps_m, color="0.3", ls="--", lw=0.8)
+        row[0].set_title("model training loss (minibatch; normalised squared errors summed over outputs)", fontsize=9)
+        row[1].set_title("held-out gate error (mean over outputs); dashed: the gate bounds eps_m", fontsize=9)
+        for k, bound in enumerate(sorted(set(eps_m))):
+            row[1].axhline(bound, color="0.3", ls=("--", ":")[k % 2], lw=0.8)
+            row[1].annotate(f"eps_m = {bound:g}", (0.01, bound), xycoords=("axes fraction", "data"), fontsize=7,
+                            va="bottom")
         for ax in row:
             ax.set_yscale("log")
             ax.set_xlabel("env steps" if xcol == "step" else "episodes")
@@ -699,6 +703,14 @@ def claims_of(rows: Sequence[Row]) -> list[Claim]:
         out.append(Claim(f"{r.label} beats {base.label} ({what}; paper: the MPC variant needs fewer samples)",
                          r.label, base.label))
     for r in rows:
+        if "eps_m" in r.overrides and r.claim != "ablation":
+            rest = {k: v for k, v in r.overrides.items() if k != "eps_m"}
+            same = (r.algo, r.env, r.model, r.horizon, r.buffer_size)
+            twin = [t for t in rows if (t.algo, t.env, t.model, t.horizon, t.buffer_size) == same
+                    and t.claim != "ablation" and dict(t.overrides) == rest]
+            if twin:
+                out.append(Claim(f"{r.label} beats {twin[0].label} (a check, not the paper's: the model used, gate "
+                                 "open, against the same row with its gate shut)", r.label, twin[0].label))
         if r.model == "joint" and " PR" in r.label and r.label.replace(" PR", " P/R") in by:
             out.append(Claim(f"{r.label} beats {r.label.replace(' PR', ' P/R')} (paper: the joint model PR is better)",
                              r.label, r.label.replace(" PR", " P/R")))
@@ -776,7 +788,9 @@ def deep_report(rows_: Sequence[Row], study_name: str, x: str, eps_m: float = 0.
             text += ["**Gate never opened (baseline in disguise):**", ""] + [f"- {f}" for f in flagged] + [""]
         for env in sorted({r["env"] for r in runs if r["status"] == "done"}):
             name = f"{env.replace('/', '_')}_model_loss.png"
-            if _plot_model_loss(runs, env, folder / name, x, eps_m):
+            bounds = [eps_m] + [float(r.overrides["eps_m"]) for r in rows_ if r.env == env and "eps_m" in r.overrides
+                                and float(r.overrides["eps_m"]) < 1e3]
+            if _plot_model_loss(runs, env, folder / name, x, bounds):
                 text += [f"Model-loss curves: `{name}`.", ""]
         if study_name == "paper-uav":
             text += [_uav_section(result_rows, runs, folder), UAV_NOTES]
