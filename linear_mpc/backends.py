@@ -36,7 +36,7 @@ OSQP_DEFAULTS: dict[str, Any] = {
     "verbose": False,
     # OSQP's default (0) adapts rho on a schedule measured in seconds (a fraction of the set-up time), so two
     # identical solves can take different iterates: a fixed interval keeps "same input, same plan" exact.
-    "adaptive_rho_interval": 25,
+    "adaptive_rho_interval": 100,
 }
 
 #: Named setting presets per backend (``solver_options="strict"``); a dict of settings is merged over "default".
@@ -479,7 +479,7 @@ class CasadiBackend:
                 "max_iter": 100000,
                 "polish": True,
                 "verbose": False,
-                "adaptive_rho_interval": 25,  # not OSQP's wall-clock schedule: same input, same plan
+                "adaptive_rho_interval": 100,  # not OSQP's wall-clock schedule: same input, same plan
             }
         elif plugin == "proxqp":
             defaults["proxqp"] = {"eps_abs": 1e-9, "eps_rel": 0.0, "max_iter": 10000}
