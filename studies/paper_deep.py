@@ -794,7 +794,7 @@ def deep_report(rows_: Sequence[Row], study_name: str, x: str, eps_m: float = 0.
                 text += [f"Model-loss curves: `{name}`.", ""]
         if study_name == "paper-uav":
             text += [_uav_section(result_rows, runs, folder), UAV_NOTES]
-        text += [_cpu_line(runs)]
+        text += [_buffer_check(rows_, runs), _cpu_line(runs)]
         text += ["## Verdict per paper claim", "",
                  "Score: each run's area under its evaluation curve (mean evaluation return over the run); "
                  "P(improvement) with its 95% stratified bootstrap interval from rliable "
@@ -809,6 +809,32 @@ def deep_report(rows_: Sequence[Row], study_name: str, x: str, eps_m: float = 0.
 def _flights(folder: str | Path) -> list[dict[str, Any]]:
     path = Path(folder) / "flights.csv"
     return read_csv(path) if path.is_file() else []
+
+
+def _buffer_check(rows_: Sequence[Row], runs: Sequence[Mapping[str, Any]]) -> str:
+    """Equal-buffer rows against their paper-ratio twins, seed by seed: byte-identical ``eval.csv`` and
+    ``episodes.csv`` mean the smaller buffer never filled (nothing was evicted): the two rows are one experiment."""
+    done = {(str(r["method"]), r.get("seed")): Path(r["folder"]) for r in runs if r["status"] == "done"}
+    lines = []
+    for r in rows_:
+        if not r.claim.startswith("equal"):
+            continue
+        key = (r.algo, r.env, r.preset, r.model, r.horizon, dict(r.overrides))
+        twin = [t for t in rows_ if "ratio" in t.claim and (t.algo, t.env, t.preset, t.model, t.horizon,
+                                                            dict(t.overrides)) == key]
+        if not twin:
+            continue
+        same = n = 0
+        for (m, seed), folder in done.items():
+            other = done.get((twin[0].label, seed))
+            if m != r.label or other is None:
+                continue
+            n += 1
+            same += all((folder / f).read_bytes() == (other / f).read_bytes() for f in ("eval.csv", "episodes.csv"))
+        if n:
+            lines.append(f"- {r.label} against {twin[0].label}: identical curves and losses on {same} of {n} seeds"
+                         + (" (the smaller buffer never filled: one experiment at this budget)" if same == n else ""))
+    return ("## Buffer check\n\n" + "\n".join(lines) + "\n") if lines else ""
 
 
 def _cpu_line(runs: Sequence[Mapping[str, Any]]) -> str:

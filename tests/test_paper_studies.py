@@ -177,3 +177,19 @@ def test_humanoid_quick_preset_runs(tmp_path):
     runs = pd.read_csv(folder / "runs.csv")
     assert len(runs) == 2 and all(r["status"] == "done" for r in runs)
     assert (folder / "Humanoid-v5.png").is_file()
+
+
+def test_buffer_check_says_when_the_equal_buffer_row_is_the_same_experiment(tmp_path):
+    rows = pd._uav_rows(False)
+    runs = []
+    for label, seed, text in (("DDPG-MPC N=2 PR (paper)", 100, "a"), ("DDPG-MPC N=2 PR equal buffer (paper)", 100, "a"),
+                              ("DDPG-MPC N=2 PR (paper)", 101, "b"), ("DDPG-MPC N=2 PR equal buffer (paper)", 101, "c")):
+        folder = tmp_path / f"{seed}-{len(runs)}"
+        folder.mkdir()
+        for name in ("eval.csv", "episodes.csv"):
+            (folder / name).write_text(text)
+        runs.append({"method": label, "seed": seed, "status": "done", "folder": str(folder)})
+    text = pd._buffer_check(rows, runs)
+    assert "identical curves and losses on 1 of 2 seeds" in text and "one experiment" not in text
+    text = pd._buffer_check(rows, runs[:2])
+    assert "on 1 of 1 seeds (the smaller buffer never filled" in text
