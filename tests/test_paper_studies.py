@@ -182,8 +182,8 @@ def test_humanoid_quick_preset_runs(tmp_path):
 def test_buffer_check_says_when_the_equal_buffer_row_is_the_same_experiment(tmp_path):
     rows = pd._uav_rows(False)
     runs = []
-    for label, seed, text in (("DDPG-MPC N=2 PR (paper)", 100, "a"), ("DDPG-MPC N=2 PR equal buffer (paper)", 100, "a"),
-                              ("DDPG-MPC N=2 PR (paper)", 101, "b"), ("DDPG-MPC N=2 PR equal buffer (paper)", 101, "c")):
+    ratio, equal = "DDPG-MPC N=2 PR (paper)", "DDPG-MPC N=2 PR equal buffer (paper)"
+    for label, seed, text in ((ratio, 100, "a"), (equal, 100, "a"), (ratio, 101, "b"), (equal, 101, "c")):
         folder = tmp_path / f"{seed}-{len(runs)}"
         folder.mkdir()
         for name in ("eval.csv", "episodes.csv"):
