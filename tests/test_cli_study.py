@@ -137,9 +137,11 @@ def _study_process(tmp_path, out, fast=False):
     if fast:
         env["SLOW_STUDY_FAST"] = "1"
     code = "import sys, slowstudy; from studies.cli import main; sys.exit(main(sys.argv[1:]))"
+    # As from a terminal: SIGINT not ignored. (A shell without job control starts background commands, CI's
+    # included, with SIGINT ignored, and the ignoring is inherited; Python then never raises KeyboardInterrupt.)
     return subprocess.Popen([sys.executable, "-c", code, "study", "test-slow", "--workers", "2", "--out", str(out)],
                             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 def _alive(pid):
