@@ -255,6 +255,9 @@ UAV_NOTES = f"""## Cuts and notes (paper-uav)
 - The obvious fixes, each a named row on 2 seeds, last in the order: `collision_terminates`, exploration `noise
   0.1`, `eps_m=0.1` (and `heading_in_obs` above, on 5). A reward-scale row is not in the grid: neither the env's
   config nor the agents' has a reward-scale setting (adding one is another work stream's file).
+- With the gate shut (eps_m = 0.05), the P/R, PR, as-coded and equal-buffer rows give the same numbers in every
+  table on all 5 seeds (the model never enters the critic's target): one experiment, DDPG-MPC's baseline in
+  disguise; only the eps_m=0.2 rows use their model.
 - Resume / finish: `mpc-bridge study paper-uav --workers 1 --out results` (done runs are skipped).
 """
 
