@@ -169,6 +169,37 @@ def _seq(name: str, value: Any, steps: int, shape: tuple[int, ...], finite: bool
     return arr
 
 
+
+def parse_constraints(
+    constraints: Any, N: int, n: int, m: int, p: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Validate polytopic rows ``lb_k <= C_k x_k + D_k u_k <= ub_k`` (shared by LinearMPC and NonlinearMPC).
+
+    Parameters
+    ----------
+    constraints : tuple
+        ``(C, D, lb, ub)``: ``C`` (p, n) or (N+1, p, n), ``D`` (p, m) or (N, p, m), ``lb``/``ub`` (p,) or (N+1, p).
+    N, n, m, p : int
+        Horizon, state, input and row dimensions.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        ``C`` (N+1, p, n), ``D`` (N, p, m), ``lb`` and ``ub`` (N+1, p).
+    """
+    if not isinstance(constraints, tuple | list) or len(constraints) != 4:
+        raise ValueError("constraints must be a tuple (C, D, lb, ub)")
+    C = _seq("constraints C", constraints[0], N + 1, (p, n))
+    D = _seq("constraints D", constraints[1], N, (p, m))
+    lb = _seq("constraints lb", constraints[2], N + 1, (p,), finite=False)
+    ub = _seq("constraints ub", constraints[3], N + 1, (p,), finite=False)
+    bad = np.argwhere(lb > ub)
+    if bad.size:
+        k, i = bad[0]
+        raise ValueError(f"constraints lb must be <= ub; row {i} at step {k} has lb={lb[k, i]} > ub={ub[k, i]}")
+    return C, D, lb, ub
+
+
 class LinearMPC:
     """Linear MPC, equ5 (``P=None``) and equ6 (``P`` an array or ``"dare"``), on OSQP, DAQP or CasADi.
 
@@ -562,19 +593,8 @@ class LinearMPC:
             raise ValueError(f"{name} must have finite entries (no NaN or inf)")
         return np.array(arr)
 
-    def _parse_constraints(self, constraints):
-        N, n, m, p = self.N, self.n, self.m, self.p
-        if not isinstance(constraints, tuple | list) or len(constraints) != 4:
-            raise ValueError("constraints must be a tuple (C, D, lb, ub)")
-        C = _seq("constraints C", constraints[0], N + 1, (p, n))
-        D = _seq("constraints D", constraints[1], N, (p, m))
-        lb = _seq("constraints lb", constraints[2], N + 1, (p,), finite=False)
-        ub = _seq("constraints ub", constraints[3], N + 1, (p,), finite=False)
-        bad = np.argwhere(lb > ub)
-        if bad.size:
-            k, i = bad[0]
-            raise ValueError(f"constraints lb must be <= ub; row {i} at step {k} has lb={lb[k, i]} > ub={ub[k, i]}")
-        return C, D, lb, ub
+    def _parse_constraints(self, constraints: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        return parse_constraints(constraints, self.N, self.n, self.m, self.p)
 
     # -- solving -----------------------------------------------------------------------------------
     def _vector(self, name: str, value: Any, size: int) -> np.ndarray:

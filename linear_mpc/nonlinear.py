@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from linear_mpc.errors import InfeasibleError, SolverError
-from linear_mpc.mpc import LinearMPC, MPCResult, _bound, _seq
+from linear_mpc.mpc import LinearMPC, MPCResult, _bound, parse_constraints
 from mpc_bridge.checks import as_array, check_positive, check_positive_definite, check_symmetric_psd, reject_unknown
 
 __all__ = ["discrete_model", "SuccessiveLinearizationMPC", "NonlinearMPC"]
@@ -454,18 +454,7 @@ class NonlinearMPC:
         self._u_last: np.ndarray | None = None
 
     def _parse_constraints(self, constraints: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        N, n, m, p = self.N, self.n, self.m, self.p
-        if not isinstance(constraints, tuple | list) or len(constraints) != 4:
-            raise ValueError("constraints must be a tuple (C, D, lb, ub)")
-        C = _seq("constraints C", constraints[0], N + 1, (p, n))
-        D = _seq("constraints D", constraints[1], N, (p, m))
-        lb = _seq("constraints lb", constraints[2], N + 1, (p,), finite=False)
-        ub = _seq("constraints ub", constraints[3], N + 1, (p,), finite=False)
-        bad = np.argwhere(lb > ub)
-        if bad.size:
-            k, i = bad[0]
-            raise ValueError(f"constraints lb must be <= ub; row {i} at step {k} has lb={lb[k, i]} > ub={ub[k, i]}")
-        return C, D, lb, ub
+        return parse_constraints(constraints, self.N, self.n, self.m, self.p)
 
     def _g_bounds(self, D: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self.p == 0:
