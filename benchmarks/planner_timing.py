@@ -38,6 +38,7 @@ from _results import machine_line, update_section  # noqa: E402
 import mpc_bridge  # noqa: E402,F401  (registers the env)
 from learned_mpc.planner import LearnedMPC  # noqa: E402
 from linear_mpc import LinearMPC  # noqa: E402
+from mpc_bridge.dynamics import pendulum
 
 PROBLEMS = {
     # name: (A, B, G, E, u_bound, noise_std)
@@ -205,14 +206,9 @@ def _sweep_line(cases):
 
 
 def pendulum_step(s, a):
-    """Pendulum-v1's exact step on observations ``(cos th, sin th, th_dot)``, batched torch: ``(s', r)``."""
-    th = torch.atan2(s[:, 1], s[:, 0])
-    thd = s[:, 2]
-    u = a[:, 0].clamp(-2.0, 2.0)
-    new_thd = (thd + (3 * 10.0 / 2 * torch.sin(th) + 3.0 * u) * 0.05).clamp(-8.0, 8.0)
-    new_th = th + new_thd * 0.05
-    reward = -(th**2 + 0.1 * thd**2 + 0.001 * u**2)
-    return torch.stack([torch.cos(new_th), torch.sin(new_th), new_thd], 1), reward
+    """Pendulum-v1's exact step on observations ``(cos th, sin th, th_dot)``, batched torch: ``(s', r)``
+    (the known model of :mod:`mpc_bridge.dynamics.pendulum`)."""
+    return pendulum.step_obs(s, a), pendulum.reward_obs(s, a)
 
 
 def run_pendulum(episodes, horizon=20):

@@ -31,20 +31,16 @@ from learned_mpc.planner import LearnedMPC  # noqa: E402
 from learned_mpc.run import TrainOptions, train  # noqa: E402
 from learned_mpc.training import load_agent  # noqa: E402
 from mpc_bridge.adapters import PolicyController  # noqa: E402
+from mpc_bridge.dynamics import pendulum
 from mpc_bridge.evaluation import evaluate  # noqa: E402
 
 ENV = "Pendulum-v1"
 
 
 def pendulum_step(s, a):
-    """Pendulum-v1's exact step on observations ``(cos th, sin th, th_dot)``, batched torch: ``(s', r)``."""
-    th = torch.atan2(s[:, 1], s[:, 0])
-    thd = s[:, 2]
-    u = a[:, 0].clamp(-2.0, 2.0)
-    new_thd = (thd + (3 * 10.0 / 2 * torch.sin(th) + 3.0 * u) * 0.05).clamp(-8.0, 8.0)
-    new_th = th + new_thd * 0.05
-    reward = -(th**2 + 0.1 * thd**2 + 0.001 * u**2)
-    return torch.stack([torch.cos(new_th), torch.sin(new_th), new_thd], 1), reward
+    """Pendulum-v1's exact step on observations ``(cos th, sin th, th_dot)``, batched torch: ``(s', r)``
+    (the known model of :mod:`mpc_bridge.dynamics.pendulum`)."""
+    return pendulum.step_obs(s, a), pendulum.reward_obs(s, a)
 
 
 def _fmt(summary):

@@ -8,17 +8,13 @@ import torch
 from learned_mpc.agents.ddpg import DDPGAgent, DDPGConfig
 from learned_mpc.planner import LearnedMPC, plan_returns
 from learned_mpc.termination import never
+from mpc_bridge.dynamics import pendulum
 
 
 def pendulum_step(s, a):
-    """Pendulum-v1's step on observations ``(cos th, sin th, th_dot)``, batched: ``(s', r)``."""
-    th = torch.atan2(s[:, 1], s[:, 0])  # in [-pi, pi]: the env's angle_normalize
-    thd = s[:, 2]
-    u = a[:, 0].clamp(-2.0, 2.0)
-    new_thd = (thd + (3 * 10.0 / 2 * torch.sin(th) + 3.0 * u) * 0.05).clamp(-8.0, 8.0)
-    new_th = th + new_thd * 0.05
-    reward = -(th**2 + 0.1 * thd**2 + 0.001 * u**2)
-    return torch.stack([torch.cos(new_th), torch.sin(new_th), new_thd], 1), reward
+    """Pendulum-v1's exact step on observations ``(cos th, sin th, th_dot)``, batched torch: ``(s', r)``
+    (the known model of :mod:`mpc_bridge.dynamics.pendulum`)."""
+    return pendulum.step_obs(s, a), pendulum.reward_obs(s, a)
 
 
 def zero(s):
