@@ -170,6 +170,38 @@ def _seq(name: str, value: Any, steps: int, shape: tuple[int, ...], finite: bool
 
 
 
+def constraint_rows(constraints: Any, n_constraints: int | None, N: int, n: int) -> int:
+    """The number of polytopic rows ``p``, from ``constraints=(C, D, lb, ub)`` or ``n_constraints`` (0 if neither).
+
+    Parameters
+    ----------
+    constraints : tuple or None
+        ``(C, D, lb, ub)`` with ``C`` of shape (p, n) or (N+1, p, n).
+    n_constraints : int or None
+        Rows declared without values (they are given to each ``solve``); must match ``C`` when both are given.
+    N, n : int
+        Horizon and state dimension.
+
+    Returns
+    -------
+    int
+        ``p``.
+    """
+    p = n_constraints
+    if constraints is not None:
+        if not isinstance(constraints, tuple | list) or len(constraints) != 4:
+            raise ValueError("constraints must be a tuple (C, D, lb, ub)")
+        Cp = np.asarray(constraints[0], dtype=float)
+        if Cp.ndim not in (2, 3) or Cp.shape[-1] != n:
+            raise ValueError(f"constraints C must have shape (p, {n}) or ({N + 1}, p, {n}), got {Cp.shape}")
+        if p is not None and p != Cp.shape[-2]:
+            raise ValueError(f"n_constraints must match the rows of C ({Cp.shape[-2]}), got {p}")
+        p = Cp.shape[-2]
+    elif p is not None:
+        check_positive("n_constraints", p, integer=True)
+    return int(p or 0)
+
+
 def parse_constraints(
     constraints: Any, N: int, n: int, m: int, p: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -409,21 +441,7 @@ class LinearMPC:
             raise ValueError(f"slack_weights must be (l1, l2) with l1, l2 >= 0 and not both 0, got {tuple(sw)}")
 
         constraints = options.get("constraints")
-        p = options.get("n_constraints")
-        if constraints is not None:
-            if not isinstance(constraints, tuple | list) or len(constraints) != 4:
-                raise ValueError("constraints must be a tuple (C, D, lb, ub)")
-            Cp = np.asarray(constraints[0], dtype=float)
-            if Cp.ndim not in (2, 3) or Cp.shape[-1] != n:
-                raise ValueError(f"constraints C must have shape (p, {n}) or ({N + 1}, p, {n}), got {Cp.shape}")
-            p_c = Cp.shape[-2]
-            if p is not None and p != p_c:
-                raise ValueError(f"n_constraints must match the rows of C ({p_c}), got {p}")
-            p = p_c
-        elif p is not None:
-            check_positive("n_constraints", p, integer=True)
-        p = int(p or 0)
-        self.p = p
+        self.p = p = constraint_rows(constraints, options.get("n_constraints"), N, n)
         soft_c = bool(options.get("soft_constraints", False))
 
         fallback = options.get("fallback")

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from linear_mpc.errors import InfeasibleError, SolverError
-from linear_mpc.mpc import LinearMPC, MPCResult, _bound, parse_constraints
+from linear_mpc.mpc import LinearMPC, MPCResult, _bound, constraint_rows, parse_constraints
 from mpc_bridge.checks import as_array, check_positive, check_positive_definite, check_symmetric_psd, reject_unknown
 
 __all__ = ["discrete_model", "SuccessiveLinearizationMPC", "NonlinearMPC"]
@@ -359,19 +359,7 @@ class NonlinearMPC:
         self.hard_comp = np.flatnonzero(~(finite_x & soft_mask))
 
         constraints = options.get("constraints")
-        p = options.get("n_constraints")
-        if constraints is not None:
-            if not isinstance(constraints, tuple | list) or len(constraints) != 4:
-                raise ValueError("constraints must be a tuple (C, D, lb, ub)")
-            Cp = np.asarray(constraints[0], dtype=float)
-            if Cp.ndim not in (2, 3) or Cp.shape[-1] != n:
-                raise ValueError(f"constraints C must have shape (p, {n}) or ({N + 1}, p, {n}), got {Cp.shape}")
-            if p is not None and p != Cp.shape[-2]:
-                raise ValueError(f"n_constraints must match the rows of C ({Cp.shape[-2]}), got {p}")
-            p = Cp.shape[-2]
-        elif p is not None:
-            check_positive("n_constraints", p, integer=True)
-        self.p = p = int(p or 0)
+        self.p = p = constraint_rows(constraints, options.get("n_constraints"), N, n)
         self.soft_c = bool(options.get("soft_constraints", False)) and p > 0
         self._constraints0 = (np.zeros((N + 1, p, n)), np.zeros((N, p, m)), np.full((N + 1, p), -np.inf),
                               np.full((N + 1, p), np.inf))
