@@ -55,6 +55,12 @@ def _run_study_command(args: argparse.Namespace) -> int:
         raise ValueError("name the study to run (mpc-bridge study --list names them)")
     if args.out is None:
         raise ValueError("--out is required: the folder for the study's report and run store (e.g. --out runs)")
+    if args.status:
+        from studies.runner import format_status, study_status
+
+        rows = study_status(args.name, out=args.out, quick=args.quick, seeds=args.seeds, first_seed=args.first_seed)
+        print(format_status(args.name, rows))
+        return 0
     previous = signal.signal(signal.SIGTERM, _interrupt)  # a killed study ends its workers like Ctrl-C does
     try:
         run_study(args.name, out=args.out, quick=args.quick, seeds=args.seeds, first_seed=args.first_seed,
@@ -113,6 +119,8 @@ def build_parser(*, list_studies: bool = True) -> argparse.ArgumentParser:
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     st.add_argument("name", nargs="?", help="the study (see --list)")
     st.add_argument("--list", action="store_true", help="name every study with its one-line description")
+    st.add_argument("--status", action="store_true",
+                    help="print the state of each run in the store (Markdown) and exit; starts and writes nothing")
     st.add_argument("--quick", action="store_true", help="the study's quick preset (minutes)")
     st.add_argument("--seeds", type=int, default=None, help="number of seeds (default: the preset's)")
     st.add_argument("--first-seed", type=int, default=None,

@@ -35,7 +35,8 @@ from studies.jobs import job_kind
 from studies.spec import REPORT_SEED_MIN, STUDIES, RunSpec, Study
 from studies.store import LOCK_FILE, RunStore, StoredRun
 
-__all__ = ["execute_runs", "run_study", "study_names", "get_study", "RunsFailed", "STORE_FOLDER"]
+__all__ = ["execute_runs", "run_study", "study_status", "format_status", "study_names", "get_study", "RunsFailed",
+           "STORE_FOLDER"]
 
 STORE_FOLDER = "runs"
 """The run store's folder inside a study's ``--out`` (shared by every study written there)."""
@@ -386,6 +387,116 @@ def _check_out(out: str | os.PathLike) -> Path:
     return path
 
 
+def _checked_study(name: str, quick: bool, seeds: int | None, first_seed: int | None) -> tuple[Study, list[RunSpec]]:
+    study = get_study(name)
+    if seeds is not None:
+        check_positive("seeds", seeds, integer=True)
+    if first_seed is not None:
+        check_positive("first_seed", first_seed, strict=False, integer=True)
+    specs = list(study.build(quick, seeds, first_seed))
+    if not specs:
+        raise ValueError(f"study {name!r} built no runs")
+    return study, specs
+
+
+def _locked(folder: Path) -> bool:
+    """Whether a process holds the run folder's lock (:func:`_run_task`), i.e. the run is being computed."""
+    path = folder / LOCK_FILE
+    if not path.is_file():
+        return False
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - no flock (Windows)
+        return False
+    with open(path, "a") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        fcntl.flock(lock, fcntl.LOCK_UN)
+    return False
+
+
+def study_status(
+    name: str,
+    *,
+    out: str | os.PathLike,
+    quick: bool = False,
+    seeds: int | None = None,
+    first_seed: int | None = None,
+) -> list[dict[str, Any]]:
+    """The state of every run of a study in the run store ``out/runs``, without starting or writing anything.
+
+    Parameters
+    ----------
+    name : str
+        A registered study (:func:`study_names`).
+    out : str or path-like
+        Output root, as given to :func:`run_study`.
+    quick, seeds, first_seed
+        The preset and seeds, as given to :func:`run_study`.
+
+    Returns
+    -------
+    list of dict
+        One row per distinct run, in the study's order: its tags (``env``, ``method``, ``seed``, ...),
+        ``folder`` (the run folder's name), ``state`` (one of :data:`studies.store.STATES`, or ``"running"``
+        while a process holds the run's lock) and ``error`` (the first line of a failed or foreign run's
+        error, else empty).
+    """
+    _, specs = _checked_study(name, quick, seeds, first_seed)
+    root = Path(out)
+    if root.exists() and not root.is_dir():
+        raise ValueError(f"out {root} is a file; give the folder the study writes into (e.g. --out runs)")
+    store = RunStore(root / STORE_FOLDER)
+    rows, seen = [], set()
+    for spec in specs:
+        run = store.entry(spec)
+        if run.identity in seen:
+            continue
+        seen.add(run.identity)
+        state = store.state(run)
+        error = store.failure(run) if state in ("failed", "foreign") else None
+        if state in ("new", "partial") and _locked(run.folder):
+            state = "running"
+        rows.append({**run.tags, "method": run.tags.get("method", run.kind), "folder": run.folder.name,
+                     "state": state, "error": _first_line(error or "")})
+    return rows
+
+
+def format_status(name: str, rows: Sequence[dict[str, Any]]) -> str:
+    """:func:`study_status` as Markdown: a count per state, then one table row per run.
+
+    Parameters
+    ----------
+    name : str
+        The study's name (the heading).
+    rows : sequence of dict
+        The rows of :func:`study_status`.
+
+    Returns
+    -------
+    str
+        The Markdown text.
+    """
+    from studies.store import STATES
+
+    order = (*STATES, "running")
+    counts = {s: sum(r["state"] == s for r in rows) for s in order}
+    head = ", ".join(f"{counts[s]} {s}" for s in order if counts[s])
+    fixed = ("env", "method", "seed", "folder", "state", "error")
+    varying = [k for k in dict.fromkeys(k for r in rows for k in r)
+               if k not in fixed and len({str(r.get(k, "")) for r in rows}) > 1]
+    columns = ["env", "method", *varying, "seed"]
+    lines = [f"# {name}: {counts['done']} of {len(rows)} runs done ({head})", "",
+             "| " + " | ".join([*columns, "run", "state"]) + " |", "|---" * (len(columns) + 2) + "|"]
+    for r in rows:
+        state = f"{r['state']}: {r['error']}" if r["error"] else r["state"]
+        cells = ["" if r.get(c) is None else str(r.get(c, "")) for c in columns]
+        lines.append("| " + " | ".join([*cells, r["folder"], state]) + " |")
+    return "\n".join(lines)
+
+
 def run_study(
     name: str,
     *,
@@ -428,19 +539,12 @@ def run_study(
     """
     from studies.report import write_report
 
-    study = get_study(name)
-    if seeds is not None:
-        check_positive("seeds", seeds, integer=True)
-    if first_seed is not None:
-        check_positive("first_seed", first_seed, strict=False, integer=True)
+    study, specs = _checked_study(name, quick, seeds, first_seed)
     if workers is not None:
         check_positive("workers", workers, integer=True)
     check_choice("backend", backend, ("local", "ray"))
     if address is not None and backend != "ray":
         raise ValueError("address is only used with backend 'ray' (add --backend ray, or drop --address)")
-    specs = list(study.build(quick, seeds, first_seed))
-    if not specs:
-        raise ValueError(f"study {name!r} built no runs")
     root = _check_out(out)
     store = RunStore(root / STORE_FOLDER)
     entries = [store.entry(s) for s in specs]

@@ -269,3 +269,35 @@ def test_ray_backend_on_a_cluster_at_an_address(tmp_path):
         shutil.rmtree(short, ignore_errors=True)
     local = run_study("test-cliff-ray-address", out=tmp_path / "local", workers=1, log=lambda s: None)
     assert (folder / "results.csv").read_bytes() == (local / "results.csv").read_bytes()
+
+
+def test_status_reports_each_run_and_writes_nothing(tmp_path, capsys):
+    import fcntl
+
+    from studies.cli import main
+    from studies.runner import format_status, study_status
+
+    _study("test-status", episodes=5, seeds=2)
+    rows = study_status("test-status", out=tmp_path)
+    assert [r["state"] for r in rows] == ["new"] * 4 and not tmp_path.joinpath("runs").exists()
+    store = RunStore(tmp_path / "runs")
+    done, held, bad = (RunSpec("train", _train(a, s, 5, h)) for a, s, h in
+                       (("q-learning", 100, None), ("dyna-mpc", 100, 2), ("dyna-mpc", 101, 2)))
+    execute_runs([done], store, log=lambda s: None)
+    store.claim(store.entry(held))
+    store.claim(store.entry(bad))
+    store.record_failure(store.entry(bad), "ValueError: boom\ntraceback")
+    with open(store.entry(held).folder / ".lock", "a") as lock:  # a process computing this run holds its lock
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        states = {(r["method"], r["seed"]): (r["state"], r["error"]) for r in study_status("test-status",
+                                                                                            out=tmp_path)}
+        assert states == {("q-learning", 100): ("done", ""), ("q-learning", 101): ("new", ""),
+                          ("dyna-mpc", 100): ("running", ""), ("dyna-mpc", 101): ("failed", "ValueError: boom")}
+    assert study_status("test-status", out=tmp_path)[2]["state"] == "new"  # the lock released: not running
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    assert main(["study", "test-status", "--status", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert out.splitlines()[0] == "# test-status: 1 of 4 runs done (2 new, 1 done, 1 failed)"
+    assert "| CliffWalking-v1 | dyna-mpc | 2 | tabular | 101 |" in out and "failed: ValueError: boom" in out
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before  # nothing written
+    assert format_status("x", []).startswith("# x: 0 of 0 runs done")
