@@ -49,7 +49,7 @@ from mpc_bridge.envs import env_spec, make_env
 from mpc_bridge.envs.registry import find_env_spec, register_env_spec
 from mpc_bridge.io import atomic_write, atomic_write_text, read_csv, read_json, write_csv
 from studies.jobs import EVAL_COLUMNS, register_job
-from studies.spec import REPORT_SEED_MIN, RunSpec, Study, register_study
+from studies.spec import REPORT_SEED_MIN, RunSpec, Study, dqn_exploration, register_study
 
 __all__ = [
     "STUDY", "build", "FULL", "QUICK", "SETTINGS", "QUICK_SETTINGS", "Setting", "ProcessNoise", "make_setting_env",
@@ -929,7 +929,7 @@ def train_options(env_id: str, algo: str, steps: int, seed: int, setting: Settin
     mpc_algo, _, horizon, preset = LEARNERS[env_id]
     overrides: dict[str, Any] = {}
     if env_id == CARTPOLE and not quick:  # the sample-efficiency study's exploration rule for the tuned DQN
-        overrides["eps_decay_steps"] = max(0, int(0.16 * steps) - 1000)
+        overrides.update(dqn_exploration(steps))
     if quick:
         overrides["learning_starts"] = 100
     opts: dict[str, Any] = {"env_id": env_id, "algo": algo, "steps": int(steps), "seed": int(seed),

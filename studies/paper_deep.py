@@ -33,7 +33,7 @@ import numpy as np
 from mpc_bridge.checks import check_choice, check_positive
 from mpc_bridge.io import atomic_write, read_csv, read_json, write_csv
 from studies.jobs import EVAL_COLUMNS, register_job
-from studies.spec import REPORT_SEED_MIN, RunSpec, Study, register_study
+from studies.spec import REPORT_SEED_MIN, RunSpec, Study, dqn_exploration, register_study
 
 __all__ = ["Row", "PAPER_STUDIES", "UAV", "gate_fraction", "gate_never_opened", "deep_report", "build_study",
            "UAV_FLIGHT_COLUMNS", "BEST_CONSTANT_ACTION", "claims_of"]
@@ -140,7 +140,7 @@ def _cartpole_rows(quick: bool) -> list[Row]:
 def _tuned_rows(env: str, base: str, mpc: str, steps: int, every: int) -> list[Row]:
     """The tuned rows: ``sample-efficiency``'s runs (preset buffer and 5k) plus the joint model."""
     b = {"steps": steps, "eval_every": every, "eval_episodes": 10}
-    over = {"eps_decay_steps": max(0, int(0.16 * steps) - 1000)} if base == "dqn" else {}
+    over = dqn_exploration(steps) if base == "dqn" else {}
     rows = []
     for buf, what in ((None, ""), (5000, " buffer 5k")):
         rows.append(Row(f"{base.upper()}{what} (tuned)", env, base, "tuned", None, "separate", buf, over, b,

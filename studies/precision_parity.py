@@ -18,12 +18,14 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from studies.spec import REPORT_SEED_MIN, RunSpec, Study, register_study
+from studies.sample_efficiency import FULL as SAMPLE_EFFICIENCY_FULL
+from studies.spec import REPORT_SEED_MIN, RunSpec, Study, dqn_exploration, register_study
 
 __all__ = ["STUDY", "build", "grid", "FULL", "QUICK", "parity_report"]
 
-FULL = {"seeds": 5, "Pendulum-v1": (20_000, 500), "CartPole-v1": (50_000, 2000), "eval_episodes": 10}
-"""The full preset: seed count, per env (steps, eval_every), evaluation episodes (the sample-efficiency one)."""
+FULL = SAMPLE_EFFICIENCY_FULL
+"""The full preset: the ``sample-efficiency`` study's (seed count, per env (steps, eval_every), evaluation
+episodes), so that the fp32 runs are that study's."""
 QUICK = {"seeds": 1, "Pendulum-v1": (200, 200), "CartPole-v1": (200, 200), "eval_episodes": 1,
          "overrides": {"learning_starts": 100, "gate_every": 50, "eps_m": 10.0, "ramp_updates": 50}}
 """The ``--quick`` preset: quick networks, 100 updates per run with the model gate open."""
@@ -73,7 +75,7 @@ def build(quick: bool, seeds: int | None, first_seed: int | None = None) -> list
             steps, every = preset[env]
             overrides: dict[str, Any] = dict(preset.get("overrides", {}))
             if env == "CartPole-v1" and not quick:  # the sample-efficiency study's exploration schedule
-                overrides["eps_decay_steps"] = max(0, int(0.16 * steps) - 1000)
+                overrides.update(dqn_exploration(steps))
             if precision != "fp32":  # fp32 is the default: the runs stay those of sample-efficiency
                 overrides["precision"] = precision
             options = {"env_id": env, **opts, "steps": steps, "seed": seed, "eval_every": every,

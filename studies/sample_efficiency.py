@@ -17,7 +17,7 @@ from __future__ import annotations
 from typing import Any
 
 from studies.jobs import JOBS
-from studies.spec import REPORT_SEED_MIN, RunSpec, Study, register_study
+from studies.spec import REPORT_SEED_MIN, RunSpec, Study, dqn_exploration, register_study
 
 __all__ = ["STUDY", "build", "grid", "FULL", "QUICK"]
 
@@ -73,7 +73,7 @@ def build(quick: bool, seeds: int | None, first_seed: int | None = None) -> list
             opts = dict(opts)
             label = opts.pop("_method", None)
             if kind == "train":
-                overrides = {"eps_decay_steps": max(0, int(0.16 * steps) - 1000)} if env == CARTPOLE else {}
+                overrides = dqn_exploration(steps) if env == CARTPOLE else {}
                 options = {"env_id": env, **{k: v for k, v in opts.items() if v is not None}, "steps": steps,
                            "seed": seed, "eval_every": every, "eval_episodes": preset["eval_episodes"],
                            "quick": quick, "overrides": overrides}

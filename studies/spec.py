@@ -12,10 +12,30 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["RunSpec", "Study", "STUDIES", "register_study", "REPORT_SEED_MIN", "check_jsonable"]
+__all__ = ["RunSpec", "Study", "STUDIES", "register_study", "REPORT_SEED_MIN", "check_jsonable", "dqn_exploration"]
 
 REPORT_SEED_MIN = 100
 """Seeds below this are for development and tuning: never in a results table (SPEC section 8)."""
+
+
+def dqn_exploration(steps: int) -> dict[str, int]:
+    """The tuned DQN's exploration schedule for a budget of ``steps`` env steps, as train overrides.
+
+    RL Zoo's CartPole DQN explores over 16% of the run, counted from ``learning_starts`` (1000 steps): every
+    study that trains the tuned DQN (or DQN-MPC) at a full budget uses this one rule, so their runs share
+    identities in the run store.
+
+    Parameters
+    ----------
+    steps : int
+        The run's budget in env steps.
+
+    Returns
+    -------
+    dict
+        ``{"eps_decay_steps": max(0, int(0.16 * steps) - 1000)}``.
+    """
+    return {"eps_decay_steps": max(0, int(0.16 * steps) - 1000)}
 
 
 def check_jsonable(name: str, value: Any) -> None:
