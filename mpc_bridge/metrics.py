@@ -13,7 +13,8 @@ Per run (one evaluation curve ``steps -> mean evaluation return``):
 
 "Never" has one convention: :data:`NEVER` (``nan``) per run. Across seeds, :func:`seed_summary` gives the
 median with its range over the runs that got there, plus how many never did; the median is "never" (``nan``)
-when more than half of the runs never did, since then no median step exists.
+when at least half of the runs never did (with an even count the median then lies between a step and never),
+since then no median step exists.
 
 Across seeds with intervals: :func:`iqm_interval` (interquartile mean with a 95% stratified bootstrap
 interval) and :func:`probability_of_improvement`, both computed by ``rliable`` (Agarwal et al. 2021), never
@@ -205,8 +206,8 @@ def seed_summary(values: Sequence[float]) -> dict[str, Any]:
     -------
     dict
         ``n`` (runs), ``n_never``, ``median`` (over all runs, "never" counting as later than any step: ``nan``
-        when more than half never got there), ``min`` and ``max`` (over the runs that got there; ``nan`` if
-        none did).
+        when at least half never got there, e.g. 1 of 2 or 2 of 4, since the median of an even count averages
+        a step with never), ``min`` and ``max`` (over the runs that got there; ``nan`` if none did).
     """
     v = np.asarray(values, dtype=float).ravel()
     got = v[~np.isnan(v)]

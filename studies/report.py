@@ -198,9 +198,10 @@ def _markdown(table: list[dict[str, Any]], x: str) -> str:
     for r in table:
         h, q = r["hold"], r["reach"]
         rng = "" if math.isnan(h["min"]) else f" [{_num(h['min'])}, {_num(h['max'])}]"
+        none = r["threshold"] is None  # no threshold: no run can hold or reach it ("—", not "never")
         cells = [r["env"], r["method"], _num(r["horizon"]), _num(r["model"]), _num(r["buffer_size"]) or "preset",
-                 str(r["seeds"]), ("no threshold" if r["threshold"] is None else _num(h["median"]) + rng),
-                 f"{h['n_never']}/{h['n']}", _num(q["median"]),
+                 str(r["seeds"]), ("no threshold" if none else _num(h["median"]) + rng),
+                 "" if none else f"{h['n_never']}/{h['n']}", "" if none else _num(q["median"]),
                  "{:.4g} [{:.4g}, {:.4g}]".format(*r["auc_iqm"]), _num(r["final_median"])]
         if with_base:
             if "baseline" in r:
@@ -321,7 +322,8 @@ def write_report(study: Study, entries: Sequence[StoredRun], store: RunStore, fo
     folder : pathlib.Path
         The study folder.
     development : bool, default False
-        Some seeds are below 100: the summary says it is a development table, not results.
+        Some seeds are below 100: the summary says it is a development table, not results. The report also
+        says so by itself whenever a run of ``entries`` has a seed below 100, whatever this flag is.
 
     Returns
     -------
@@ -339,6 +341,7 @@ def write_report(study: Study, entries: Sequence[StoredRun], store: RunStore, fo
                                          else r.get(k, "")) for k in RUN_COLUMNS} for r in runs], RUN_COLUMNS)
     table = summary_rows(runs, x=x, baselines=dict(study.baselines))
     seeds = sorted({r["seed"] for r in runs if isinstance(r["seed"], int)})
+    development = bool(development) or any(s < REPORT_SEED_MIN for s in seeds)
     head = [f"# {study.name}", "", study.description, ""]
     if development:
         head += [f"**DEVELOPMENT: seeds below {REPORT_SEED_MIN} ({_num(seeds[0])}..); this is no results table "
@@ -347,10 +350,11 @@ def write_report(study: Study, entries: Sequence[StoredRun], store: RunStore, fo
     head += [f"Runs: {done} of {len(runs)} done; seeds {', '.join(map(str, seeds))}."
              + (f" Full preset: {study.cpu_hours}." if study.cpu_hours else ""), "",
              "First hold (headline): the first evaluation after which every later one stays at or above the env's "
-             "threshold (`mpc_bridge.envs.registry`); never = not within the run, and a median is never when more "
-             "than half never hold. AUC = mean evaluation return over the run; IQM and P(improvement) with 95% "
-             "stratified bootstrap intervals from rliable (`mpc_bridge.metrics`). 'AUC better?' reads P against "
-             "0.5: agrees / disagrees / inconclusive.", ""]
+             "threshold (`mpc_bridge.envs.registry`); never = not within the run, and a median is never when at "
+             "least half never hold (with an even count the median then lies between a step and never); no "
+             "threshold: no hold or reach (—). AUC = mean evaluation return over the run; IQM and P(improvement) "
+             "with 95% stratified bootstrap intervals from rliable (`mpc_bridge.metrics`). 'AUC better?' reads P "
+             "against 0.5: agrees / disagrees / inconclusive.", ""]
     text = "\n".join(head) + "\n" + _markdown(table, x)
     failed = {r["_run"].name: r["error"] for r in runs if r["status"] == "failed"}
     gate_closed = [r["_run"].name for r in runs if r["status"] == "done" and r["_run"].kind == "train"

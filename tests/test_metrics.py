@@ -136,3 +136,40 @@ def test_intervals_leave_the_global_numpy_generator_alone():
     iqm_interval({"x": np.arange(10.0)})
     probability_of_improvement(np.arange(5.0), np.arange(5.0) + 0.5)
     assert np.random.rand() == expected  # noqa: NPY002
+
+
+def test_threshold_edge_cases_by_hand():
+    # reached only at the last evaluation: reach and hold are that step (SPEC 8: every later one, none, holds)
+    assert first_reach([0, 1, 2], [0, 0, 9], 5) == 2 and first_hold([0, 1, 2], [0, 0, 9], 5) == 2
+    # a single point, above / below / exactly at the threshold
+    assert first_hold([7], [5], 5) == 7 and first_reach([7], [5], 5) == 7
+    assert math.isnan(first_hold([7], [4.999], 5)) and math.isnan(first_reach([7], [4.999], 5))
+    # an empty curve never gets there
+    assert math.isnan(first_hold([], [], 5)) and math.isnan(first_reach([], [], 5))
+    # unsorted x: the curve is read in x order (reach 1 then a dip at 2, held from 3)
+    assert first_reach([3, 1, 2, 4], [9, 9, 0, 9], 5) == 1 and first_hold([3, 1, 2, 4], [9, 9, 0, 9], 5) == 3
+    # a nan return never reaches and breaks a hold; a nan step is refused
+    assert math.isnan(first_reach([0, 1], [math.nan, math.nan], 5))
+    with pytest.raises(ValueError, match="steps must be finite"):
+        first_hold([0, math.nan], [9, 9], 5)
+    # equal x (two evaluations within one episode on the episode axis): read in the order given, which is the
+    # order of evaluation, so the hold starts at the later evaluation's episode count
+    assert first_hold([0, 3, 3, 5], [0, 0, 9, 9], 5) == 3
+    m = curve_metrics([4, 0, 2], [30.0, 10.0, 20.0], 25)
+    assert m == {"first_reach": 4.0, "first_hold": 4.0, "auc": 20.0, "final": 30.0}  # final is the last in x
+
+
+def test_seed_summary_median_is_never_from_half_never_with_an_even_count():
+    # the median of an even count averages the two middle runs: with half of them never, that is never
+    assert math.isnan(seed_summary([1000, NEVER])["median"])
+    assert math.isnan(seed_summary([1000, 2000, NEVER, NEVER])["median"])
+    assert seed_summary([1000, 2000, 3000, NEVER])["median"] == 2500.0
+    assert seed_summary([1000, 2000, NEVER])["median"] == 2000.0  # odd count: fewer than half never
+
+
+def test_probability_of_improvement_direction_and_seed():
+    worse, better = np.array([1.0, 2.0, 3.0]), np.array([10.0, 20.0, 30.0])
+    assert probability_of_improvement(better, worse) == (1.0, 1.0, 1.0)  # P(X > Y) with X the first argument
+    assert probability_of_improvement(worse, better) == (0.0, 0.0, 0.0)
+    x, y = np.array([1.0, 4.0, 6.0, 9.0, 2.0]), np.array([3.0, 5.0, 7.0, 0.5, 8.0])
+    assert probability_of_improvement(x, y, seed=5) == probability_of_improvement(x, y, seed=5)

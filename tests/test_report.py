@@ -1,0 +1,234 @@
+"""The study report (``studies.report``) on a synthetic run store, every number against a hand computation.
+
+Fake evaluation curves are written straight into a temporary run store (no training): 2 methods x 2 buffer
+sizes x 3 seeds on CartPole-v1 (threshold 475), one run of an env without a threshold, a failed and an
+unfinished run whose curves would change every number if they counted. The expected first hold, first reach,
+AUC and final return of each curve are worked out by hand below; the across-seed numbers come from numpy /
+scipy and from closed forms of the bootstrap on three runs (see :func:`test_summary_table_matches_hand_computation`).
+"""
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from mpc_bridge.io import read_csv, write_csv
+from studies.jobs import EVAL_COLUMNS, register_job
+from studies.report import RESULT_COLUMNS, write_report
+from studies.spec import RunSpec, Study
+from studies.store import RunStore
+
+ENV, NO_THRESHOLD = "CartPole-v1", "mpc_bridge/UAVObstacle-v0"
+STEPS = [0, 1000, 2000, 3000, 4000]
+EPISODES = [0, 40, 70, 90, 100]
+
+# (method, buffer, seed) -> (returns at STEPS, first reach, first hold, auc, final), by hand (threshold 475)
+CURVES = {
+    ("base", "", 100): ([10, 200, 480, 300, 490], 2000, 4000, 1480 / 5, 490),  # holds at the last evaluation only
+    ("base", "", 101): ([10, 100, 200, 300, 400], None, None, 1010 / 5, 400),  # never
+    ("base", "", 102): ([20, 480, 490, 500, 500], 1000, 1000, 1990 / 5, 500),
+    ("mpc", "", 100): ([500, 500, 500, 500, 500], 0, 0, 500, 500),  # holds from the first evaluation
+    ("mpc", "", 101): ([100, 475, 475, 476, 500], 1000, 1000, 2026 / 5, 500),  # ties at the threshold hold
+    ("mpc", "", 102): ([100, 480, 470, 480, 480], 1000, 3000, 2010 / 5, 480),  # a dip: reach before hold
+    ("base", 5000, 100): ([400] * 5, None, None, 400, 400),
+    ("base", 5000, 101): ([300] * 5, None, None, 300, 300),
+    ("base", 5000, 102): ([450] * 5, None, None, 450, 450),
+    ("mpc", 5000, 100): ([350] * 5, None, None, 350, 350),
+    ("mpc", 5000, 101): ([420] * 5, None, None, 420, 420),
+    ("mpc", 5000, 102): ([480] * 5, 0, 0, 480, 480),
+}
+
+
+def _tags(options):
+    return {"env": options["env_id"], "method": options["algo"], "horizon": options.get("horizon", ""),
+            "model": "", "buffer_size": options.get("buffer_size", ""), "seed": options["seed"]}
+
+
+def _never_run(options, folder):  # the runs are written by hand; nothing executes them
+    raise AssertionError("not executed")
+
+
+register_job("fake-curve", _never_run, tags=_tags)
+
+
+def _spec(method, buffer, seed, env=ENV):
+    options = {"env_id": env, "algo": method, "seed": seed}
+    if buffer != "":
+        options["buffer_size"] = buffer
+    if method == "mpc":
+        options["horizon"] = 2
+    return RunSpec("fake-curve", options)
+
+
+def _write(store, spec, returns, *, state="done"):
+    run = store.entry(spec)
+    store.claim(run)
+    write_csv(run.folder / "eval.csv",
+              [{"step": s, "episode": e, "eval_return_mean": r, "eval_return_std": 1.0}
+               for s, e, r in zip(STEPS, EPISODES, returns)], EVAL_COLUMNS)
+    if state == "done":
+        store.finish(run, {})
+    elif state == "failed":
+        store.record_failure(run, "RuntimeError: boom")
+    return run
+
+
+def _store(tmp_path, seeds=(100, 101, 102), extra=True):
+    store = RunStore(tmp_path / "runs")
+    specs = []
+    for (method, buffer, seed), (returns, *_) in CURVES.items():
+        spec = _spec(method, buffer, seed - 100 + seeds[0])
+        _write(store, spec, returns)
+        specs.append(spec)
+    if extra:
+        specs.append(_spec("ref", "", seeds[0], env=NO_THRESHOLD))
+        _write(store, specs[-1], [-30, -20, -10, -10, -10])
+        # a failed and an unfinished run of "mpc": curves at 0 that would drag every mpc number down
+        specs.append(_spec("mpc", "", 103))
+        _write(store, specs[-1], [0] * 5, state="failed")
+        specs.append(_spec("mpc", "", 104))
+        _write(store, specs[-1], [0] * 5, state="partial")
+    return store, specs
+
+
+def _table(text):
+    lines = [ln for ln in text.splitlines() if ln.startswith("| ")]
+    head = [c.strip() for c in lines[0].strip("|").split("|")]
+    return [dict(zip(head, (c.strip() for c in ln.strip("|").split("|")))) for ln in lines[1:]
+            if not ln.startswith("|---")]
+
+
+def _row(table, env, method, buffer):
+    (row,) = [r for r in table if r["env"] == env and r["method"] == method and r["buffer"] == buffer]
+    return row
+
+
+def _g(v):
+    return "never" if v is None else f"{float(v):.4g}"
+
+
+def _median_never_last(values):
+    ranked = sorted(math.inf if v is None else v for v in values)
+    m = float(np.median(ranked))
+    return None if math.isinf(m) else m
+
+
+@pytest.fixture(scope="module")
+def step_report(tmp_path_factory):
+    """The step-axis report of the full synthetic store, written once for the tests that read it."""
+    return _report(tmp_path_factory.mktemp("report"))
+
+
+def _report(tmp_path, x_axis="step", **kwargs):
+    store, specs = _store(tmp_path, **kwargs)
+    study = Study("synthetic", "two methods, two buffers, three seeds", lambda q, n, f: specs, x_axis=x_axis,
+                  baselines={"mpc": "base"})
+    entries = [store.entry(s) for s in specs]
+    folder = tmp_path / "study"
+    failed = write_report(study, entries, store, folder)
+    return folder, failed, entries
+
+
+def test_results_csv_is_tidy_and_holds_only_done_runs(step_report):
+    folder, failed, entries = step_report
+    rows = read_csv(folder / "results.csv")
+    assert list(rows[0]) == list(RESULT_COLUMNS)
+    assert len(rows) == (len(CURVES) + 1) * len(STEPS)  # one row per done run x evaluation point
+    keys = [(r["env"], r["method"], r["buffer_size"], r["seed"], r["step"]) for r in rows]
+    assert len(set(keys)) == len(keys)
+    for (method, buffer, seed), (returns, *_) in CURVES.items():
+        got = [(int(r["step"]), int(r["episode"]), float(r["eval_return"])) for r in rows
+               if r["method"] == method and r["buffer_size"] == str(buffer) and r["seed"] == str(seed)]
+        assert got == list(zip(STEPS, EPISODES, map(float, returns)))
+    assert {r["seed"] for r in rows} == {"100", "101", "102"}  # the failed (103) and unfinished (104) runs: out
+    status = {r["seed"]: r["status"] for r in read_csv(folder / "runs.csv") if r["method"] == "mpc"}
+    assert status == {"100": "done", "101": "done", "102": "done", "103": "failed", "104": "not finished"}
+    assert list(failed) == [entries[-2].name] and "boom" in failed[entries[-2].name]
+    summary = (folder / "summary.md").read_text()
+    assert "## Failed runs" in summary and "## Unfinished runs" in summary
+    assert "Runs: 13 of 15 done" in summary and "DEVELOPMENT" not in summary
+
+
+def test_runs_csv_metrics_match_hand_computation(step_report):
+    folder, _, _ = step_report
+    runs = {(r["method"], r["buffer_size"], int(r["seed"])): r for r in read_csv(folder / "runs.csv")
+            if r["status"] == "done" and r["env"] == ENV}
+    assert len(runs) == len(CURVES)
+    for (method, buffer, seed), (returns, reach, hold, auc, final) in CURVES.items():
+        r = runs[(method, str(buffer), seed)]
+        for col, want in (("first_reach", reach), ("first_hold", hold)):
+            assert (math.isnan(float(r[col])) if want is None else float(r[col]) == want), (method, buffer, seed, col)
+        assert float(r["auc"]) == pytest.approx(auc) == pytest.approx(np.mean(returns))
+        assert float(r["final"]) == final and float(r["threshold"]) == 475.0
+
+
+def test_summary_table_matches_hand_computation(step_report):
+    folder, _, _ = step_report
+    table = _table((folder / "summary.md").read_text())
+    assert len(table) == 5  # 4 CartPole configurations and the reference row
+    for method, buffer in itertools.product(("base", "mpc"), ("", 5000)):
+        runs = [v for k, v in CURVES.items() if k[:2] == (method, buffer)]
+        row = _row(table, ENV, method, str(buffer) if buffer else "preset")
+        assert row["seeds"] == "3"
+        holds = [c[2] for c in runs]
+        got = [c for c in holds if c is not None]
+        rng = f" [{_g(min(got))}, {_g(max(got))}]" if got else ""
+        assert row["first hold (steps): median [min, max]"] == _g(_median_never_last(holds)) + rng
+        assert row["never held"] == f"{holds.count(None)}/3"
+        assert row["first reach: median"] == _g(_median_never_last([c[1] for c in runs]))
+        # IQM of three runs is their mean (scipy's 25% trimmed mean cuts none of three); its percentile
+        # bootstrap interval on three runs is [min, max]: the all-lowest resample has probability 1/27 > 2.5%
+        aucs = np.array([c[3] for c in runs])
+        assert stats.trim_mean(aucs, 0.25) == pytest.approx(aucs.mean())
+        assert row["AUC: IQM [95% CI]"] == f"{aucs.mean():.4g} [{aucs.min():.4g}, {aucs.max():.4g}]"
+        assert row["final: median"] == _g(np.median([c[4] for c in runs]))
+
+    # mpc at the preset buffer against base at the preset buffer: every mpc AUC above every base one
+    row = _row(table, ENV, "mpc", "preset")
+    assert row["baseline"] == "base"
+    assert row["first hold / baseline's"] == f"{1000 / 4000:.2f}x"  # medians 1000 (0, 1000, 3000) / 4000
+    assert row["P(AUC > baseline) [95% CI]"] == "1.00 [1.00, 1.00]" and row["AUC better?"] == "agrees"
+    # mpc at 5000 against base at 5000 (same buffer first), not base at the preset buffer (which gives 8/9)
+    row = _row(table, ENV, "mpc", "5000")
+    assert row["baseline"] == "base buffer 5000"
+    assert row["first hold / baseline's"] == "—"  # both medians never
+    x, y = np.array([350.0, 420.0, 480.0]), np.array([400.0, 300.0, 450.0])
+    wins = np.mean([(a > b) + 0.5 * (a == b) for a, b in itertools.product(x, y)])  # P(X > Y), X the method
+    assert wins == pytest.approx(6 / 9)
+    p, lo, hi = (float(v) for v in row["P(AUC > baseline) [95% CI]"].replace("[", "").replace("]", "")
+                 .replace(",", "").split())
+    assert p == pytest.approx(wins, abs=0.005) and 0.0 <= lo <= 0.23 and hi == 1.0  # see the exact law below
+    assert row["AUC better?"] == "inconclusive"
+    # the exact bootstrap law of P over the 27 x 27 resamples: below 0.5 with probability 0.22, 1 with 0.14
+    law = [np.mean([(a > b) + 0.5 * (a == b) for a, b in itertools.product(x[list(i)], y[list(j)])])
+           for i in itertools.product(range(3), repeat=3) for j in itertools.product(range(3), repeat=3)]
+    assert np.mean(np.array(law) < 0.5) > 0.025 and np.mean(np.array(law) == 1.0) > 0.025
+    assert _row(table, ENV, "base", "preset")["baseline"] == "—"  # a baseline has no baseline
+
+
+def test_env_without_threshold_reports_no_hold_and_no_reach(step_report):
+    # The reported bug: "no threshold" in the first-hold cell, yet "never held 1/1" and "first reach: never" next
+    # to it (paper-uav's summary, every row): without a threshold no run can hold or reach, so those say "—".
+    folder, _, _ = step_report
+    row = _row(_table((folder / "summary.md").read_text()), NO_THRESHOLD, "ref", "preset")
+    assert row["first hold (steps): median [min, max]"] == "no threshold"
+    assert row["never held"] == "—" and row["first reach: median"] == "—"
+    assert row["AUC: IQM [95% CI]"] == "-16 [-16, -16]" and row["final: median"] == "-10"
+
+
+def test_episode_axis_counts_episodes(tmp_path):
+    folder, _, _ = _report(tmp_path, x_axis="episode", extra=False)
+    table = _table((folder / "summary.md").read_text())
+    ep = dict(zip(STEPS, EPISODES))
+    row = _row(table, ENV, "mpc", "preset")  # holds at steps 0, 1000, 3000 -> episodes 0, 40, 90
+    assert row["first hold (episodes): median [min, max]"] == f"{ep[1000]} [{ep[0]}, {ep[3000]}]"
+    assert row["first hold / baseline's"] == f"{ep[1000] / ep[4000]:.2f}x"
+
+
+def test_development_seeds_are_marked_whatever_the_caller_says(tmp_path):
+    # write_report(development=False) on seeds below 100 used to print a plain results table
+    folder, _, _ = _report(tmp_path, seeds=(0, 1, 2), extra=False)
+    summary = (folder / "summary.md").read_text()
+    assert "**DEVELOPMENT: seeds below 100 (0..)" in summary
