@@ -15,7 +15,7 @@ import pytest
 from scipy import stats
 
 from mpc_bridge.io import read_csv, write_csv
-from studies.jobs import EVAL_COLUMNS, register_job
+from studies.jobs import EVAL_COLUMNS, JOBS, register_job
 from studies.report import RESULT_COLUMNS, write_report
 from studies.spec import RunSpec, Study
 from studies.store import RunStore
@@ -50,7 +50,12 @@ def _never_run(options, folder):  # the runs are written by hand; nothing execut
     raise AssertionError("not executed")
 
 
-register_job("fake-curve", _never_run, tags=_tags)
+@pytest.fixture(scope="module", autouse=True)
+def fake_kind():
+    """A job kind for hand-written run folders, registered for this module only."""
+    register_job("fake-curve", _never_run, tags=_tags)
+    yield
+    JOBS.pop("fake-curve", None)
 
 
 def _spec(method, buffer, seed, env=ENV):
@@ -116,7 +121,7 @@ def _median_never_last(values):
 
 
 @pytest.fixture(scope="module")
-def step_report(tmp_path_factory):
+def step_report(fake_kind, tmp_path_factory):
     """The step-axis report of the full synthetic store, written once for the tests that read it."""
     return _report(tmp_path_factory.mktemp("report"))
 
