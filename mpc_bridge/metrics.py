@@ -274,7 +274,8 @@ def iqm_interval(
     reps : int, default 2000
         Bootstrap replications.
     seed : int, default 0
-        Seed of the bootstrap (same seed, same interval).
+        Seed of the bootstrap (same seed, same interval). Each method is resampled in its own bootstrap from
+        this seed, so a method's interval depends on its scores only, never on the other methods of the call.
 
     Returns
     -------
@@ -286,8 +287,11 @@ def iqm_interval(
     data = {k: _scores(k, v) for k, v in scores.items()}
     if not data:
         return {}
-    point, interval = _bootstrap(data, lambda x: np.array([rm.aggregate_iqm(x)]), reps, seed)
-    return {k: (float(point[k][0]), float(interval[k][0, 0]), float(interval[k][1, 0])) for k in data}
+    out = {}
+    for k, v in data.items():  # one bootstrap per method, each from ``seed``: an interval depends on its data only
+        point, interval = _bootstrap({k: v}, lambda x: np.array([rm.aggregate_iqm(x)]), reps, seed)
+        out[k] = (float(point[k][0]), float(interval[k][0, 0]), float(interval[k][1, 0]))
+    return out
 
 
 def probability_of_improvement(

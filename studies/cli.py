@@ -166,6 +166,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"mpc-bridge {args.command}: interrupted; finished runs are kept, rerun the same command to resume",
               file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader of stdout left (``| head``): no traceback, and none at exit either
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     return 0
 
 

@@ -120,7 +120,7 @@ def compute_report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folde
     -------
     str
         A markdown section for ``summary.md``: per method the means over seeds of the per-step compute and the
-        medians (:func:`mpc_bridge.metrics.seed_summary`, never when more than half never hold) of the real
+        medians (:func:`mpc_bridge.metrics.seed_summary`, never when at least half never hold) of the real
         steps, value updates and model look-ups (thousands) spent until the greedy return holds -13.
     """
     per_run = []

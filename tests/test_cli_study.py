@@ -230,3 +230,13 @@ def test_sample_efficiency_quick(tmp_path, capsys):
     out, err = capsys.readouterr()
     assert "4 of 4 runs already done" in out and "| Pendulum-v1 | DDPG |" in out and "development run" in err
     assert results.read_bytes() == before
+
+
+def test_status_into_a_closed_pipe_is_quiet(tmp_path):
+    """``mpc-bridge study NAME --status | head -1``: the reader leaves first; no traceback (the child starts after
+    the read end is closed, so its first write meets a broken pipe)."""
+    proc = subprocess.Popen([sys.executable, "-m", "studies.cli", "study", "paper-cliffwalking", "--status",
+                             "--out", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT)
+    proc.stdout.close()
+    err = proc.communicate(timeout=120)[1].decode()
+    assert proc.returncode == 141 and "Traceback" not in err, err

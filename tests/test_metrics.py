@@ -175,9 +175,6 @@ def test_probability_of_improvement_direction_and_seed():
     assert probability_of_improvement(x, y, seed=5) == probability_of_improvement(x, y, seed=5)
 
 
-@pytest.mark.xfail(strict=True, reason="known: rliable draws every method's resamples from one seeded stream, so a "
-                   "method's interval depends on the methods before it in the call; left as is because a per-method "
-                   "seed would move committed interval ends (by up to ~10% of their width)")
 def test_a_methods_interval_does_not_depend_on_the_other_methods():
     rng = np.random.default_rng(1)
     a, b = rng.normal(size=20), rng.normal(size=20) + 1.0
