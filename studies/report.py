@@ -22,7 +22,7 @@ from mpc_bridge.metrics import curve_metrics, iqm_interval, probability_of_impro
 from studies.spec import REPORT_SEED_MIN, Study
 from studies.store import RunStore, StoredRun
 
-__all__ = ["gather", "write_report", "summary_rows", "run_metrics", "RESULT_COLUMNS", "RUN_COLUMNS", "GROUP"]
+__all__ = ["gather", "write_report", "summary_rows", "run_metrics", "RESULT_COLUMNS", "RUN_COLUMNS", "GROUP", "panels"]
 
 TAGS = ("env", "method", "horizon", "model", "buffer_size", "seed")
 RESULT_COLUMNS = ("study", *TAGS, "step", "episode", "eval_return", "eval_return_std")
@@ -233,8 +233,46 @@ def _groups(runs: list[dict], env: str) -> dict[tuple, list[dict]]:
     return groups
 
 
-def _plot(runs: list[dict], env: str, path: Path, x: str) -> None:
-    """Learning curves: median and interquartile band per configuration, at most five curves a panel."""
+def panels(keys: Sequence[tuple], baselines: dict[str, str] | None = None) -> list[list[tuple]]:
+    """The figure's small multiples: configurations grouped by their baseline, at most :data:`MAX_CURVES` each.
+
+    Each baseline configuration opens a panel with the methods compared against it (same env and buffer, as
+    the table pairs them), split into more panels (the baseline repeated) past :data:`MAX_CURVES` curves. The
+    configurations in no comparison follow, next to the first baseline as a reference, in grid order.
+
+    Parameters
+    ----------
+    keys : sequence of tuple
+        Group keys ``(env, method, horizon, model, buffer_size)`` in grid order.
+    baselines : dict, optional
+        ``method -> baseline method`` (:attr:`studies.spec.Study.baselines`).
+
+    Returns
+    -------
+    list of list of tuple
+        The panels, each a list of keys (the baseline first).
+    """
+    baselines = baselines or {}
+    out: list[list[tuple]] = []
+    placed: set[tuple] = set()
+    for base in keys:
+        members = [k for k in keys if k != base and baselines.get(k[1]) == base[1] and k[4] == base[4]
+                   and k[0] == base[0]]
+        for i in range(0, len(members), MAX_CURVES - 1):
+            out.append([base, *members[i:i + MAX_CURVES - 1]])
+        if members:
+            placed.update([base, *members])
+    rest = [k for k in keys if k not in placed]
+    ref = [out[0][0]] if out else []
+    step = MAX_CURVES - len(ref)
+    for i in range(0, len(rest), step):
+        out.append([*ref, *rest[i:i + step]])
+    return out
+
+
+def _plot(runs: list[dict], env: str, path: Path, x: str, baselines: dict[str, str] | None = None) -> None:
+    """Learning curves: median and interquartile band per configuration, grouped by baseline (:func:`panels`);
+    a configuration drawn in several panels keeps its colour in each, the others take distinct colours."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -243,30 +281,37 @@ def _plot(runs: list[dict], env: str, path: Path, x: str) -> None:
     groups = _groups(runs, env)
     keys = list(groups)
     labels = _labels(keys)
-    panels = [keys[i:i + MAX_CURVES] for i in range(0, len(keys), MAX_CURVES)]
-    cols = min(len(panels), 3)
-    nrows = math.ceil(len(panels) / cols)
+    grid = panels(keys, baselines)
+    cols = min(len(grid), 3)
+    nrows = math.ceil(len(grid) / cols)
     fig, axes = plt.subplots(nrows, cols, figsize=(5.2 * cols, 3.8 * nrows), squeeze=False, sharey=True)
-    colors = plt.get_cmap("tab10")
+    cmap = plt.get_cmap("tab10")
+    repeated = [k for k in keys if sum(k in p for p in grid) > 1]  # one colour for a curve in several panels
+    fixed = {key: cmap(i % cmap.N) for i, key in enumerate(repeated)}
     thr = _threshold(env)
-    for ax, panel in zip(axes.ravel(), panels):
+    for ax, panel in zip(axes.ravel(), grid):
         lowest = math.inf
-        for j, key in enumerate(panel):
+        free = iter(range(len(repeated), len(repeated) + len(panel)))
+        color = {key: fixed[key] if key in fixed else cmap(next(free) % cmap.N) for key in panel}
+        compared = any((baselines or {}).get(k[1]) == panel[0][1] and k[4] == panel[0][4] for k in panel[1:])
+        ax.set_title(f"against {labels[panel[0]]}" if compared else f"the others, {labels[panel[0]]} for reference"
+                     if len(grid) > 1 and panel[0] in repeated else "", fontsize=8)
+        for key in panel:
             xs = sorted({p[x] for r in groups[key] for p in r["_points"]})
             lowest = min(lowest, xs[0])
             curves = np.array([[{p[x]: p["eval_return"] for p in r["_points"]}.get(v, np.nan) for v in xs]
                                for r in groups[key]], dtype=float)
             med = np.nanmedian(curves, axis=0)
             lo, hi = np.nanpercentile(curves, 25, axis=0), np.nanpercentile(curves, 75, axis=0)
-            ax.plot(xs, med, color=colors(j), lw=1.4, label=f"{labels[key]} (n={len(curves)})")
-            ax.fill_between(xs, lo, hi, color=colors(j), alpha=0.18, lw=0)
+            ax.plot(xs, med, color=color[key], lw=1.4, label=f"{labels[key]} (n={len(curves)})")
+            ax.fill_between(xs, lo, hi, color=color[key], alpha=0.18, lw=0)
         if thr is not None:
             ax.axhline(thr, color="0.4", lw=0.8, ls="--")
         if x == "episode" and lowest > 0:
             ax.set_xscale("log")
         ax.set_xlabel("env steps" if x == "step" else "episodes")
         ax.legend(fontsize=7)
-    for ax in axes.ravel()[len(panels):]:
+    for ax in axes.ravel()[len(grid):]:
         ax.set_visible(False)
     for ax in axes[:, 0]:
         ax.set_ylabel("evaluation return (median, IQR)")
@@ -369,7 +414,7 @@ def write_report(study: Study, entries: Sequence[StoredRun], store: RunStore, fo
         text += ("\n## Model gate never opened (these runs are their baseline in disguise)\n\n"
                  + "".join(f"- {n}\n" for n in gate_closed))
     for env in sorted({r["env"] for r in runs if r["status"] == "done"}):
-        _plot(runs, env, folder / f"{env.replace('/', '_')}.png", x)
+        _plot(runs, env, folder / f"{env.replace('/', '_')}.png", x, dict(study.baselines))
         if _threshold(env) is not None:
             _plot_hold(runs, env, folder / f"{env.replace('/', '_')}_first_hold.png", x)
     if study.report is not None:

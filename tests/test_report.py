@@ -237,3 +237,23 @@ def test_development_seeds_are_marked_whatever_the_caller_says(tmp_path):
     folder, _, _ = _report(tmp_path, seeds=(0, 1, 2), extra=False)
     summary = (folder / "summary.md").read_text()
     assert "**DEVELOPMENT: seeds below 100 (0..)" in summary
+
+
+def test_figure_panels_group_each_method_with_its_baseline():
+    from studies.report import MAX_CURVES, panels
+
+    env = "Pendulum-v1"
+    k = {name: (env, m, h, "", b) for name, m, h, b in (
+        ("ddpg", "DDPG", "", ""), ("n2", "DDPG-MPC N=2", 2, ""), ("n3", "DDPG-MPC N=3", 3, ""),
+        ("ddpg5k", "DDPG", "", 5000), ("n25k", "DDPG-MPC N=2", 2, 5000), ("n35k", "DDPG-MPC N=3", 3, 5000),
+        ("sb3", "SB3 DDPG", "", ""), ("td3", "SB3 TD3", "", ""))}
+    base = {"DDPG-MPC N=2": "DDPG", "DDPG-MPC N=3": "DDPG"}
+    got = panels(list(k.values()), base)
+    assert got == [[k["ddpg"], k["n2"], k["n3"]], [k["ddpg5k"], k["n25k"], k["n35k"]],
+                   [k["ddpg"], k["sb3"], k["td3"]]]
+    # past MAX_CURVES members the baseline opens another panel; without baselines: grid order in fives
+    many = [(env, "B", "", "", "")] + [(env, f"M{i}", "", "", "") for i in range(6)]
+    got = panels(many, {f"M{i}": "B" for i in range(6)})
+    assert [len(p) for p in got] == [MAX_CURVES, 3] and all(p[0] == many[0] for p in got)
+    assert panels(many) == [many[:5], many[5:]]
+    assert all(len(p) <= MAX_CURVES for p in got)
