@@ -181,6 +181,8 @@ def _num(v: Any, digits: int = 4) -> str:
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return "never"
     if isinstance(v, float):
+        if v.is_integer() and abs(v) < 1e9:  # step and episode counts in full (14500, not 1.45e+04)
+            return str(int(v))
         return f"{v:.{digits}g}"
     return str(v)
 
