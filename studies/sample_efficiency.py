@@ -9,7 +9,7 @@ Stable-Baselines3 peers (DDPG, TD3 / DQN) as job kind ``"train-sb3"`` when stabl
 Protocol (SPEC section 8): 5 seeds from 100, Pendulum 20k steps evaluated every 500, CartPole 50k evaluated
 every 2000, each evaluation deterministic over 10 episodes; first hold is the headline, next to first reach
 and the area under the curve, with rliable intervals and the probability of improvement over the baseline
-with the same buffer. ``--quick``: 4 runs of 600 steps with the quick networks (a smoke test of the path).
+with the same buffer (the Stable-Baselines3 peers against our DDPG / DQN with the preset buffer). ``--quick``: 4 runs of 600 steps with the quick networks (a smoke test of the path).
 """
 
 from __future__ import annotations
@@ -90,6 +90,8 @@ STUDY = register_study(Study(
                 "N=2,3 on CartPole-v1, preset and 5k buffers, with the SB3 peers.",
     build=build,
     x_axis="step",
-    baselines={"DDPG-MPC N=2": "DDPG", "DDPG-MPC N=3": "DDPG", "DQN-MPC N=2": "DQN", "DQN-MPC N=3": "DQN"},
-    cpu_hours="about 3 CPU h or more (the earlier 75-run protocol with 5 evaluation episodes: 93 min on 2 cores)",
+    baselines={"DDPG-MPC N=2": "DDPG", "DDPG-MPC N=3": "DDPG", "DQN-MPC N=2": "DQN", "DQN-MPC N=3": "DQN",
+               "SB3 DDPG": "DDPG", "SB3 TD3": "DDPG", "SB3 DQN": "DQN"},  # the peers against our baselines
+    cpu_hours="6.6 h of run wall time summed over the 60 DDPG / DQN runs (two workers on a shared 2-core machine, "
+              "2026-12-15; the 15 SB3 runs are not timed)",
 ))
