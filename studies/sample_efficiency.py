@@ -9,7 +9,8 @@ Stable-Baselines3 peers (DDPG, TD3 / DQN) as job kind ``"train-sb3"`` when stabl
 Protocol (SPEC section 8): 5 seeds from 100, Pendulum 20k steps evaluated every 500, CartPole 50k evaluated
 every 2000, each evaluation deterministic over 10 episodes; first hold is the headline, next to first reach
 and the area under the curve, with rliable intervals and the probability of improvement over the baseline
-with the same buffer (the Stable-Baselines3 peers against our DDPG / DQN with the preset buffer). ``--quick``: 4 runs of 600 steps with the quick networks (a smoke test of the path).
+with the same buffer (the Stable-Baselines3 peers against our DDPG / DQN with the preset buffer). ``--quick``:
+4 runs of 600 steps with the quick networks (a smoke test of the path).
 """
 
 from __future__ import annotations
