@@ -137,5 +137,6 @@ STUDY = register_study(Study(
     baselines={"DDPG bf16": "DDPG fp32", "DDPG-MPC N=2 bf16": "DDPG-MPC N=2 fp32", "DQN bf16": "DQN fp32",
                "DQN-MPC N=2 bf16": "DQN-MPC N=2 fp32"},
     report=parity_report,
-    cpu_hours="estimated 2-4 CPU h (40 runs; the fp32 half is shared with sample-efficiency), not yet run",
+    cpu_hours="the 20 bf16 runs 0.9 h of run wall time summed (two workers, shared 2-core machine, 2026-12-15); the 20 "
+              "fp32 runs are sample-efficiency's",
 ))
