@@ -33,7 +33,7 @@ from mpc_bridge.checks import check_choice, check_positive
 from mpc_bridge.io import write_json
 from studies.jobs import job_kind
 from studies.spec import REPORT_SEED_MIN, STUDIES, RunSpec, Study
-from studies.store import LOCK_FILE, RunStore, StoredRun
+from studies.store import LOCK_FILE, STATES, RunStore, StoredRun
 
 __all__ = ["execute_runs", "run_study", "study_status", "format_status", "study_names", "get_study", "RunsFailed",
            "STORE_FOLDER"]
@@ -479,8 +479,6 @@ def format_status(name: str, rows: Sequence[dict[str, Any]]) -> str:
     str
         The Markdown text.
     """
-    from studies.store import STATES
-
     order = (*STATES, "running")
     counts = {s: sum(r["state"] == s for r in rows) for s in order}
     head = ", ".join(f"{counts[s]} {s}" for s in order if counts[s])
