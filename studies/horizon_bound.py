@@ -50,15 +50,16 @@ PAPER_N_STAR = {PENDULUM: 2, CARTPOLE: 2, UAV: 2}
 FULL: dict[str, Any] = {
     "deep_seeds": 5, "tabular_seeds": 10, "auto": True,
     "envs": {
-        PENDULUM: {"algo": "ddpg-mpc", "preset": "tuned", "steps": 20_000, "eval_every": 1000, "eval_episodes": 10},
+        PENDULUM: {"algo": "ddpg-mpc", "preset": "tuned", "steps": 20_000, "eval_every": 500, "eval_episodes": 10},
         CARTPOLE: {"algo": "dqn-mpc", "preset": "tuned", "steps": 50_000, "eval_every": 2000, "eval_episodes": 10,
                    "overrides": {"eps_decay_steps": 7000}},
         UAV: {"algo": "ddpg-mpc", "preset": "paper", "episodes": 30, "eval_every": 500, "eval_episodes": 10},
         CLIFF: {"algo": "dyna-mpc", "preset": "paper", "episodes": 500},
     },
 }
-"""The full preset (CartPole's exploration decays over 16% of the run after learning starts, as in
-``sample-efficiency``)."""
+"""The full preset. Pendulum and CartPole follow ``sample-efficiency``'s protocol (Pendulum evaluated every 500
+steps; CartPole's exploration decays over 16% of the run after learning starts), so its N = 2 and N = 3 runs are
+that study's, shared through the run store."""
 QUICK: dict[str, Any] = {
     "deep_seeds": 1, "tabular_seeds": 1, "auto": True, "horizons": (1, 2),
     "envs": {
@@ -254,7 +255,10 @@ def bound_table(runs: list[dict[str, Any]], points: list[dict[str, Any]]) -> tup
         # the bound is about a policy-improvement step: points where the greedy policy did not move (eps_pi = 0:
         # before learning starts, or after convergence) bound nothing and are counted apart
         fixed_pts = [p for p in defined if p["eps_pi"] > 0]
-        d: dict[str, Any] = {"points": len(fixed_pts), "still": len(defined) - len(fixed_pts)}
+        # runs shared from a study made before proxy logging carry no proxies.csv: their AUC and first hold count
+        unlogged = sum(1 for r in done if r["horizon"] != "auto" and not (Path(r["folder"]) / "proxies.csv").is_file())
+        d: dict[str, Any] = {"points": len(fixed_pts), "still": len(defined) - len(fixed_pts), "unlogged": unlogged,
+                             "fixed_runs": sum(1 for r in done if r["horizon"] != "auto")}
         if fixed_pts:
             gamma = float(np.median([p["gamma"] for p in fixed_pts]))
             med = {k: float(np.median([p[k] for p in fixed_pts])) for k in ("eps_m", "eps_pi", "eps_m_prime")}
@@ -422,6 +426,10 @@ def _env_text(env: str, d: dict[str, Any]) -> str:
                      f"greedy policy moved, eps_pi > 0; {d['still']} more points had eps_pi = 0), median [IQR]: "
                      + ", ".join(f"{k} {_num(med[k])} [{_num(q[k][0])}, {_num(q[k][1])}]"
                                  for k in ("eps_m", "eps_pi", "eps_m_prime")) + f"; gamma {d['gamma']:g}.")
+        if d["unlogged"]:
+            lines.append(f"{d['unlogged']} of the {d['fixed_runs']} fixed-N runs logged no proxies (shared from a "
+                         "study run before proxy logging existed): their AUC and first hold count, their proxies do "
+                         "not.")
         share = ", ".join(f"N={n} at {round(s * d['points'])}" for n, s in zip(HORIZONS, d["share_C_prime"]) if s > 0)
         ones = round(d["share_C"][0] * d["points"])
         lines += ["", f"- argmin of equ15 as printed: **N = {d['argmin_C']}** (N = 1 at {ones} of the {d['points']} "

@@ -76,8 +76,10 @@ class StoredRun:
 
     @property
     def name(self) -> str:
-        """A short human name: ``method seed=S (folder)``."""
-        return f"{self.tags.get('method', self.kind)} seed={self.tags.get('seed', '?')} ({self.folder.name})"
+        """A short human name: ``env method seed=S (folder)`` (the env when the run has one: one method name can
+        run on several envs of a study)."""
+        env = f"{self.tags['env']} " if self.tags.get("env") else ""
+        return f"{env}{self.tags.get('method', self.kind)} seed={self.tags.get('seed', '?')} ({self.folder.name})"
 
 
 def _is_done(folder: Path) -> bool:

@@ -81,3 +81,29 @@ def test_quick_study_writes_bound_csv_summary_and_figures(tmp_path, capsys):
     assert "horizon='auto'" in text and any(r["N"] == "auto" for r in rows)
     proxies = read_csv(folder / "proxies.csv")
     assert {r["env"] for r in proxies} == {"Pendulum-v1", "CliffWalking-v1"}
+
+
+def test_a_shared_run_without_proxies_counts_for_auc_not_for_the_bound(tmp_path):
+    from mpc_bridge.io import write_csv
+    from studies.horizon_bound import _env_text, _proxy_points, bound_table
+
+    runs = []
+    for n in (1, 2):
+        for seed in (100, 101):
+            folder = tmp_path / f"n{n}-s{seed}"
+            folder.mkdir()
+            if (n, seed) != (2, 101):  # the one run made before proxy logging
+                write_csv(folder / "proxies.csv", [
+                    {"step": s, "episode": 0, "gamma": 0.9, "eps_m": 0.1 * n, "eps_pi": 0.05, "slope": 0.5,
+                     "eps_m_prime": 0.1 * n + 0.025, "gate": True, "horizon": n, "argmin_C": 1, "argmin_C_prime": 2}
+                    for s in (500, 1000)])
+            runs.append({"env": "E", "horizon": n, "seed": seed, "status": "done", "folder": str(folder),
+                         "auc": float(n + seed), "first_hold": float("nan")})
+    points = _proxy_points(runs)
+    assert len(points) == 6
+    rows, digest = bound_table(runs, points)
+    d = digest["E"]
+    assert (d["unlogged"], d["fixed_runs"], d["points"]) == (1, 4, 6)
+    assert [r["runs"] for r in rows if r["N"] in (1, 2)] == [2, 2]  # both N = 2 runs count for the AUC
+    assert d["auc"]["2"].tolist() == [102.0, 103.0]
+    assert "1 of the 4 fixed-N runs logged no proxies" in _env_text("E", d)
