@@ -280,7 +280,8 @@ def bound_table(runs: list[dict[str, Any]], points: list[dict[str, Any]]) -> tup
         auc = {k: v for k, v in auc.items() if v.size}
         iqm = iqm_interval(auc) if auc else {}
         holds = {str(n): seed_summary([_f(r.get("first_hold")) for r in done if r["horizon"] == n]) for n in labels}
-        d.update(iqm=iqm, holds=holds, auc=auc)
+        hold_values = {str(n): [_f(r.get("first_hold")) for r in done if r["horizon"] == n] for n in labels}
+        d.update(iqm=iqm, holds=holds, auc=auc, hold_values=hold_values)
         fixed_iqm = {k: v for k, v in iqm.items() if k != "auto"}
         if fixed_iqm:
             order = sorted(fixed_iqm, key=lambda k: -fixed_iqm[k][0])
@@ -374,19 +375,20 @@ def _plot(env: str, d: dict[str, Any], path: Path) -> None:
         h = d["holds"].get(k)
         if h is None:
             continue
+        held = [v for v in d["hold_values"].get(k, []) if math.isfinite(v)]
+        ax.plot([x] * len(held), held, ".", color="0.6")
         if math.isfinite(h["median"]):
             ax.errorbar([x], [h["median"]], yerr=[[h["median"] - h["min"]], [h["max"] - h["median"]]], fmt="o",
                         color="C2" if k == "auto" else "k", capsize=3)
         else:
-            ax.annotate("never", (x, 0.5), xycoords=("data", "axes fraction"), ha="center", fontsize=8)
-        if h["n_never"]:
-            ax.annotate(f"{h['n_never']}/{h['n']} never", (x, 0.95), xycoords=("data", "axes fraction"),
-                        ha="center", fontsize=7)
-    ax.set_xticks(xs, labels)
+            ax.annotate("median:\nnever", (x, 0.5), xycoords=("data", "axes fraction"), ha="center", va="center",
+                        fontsize=7)
+    ax.set_xticks(xs, [f"{k}\n{d['holds'][k]['n_never']}/{d['holds'][k]['n']}\nnever" if k in d["holds"]
+                       and d["holds"][k]["n_never"] else k for k in labels])
     ax.set_xlim(0.5, max(HORIZONS) + 2)
     ax.set_xlabel("N")
     ax.set_ylabel("first hold (env steps)")
-    ax.set_title("measured: first hold, median and range", fontsize=9)
+    ax.set_title("measured: first hold, median and range\n(dots: seeds that held)", fontsize=9)
     fig.suptitle(env, fontsize=11)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
