@@ -547,8 +547,9 @@ class _quiet:
 
 
 def _plot_model_loss(runs: Sequence[Mapping[str, Any]], env: str, path: Path, x: str,
-                     eps_m: Sequence[float]) -> bool:
-    """Model training loss and held-out error per MPC method (Fig. 4c, 4e, 6b): median and IQR over seeds."""
+                     eps_m: Sequence[float], baselines: Mapping[str, str] | None = None) -> bool:
+    """Model training loss and held-out error per MPC method (Fig. 4c, 4e, 6b): median and IQR over seeds, a row
+    of panels per baseline (the methods compared against it, at most :data:`MAX_CURVES` a row), then the rest."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -568,7 +569,10 @@ def _plot_model_loss(runs: Sequence[Mapping[str, Any]], env: str, path: Path, x:
     if not data:
         return False
     keys = list(data)
-    panels = [keys[i:i + MAX_CURVES] for i in range(0, len(keys), MAX_CURVES)]
+    families: dict[str | None, list[str]] = {}
+    for k in keys:
+        families.setdefault((baselines or {}).get(k), []).append(k)
+    panels = [fam[i:i + MAX_CURVES] for fam in families.values() for i in range(0, len(fam), MAX_CURVES)]
     fig, axes = plt.subplots(len(panels), 2, figsize=(11, 3.6 * len(panels)), squeeze=False)
     colors = plt.get_cmap("tab10")
     for row, panel in zip(axes, panels):
@@ -579,8 +583,11 @@ def _plot_model_loss(runs: Sequence[Mapping[str, Any]], env: str, path: Path, x:
                 g, med, q1, q3 = _band(curves)
                 ax.plot(g, med, color=colors(j), lw=1.3, label=f"{method} (n={len(curves)})")
                 ax.fill_between(g, q1, q3, color=colors(j), alpha=0.18, lw=0)
-        row[0].set_title("model training loss (minibatch; normalised squared errors summed over outputs)", fontsize=9)
-        row[1].set_title("held-out gate error (mean over outputs); dashed: the gate bounds eps_m", fontsize=9)
+        base = (baselines or {}).get(panel[0])
+        of = f"\nthe methods compared against {base}" if base else ""
+        row[0].set_title("model training loss (minibatch; normalised squared errors summed over outputs)" + of,
+                         fontsize=9)
+        row[1].set_title("held-out gate error (mean over outputs); dashed: the gate bounds eps_m" + of, fontsize=9)
         for k, bound in enumerate(sorted(set(eps_m))):
             row[1].axhline(bound, color="0.3", ls=("--", ":")[k % 2], lw=0.8)
             row[1].annotate(f"eps_m = {bound:g}", (0.01, bound), xycoords=("axes fraction", "data"), fontsize=7,
@@ -597,9 +604,9 @@ def _plot_model_loss(runs: Sequence[Mapping[str, Any]], env: str, path: Path, x:
 
 
 def _fmt(v: Any, digits: int = 3) -> str:
-    if v is None or (isinstance(v, float) and math.isnan(v)):
-        return "never"
-    return f"{v:.{digits}g}" if isinstance(v, float) else str(v)
+    from studies.report import format_number
+
+    return format_number(v, digits)
 
 
 def _gate_table(runs: Sequence[Mapping[str, Any]]) -> tuple[str, list[str]]:
@@ -675,6 +682,28 @@ class Claim:
     """``True``: the claim is that x beats y; ``False``: that x does not beat y."""
 
 
+def baselines_of(rows: Sequence[Row]) -> dict[str, str]:
+    """``MPC row label -> its baseline's label``: the baseline row of the same env, preset, observation and
+    buffer family (the paper's pairing; ablation rows have none). The claims and the figures' panels use it.
+
+    Parameters
+    ----------
+    rows : sequence of Row
+        The grid.
+
+    Returns
+    -------
+    dict
+    """
+    def key(r: Row) -> tuple:
+        heading = bool(r.overrides.get("env_kwargs", {}).get("heading_in_obs", False))
+        return (r.env, r.preset, heading, "small" in r.claim)
+
+    bases = {key(r): r for r in rows if r.claim.startswith(("base", "tuned base"))}
+    return {r.label: bases[key(r)].label for r in rows
+            if key(r) in bases and r.algo.endswith("-mpc") and r.claim != "ablation"}
+
+
 def claims_of(rows: Sequence[Row]) -> list[Claim]:
     """The paper's claims over a grid: MPC at the paper's buffer beats the baseline; the same at an equal
     buffer (the confound removed); the joint model beats the separate one; an extra step does not help; the
@@ -691,16 +720,11 @@ def claims_of(rows: Sequence[Row]) -> list[Claim]:
     """
     out: list[Claim] = []
     by = {r.label: r for r in rows}
-
-    def key(r: Row) -> tuple:
-        heading = bool(r.overrides.get("env_kwargs", {}).get("heading_in_obs", False))
-        return (r.env, r.preset, heading, "small" in r.claim)
-
-    bases = {key(r): r for r in rows if r.claim.startswith(("base", "tuned base"))}
+    base_of = baselines_of(rows)
     for r in rows:
-        base = bases.get(key(r))
-        if base is None or not r.algo.endswith("-mpc") or r.claim == "ablation":
+        if r.label not in base_of:
             continue
+        base = by[base_of[r.label]]
         what = ("the paper's buffer" if "ratio" in r.claim else "an equal buffer" if "equal" in r.claim
                 else "a 5k buffer, as the baseline's" if "small" in r.claim else "the released code's targets")
         out.append(Claim(f"{r.label} beats {base.label} ({what}; paper: the MPC variant needs fewer samples)",
@@ -793,7 +817,7 @@ def deep_report(rows_: Sequence[Row], study_name: str, x: str, eps_m: float = 0.
             name = f"{env.replace('/', '_')}_model_loss.png"
             bounds = [eps_m] + [float(r.overrides["eps_m"]) for r in rows_ if r.env == env and "eps_m" in r.overrides
                                 and float(r.overrides["eps_m"]) < 1e3]
-            if _plot_model_loss(runs, env, folder / name, x, bounds):
+            if _plot_model_loss(runs, env, folder / name, x, bounds, baselines_of(rows_)):
                 text += [f"Model-loss curves: `{name}`.", ""]
         if study_name == "paper-uav":
             text += [_uav_section(result_rows, runs, folder), UAV_NOTES]
@@ -864,7 +888,8 @@ def _cpu_line(runs: Sequence[Mapping[str, Any]]) -> str:
             if math.isfinite(w):
                 total, n = total + w, n + 1
     return (f"## Compute\n\nCPU time of the done runs: {total / 3600:.2f} h ({total:.0f} s wall over {n} training "
-            "runs, one torch thread each, one run at a time on a shared 2-core machine; references not counted).\n")
+            "runs, the sum of their wall times, one torch thread each, on a shared 2-core machine; references not "
+            "counted).\n")
 
 
 def _uav_curves(result_rows: Sequence[Mapping[str, Any]]) -> dict[str, dict[Any, np.ndarray]]:
@@ -1143,7 +1168,7 @@ _CP = register_study(Study(
                 "preset on CartPole-v0 and tuned on CartPole-v1, the as-coded row): returns, model loss, gate.",
     build=build_study(_cartpole_rows, seeds_full=5),
     x_axis="step",
-    baselines={},
+    baselines={**baselines_of(_cartpole_rows(True)), **baselines_of(_cartpole_rows(False))},
     report=deep_report(_cartpole_rows(False), "paper-cartpole", "step"),
     cpu_hours="not measured (not run in full): 20 runs a seed, 10 of the paper preset (CartPole-v0, 500 episodes) "
               "and 10 tuned (CartPole-v1, 50k steps; 6 of them are sample-efficiency's runs)",
@@ -1155,10 +1180,11 @@ _PD = register_study(Study(
                 "tuned presets on Pendulum-v1, the as-coded row): returns, model loss, gate.",
     build=build_study(_pendulum_rows, seeds_full=5),
     x_axis="step",
-    baselines={},
+    baselines={**baselines_of(_pendulum_rows(True)), **baselines_of(_pendulum_rows(False))},
     report=deep_report(_pendulum_rows(False), "paper-pendulum", "step"),
-    cpu_hours="not measured (not run in full): 20 runs a seed, 10 of the paper preset (200 episodes = 40k steps) and "
-              "10 tuned (20k steps; 6 of them are sample-efficiency's runs)",
+    cpu_hours="9.75 h, the sum of the 100 runs' wall times (two at a time on the shared 2-core machine, one torch "
+              "thread each; 30 of them are sample-efficiency's runs, timed there): 20 runs a seed, 10 of the paper "
+              "preset (200 episodes = 40k steps, 80-180 s each) and 10 tuned (20k steps, 200-500 s each)",
 ))
 
 _HO = register_study(Study(
@@ -1167,7 +1193,7 @@ _HO = register_study(Study(
                 "as-coded row); 1M steps x 5 seeds: a cluster job (--backend ray).",
     build=build_study(_humanoid_rows, seeds_full=5),
     x_axis="step",
-    baselines={},
+    baselines={**baselines_of(_humanoid_rows(True)), **baselines_of(_humanoid_rows(False))},
     report=deep_report(_humanoid_rows(False), "paper-humanoid", "step"),
     cpu_hours="not measured (not run here): 6 rows x 5 seeds = 30 runs of 1M env steps with one update per step; "
               "run it with --backend ray on a cluster",
@@ -1180,7 +1206,7 @@ _UV = register_study(Study(
                 "P/R, as-coded, heading_in_obs, the fixes as ablations), the best constant action and keep-out MPC.",
     build=build_study(_uav_rows, seeds_full=5, extra=_uav_extra, rows_outermost=3),
     x_axis="step",
-    baselines={},
+    baselines={**baselines_of(_UAV_ROWS(True)), **baselines_of(_UAV_ROWS(False))},
     report=deep_report(_UAV_ROWS(False), "paper-uav", "step"),
     cpu_hours="see the CPU time line below (sum of the runs' wall times on one worker)",
 ))

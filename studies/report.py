@@ -11,7 +11,7 @@ probability of improvement over the study's baseline (``rliable``).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +22,8 @@ from mpc_bridge.metrics import curve_metrics, iqm_interval, probability_of_impro
 from studies.spec import REPORT_SEED_MIN, Study
 from studies.store import RunStore, StoredRun
 
-__all__ = ["gather", "write_report", "summary_rows", "run_metrics", "RESULT_COLUMNS", "RUN_COLUMNS", "GROUP", "panels"]
+__all__ = ["gather", "write_report", "summary_rows", "run_metrics", "RESULT_COLUMNS", "RUN_COLUMNS", "GROUP", "panels",
+           "baseline_of", "format_number"]
 
 TAGS = ("env", "method", "horizon", "model", "buffer_size", "seed")
 RESULT_COLUMNS = ("study", *TAGS, "step", "episode", "eval_return", "eval_return_std")
@@ -163,21 +164,28 @@ def summary_rows(runs: list[dict], x: str = "step", baselines: dict[str, str] | 
                    hold=seed_summary([r["_m"]["first_hold"] for r in rs]),
                    reach=seed_summary([r["_m"]["first_reach"] for r in rs]),
                    auc_iqm=iqm[str(key)], final_median=float(np.median([r["_m"]["final"] for r in rs])))
-        base = (baselines or {}).get(row["method"])
-        if base is not None:
-            same = [k for k in groups if k[0] == key[0] and k[1] == base and k[4] == key[4]]
-            preset = [k for k in groups if k[0] == key[0] and k[1] == base and k[4] == ""]
-            bkey = (same or preset or [None])[0]
-            if bkey is not None:
-                bhold = seed_summary([r["_m"]["first_hold"] for r in groups[bkey]])["median"]
-                row["baseline"] = base + ("" if bkey[4] == "" else f" buffer {bkey[4]}")
-                row["hold_ratio"] = row["hold"]["median"] / bhold if bhold and not math.isnan(bhold) else math.nan
-                row["p_better"] = probability_of_improvement(aucs[key], aucs[bkey])
+        bkey = baseline_of(key, list(groups), baselines)
+        if bkey is not None:
+            bhold = seed_summary([r["_m"]["first_hold"] for r in groups[bkey]])["median"]
+            several = sum(k[0] == key[0] and k[1] == bkey[1] for k in groups) > 1
+            row["baseline"] = bkey[1] + (f" buffer {bkey[4]}" if several and bkey[4] != "" else "")
+            row["hold_ratio"] = row["hold"]["median"] / bhold if bhold and not math.isnan(bhold) else math.nan
+            row["p_better"] = probability_of_improvement(aucs[key], aucs[bkey])
         table.append(row)
     return table
 
 
-def _num(v: Any, digits: int = 4) -> str:
+def format_number(v: Any, digits: int = 4) -> str:
+    """A table cell: ``never`` for a missing value, counts in full (14500, not 1.45e+04), others to ``digits``
+    significant digits.
+
+    Parameters
+    ----------
+    v : Any
+        The value.
+    digits : int, default 4
+        Significant digits of a non-integer float.
+    """
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return "never"
     if isinstance(v, float):
@@ -199,12 +207,13 @@ def _markdown(table: list[dict[str, Any]], x: str) -> str:
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in table:
         h, q = r["hold"], r["reach"]
-        rng = "" if math.isnan(h["min"]) else f" [{_num(h['min'])}, {_num(h['max'])}]"
+        rng = "" if math.isnan(h["min"]) else f" [{format_number(h['min'])}, {format_number(h['max'])}]"
         none = r["threshold"] is None  # no threshold: no run can hold or reach it ("—", not "never")
-        cells = [r["env"], r["method"], _num(r["horizon"]), _num(r["model"]), _num(r["buffer_size"]) or "preset",
-                 str(r["seeds"]), ("no threshold" if none else _num(h["median"]) + rng),
-                 "" if none else f"{h['n_never']}/{h['n']}", "" if none else _num(q["median"]),
-                 "{:.4g} [{:.4g}, {:.4g}]".format(*r["auc_iqm"]), _num(r["final_median"])]
+        cells = [r["env"], r["method"], format_number(r["horizon"]), format_number(r["model"]),
+                 format_number(r["buffer_size"]) or "preset",
+                 str(r["seeds"]), ("no threshold" if none else format_number(h["median"]) + rng),
+                 "" if none else f"{h['n_never']}/{h['n']}", "" if none else format_number(q["median"]),
+                 "{:.4g} [{:.4g}, {:.4g}]".format(*r["auc_iqm"]), format_number(r["final_median"])]
         if with_base:
             if "baseline" in r:
                 p = r["p_better"]
@@ -235,6 +244,37 @@ def _groups(runs: list[dict], env: str) -> dict[tuple, list[dict]]:
     return groups
 
 
+def baseline_of(key: tuple, keys: Sequence[tuple], baselines: Mapping[str, str] | None) -> tuple | None:
+    """The configuration a configuration is compared against: the one rule of the tables and the figures.
+
+    The baseline method is ``baselines[method]``; of its configurations on the same env, the only one, else the
+    one with the same buffer, else the one with the preset's buffer.
+
+    Parameters
+    ----------
+    key : tuple
+        Group key ``(env, method, horizon, model, buffer_size)``.
+    keys : sequence of tuple
+        Every group key of the report.
+    baselines : mapping, optional
+        ``method -> baseline method`` (:attr:`studies.spec.Study.baselines`).
+
+    Returns
+    -------
+    tuple or None
+        The baseline's key; ``None`` when the method has no baseline or the baseline did not run.
+    """
+    base = (baselines or {}).get(key[1])
+    if base is None:
+        return None
+    candidates = [k for k in keys if k[0] == key[0] and k[1] == base and k != key]
+    if len(candidates) == 1:
+        return candidates[0]
+    same = [k for k in candidates if k[4] == key[4]]
+    preset = [k for k in candidates if k[4] == ""]
+    return (same or preset or [None])[0]
+
+
 def panels(keys: Sequence[tuple], baselines: dict[str, str] | None = None) -> list[list[tuple]]:
     """The figure's small multiples: configurations grouped by their baseline, at most :data:`MAX_CURVES` each.
 
@@ -258,8 +298,7 @@ def panels(keys: Sequence[tuple], baselines: dict[str, str] | None = None) -> li
     out: list[list[tuple]] = []
     placed: set[tuple] = set()
     for base in keys:
-        members = [k for k in keys if k != base and baselines.get(k[1]) == base[1] and k[4] == base[4]
-                   and k[0] == base[0]]
+        members = [k for k in keys if k != base and baseline_of(k, keys, baselines) == base]
         for i in range(0, len(members), MAX_CURVES - 1):
             out.append([base, *members[i:i + MAX_CURVES - 1]])
         if members:
@@ -288,16 +327,19 @@ def _plot(runs: list[dict], env: str, path: Path, x: str, baselines: dict[str, s
     nrows = math.ceil(len(grid) / cols)
     fig, axes = plt.subplots(nrows, cols, figsize=(5.2 * cols, 3.8 * nrows), squeeze=False, sharey=True)
     cmap = plt.get_cmap("tab10")
-    repeated = [k for k in keys if sum(k in p for p in grid) > 1]  # one colour for a curve in several panels
-    fixed = {key: cmap(i % cmap.N) for i, key in enumerate(repeated)}
+    # the baseline of a comparison panel is black in every panel; another curve drawn in several panels keeps one
+    # colour; the rest take distinct colours within their panel
+    based = {p[0] for p in grid if any(baseline_of(k, keys, baselines) == p[0] for k in p[1:])}
+    repeated = [k for k in keys if sum(k in p for p in grid) > 1 and k not in based]
+    fixed = {key: cmap(i % cmap.N) for i, key in enumerate(repeated)} | {key: "black" for key in based}
     thr = _threshold(env)
     for ax, panel in zip(axes.ravel(), grid):
         lowest = math.inf
         free = iter(range(len(repeated), len(repeated) + len(panel)))
         color = {key: fixed[key] if key in fixed else cmap(next(free) % cmap.N) for key in panel}
-        compared = any((baselines or {}).get(k[1]) == panel[0][1] and k[4] == panel[0][4] for k in panel[1:])
+        compared = any(baseline_of(k, keys, baselines) == panel[0] for k in panel[1:])
         ax.set_title(f"against {labels[panel[0]]}" if compared else f"the others, {labels[panel[0]]} for reference"
-                     if len(grid) > 1 and panel[0] in repeated else "", fontsize=8)
+                     if len(grid) > 1 and (panel[0] in repeated or panel[0] in based) else "", fontsize=8)
         for key in panel:
             xs = sorted({p[x] for r in groups[key] for p in r["_points"]})
             lowest = min(lowest, xs[0])
@@ -391,8 +433,8 @@ def write_report(study: Study, entries: Sequence[StoredRun], store: RunStore, fo
     development = bool(development) or any(s < REPORT_SEED_MIN for s in seeds)
     head = [f"# {study.name}", "", study.description, ""]
     if development:
-        head += [f"**DEVELOPMENT: seeds below {REPORT_SEED_MIN} ({_num(seeds[0])}..); this is no results table "
-                 f"(SPEC 8: results use seeds {REPORT_SEED_MIN} and up).**", ""]
+        head += [f"**DEVELOPMENT: seeds below {REPORT_SEED_MIN} ({format_number(seeds[0])}..); this is no results "
+                 f"table (SPEC 8: results use seeds {REPORT_SEED_MIN} and up).**", ""]
     done = sum(r["status"] in ("done", "no curve") for r in runs)
     head += [f"Runs: {done} of {len(runs)} done; seeds {', '.join(map(str, seeds))}."
              + (f" Full preset: {study.cpu_hours}." if study.cpu_hours else ""), "",

@@ -257,3 +257,19 @@ def test_figure_panels_group_each_method_with_its_baseline():
     assert [len(p) for p in got] == [MAX_CURVES, 3] and all(p[0] == many[0] for p in got)
     assert panels(many) == [many[:5], many[5:]]
     assert all(len(p) <= MAX_CURVES for p in got)
+
+
+def test_baseline_of_pairs_a_lone_baseline_whatever_its_buffer_else_the_same_buffer_else_the_preset():
+    from studies.report import baseline_of
+
+    base = ("E", "DDPG (paper)", "", "", 10000)
+    half = ("E", "MPC half", 2, "joint", 5000)
+    # the paper's pairing: DDPG at 1e4 against DDPG-MPC at half the buffer, one DDPG configuration on the env
+    assert baseline_of(half, [base, half], {"MPC half": "DDPG (paper)"}) == base
+    assert baseline_of(half, [base, half], {}) is None
+    preset, small = ("E", "DDPG", "", "", ""), ("E", "DDPG", "", "", 5000)
+    mpc_small, mpc_other = ("E", "MPC", 2, "separate", 5000), ("E", "MPC", 2, "separate", 7000)
+    keys = [preset, small, mpc_small, mpc_other]
+    assert baseline_of(mpc_small, keys, {"MPC": "DDPG"}) == small  # several: the same buffer
+    assert baseline_of(mpc_other, keys, {"MPC": "DDPG"}) == preset  # no same buffer: the preset's
+    assert baseline_of(("F", "MPC", 2, "separate", 5000), keys, {"MPC": "DDPG"}) is None  # another env
