@@ -532,6 +532,7 @@ STUDY = register_study(Study(
     x_axis="step",
     report=report,
     cpu_hours="Cliff Walking: 60 runs, 1925 s of run time (33 min wall, 1 worker, on the shared 2-core machine at "
-              "load ~12); deep envs: 105 runs, not measured in full (a 1500-step Pendulum smoke run with the full "
-              "networks took 126 s at that load, so the deep part is of the order of 10-20 CPU h)",
+              "load ~12); CartPole: 35 runs, 25 new ones 1.27 h of summed run wall time (98-265 s each, 2 "
+              "workers), the other 10 sample-efficiency's; Pendulum: 35 runs (10 sample-efficiency's, 200-500 s "
+              "each there); the UAV: 35 runs; Pendulum's and the UAV's new runs not measured",
 ))
