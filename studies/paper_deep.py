@@ -595,7 +595,8 @@ def _plot_model_loss(runs: Sequence[Mapping[str, Any]], env: str, path: Path, x:
         for ax in row:
             ax.set_yscale("log")
             ax.set_xlabel("env steps" if xcol == "step" else "episodes")
-            ax.legend(fontsize=7)
+            if ax.get_legend_handles_labels()[0]:  # a panel whose runs logged no such curve has no legend
+                ax.legend(fontsize=7)
     fig.suptitle(f"{env}: learned model", fontsize=10)
     fig.tight_layout()
     atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=110))
