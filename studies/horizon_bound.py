@@ -279,8 +279,8 @@ def bound_table(runs: list[dict[str, Any]], points: list[dict[str, Any]]) -> tup
                for n in labels}
         auc = {k: v for k, v in auc.items() if v.size}
         iqm = iqm_interval(auc) if auc else {}
-        holds = {str(n): seed_summary([_f(r.get("first_hold")) for r in done if r["horizon"] == n]) for n in labels}
         hold_values = {str(n): [_f(r.get("first_hold")) for r in done if r["horizon"] == n] for n in labels}
+        holds = {k: seed_summary(v) for k, v in hold_values.items()}
         d.update(iqm=iqm, holds=holds, auc=auc, hold_values=hold_values)
         fixed_iqm = {k: v for k, v in iqm.items() if k != "auto"}
         if fixed_iqm:

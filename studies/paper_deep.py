@@ -705,6 +705,11 @@ def baselines_of(rows: Sequence[Row]) -> dict[str, str]:
             if key(r) in bases and r.algo.endswith("-mpc") and r.claim != "ablation"}
 
 
+def _study_baselines(rows_fn: Any) -> dict[str, str]:
+    """A study's ``baselines`` map: :func:`baselines_of` over its quick and its full grid."""
+    return {**baselines_of(rows_fn(True)), **baselines_of(rows_fn(False))}
+
+
 def claims_of(rows: Sequence[Row]) -> list[Claim]:
     """The paper's claims over a grid: MPC at the paper's buffer beats the baseline; the same at an equal
     buffer (the confound removed); the joint model beats the separate one; an extra step does not help; the
@@ -1169,7 +1174,7 @@ _CP = register_study(Study(
                 "preset on CartPole-v0 and tuned on CartPole-v1, the as-coded row): returns, model loss, gate.",
     build=build_study(_cartpole_rows, seeds_full=5),
     x_axis="step",
-    baselines={**baselines_of(_cartpole_rows(True)), **baselines_of(_cartpole_rows(False))},
+    baselines=_study_baselines(_cartpole_rows),
     report=deep_report(_cartpole_rows(False), "paper-cartpole", "step"),
     cpu_hours="not measured (not run in full): 20 runs a seed, 10 of the paper preset (CartPole-v0, 500 episodes) "
               "and 10 tuned (CartPole-v1, 50k steps; 6 of them are sample-efficiency's runs)",
@@ -1181,7 +1186,7 @@ _PD = register_study(Study(
                 "tuned presets on Pendulum-v1, the as-coded row): returns, model loss, gate.",
     build=build_study(_pendulum_rows, seeds_full=5),
     x_axis="step",
-    baselines={**baselines_of(_pendulum_rows(True)), **baselines_of(_pendulum_rows(False))},
+    baselines=_study_baselines(_pendulum_rows),
     report=deep_report(_pendulum_rows(False), "paper-pendulum", "step"),
     cpu_hours="9.75 h, the sum of the 100 runs' wall times (two at a time on the shared 2-core machine, one torch "
               "thread each; 30 of them are sample-efficiency's runs, timed there): 20 runs a seed, 10 of the paper "
@@ -1194,7 +1199,7 @@ _HO = register_study(Study(
                 "as-coded row); 1M steps x 5 seeds: a cluster job (--backend ray).",
     build=build_study(_humanoid_rows, seeds_full=5),
     x_axis="step",
-    baselines={**baselines_of(_humanoid_rows(True)), **baselines_of(_humanoid_rows(False))},
+    baselines=_study_baselines(_humanoid_rows),
     report=deep_report(_humanoid_rows(False), "paper-humanoid", "step"),
     cpu_hours="not measured (not run here): 6 rows x 5 seeds = 30 runs of 1M env steps with one update per step; "
               "run it with --backend ray on a cluster",
@@ -1207,7 +1212,7 @@ _UV = register_study(Study(
                 "P/R, as-coded, heading_in_obs, the fixes as ablations), the best constant action and keep-out MPC.",
     build=build_study(_uav_rows, seeds_full=5, extra=_uav_extra, rows_outermost=3),
     x_axis="step",
-    baselines={**baselines_of(_UAV_ROWS(True)), **baselines_of(_UAV_ROWS(False))},
+    baselines=_study_baselines(_UAV_ROWS),
     report=deep_report(_UAV_ROWS(False), "paper-uav", "step"),
     cpu_hours="see the CPU time line below (sum of the runs' wall times on one worker)",
 ))
