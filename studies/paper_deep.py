@@ -177,6 +177,12 @@ HUMANOID = "Humanoid-v5"
 HUMANOID_CUT = {"steps": 1_000_000, "seeds": 5, "buffer": "1e6 (DDPG) / 1e5 (DDPG-MPC, a tenth) and 1e6 (equal)"}
 """The full preset against the paper: the paper trains ~520 episodes over 4 trials (SPEC 9: buffer 1e6 / 1e5,
 N = 3); here 1M env steps on 5 seeds from 100, evaluation every 10k steps over 10 episodes."""
+HUMANOID_2CORE = {"steps": 50_000, "eval_every": 5000, "seeds": 3}
+"""``paper-humanoid-2core``: the paper preset and buffers, cut to what a shared 2-core machine trains in about an hour
+(measured on it: about 10 ms per DDPG update and 20 ms per DDPG-MPC N=3 update, so one 1M-step run is 3-6 CPU h and
+the full grid about 150 CPU h). Three rows (DDPG, DDPG-MPC N=3 P/R and PR at the paper's tenth buffer) on 3 seeds,
+5% of the full preset's steps; the equal-buffer rows are dropped (at 50k steps neither buffer fills: the same
+experiment) and so is the as-coded row."""
 
 
 def _humanoid_rows(quick: bool) -> list[Row]:
@@ -192,6 +198,15 @@ def _humanoid_rows(quick: bool) -> list[Row]:
     rows.append(Row("DDPG-MPC N=3 as-coded (paper)", HUMANOID, "ddpg-mpc", "paper", 3, "separate", 100_000, AS_CODED,
                     b, "as-coded"))
     return rows
+
+
+def _humanoid_2core_rows(quick: bool) -> list[Row]:
+    """The 2-core cut of :func:`_humanoid_rows` (:data:`HUMANOID_2CORE`); its quick preset is the full study's."""
+    if quick:
+        return _humanoid_rows(True)
+    b = {"steps": HUMANOID_2CORE["steps"], "eval_every": HUMANOID_2CORE["eval_every"], "eval_episodes": 10}
+    return [Row("DDPG (paper)", HUMANOID, "ddpg", "paper", None, "separate", 1_000_000, {}, b, "base"),
+            *_model_grid(HUMANOID, "ddpg-mpc", "paper", (3,), 100_000, 100_000, b, " (paper)")]
 
 
 # The UAV. The paper preset trains 30 episodes; the study trains 150 (about 6.8k env steps; the evaluation
@@ -1205,6 +1220,17 @@ _HO = register_study(Study(
               "run it with --backend ray on a cluster",
 ))
 
+_H2 = register_study(Study(
+    name="paper-humanoid-2core",
+    description="Fig. 4f-g cut to a 2-core machine: DDPG vs DDPG-MPC N=3 (P/R and PR, the paper's tenth buffer) on "
+                "Humanoid-v5, paper preset, 50k steps x 3 seeds (5% of paper-humanoid's steps).",
+    build=build_study(_humanoid_2core_rows, seeds_full=HUMANOID_2CORE["seeds"], rows_outermost=2),
+    x_axis="step",
+    baselines=_study_baselines(_humanoid_2core_rows),
+    report=deep_report(_humanoid_2core_rows(False), "paper-humanoid-2core", "step"),
+    cpu_hours="see the Compute section below (the sum of the runs' wall times)",
+))
+
 _UAV_ROWS = _all_rows(_uav_rows, _uav_ablation_rows)
 _UV = register_study(Study(
     name="paper-uav",
@@ -1217,7 +1243,7 @@ _UV = register_study(Study(
     cpu_hours="see the CPU time line below (sum of the runs' wall times on one worker)",
 ))
 
-PAPER_STUDIES = ("paper-cartpole", "paper-pendulum", "paper-humanoid", "paper-uav")
+PAPER_STUDIES = ("paper-cartpole", "paper-pendulum", "paper-humanoid", "paper-humanoid-2core", "paper-uav")
 """The studies this module registers."""
 
 

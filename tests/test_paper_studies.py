@@ -58,6 +58,26 @@ def test_grid_crosses_model_horizon_buffer_and_preset(name, rows, base, mpc, rat
         assert any(r.preset == "tuned" for r in rows(False))
 
 
+def test_humanoid_2core_cut_is_the_full_grid_at_a_smaller_budget(tmp_path):
+    """The 2-core cut keeps the paper preset, the labels and the paper's tenth buffer of the full grid; only the
+    budget, the seeds (100-102) and the dropped rows differ, and none of its runs is a full-grid run."""
+    full = {r.label: r for r in pd._humanoid_rows(False)}
+    cut = pd._humanoid_2core_rows(False)
+    assert [r.label for r in cut] == ["DDPG (paper)", "DDPG-MPC N=3 P/R (paper)", "DDPG-MPC N=3 PR (paper)"]
+    for r in cut:
+        f = full[r.label]
+        assert (r.algo, r.preset, r.horizon, r.model, r.buffer_size, dict(r.overrides)) == (
+            f.algo, f.preset, f.horizon, f.model, f.buffer_size, dict(f.overrides))
+        assert r.budget["steps"] == pd.HUMANOID_2CORE["steps"] < f.budget["steps"]
+    specs = get_study("paper-humanoid-2core").build(False, None, None)
+    assert {s.options["seed"] for s in specs} == {100, 101, 102} and len(specs) == 9
+    assert [s.tags["method"] for s in specs[:2]] == ["DDPG (paper)", "DDPG-MPC N=3 P/R (paper)"]  # headline first
+    big = get_study("paper-humanoid").build(False, None, None)
+    assert not set(_identities(specs, tmp_path)) & set(_identities(big, tmp_path))
+    assert get_study("paper-humanoid-2core").baselines == {"DDPG-MPC N=3 P/R (paper)": "DDPG (paper)",
+                                                           "DDPG-MPC N=3 PR (paper)": "DDPG (paper)"}
+
+
 @pytest.mark.parametrize("env,algos", [("Pendulum-v1", ("ddpg", "ddpg-mpc")), ("CartPole-v1", ("dqn", "dqn-mpc"))])
 def test_tuned_rows_are_the_sample_efficiency_runs(env, algos, tmp_path):
     """Shared runs come from the run store: the tuned rows have the identities of sample-efficiency's runs."""
