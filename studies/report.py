@@ -313,7 +313,8 @@ def panels(keys: Sequence[tuple], baselines: dict[str, str] | None = None) -> li
 
 def _plot(runs: list[dict], env: str, path: Path, x: str, baselines: dict[str, str] | None = None) -> None:
     """Learning curves: median and interquartile band per configuration, grouped by baseline (:func:`panels`);
-    a configuration drawn in several panels keeps its colour in each, the others take distinct colours."""
+    a configuration drawn in several panels keeps its colour in each, the others take distinct colours; one
+    evaluated only once (a reference controller) is a dotted horizontal line at its median."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -346,6 +347,10 @@ def _plot(runs: list[dict], env: str, path: Path, x: str, baselines: dict[str, s
             curves = np.array([[{p[x]: p["eval_return"] for p in r["_points"]}.get(v, np.nan) for v in xs]
                                for r in groups[key]], dtype=float)
             med = np.nanmedian(curves, axis=0)
+            if len(xs) == 1:  # one evaluation, no curve (a controller that does not learn): a reference line
+                ax.axhline(med[0], color=color[key], lw=1.1, ls=":",
+                           label=f"{labels[key]} (reference, {med[0]:.4g}, n={len(curves)})")
+                continue
             lo, hi = np.nanpercentile(curves, 25, axis=0), np.nanpercentile(curves, 75, axis=0)
             ax.plot(xs, med, color=color[key], lw=1.4, label=f"{labels[key]} (n={len(curves)})")
             ax.fill_between(xs, lo, hi, color=color[key], alpha=0.18, lw=0)

@@ -273,3 +273,34 @@ def test_baseline_of_pairs_a_lone_baseline_whatever_its_buffer_else_the_same_buf
     assert baseline_of(mpc_small, keys, {"MPC": "DDPG"}) == small  # several: the same buffer
     assert baseline_of(mpc_other, keys, {"MPC": "DDPG"}) == preset  # no same buffer: the preset's
     assert baseline_of(("F", "MPC", 2, "separate", 5000), keys, {"MPC": "DDPG"}) is None  # another env
+
+
+def test_a_controller_evaluated_once_is_a_reference_line_not_an_empty_legend_entry(tmp_path, monkeypatch):
+    """A reference (one evaluation, e.g. the UAV's constant action) is drawn as a horizontal line at its median
+    over the seeds; every legend entry of the figure has a line that is drawn."""
+    import matplotlib.pyplot as plt
+
+    store = RunStore(tmp_path / "runs")
+    specs = [_spec("base", "", s) for s in (100, 101)]
+    for spec in specs:
+        _write(store, spec, [10, 20, 30, 40, 50])
+    for seed, value in ((100, 300.0), (101, 320.0)):
+        specs.append(_spec("ref", "", seed))
+        run = store.entry(specs[-1])
+        store.claim(run)
+        write_csv(run.folder / "eval.csv", [{"step": 0, "episode": 0, "eval_return_mean": value,
+                                             "eval_return_std": 0.0}], EVAL_COLUMNS)
+        store.finish(run, {})
+    figs = []
+    close = plt.close
+    monkeypatch.setattr(plt, "close", lambda fig=None: (figs.append(fig), close(fig)))
+    write_report(Study("refs", "a learner and a reference", lambda q, n, f: specs), [store.entry(s) for s in specs],
+                 store, tmp_path / "study")
+    (ax,) = [a for a in figs[0].axes if a.get_visible()]
+    handles, labels = ax.get_legend_handles_labels()
+    assert len(labels) == 2
+    ref = [h for h, lab in zip(handles, labels) if lab.startswith("ref")]
+    assert len(ref) == 1 and list(ref[0].get_ydata()) == [310.0, 310.0]  # axhline at the median of 300 and 320
+    assert "reference" in labels[labels.index(ref[0].get_label())]
+    learner = [h for h in handles if h is not ref[0]][0]
+    assert list(learner.get_ydata()) == [10, 20, 30, 40, 50]
