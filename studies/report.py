@@ -314,7 +314,8 @@ def panels(keys: Sequence[tuple], baselines: dict[str, str] | None = None) -> li
 def _plot(runs: list[dict], env: str, path: Path, x: str, baselines: dict[str, str] | None = None) -> None:
     """Learning curves: median and interquartile band per configuration, grouped by baseline (:func:`panels`);
     a configuration drawn in several panels keeps its colour in each, the others take distinct colours; one
-    evaluated only once (a reference controller) is a dotted horizontal line at its median."""
+    evaluated only once (a reference controller) is a dotted horizontal line at its median; one whose every seed's
+    curve equals that of a configuration drawn before it in the panel is dashed and its legend names the twin."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -341,17 +342,25 @@ def _plot(runs: list[dict], env: str, path: Path, x: str, baselines: dict[str, s
         compared = any(baseline_of(k, keys, baselines) == panel[0] for k in panel[1:])
         ax.set_title(f"against {labels[panel[0]]}" if compared else f"the others, {labels[panel[0]]} for reference"
                      if len(grid) > 1 and (panel[0] in repeated or panel[0] in based) else "", fontsize=8)
+        drawn: dict[bytes, str] = {}
         for key in panel:
             xs = sorted({p[x] for r in groups[key] for p in r["_points"]})
             lowest = min(lowest, xs[0])
+            runs_ = sorted(groups[key], key=lambda r: str(r.get("seed")))
             curves = np.array([[{p[x]: p["eval_return"] for p in r["_points"]}.get(v, np.nan) for v in xs]
-                               for r in groups[key]], dtype=float)
+                               for r in runs_], dtype=float)
             med = np.nanmedian(curves, axis=0)
+            same = np.array(xs, dtype=float).tobytes() + curves.tobytes() + str([r.get("seed") for r in runs_]).encode()
+            twin = drawn.setdefault(same, labels[key])
             if len(xs) == 1:  # one evaluation, no curve (a controller that does not learn): a reference line
                 ax.axhline(med[0], color=color[key], lw=1.1, ls=":",
                            label=f"{labels[key]} (reference, {med[0]:.4g}, n={len(curves)})")
                 continue
             lo, hi = np.nanpercentile(curves, 25, axis=0), np.nanpercentile(curves, 75, axis=0)
+            if twin != labels[key]:  # the same runs' numbers as a curve already drawn: dashed on top, and said
+                ax.plot(xs, med, color=color[key], lw=1.4, ls="--", label=f"{labels[key]} (n={len(curves)}; "
+                        f"identical to {twin})")
+                continue
             ax.plot(xs, med, color=color[key], lw=1.4, label=f"{labels[key]} (n={len(curves)})")
             ax.fill_between(xs, lo, hi, color=color[key], alpha=0.18, lw=0)
         if thr is not None:

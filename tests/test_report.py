@@ -275,11 +275,19 @@ def test_baseline_of_pairs_a_lone_baseline_whatever_its_buffer_else_the_same_buf
     assert baseline_of(("F", "MPC", 2, "separate", 5000), keys, {"MPC": "DDPG"}) is None  # another env
 
 
+def _capture_figures(monkeypatch):
+    """The figures the report closes, in order (it closes each one after saving it)."""
+    import matplotlib.pyplot as plt
+
+    figs = []
+    close = plt.close
+    monkeypatch.setattr(plt, "close", lambda fig=None: (figs.append(fig), close(fig)))
+    return figs
+
+
 def test_a_controller_evaluated_once_is_a_reference_line_not_an_empty_legend_entry(tmp_path, monkeypatch):
     """A reference (one evaluation, e.g. the UAV's constant action) is drawn as a horizontal line at its median
     over the seeds; every legend entry of the figure has a line that is drawn."""
-    import matplotlib.pyplot as plt
-
     store = RunStore(tmp_path / "runs")
     specs = [_spec("base", "", s) for s in (100, 101)]
     for spec in specs:
@@ -291,9 +299,7 @@ def test_a_controller_evaluated_once_is_a_reference_line_not_an_empty_legend_ent
         write_csv(run.folder / "eval.csv", [{"step": 0, "episode": 0, "eval_return_mean": value,
                                              "eval_return_std": 0.0}], EVAL_COLUMNS)
         store.finish(run, {})
-    figs = []
-    close = plt.close
-    monkeypatch.setattr(plt, "close", lambda fig=None: (figs.append(fig), close(fig)))
+    figs = _capture_figures(monkeypatch)
     write_report(Study("refs", "a learner and a reference", lambda q, n, f: specs), [store.entry(s) for s in specs],
                  store, tmp_path / "study")
     (ax,) = [a for a in figs[0].axes if a.get_visible()]
@@ -304,3 +310,23 @@ def test_a_controller_evaluated_once_is_a_reference_line_not_an_empty_legend_ent
     assert "reference" in labels[labels.index(ref[0].get_label())]
     learner = [h for h in handles if h is not ref[0]][0]
     assert list(learner.get_ydata()) == [10, 20, 30, 40, 50]
+
+
+def test_a_curve_identical_to_one_drawn_before_is_dashed_and_names_its_twin(tmp_path, monkeypatch):
+    """Two configurations with the same numbers on every seed (a gate that never opened) would hide one under the
+    other: the later one is dashed and its legend says whose curve it repeats; a different one is not marked."""
+    store = RunStore(tmp_path / "runs")
+    specs = []
+    for (method, buffer), returns in ((("base", ""), [1, 2, 3, 4, 5]), (("mpc", ""), [5, 6, 7, 8, 9]),
+                                      (("mpc", 5000), [5, 6, 7, 8, 9])):
+        for seed in (100, 101):
+            specs.append(_spec(method, buffer, seed))
+            _write(store, specs[-1], returns)
+    figs = _capture_figures(monkeypatch)
+    write_report(Study("twins", "two identical", lambda q, n, f: specs, baselines={"mpc": "base"}),
+                 [store.entry(s) for s in specs], store, tmp_path / "study")
+    (ax,) = [a for a in figs[0].axes if a.get_visible()]
+    handles, labels = ax.get_legend_handles_labels()
+    marked = [(h, lab) for h, lab in zip(handles, labels) if "identical to" in lab]
+    assert len(marked) == 1 and marked[0][0].get_linestyle() == "--"
+    assert marked[0][1].startswith("mpc buffer 5000") and marked[0][1].endswith("; identical to mpc)")
