@@ -380,7 +380,8 @@ def _plot(runs: list[dict], env: str, path: Path, x: str, baselines: dict[str, s
 
 
 def _plot_hold(runs: list[dict], env: str, path: Path, x: str) -> None:
-    """First hold per configuration: the median as a point, the range over the seeds that held as a bar."""
+    """First hold per configuration: the median as a point, the range over the seeds that held as a bar, never as
+    a red arrow at the end of the configuration's budget (named in its label when the budgets differ)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -390,17 +391,20 @@ def _plot_hold(runs: list[dict], env: str, path: Path, x: str) -> None:
     keys = list(groups)
     labels = _labels(keys)
     fig, ax = plt.subplots(figsize=(6.5, 0.9 + 0.32 * len(keys)))
-    last = max((p[x] for rs in groups.values() for r in rs for p in r["_points"]), default=1)
+    budget = {key: max((p[x] for r in rs for p in r["_points"]), default=1) for key, rs in groups.items()}
+    last = max(budget.values(), default=1)
     for i, key in enumerate(keys):
         s = seed_summary([r["_m"]["first_hold"] for r in groups[key]])
         if not math.isnan(s["min"]):
             ax.plot([s["min"], s["max"]], [i, i], color="0.55", lw=2)
-        if math.isnan(s["median"]):
-            ax.plot([last], [i], marker=">", color="tab:red", ls="")
+        if math.isnan(s["median"]):  # never: at the end of this configuration's own budget
+            ax.plot([budget[key]], [i], marker=">", color="tab:red", ls="")
         else:
             ax.plot([s["median"]], [i], marker="o", color="tab:blue", ls="")
         ax.text(last, i, f"  never {s['n_never']}/{s['n']}" if s["n_never"] else "", va="center", fontsize=7)
-    ax.set_yticks(range(len(keys)), [labels[k] for k in keys], fontsize=7)
+    mixed = len(set(budget.values())) > 1  # budgets differ: each label says its own
+    ax.set_yticks(range(len(keys)), [labels[k] + (f" [budget {format_number(budget[k])}]" if mixed else "")
+                                     for k in keys], fontsize=7)
     ax.invert_yaxis()
     ax.set_xlim(left=0, right=last * 1.15)
     ax.set_xlabel(f"first hold ({'env steps' if x == 'step' else 'episodes'}): median (dot, > = never), range (bar)")

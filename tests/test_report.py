@@ -330,3 +330,23 @@ def test_a_curve_identical_to_one_drawn_before_is_dashed_and_names_its_twin(tmp_
     marked = [(h, lab) for h, lab in zip(handles, labels) if "identical to" in lab]
     assert len(marked) == 1 and marked[0][0].get_linestyle() == "--"
     assert marked[0][1].startswith("mpc buffer 5000") and marked[0][1].endswith("; identical to mpc)")
+
+
+def test_first_hold_figure_puts_never_at_each_configurations_own_budget(tmp_path, monkeypatch):
+    """Configurations with different budgets on one env: a run that never held is marked at the end of its own
+    budget (not the longest one's), and the labels name each budget."""
+    store = RunStore(tmp_path / "runs")
+    specs = [_spec("base", "", 100), _spec("mpc", "", 100)]
+    _write(store, specs[0], [10, 20, 30, 40, 50])  # never reaches 475, budget 4000
+    run = store.entry(specs[1])
+    store.claim(run)
+    write_csv(run.folder / "eval.csv", [{"step": s, "episode": s // 100, "eval_return_mean": 10, "eval_return_std": 0}
+                                        for s in (0, 1000, 2000)], EVAL_COLUMNS)  # never, budget 2000
+    store.finish(run, {})
+    figs = _capture_figures(monkeypatch)
+    write_report(Study("budgets", "two budgets", lambda q, n, f: specs), [store.entry(s) for s in specs], store,
+                 tmp_path / "study")
+    ax = figs[1].axes[0]  # the first-hold figure follows the curves
+    never = [ln for ln in ax.get_lines() if ln.get_marker() == ">"]
+    assert sorted(float(ln.get_xdata()[0]) for ln in never) == [2000.0, 4000.0]
+    assert [t.get_text() for t in ax.get_yticklabels()] == ["base [budget 4000]", "mpc [budget 2000]"]
