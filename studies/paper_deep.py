@@ -180,9 +180,9 @@ N = 3); here 1M env steps on 5 seeds from 100, evaluation every 10k steps over 1
 HUMANOID_2CORE = {"steps": 50_000, "eval_every": 5000, "seeds": 3}
 """``paper-humanoid-2core``: the paper preset and buffers, cut to what a shared 2-core machine trains in about an hour
 (measured on it: about 10 ms per DDPG update and 20 ms per DDPG-MPC N=3 update, so one 1M-step run is 3-6 CPU h and
-the full grid about 150 CPU h). Three rows (DDPG, DDPG-MPC N=3 P/R and PR at the paper's tenth buffer) on 3 seeds,
-5% of the full preset's steps; the equal-buffer rows are dropped (at 50k steps neither buffer fills: the same
-experiment) and so is the as-coded row."""
+the full grid about 150 CPU h). The paper's headline pair only, DDPG against DDPG-MPC N=3 P/R at the paper's tenth
+buffer, on 3 seeds, 5% of the full preset's steps; dropped: the PR (joint) rows, the equal-buffer rows (at 50k steps
+the 1e5 buffer never fills: the same experiment) and the as-coded row."""
 
 
 def _humanoid_rows(quick: bool) -> list[Row]:
@@ -206,7 +206,7 @@ def _humanoid_2core_rows(quick: bool) -> list[Row]:
         return _humanoid_rows(True)
     b = {"steps": HUMANOID_2CORE["steps"], "eval_every": HUMANOID_2CORE["eval_every"], "eval_episodes": 10}
     return [Row("DDPG (paper)", HUMANOID, "ddpg", "paper", None, "separate", 1_000_000, {}, b, "base"),
-            *_model_grid(HUMANOID, "ddpg-mpc", "paper", (3,), 100_000, 100_000, b, " (paper)")]
+            *_model_grid(HUMANOID, "ddpg-mpc", "paper", (3,), 100_000, 100_000, b, " (paper)", models=("separate",))]
 
 
 # The UAV. The paper preset trains 30 episodes; the study trains 150 (about 6.8k env steps; the evaluation
@@ -1222,9 +1222,9 @@ _HO = register_study(Study(
 
 _H2 = register_study(Study(
     name="paper-humanoid-2core",
-    description="Fig. 4f-g cut to a 2-core machine: DDPG vs DDPG-MPC N=3 (P/R and PR, the paper's tenth buffer) on "
+    description="Fig. 4f-g cut to a 2-core machine: DDPG vs DDPG-MPC N=3 P/R (the paper's tenth buffer) on "
                 "Humanoid-v5, paper preset, 50k steps x 3 seeds (5% of paper-humanoid's steps).",
-    build=build_study(_humanoid_2core_rows, seeds_full=HUMANOID_2CORE["seeds"], rows_outermost=2),
+    build=build_study(_humanoid_2core_rows, seeds_full=HUMANOID_2CORE["seeds"]),
     x_axis="step",
     baselines=_study_baselines(_humanoid_2core_rows),
     report=deep_report(_humanoid_2core_rows(False), "paper-humanoid-2core", "step"),
