@@ -783,7 +783,7 @@ def _verdicts(runs: Sequence[Mapping[str, Any]], claims: Sequence[Claim], score:
     from mpc_bridge.metrics import probability_of_improvement, verdict
 
     lines = [f"| claim | P({what} of x > y) [95% CI] | runs x / y | verdict |", "|---|---|---|---|"]
-    n = 0
+    n = tested = 0
     for c in claims:
         if c.x not in score or c.y not in score:
             continue
@@ -792,12 +792,17 @@ def _verdicts(runs: Sequence[Mapping[str, Any]], claims: Sequence[Claim], score:
             lines.append(f"| {c.text} | — | {score[c.x].size} / {score[c.y].size} | too few runs for a verdict "
                          f"(needs {MIN_VERDICT_RUNS} a side) |")
             continue
+        tested += 1
         p = probability_of_improvement(score[c.x], score[c.y])
         v = verdict(p[1], p[2], 0.5, greater=c.greater)
         lines.append(f"| {c.text} | {p[0]:.2f} [{p[1]:.2f}, {p[2]:.2f}] | {score[c.x].size} / {score[c.y].size} | "
                      f"{v} |")
     if not n:
         return "_no claim has finished runs on both sides yet_\n"
+    if tested > 1:  # many intervals at 95%: some land off 0.5 by chance alone
+        lines += ["", f"{tested} claims tested, each at 95%: if none held, about {0.05 * tested:.1f} of them would "
+                  "still read agrees or disagrees by chance (more: bootstrap intervals on a few seeds run narrow), "
+                  "so a lone agreement is a lead, not a confirmation."]
     return "\n".join(lines) + "\n"
 
 

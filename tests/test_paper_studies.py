@@ -5,6 +5,7 @@ import importlib.util
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import studies.paper_deep as pd
@@ -212,3 +213,14 @@ def test_buffer_check_says_when_the_equal_buffer_row_is_the_same_experiment(tmp_
     assert "identical curves and losses on 1 of 2 seeds" in text and "one experiment" not in text
     text = pd._buffer_check(rows, runs[:2])
     assert "on 1 of 1 seeds (the smaller buffer never filled" in text
+
+
+def test_verdicts_count_the_claims_tested_and_say_what_chance_gives():
+    """Claims with too few runs are listed but not counted; the chance line counts only the tested ones."""
+    score = {"a": np.array([5.0, 6.0, 7.0]), "b": np.array([1.0, 2.0, 3.0]), "c": np.array([1.0, 2.0])}
+    claims = [pd.Claim("a beats b", "a", "b"), pd.Claim("b beats a", "b", "a"), pd.Claim("a beats c", "a", "c")]
+    text = pd._verdicts([], claims, score, "AUC")
+    assert "| a beats b | 1.00 [1.00, 1.00] | 3 / 3 | agrees |" in text
+    assert "| b beats a | 0.00 [0.00, 0.00] | 3 / 3 | disagrees |" in text
+    assert "too few runs" in text and "2 claims tested" in text and "about 0.1 of them" in text
+    assert "claims tested" not in pd._verdicts([], claims[:1], score, "AUC")  # one claim: no chance line
