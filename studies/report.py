@@ -379,6 +379,16 @@ def _plot(runs: list[dict], env: str, path: Path, x: str, baselines: dict[str, s
     plt.close(fig)
 
 
+def _budget(run: dict) -> str:
+    """A run's configured budget as a label (``"40000 steps"``, ``"500 episodes"``; ``""`` when it has none)."""
+    opts = getattr(run.get("_run"), "options", {}) or {}
+    opts = opts.get("train", opts) if isinstance(opts.get("train"), Mapping) else opts
+    for unit in ("steps", "episodes"):
+        if opts.get(unit) is not None:
+            return f"{format_number(opts[unit])} {unit}"
+    return ""
+
+
 def _plot_hold(runs: list[dict], env: str, path: Path, x: str) -> None:
     """First hold per configuration: the median as a point, the range over the seeds that held as a bar, never as
     a red arrow at the end of the configuration's budget (named in its label when the budgets differ)."""
@@ -402,8 +412,9 @@ def _plot_hold(runs: list[dict], env: str, path: Path, x: str) -> None:
         else:
             ax.plot([s["median"]], [i], marker="o", color="tab:blue", ls="")
         ax.text(last, i, f"  never {s['n_never']}/{s['n']}" if s["n_never"] else "", va="center", fontsize=7)
-    mixed = len(set(budget.values())) > 1  # budgets differ: each label says its own
-    ax.set_yticks(range(len(keys)), [labels[k] + (f" [budget {format_number(budget[k])}]" if mixed else "")
+    asked = {key: {_budget(r) for r in rs} for key, rs in groups.items()}
+    mixed = len(set().union(*asked.values())) > 1  # the configured budgets differ: each label says its own
+    ax.set_yticks(range(len(keys)), [labels[k] + (f" [{', '.join(sorted(asked[k]))}]" if mixed else "")
                                      for k in keys], fontsize=7)
     ax.invert_yaxis()
     ax.set_xlim(left=0, right=last * 1.15)

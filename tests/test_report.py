@@ -334,9 +334,10 @@ def test_a_curve_identical_to_one_drawn_before_is_dashed_and_names_its_twin(tmp_
 
 def test_first_hold_figure_puts_never_at_each_configurations_own_budget(tmp_path, monkeypatch):
     """Configurations with different budgets on one env: a run that never held is marked at the end of its own
-    budget (not the longest one's), and the labels name each budget."""
+    budget (not the longest one's), and the labels name each configured budget (from the run's options)."""
     store = RunStore(tmp_path / "runs")
-    specs = [_spec("base", "", 100), _spec("mpc", "", 100)]
+    specs = [RunSpec("fake-curve", {**_spec(m, "", 100).options, "steps": n}) for m, n in (("base", 4000),
+                                                                                          ("mpc", 2000))]
     _write(store, specs[0], [10, 20, 30, 40, 50])  # never reaches 475, budget 4000
     run = store.entry(specs[1])
     store.claim(run)
@@ -349,4 +350,4 @@ def test_first_hold_figure_puts_never_at_each_configurations_own_budget(tmp_path
     ax = figs[1].axes[0]  # the first-hold figure follows the curves
     never = [ln for ln in ax.get_lines() if ln.get_marker() == ">"]
     assert sorted(float(ln.get_xdata()[0]) for ln in never) == [2000.0, 4000.0]
-    assert [t.get_text() for t in ax.get_yticklabels()] == ["base [budget 4000]", "mpc [budget 2000]"]
+    assert [t.get_text() for t in ax.get_yticklabels()] == ["base [4000 steps]", "mpc [2000 steps]"]
