@@ -400,7 +400,10 @@ def _plot_hold(runs: list[dict], env: str, path: Path, x: str) -> None:
     groups = _groups(runs, env)
     keys = list(groups)
     labels = _labels(keys)
-    fig, ax = plt.subplots(figsize=(6.5, 0.9 + 0.32 * len(keys)))
+    asked = {key: {_budget(r) for r in rs} for key, rs in groups.items()}
+    mixed = len(set().union(*asked.values())) > 1  # the configured budgets differ: each label says its own
+    ticks = [labels[k] + (f" [{', '.join(sorted(asked[k]))}]" if mixed else "") for k in keys]
+    fig, ax = plt.subplots(figsize=(max(6.5, 4.5 + 0.07 * max(map(len, ticks), default=0)), 0.9 + 0.32 * len(keys)))
     budget = {key: max((p[x] for r in rs for p in r["_points"]), default=1) for key, rs in groups.items()}
     last = max(budget.values(), default=1)
     for i, key in enumerate(keys):
@@ -412,12 +415,9 @@ def _plot_hold(runs: list[dict], env: str, path: Path, x: str) -> None:
         else:
             ax.plot([s["median"]], [i], marker="o", color="tab:blue", ls="")
         ax.text(last, i, f"  never {s['n_never']}/{s['n']}" if s["n_never"] else "", va="center", fontsize=7)
-    asked = {key: {_budget(r) for r in rs} for key, rs in groups.items()}
-    mixed = len(set().union(*asked.values())) > 1  # the configured budgets differ: each label says its own
-    ax.set_yticks(range(len(keys)), [labels[k] + (f" [{', '.join(sorted(asked[k]))}]" if mixed else "")
-                                     for k in keys], fontsize=7)
+    ax.set_yticks(range(len(keys)), ticks, fontsize=7)
     ax.invert_yaxis()
-    ax.set_xlim(left=0, right=last * 1.15)
+    ax.set_xlim(left=0, right=last * 1.2)
     ax.set_xlabel(f"first hold ({'env steps' if x == 'step' else 'episodes'}): median (dot, > = never), range (bar)")
     ax.set_title(f"{env}: threshold {_threshold(env)}", fontsize=9)
     fig.tight_layout()
