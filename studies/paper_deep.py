@@ -1196,8 +1196,10 @@ _CP = register_study(Study(
     x_axis="step",
     baselines=_study_baselines(_cartpole_rows),
     report=deep_report(_cartpole_rows(False), "paper-cartpole", "step"),
-    cpu_hours="not measured (not run in full): 20 runs a seed, 10 of the paper preset (CartPole-v0, 500 episodes) "
-              "and 10 tuned (CartPole-v1, 50k steps; 6 of them are sample-efficiency's runs)",
+    cpu_hours="4.51 h, the sum of the 100 runs' wall times (two at a time on the shared 2-core machine, one torch "
+              "thread each; 30 of them are sample-efficiency's runs, timed there): 20 runs a seed, 10 of the paper "
+              "preset (CartPole-v0, 500 episodes, 2.91 h, 78-342 s each) and 10 tuned (CartPole-v1, 50k steps, 1.60 h, "
+              "56-166 s each)",
 ))
 
 _PD = register_study(Study(
