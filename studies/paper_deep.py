@@ -178,11 +178,19 @@ HUMANOID_CUT = {"steps": 1_000_000, "seeds": 5, "buffer": "1e6 (DDPG) / 1e5 (DDP
 """The full preset against the paper: the paper trains ~520 episodes over 4 trials (SPEC 9: buffer 1e6 / 1e5,
 N = 3); here 1M env steps on 5 seeds from 100, evaluation every 10k steps over 10 episodes."""
 HUMANOID_2CORE = {"steps": 50_000, "eval_every": 5000, "seeds": 3}
-"""``paper-humanoid-2core``: the paper preset and buffers, cut to what a shared 2-core machine trains in about an hour
-(measured on it: about 10 ms per DDPG update and 20 ms per DDPG-MPC N=3 update, so one 1M-step run is 3-6 CPU h and
-the full grid about 150 CPU h). The paper's headline pair only, DDPG against DDPG-MPC N=3 P/R at the paper's tenth
-buffer, on 3 seeds, 5% of the full preset's steps; dropped: the PR (joint) rows, the equal-buffer rows (at 50k steps
-the 1e5 buffer never fills: the same experiment) and the as-coded row."""
+"""``paper-humanoid-2core``: the paper preset and buffers, cut to what a shared 2-core machine trains in half an hour
+(measured by its runs: 340-390 s per DDPG run and about 630 s per DDPG-MPC N=3 run of 50k steps, 40k updates, so
+about 9 and 15 ms an update; one 1M-step run of the full preset is then 2.3-4.4 CPU h and its 30 runs about 120 CPU
+h). The paper's headline pair only, DDPG against DDPG-MPC N=3 P/R at the paper's tenth buffer, on 3 seeds, 5% of the
+full preset's steps, which is more than the paper's ~520 episodes (falling Humanoid episodes are short: episode 520
+comes at about 13k steps here); dropped: the PR (joint) rows, the equal-buffer rows (at 50k steps the 1e5 buffer never
+fills: the same experiment) and the as-coded row."""
+
+
+HUMANOID_GATE_FIX = {"eps_m": 0.5}
+"""A gate bound Humanoid's model meets. At eps_m = 0.05 the gate of the three paper-preset runs never opened: the
+held-out error (mean over the outputs of the squared error over the output's variance) fell to about 0.3 by 15k
+steps and stayed at 0.2-0.35 up to 50k; 0.5 opens the gate from about 12k steps on (a row, like the UAV's fix)."""
 
 
 def _humanoid_rows(quick: bool) -> list[Row]:
@@ -206,7 +214,9 @@ def _humanoid_2core_rows(quick: bool) -> list[Row]:
         return _humanoid_rows(True)
     b = {"steps": HUMANOID_2CORE["steps"], "eval_every": HUMANOID_2CORE["eval_every"], "eval_episodes": 10}
     return [Row("DDPG (paper)", HUMANOID, "ddpg", "paper", None, "separate", 1_000_000, {}, b, "base"),
-            *_model_grid(HUMANOID, "ddpg-mpc", "paper", (3,), 100_000, 100_000, b, " (paper)", models=("separate",))]
+            *_model_grid(HUMANOID, "ddpg-mpc", "paper", (3,), 100_000, 100_000, b, " (paper)", models=("separate",)),
+            Row("DDPG-MPC N=3 P/R eps_m=0.5", HUMANOID, "ddpg-mpc", "paper", 3, "separate", 100_000,
+                HUMANOID_GATE_FIX, b, "ratio separate gate")]
 
 
 # The UAV. The paper preset trains 30 episodes; the study trains 150 (about 6.8k env steps; the evaluation
@@ -1223,8 +1233,9 @@ _HO = register_study(Study(
     x_axis="step",
     baselines=_study_baselines(_humanoid_rows),
     report=deep_report(_humanoid_rows(False), "paper-humanoid", "step"),
-    cpu_hours="not measured (not run here): 6 rows x 5 seeds = 30 runs of 1M env steps with one update per step; "
-              "run it with --backend ray on a cluster",
+    cpu_hours="not run here; about 120 CPU h estimated from paper-humanoid-2core's measured cost per update (9 ms "
+              "DDPG, 15 ms DDPG-MPC N=3): 6 rows x 5 seeds = 30 runs of 1M env steps with one update per step; run it "
+              "with --backend ray on a cluster",
 ))
 
 _H2 = register_study(Study(

@@ -64,18 +64,22 @@ def test_humanoid_2core_cut_is_the_full_grid_at_a_smaller_budget(tmp_path):
     budget, the seeds (100-102) and the dropped rows differ, and none of its runs is a full-grid run."""
     full = {r.label: r for r in pd._humanoid_rows(False)}
     cut = pd._humanoid_2core_rows(False)
-    assert [r.label for r in cut] == ["DDPG (paper)", "DDPG-MPC N=3 P/R (paper)"]
-    for r in cut:
+    assert [r.label for r in cut] == ["DDPG (paper)", "DDPG-MPC N=3 P/R (paper)", "DDPG-MPC N=3 P/R eps_m=0.5"]
+    assert dict(cut[2].overrides) == {"eps_m": 0.5} and cut[2].claim.startswith("ratio")  # the gate fix, a row
+    for r in cut[:2]:
         f = full[r.label]
         assert (r.algo, r.preset, r.horizon, r.model, r.buffer_size, dict(r.overrides)) == (
             f.algo, f.preset, f.horizon, f.model, f.buffer_size, dict(f.overrides))
         assert r.budget["steps"] == pd.HUMANOID_2CORE["steps"] < f.budget["steps"]
     specs = get_study("paper-humanoid-2core").build(False, None, None)
-    assert {s.options["seed"] for s in specs} == {100, 101, 102} and len(specs) == 6
+    assert {s.options["seed"] for s in specs} == {100, 101, 102} and len(specs) == 9
     big = get_study("paper-humanoid").build(False, None, None)
     assert not set(_identities(specs, tmp_path)) & set(_identities(big, tmp_path))
     assert get_study("paper-humanoid-2core").baselines == {"DDPG-MPC N=3 P/R (paper)": "DDPG (paper)",
+                                                           "DDPG-MPC N=3 P/R eps_m=0.5": "DDPG (paper)",
                                                            "DDPG-MPC N=3 PR (paper)": "DDPG (paper)"}  # quick: PR
+    texts = [c.text for c in pd.claims_of(cut)]
+    assert any(t.startswith("DDPG-MPC N=3 P/R eps_m=0.5 beats DDPG-MPC N=3 P/R (paper)") for t in texts)
 
 
 @pytest.mark.parametrize("env,algos", [("Pendulum-v1", ("ddpg", "ddpg-mpc")), ("CartPole-v1", ("dqn", "dqn-mpc"))])
