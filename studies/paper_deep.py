@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -181,16 +181,16 @@ HUMANOID_2CORE = {"steps": 50_000, "eval_every": 5000, "seeds": 3}
 """``paper-humanoid-2core``: the paper preset and buffers, cut to what a shared 2-core machine trains in half an hour
 (measured by its runs: 340-390 s per DDPG run and about 630 s per DDPG-MPC N=3 run of 50k steps, 40k updates, so
 about 9 and 15 ms an update; one 1M-step run of the full preset is then 2.3-4.4 CPU h and its 30 runs about 120 CPU
-h). The paper's headline pair only, DDPG against DDPG-MPC N=3 P/R at the paper's tenth buffer, on 3 seeds, 5% of the
-full preset's steps, which is more than the paper's ~520 episodes (falling Humanoid episodes are short: episode 520
-comes at about 13k steps here); dropped: the PR (joint) rows, the equal-buffer rows (at 50k steps the 1e5 buffer never
-fills: the same experiment) and the as-coded row."""
+h). The paper's headline pair, DDPG against DDPG-MPC N=3 P/R at the paper's tenth buffer, plus that row with its gate
+opened (:data:`HUMANOID_GATE_FIX`), on 3 seeds, 5% of the full preset's steps, which is more than the paper's ~520
+episodes (falling Humanoid episodes are short: episode 520 comes at about 13k steps here); dropped: the PR (joint)
+rows, the equal-buffer rows (at 50k steps the 1e5 buffer never fills: the same experiment) and the as-coded row."""
 
 
 HUMANOID_GATE_FIX = {"eps_m": 0.5}
 """A gate bound Humanoid's model meets. At eps_m = 0.05 the gate of the three paper-preset runs never opened: the
 held-out error (mean over the outputs of the squared error over the output's variance) fell to about 0.3 by 15k
-steps and stayed at 0.2-0.35 up to 50k; 0.5 opens the gate from about 12k steps on (a row, like the UAV's fix)."""
+steps and stayed at 0.2-0.35 up to 50k; 0.5 opens the gate at 11k-16k steps (a row, like the UAV's fix)."""
 
 
 def _humanoid_rows(quick: bool) -> list[Row]:
@@ -213,10 +213,11 @@ def _humanoid_2core_rows(quick: bool) -> list[Row]:
     if quick:
         return _humanoid_rows(True)
     b = {"steps": HUMANOID_2CORE["steps"], "eval_every": HUMANOID_2CORE["eval_every"], "eval_episodes": 10}
-    return [Row("DDPG (paper)", HUMANOID, "ddpg", "paper", None, "separate", 1_000_000, {}, b, "base"),
-            *_model_grid(HUMANOID, "ddpg-mpc", "paper", (3,), 100_000, 100_000, b, " (paper)", models=("separate",)),
-            Row("DDPG-MPC N=3 P/R eps_m=0.5", HUMANOID, "ddpg-mpc", "paper", 3, "separate", 100_000,
-                HUMANOID_GATE_FIX, b, "ratio separate gate")]
+    full = {r.label: r for r in _humanoid_rows(False)}
+    base, mpc = full["DDPG (paper)"], full["DDPG-MPC N=3 P/R (paper)"]
+    return [replace(base, budget=b), replace(mpc, budget=b),
+            replace(mpc, label="DDPG-MPC N=3 P/R eps_m=0.5", overrides=HUMANOID_GATE_FIX, budget=b,
+                    claim="ratio separate gate")]
 
 
 # The UAV. The paper preset trains 30 episodes; the study trains 150 (about 6.8k env steps; the evaluation
@@ -1240,8 +1241,9 @@ _HO = register_study(Study(
 
 _H2 = register_study(Study(
     name="paper-humanoid-2core",
-    description="Fig. 4f-g cut to a 2-core machine: DDPG vs DDPG-MPC N=3 P/R (the paper's tenth buffer) on "
-                "Humanoid-v5, paper preset, 50k steps x 3 seeds (5% of paper-humanoid's steps).",
+    description="Fig. 4f-g cut to a 2-core machine: DDPG vs DDPG-MPC N=3 P/R (the paper's tenth buffer; and with "
+                "its gate opened, eps_m=0.5) on Humanoid-v5, paper preset, 50k steps x 3 seeds (5% of "
+                "paper-humanoid's steps).",
     build=build_study(_humanoid_2core_rows, seeds_full=HUMANOID_2CORE["seeds"]),
     x_axis="step",
     baselines=_study_baselines(_humanoid_2core_rows),

@@ -350,17 +350,17 @@ def _plot(runs: list[dict], env: str, path: Path, x: str, baselines: dict[str, s
             curves = np.array([[{p[x]: p["eval_return"] for p in r["_points"]}.get(v, np.nan) for v in xs]
                                for r in runs_], dtype=float)
             med = np.nanmedian(curves, axis=0)
-            same = np.array(xs, dtype=float).tobytes() + curves.tobytes() + str([r.get("seed") for r in runs_]).encode()
-            twin = drawn.setdefault(same, labels[key])
             if len(xs) == 1:  # one evaluation, no curve (a controller that does not learn): a reference line
                 ax.axhline(med[0], color=color[key], lw=1.1, ls=":",
                            label=f"{labels[key]} (reference, {med[0]:.4g}, n={len(curves)})")
                 continue
-            lo, hi = np.nanpercentile(curves, 25, axis=0), np.nanpercentile(curves, 75, axis=0)
+            same = np.array(xs, dtype=float).tobytes() + curves.tobytes() + str([r.get("seed") for r in runs_]).encode()
+            twin = drawn.setdefault(same, labels[key])
             if twin != labels[key]:  # the same runs' numbers as a curve already drawn: dashed on top, and said
                 ax.plot(xs, med, color=color[key], lw=1.4, ls="--", label=f"{labels[key]} (n={len(curves)}; "
                         f"identical to {twin})")
                 continue
+            lo, hi = np.nanpercentile(curves, 25, axis=0), np.nanpercentile(curves, 75, axis=0)
             ax.plot(xs, med, color=color[key], lw=1.4, label=f"{labels[key]} (n={len(curves)})")
             ax.fill_between(xs, lo, hi, color=color[key], alpha=0.18, lw=0)
         if thr is not None:
@@ -382,7 +382,8 @@ def _plot(runs: list[dict], env: str, path: Path, x: str, baselines: dict[str, s
 def _budget(run: dict) -> str:
     """A run's configured budget as a label (``"40000 steps"``, ``"500 episodes"``; ``""`` when it has none)."""
     opts = getattr(run.get("_run"), "options", {}) or {}
-    opts = opts.get("train", opts) if isinstance(opts.get("train"), Mapping) else opts
+    if isinstance(opts.get("train"), Mapping):  # a job that trains a run first (e.g. "uav-flights")
+        opts = opts["train"]
     for unit in ("steps", "episodes"):
         if opts.get(unit) is not None:
             return f"{format_number(opts[unit])} {unit}"
