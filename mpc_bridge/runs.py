@@ -55,6 +55,7 @@ __all__ = [
     "TORCH",
     "is_done",
     "read_summary",
+    "portable_summary",
     "read_checkpoint",
     "eval_summary",
     "first_difference",
@@ -272,6 +273,74 @@ def read_summary(path: str | os.PathLike) -> dict[str, Any]:
     summary = _read_json_file(file, "summary")
     if not isinstance(summary, dict):
         raise ValueError(f"summary {file} is not a JSON object: {_WAY_OUT}")
+    return _resolved(summary, Path(path))
+
+
+PATH_FIELDS = "relative_paths"
+"""Key of ``summary.json`` that lists its fields holding paths relative to the run folder."""
+
+
+def _inside(value: Any, root: Path) -> str | None:
+    """``value`` relative to ``root`` if it is an absolute path string inside ``root``, else ``None``."""
+    if not isinstance(value, str) or not os.path.isabs(value):
+        return None
+    rel = os.path.relpath(os.path.normpath(value), os.path.normpath(root))
+    return None if rel == ".." or rel.startswith(".." + os.sep) else rel
+
+
+def portable_summary(summary: dict[str, Any], folder: str | os.PathLike) -> dict[str, Any]:
+    """The form of a run's summary that ``summary.json`` stores: paths inside the run folder made relative to it.
+
+    A committed or moved run folder then names no machine's paths; :func:`read_summary` resolves them again.
+    Top-level string fields and the values of ``files`` that are absolute paths inside ``folder`` become relative
+    (``out`` becomes ``"."``), and :data:`PATH_FIELDS` lists them. Idempotent.
+
+    Parameters
+    ----------
+    summary : dict
+        A summary as a run returns it (absolute paths), or one already portable.
+    folder : str or path-like
+        The run folder, as the summary's paths name it.
+
+    Returns
+    -------
+    dict
+        A new dict.
+    """
+    root = Path(folder)
+    out = dict(summary)
+    fields = set(out.get(PATH_FIELDS, []))
+    for key, value in summary.items():
+        rel = _inside(value, root)
+        if rel is not None:
+            out[key] = rel
+            fields.add(key)
+    if isinstance(summary.get("files"), dict):
+        files = dict(summary["files"])
+        for name, value in files.items():
+            rel = _inside(value, root)
+            if rel is not None:
+                files[name] = rel
+                fields.add("files")
+        out["files"] = files
+    if fields:
+        out[PATH_FIELDS] = sorted(fields)
+    return out
+
+
+def _resolved(summary: dict[str, Any], folder: Path) -> dict[str, Any]:
+    """:func:`portable_summary` undone: the fields it lists as absolute paths under ``folder`` (as given)."""
+    fields = summary.pop(PATH_FIELDS, None)
+    if not fields:
+        return summary
+    base = Path(os.path.abspath(folder))
+    for key in fields:
+        value = summary.get(key)
+        if isinstance(value, str):
+            summary[key] = str(base) if value == "." else str(base / value)
+        elif isinstance(value, dict):
+            summary[key] = {n: str(base / v) if isinstance(v, str) and not os.path.isabs(v) else v
+                            for n, v in value.items()}
     return summary
 
 
@@ -578,11 +647,12 @@ class RunFolder:
         files = {name: str(self.path / name) for name in (CONFIG_FILE, *self.outputs) if (self.path / name).is_file()}
         full = _no_nan(_roundtrip({**summary, "wall_time_s": self.wall_time(), "out": str(self.path),
                                    "files": files}))
-        self._write(self.summary_path, lambda: write_json(self.summary_path, full))
+        stored = portable_summary(full, self.path)
+        self._write(self.summary_path, lambda: write_json(self.summary_path, stored))
         self._durable = True
         self._state = "done"
         self.checkpoint_path.unlink(missing_ok=True)
-        return full
+        return _resolved(stored, self.path)
 
     # -- clean-up on failure ----------------------------------------------------------------------------------
     def discard(self) -> None:

@@ -884,9 +884,12 @@ def _train_in_setting_normalise(options: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def _train_in_setting_tags(options: dict[str, Any]) -> dict[str, Any]:
+    """The ``"train"`` tags with ``env`` the base env (not ``cvl/<name>``), so ``--envs`` selects a setting's
+    training runs with the rest of its env's runs."""
     from studies.jobs import JOBS
 
-    return JOBS["train"].tags(options)
+    base = (options.get("overrides") or {}).get("env_kwargs", {}).get("base_id", options["env_id"])
+    return {**JOBS["train"].tags(options), "env": base}
 
 
 def _run_train_in_setting(options: dict[str, Any], folder: Path) -> Any:

@@ -64,7 +64,7 @@ def _run_study_command(args: argparse.Namespace) -> int:
     previous = signal.signal(signal.SIGTERM, _interrupt)  # a killed study ends its workers like Ctrl-C does
     try:
         run_study(args.name, out=args.out, quick=args.quick, seeds=args.seeds, first_seed=args.first_seed,
-                  workers=args.workers, backend=args.backend, address=args.address)
+                  workers=args.workers, backend=args.backend, address=args.address, envs=args.envs)
     except RunsFailed as exc:
         print(f"mpc-bridge study: {exc}", file=sys.stderr)
         return 1
@@ -128,6 +128,8 @@ def build_parser(*, list_studies: bool = True) -> argparse.ArgumentParser:
     st.add_argument("--workers", type=int, default=None, help="runs at a time (default: the number of CPUs)")
     st.add_argument("--backend", choices=("local", "ray"), default="local")
     st.add_argument("--address", default=None, help="Ray cluster address (with --backend ray)")
+    st.add_argument("--envs", nargs="+", default=None, metavar="ENV",
+                    help="run only the runs on these envs (the report covers the whole grid, the rest as unfinished)")
     st.add_argument("--out", default=None, help="output root: OUT/NAME for the report, OUT/runs for the runs")
 
     de = sub.add_parser("demo", help="the README's main job: classical MPC next to MPC-RL, on local files")

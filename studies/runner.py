@@ -399,6 +399,20 @@ def _checked_study(name: str, quick: bool, seeds: int | None, first_seed: int | 
     return study, specs
 
 
+def _env_filter(name: str, entries: Sequence[StoredRun], envs: Sequence[str] | None) -> Callable[[StoredRun], bool]:
+    """Which runs :func:`run_study` executes: all, or those whose ``env`` tag is in ``envs`` (checked)."""
+    if envs is None:
+        return lambda e: True
+    if isinstance(envs, str):
+        envs = [envs]
+    known = sorted({str(e.tags.get("env")) for e in entries if e.tags.get("env") is not None})
+    unknown = [v for v in envs if v not in known]
+    if not envs or unknown:
+        raise ValueError(f"envs must name one or more envs of study {name!r}'s grid, {known}; got {list(envs)}")
+    wanted = set(envs)
+    return lambda e: e.tags.get("env") in wanted
+
+
 def _locked(folder: Path) -> bool:
     """Whether a process holds the run folder's lock (:func:`_run_task`), i.e. the run is being computed."""
     path = folder / LOCK_FILE
@@ -505,6 +519,7 @@ def run_study(
     workers: int | None = None,
     backend: str = "local",
     address: str | None = None,
+    envs: Sequence[str] | None = None,
     log: Callable[[str], None] = print,
 ) -> Path:
     """Run (or resume) a registered study and write ``OUT/NAME/results.csv``, ``summary.md`` and PNGs.
@@ -527,6 +542,9 @@ def run_study(
         Where runs execute.
     address : str, optional
         Ray cluster address (``backend="ray"`` only).
+    envs : sequence of str, optional
+        Run only the runs whose ``env`` tag is one of these (a long study one env at a time); the report still
+        covers the whole grid, the other runs listed as unfinished unless done. ``None``: every run.
     log : callable, default print
         Progress lines.
 
@@ -546,13 +564,16 @@ def run_study(
     root = _check_out(out)
     store = RunStore(root / STORE_FOLDER)
     entries = [store.entry(s) for s in specs]
+    chosen = _env_filter(name, entries, envs)
     folder = root / name
     development = any(isinstance(e.tags.get("seed"), int) and e.tags["seed"] < REPORT_SEED_MIN for e in entries)
     write_json(folder / "study.json", {
         "name": name, "quick": quick, "seeds": seeds, "first_seed": first_seed, "development": development,
+        **({"ran_envs": [envs] if isinstance(envs, str) else list(envs)} if envs is not None else {}),
         "runs": [{"identity": e.identity, "folder": os.path.relpath(e.folder, folder), "kind": e.kind, **e.tags}
                  for e in entries]})
-    execute_runs(specs, store, workers=workers or os.cpu_count() or 1, backend=backend, address=address, log=log)
+    execute_runs([s for s, e in zip(specs, entries) if chosen(e)], store, workers=workers or os.cpu_count() or 1,
+                 backend=backend, address=address, log=log)
     failed = write_report(study, entries, store, folder, development=development)
     if failed:
         raise RunsFailed(folder, failed)

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from mpc_bridge.io import read_json, write_json
+from mpc_bridge.runs import portable_summary, read_summary
 from studies.jobs import canonical_options, job_kind
 from studies.spec import RunSpec
 
@@ -239,7 +240,7 @@ class RunStore:
             What the job returned (JSON-able).
         """
         if not (run.folder / SUMMARY_FILE).exists():
-            write_json(run.folder / SUMMARY_FILE, dict(summary or {}))
+            write_json(run.folder / SUMMARY_FILE, portable_summary(dict(summary or {}), run.folder))
 
     def record_failure(self, run: StoredRun, error: str) -> None:
         """Record a failed attempt in ``failed.json`` (a foreign folder is left untouched).
@@ -291,4 +292,4 @@ class RunStore:
         dict
             Its summary.
         """
-        return dict(read_json(run.folder / SUMMARY_FILE))
+        return read_summary(run.folder)

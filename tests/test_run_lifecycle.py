@@ -335,3 +335,24 @@ def test_train_options_identity_round_trip_and_validation(tmp_path):
     with pytest.raises(ValueError, match="give at most one of steps and episodes"):
         tab(tmp_path, overrides={"steps": 100})
     assert tab(tmp_path, horizon=2, overrides={"horizon": 2}).horizon == 2  # the same value twice is fine
+
+
+def test_summary_on_disk_names_no_machine_path_and_reads_back_where_the_folder_is(tmp_path):
+    import shutil
+
+    summary = train_tabular(tab(tmp_path / "a", episodes=5))
+    assert summary["out"] == str(tmp_path / "a") and summary["files"]["eval.csv"] == str(tmp_path / "a" / "eval.csv")
+    stored = (tmp_path / "a" / "summary.json").read_text()
+    assert str(tmp_path) not in stored  # a committed run folder holds no absolute path
+    on_disk = json.loads(stored)
+    assert on_disk["out"] == "." and on_disk["files"]["eval.csv"] == "eval.csv"
+    assert read_summary(tmp_path / "a") == summary  # the same summary as the run returned
+    shutil.move(tmp_path / "a", tmp_path / "moved")
+    moved = read_summary(tmp_path / "moved")
+    assert moved["out"] == str(tmp_path / "moved")
+    assert moved["files"] == {n: str(tmp_path / "moved" / n) for n in summary["files"]}
+    # a summary written before paths were relative (absolute, no list of path fields) reads as it was
+    old = dict(summary)
+    (tmp_path / "moved" / "summary.json").write_text(json.dumps(old))
+    assert read_summary(tmp_path / "moved") == old
+    assert runs.portable_summary(runs.portable_summary(summary, tmp_path / "a"), tmp_path / "a") == on_disk

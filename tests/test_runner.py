@@ -301,3 +301,24 @@ def test_status_reports_each_run_and_writes_nothing(tmp_path, capsys):
     assert "| CliffWalking-v1 | dyna-mpc | 2 | tabular | 101 |" in out and "failed: ValueError: boom" in out
     assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before  # nothing written
     assert format_status("x", []).startswith("# x: 0 of 0 runs done")
+
+
+def test_envs_runs_one_env_of_a_study_and_reports_the_whole_grid(tmp_path, capsys):
+    from studies.cli import main
+
+    cartpole = RunSpec("evaluate-controller", {"controller": "linear-mpc", "env_id": "CartPole-v1", "episodes": 1})
+    register_study(Study("test-envs", "a study over two envs",
+                         lambda quick, n, first: [RunSpec("train", _train("q-learning", 100, 5)), cartpole],
+                         x_axis="episode"))
+    known = r"\['CartPole-v1', 'CliffWalking-v1'\]; got \['Pendulum-v1'\]"
+    with pytest.raises(ValueError, match="envs must name.*" + known):
+        run_study("test-envs", out=tmp_path, workers=1, envs=["Pendulum-v1"])
+    assert not (tmp_path / "runs").exists()  # checked before anything runs
+    assert main(["study", "test-envs", "--envs", "CliffWalking-v1", "--workers", "1", "--out", str(tmp_path)]) == 0
+    assert "0 of 1 runs already done; 1 to run" in capsys.readouterr().out
+    store = RunStore(tmp_path / "runs")
+    assert store.state(store.entry(RunSpec("train", _train("q-learning", 100, 5)))) == "done"
+    assert store.state(store.entry(cartpole)) == "new"  # the other env's run is not started
+    study = json.loads((tmp_path / "test-envs" / "study.json").read_text())
+    assert study["ran_envs"] == ["CliffWalking-v1"] and len(study["runs"]) == 2  # the report's grid is whole
+    assert [r["status"] for r in read_csv(tmp_path / "test-envs" / "runs.csv")] == ["done", "not finished"]
