@@ -11,7 +11,9 @@ success rule and constraint count (``env_spec(id).success``, ``.constraints``). 
   model and NMPC on a pysindy model (:mod:`linear_mpc.identification`; UAV: least squares only, on positions);
 - **learned** (from ``"train"`` runs of the run store, the paper studies' identities at the nominal setting):
   ``LearnedMPC`` over the learned model and critic of the MPC agent, that agent's greedy policy, and the
-  model-free baseline's policy.
+  model-free baseline's policy. A committed store has no weights (``*.pt`` are never committed): a training run
+  done elsewhere is recomputed once for its ``agent.pt`` and checked byte for byte against its stored CSVs
+  (:meth:`studies.store.RunStore.restore_output`).
 
 Mismatch: each setting scales the true env's physical parameters (``env_spec(id).scale``) or adds process noise
 (:class:`ProcessNoise`); true-model controllers keep the nominal model, identifiers collect their data in the
@@ -983,6 +985,7 @@ def _run_learned(options: dict[str, Any], folder: Path) -> dict[str, Any]:
     if store.state(run) != "done":
         raise ValueError(f"the training run {run.folder.name} is not done in {store.root} (state "
                          f"{store.state(run)}); run the study again: training runs come first")
+    store.restore_output(run, "agent.pt")  # a committed store has no weights: retrained, checked against its CSVs
     agent = load_agent(run.folder)
     env_id, method = options["env_id"], options["method"]
     res, _ = evaluate_in_setting(env_id, lambda env: learned_controller(agent, options["role"], seed=options["seed"],

@@ -279,6 +279,67 @@ class RunStore:
         except (OSError, ValueError):
             return "failed (failed.json unreadable)"
 
+    def restore_output(self, run: StoredRun, name: str, *, verify: tuple[str, ...] = ("eval.csv", "episodes.csv"),
+                       log: Any = print) -> Path:
+        """The done run's output file ``name``, recomputed if it is missing (weights that are never committed).
+
+        A committed run store keeps each done run's small text only (``.gitignore``: no ``*.pt``), so a clone has
+        ``summary.json`` and the CSVs but not, say, the agent's weights that a later evaluation needs. Same seed,
+        same result: the job is run again, by the same code, into a scratch folder of the store; only if every
+        file in ``verify`` comes out byte-identical to the stored run's is ``name`` moved into the run folder
+        (else ``ValueError`` names the first file that differs, and nothing is moved). A lock file makes a second
+        caller wait for the first one's result instead of recomputing it.
+
+        Parameters
+        ----------
+        run : StoredRun
+            A done run.
+        name : str
+            A file the job writes into its folder (e.g. ``"agent.pt"``).
+        verify : tuple of str, default ("eval.csv", "episodes.csv")
+            Files of the stored run that the recomputation must reproduce exactly.
+        log : callable, default print
+            Receives one line when the file is recomputed.
+
+        Returns
+        -------
+        pathlib.Path
+            ``run.folder / name``.
+        """
+        import fcntl
+        import shutil
+
+        target = run.folder / name
+        if target.is_file():
+            return target
+        if self.state(run) != "done":
+            raise ValueError(f"run {run.folder.name} is not done in {self.root} (state {self.state(run)}); run it "
+                             f"first, then {name} is there")
+        missing = [v for v in verify if not (run.folder / v).is_file()]
+        if missing:
+            raise ValueError(f"run {run.folder.name} misses {missing}: cannot check a recomputed {name} against it; "
+                             "delete the run folder to train it again")
+        with open(run.folder / f".{name}.restore.lock", "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # a second caller waits here, then finds the file
+            if target.is_file():
+                return target
+            scratch = self.root / f".restore-{run.folder.name}"
+            shutil.rmtree(scratch, ignore_errors=True)
+            log(f"recomputing {name} of {run.name}: not in the store (never committed); its CSVs are checked")
+            try:
+                job_kind(run.kind).run(dict(run.options), scratch)
+                for v in verify:
+                    if (scratch / v).read_bytes() != (run.folder / v).read_bytes():
+                        raise ValueError(f"recomputing run {run.folder.name} did not reproduce its {v} (another "
+                                         f"machine or library version?); {name} is not restored: delete the run "
+                                         "folder to train it again")
+                if not (scratch / name).is_file():
+                    raise ValueError(f"job kind {run.kind!r} writes no {name}; nothing to restore")
+                os.replace(scratch / name, target)
+            finally:
+                shutil.rmtree(scratch, ignore_errors=True)
+        return target
+
     def summary(self, run: StoredRun) -> dict[str, Any]:
         """The ``summary.json`` of a done run.
 

@@ -204,3 +204,34 @@ def test_a_results_version_bump_makes_another_run():
     assert identity("train", BASE) == before
     with pytest.raises(ValueError, match="version of job kind 'x' must be an integer >= 1"):
         register_job("x", job.run, version=0)
+
+
+def test_restore_output_recomputes_missing_weights_and_checks_them_against_the_stored_csvs(tmp_path):
+    # A committed store has each run's CSVs but no *.pt: the weights come back by recomputation, verified.
+    import torch
+
+    spec = RunSpec("train", {"env_id": "CartPole-v1", "algo": "dqn-mpc", "horizon": 2, "steps": 300, "seed": 100,
+                             "eval_every": 150, "eval_episodes": 1, "quick": True,
+                             "overrides": {"hidden": [16], "model_hidden": [16], "batch_size": 16,
+                                           "learning_starts": 100}})
+    store = RunStore(tmp_path)
+    run = store.entry(spec)
+    with pytest.raises(ValueError, match=r"is not done .*state new"):
+        store.restore_output(run, "agent.pt")
+    assert execute_runs([spec], store, log=lambda s: None) == {}
+    weights = torch.load(run.folder / "agent.pt", weights_only=False)["agent"]
+    (run.folder / "agent.pt").unlink()
+    lines = []
+    assert store.restore_output(run, "agent.pt", log=lines.append) == run.folder / "agent.pt"
+    assert len(lines) == 1 and "recomputing agent.pt" in lines[0]
+    again = torch.load(run.folder / "agent.pt", weights_only=False)["agent"]
+    flat = [(k, v) for k, v in weights.items() if isinstance(v, dict)]
+    assert flat and all(torch.equal(a, again[k][n]) for k, d in flat for n, a in d.items() if torch.is_tensor(a))
+    assert store.restore_output(run, "agent.pt", log=lines.append) and len(lines) == 1  # there: nothing recomputed
+    # a stored run the recomputation does not reproduce keeps no weights of another run
+    (run.folder / "agent.pt").unlink()
+    (run.folder / "eval.csv").write_text((run.folder / "eval.csv").read_text().replace(",", ";", 1))
+    with pytest.raises(ValueError, match=r"did not reproduce its eval.csv .*delete the run folder"):
+        store.restore_output(run, "agent.pt", log=lambda s: None)
+    assert not (run.folder / "agent.pt").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [run.folder.name]  # no scratch folder left
