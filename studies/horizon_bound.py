@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from studies.jobs import job_kind, register_job
+from studies.report import run_gate_never_opened
 from studies.spec import REPORT_SEED_MIN, RunSpec, Study, register_study
 
 __all__ = ["STUDY", "build", "FULL", "QUICK", "HORIZONS", "BOUND_COLUMNS", "TABULAR_KIND", "bound_table",
@@ -258,7 +259,8 @@ def bound_table(runs: list[dict[str, Any]], points: list[dict[str, Any]]) -> tup
         # runs shared from a study made before proxy logging carry no proxies.csv: their AUC and first hold count
         unlogged = sum(1 for r in done if r["horizon"] != "auto" and not (Path(r["folder"]) / "proxies.csv").is_file())
         d: dict[str, Any] = {"points": len(fixed_pts), "still": len(defined) - len(fixed_pts), "unlogged": unlogged,
-                             "fixed_runs": sum(1 for r in done if r["horizon"] != "auto")}
+                             "fixed_runs": sum(1 for r in done if r["horizon"] != "auto"), "runs": len(done),
+                             "gate_shut": sum(run_gate_never_opened(r["folder"]) for r in done)}
         if fixed_pts:
             gamma = float(np.median([p["gamma"] for p in fixed_pts]))
             med = {k: float(np.median([p[k] for p in fixed_pts])) for k in ("eps_m", "eps_pi", "eps_m_prime")}
@@ -369,30 +371,46 @@ def _plot(env: str, d: dict[str, Any], path: Path) -> None:
     ax.set_xlim(0.5, max(HORIZONS) + 2)
     ax.set_xlabel("N")
     ax.set_ylabel("mean evaluation return (AUC)")
-    ax.set_title("measured: AUC IQM, 95% bootstrap CI (dots: seeds)", fontsize=9)
+    ax.set_title("measured: AUC IQM, 95% bootstrap CI (dots: seeds)"
+                 + ("\nthe gate stayed shut in every run: N changed nothing" if _all_shut(d) else ""), fontsize=9)
     ax = axes[2]
-    for x, k in zip(xs, labels):
-        h = d["holds"].get(k)
-        if h is None:
-            continue
-        held = [v for v in d["hold_values"].get(k, []) if math.isfinite(v)]
-        ax.plot([x] * len(held), held, ".", color="0.6")
-        if math.isfinite(h["median"]):
-            ax.errorbar([x], [h["median"]], yerr=[[h["median"] - h["min"]], [h["max"] - h["median"]]], fmt="o",
-                        color="C2" if k == "auto" else "k", capsize=3)
-        else:
-            ax.annotate("median:\nnever", (x, 0.5), xycoords=("data", "axes fraction"), ha="center", va="center",
-                        fontsize=7)
-    ax.set_xticks(xs, [f"{k}\n{d['holds'][k]['n_never']}/{d['holds'][k]['n']}\nnever" if k in d["holds"]
-                       and d["holds"][k]["n_never"] else k for k in labels])
-    ax.set_xlim(0.5, max(HORIZONS) + 2)
-    ax.set_xlabel("N")
-    ax.set_ylabel("first hold (env steps)")
-    ax.set_title("measured: first hold, median and range\n(dots: seeds that held)", fontsize=9)
+    from mpc_bridge.envs import find_env_spec
+
+    spec = find_env_spec(env)
+    if spec is None or spec.threshold is None:
+        ax.text(0.5, 0.5, "no threshold:\nthe env defines none,\nso no first hold", ha="center", va="center",
+                transform=ax.transAxes, fontsize=9)
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.set_title("measured: first hold", fontsize=9)
+    else:
+        for x, k in zip(xs, labels):
+            h = d["holds"].get(k)
+            if h is None:
+                continue
+            held = [v for v in d["hold_values"].get(k, []) if math.isfinite(v)]
+            ax.plot([x] * len(held), held, ".", color="0.6")
+            if math.isfinite(h["median"]):
+                ax.errorbar([x], [h["median"]], yerr=[[h["median"] - h["min"]], [h["max"] - h["median"]]], fmt="o",
+                            color="C2" if k == "auto" else "k", capsize=3)
+            else:
+                ax.annotate("median:\nnever", (x, 0.5), xycoords=("data", "axes fraction"), ha="center", va="center",
+                            fontsize=7)
+        ax.set_xticks(xs, [f"{k}\n{d['holds'][k]['n_never']}/{d['holds'][k]['n']}\nnever" if k in d["holds"]
+                           and d["holds"][k]["n_never"] else k for k in labels])
+        ax.set_xlim(0.5, max(HORIZONS) + 2)
+        ax.set_xlabel("N")
+        ax.set_ylabel("first hold (env steps)")
+        ax.set_title("measured: first hold, median and range\n(dots: seeds that held)", fontsize=9)
     fig.suptitle(env, fontsize=11)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def _all_shut(d: Mapping[str, Any]) -> bool:
+    """Whether every done run of an env kept its model gate shut (N then changes nothing)."""
+    return bool(d.get("runs")) and d.get("gate_shut", 0) == d["runs"]
 
 
 def _verdicts(env: str, d: dict[str, Any]) -> list[str]:
@@ -402,13 +420,17 @@ def _verdicts(env: str, d: dict[str, Any]) -> list[str]:
     if star is None:
         return ["- paper claim: none (the paper states no N* for this env)"]
     out = []
+    shut = _all_shut(d)
     if "argmin_C" in d:
         word = "agrees" if d["argmin_C"] == star else "disagrees"
         out.append(f"- paper claim 'equ15/equ16 give N* = {star}': **{word}**"
                    f" (the printed bound's argmin from the measured proxies is N = {d['argmin_C']}; the Thm 4.3 form's "
                    f"is N = {d['argmin_C_prime']})")
     best = d.get("best_auc")
-    if best is not None:
+    if shut:
+        out.append(f"- paper claim 'N* = {star} learns best': **untestable here** (the gate stayed shut in every run: "
+                   "no N entered training)")
+    elif best is not None:
         if best == str(star):
             out.append(f"- paper claim 'N* = {star} learns best' (AUC): **agrees** (N = {star} has the highest IQM)")
         elif "p_best_vs_star" in d:
@@ -439,7 +461,14 @@ def _env_text(env: str, d: dict[str, Any]) -> str:
                   f"- argmin of the Thm 4.3 form: **N = {d['argmin_C_prime']}** (per point: {share} of them)"]
     else:
         lines.append("No proxy points (no done run logged a defined eps_pi).")
-    if d.get("best_auc") is not None:
+    if _all_shut(d):
+        lines.append(f"- **the model gate stayed shut in all {d['runs']} runs** (the model never passed the gate's "
+                     "eps_m): every N trained the baseline's one-step target, so N changed nothing (same returns at "
+                     "every N) and no best N is measured on this env at this preset")
+    elif d.get("gate_shut"):
+        lines.append(f"- the model gate stayed shut in {d['gate_shut']} of the {d['runs']} runs (they trained the "
+                     "baseline's one-step target whatever their N)")
+    if d.get("best_auc") is not None and not _all_shut(d):
         m, lo, hi = d["iqm"][d["best_auc"]]
         text = f"- measured best N by AUC (IQM): **N = {d['best_auc']}**, {_num(m, 4)} [{_num(lo, 4)}, {_num(hi, 4)}]"
         if "p_best_vs_next" in d:
@@ -451,7 +480,9 @@ def _env_text(env: str, d: dict[str, Any]) -> str:
             text += f"; P(N={d['best_auc']} > N={nxt}) = {p:.2f} [{plo:.2f}, {phi:.2f}] ({beats})"
         lines.append(text)
     bh = d.get("best_hold")
-    if bh is not None:
+    if _all_shut(d):
+        pass
+    elif bh is not None:
         h = d["holds"][bh]
         lines.append(f"- measured best N by first hold (median): **N = {bh}**, {_num(h['median'], 5)} steps "
                      f"(range {_num(h['min'], 5)}-{_num(h['max'], 5)}, {h['n_never']}/{h['n']} never)")
@@ -462,12 +493,16 @@ def _env_text(env: str, d: dict[str, Any]) -> str:
         m, lo, hi = d["iqm"]["auto"]
         h = d["holds"].get("auto", {})
         used = d.get("auto_used")
-        text = (f"- horizon='auto': AUC IQM {_num(m, 4)} [{_num(lo, 4)}, {_num(hi, 4)}], first hold median "
-                f"{_num(h.get('median'), 5)}")
+        from mpc_bridge.envs import find_env_spec
+
+        spec = find_env_spec(env)
+        hold = ("no threshold" if spec is None or spec.threshold is None
+                else f"first hold median {_num(h.get('median'), 5)}")
+        text = f"- horizon='auto': AUC IQM {_num(m, 4)} [{_num(lo, 4)}, {_num(hi, 4)}], {hold}"
         if used is not None:
             text += "; N chosen at its proxy points: " + ", ".join(f"N={i + 1} {s:.0%}" for i, s in enumerate(used)
                                                                     if s > 0)
-        if "p_auto_vs_best" in d:
+        if "p_auto_vs_best" in d and not _all_shut(d):
             p, plo, phi = d["p_auto_vs_best"]
             text += f"; P(auto > best fixed N={d['best_auc']}) = {p:.2f} [{plo:.2f}, {phi:.2f}]"
         fixed_walls = [w for k, w in d["wall"].items() if k != "auto" and math.isfinite(w)]

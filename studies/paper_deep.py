@@ -33,6 +33,7 @@ import numpy as np
 from mpc_bridge.checks import check_choice, check_positive
 from mpc_bridge.io import atomic_write, read_csv, read_json, write_csv
 from studies.jobs import EVAL_COLUMNS, register_job
+from studies.report import gate_never_opened
 from studies.spec import REPORT_SEED_MIN, RunSpec, Study, dqn_exploration, register_study
 
 __all__ = ["Row", "PAPER_STUDIES", "UAV", "gate_fraction", "gate_never_opened", "deep_report", "build_study",
@@ -510,24 +511,6 @@ def gate_fraction(episodes: Sequence[Mapping[str, Any]]) -> float:
     if not keep.any() or upd[keep].sum() <= 0:
         return math.nan
     return float((gates[keep] * upd[keep]).sum() / upd[keep].sum())
-
-
-def gate_never_opened(episodes: Sequence[Mapping[str, Any]]) -> bool:
-    """Whether an MPC run's logged gate stayed shut for its whole run (its baseline in disguise).
-
-    Parameters
-    ----------
-    episodes : sequence of mapping
-        Rows of ``episodes.csv``.
-
-    Returns
-    -------
-    bool
-        True when a gate column was logged and never 1.
-    """
-    g = [_f(r.get("gate")) for r in episodes]
-    g = [v for v in g if math.isfinite(v)]
-    return bool(g) and max(g) <= 0.0
 
 
 def _is_mpc(run: Mapping[str, Any]) -> bool:

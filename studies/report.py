@@ -22,8 +22,8 @@ from mpc_bridge.metrics import curve_metrics, iqm_interval, probability_of_impro
 from studies.spec import REPORT_SEED_MIN, Study
 from studies.store import RunStore, StoredRun
 
-__all__ = ["gather", "write_report", "summary_rows", "run_metrics", "RESULT_COLUMNS", "RUN_COLUMNS", "GROUP", "panels",
-           "baseline_of", "format_number"]
+__all__ = ["gather", "write_report", "gate_never_opened", "run_gate_never_opened", "summary_rows", "run_metrics",
+           "RESULT_COLUMNS", "RUN_COLUMNS", "GROUP", "panels", "baseline_of", "format_number"]
 
 TAGS = ("env", "method", "horizon", "model", "buffer_size", "seed")
 RESULT_COLUMNS = ("study", *TAGS, "step", "episode", "eval_return", "eval_return_std")
@@ -45,14 +45,44 @@ def _threshold(env: str) -> float | None:
         return None
 
 
-def _gate_never_opened(folder: Path) -> bool:
-    """Whether a done run logged a model ``gate`` column that stayed at 0 (an MPC variant that never used it)."""
-    path = Path(folder) / "episodes.csv"
-    if not path.is_file():
-        return False
-    gates = [r.get("gate", "") for r in read_csv(path)]
-    values = [float(g) for g in gates if g not in ("", None)]
+def gate_never_opened(episodes: Sequence[Mapping[str, Any]]) -> bool:
+    """Whether an MPC run's logged gate stayed shut for its whole run (its baseline in disguise).
+
+    Parameters
+    ----------
+    episodes : sequence of mapping
+        Rows of ``episodes.csv``.
+
+    Returns
+    -------
+    bool
+        True when a gate column was logged and never 1 (a baseline logs no gate: False).
+    """
+    values = []
+    for r in episodes:
+        try:
+            v = float(r.get("gate", ""))
+        except (TypeError, ValueError):
+            continue
+        if math.isfinite(v):
+            values.append(v)
     return bool(values) and max(values) <= 0.0
+
+
+def run_gate_never_opened(folder: str | Path) -> bool:
+    """:func:`gate_never_opened` of a run folder's ``episodes.csv`` (False when it has none).
+
+    Parameters
+    ----------
+    folder : str or path-like
+        A done run's folder.
+
+    Returns
+    -------
+    bool
+    """
+    path = Path(folder) / "episodes.csv"
+    return path.is_file() and gate_never_opened(read_csv(path))
 
 
 def gather(entries: Sequence[StoredRun], store: RunStore, *, study: str) -> tuple[list[dict], list[dict]]:
@@ -477,7 +507,8 @@ def write_report(study: Study, entries: Sequence[StoredRun], store: RunStore, fo
     text = "\n".join(head) + "\n" + _markdown(table, x)
     failed = {r["_run"].name: r["error"] for r in runs if r["status"] == "failed"}
     gate_closed = [r["_run"].name for r in runs if r["status"] == "done" and r["_run"].kind == "train"
-                   and str(r["_run"].options.get("algo", "")).endswith("-mpc") and _gate_never_opened(r["_run"].folder)]
+                   and str(r["_run"].options.get("algo", "")).endswith("-mpc")
+                   and run_gate_never_opened(r["_run"].folder)]
     unfinished = [r["_run"].name for r in runs if r["status"] == "not finished"]
     if failed:
         text += "\n## Failed runs (in no table or figure; rerun the study to retry them)\n\n"

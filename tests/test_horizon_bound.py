@@ -107,3 +107,30 @@ def test_a_shared_run_without_proxies_counts_for_auc_not_for_the_bound(tmp_path)
     assert [r["runs"] for r in rows if r["N"] in (1, 2)] == [2, 2]  # both N = 2 runs count for the AUC
     assert d["auc"]["2"].tolist() == [102.0, 103.0]
     assert "1 of the 4 fixed-N runs logged no proxies" in _env_text("E", d)
+
+
+def test_an_env_whose_gate_never_opened_measures_no_best_n(tmp_path):
+    # The UAV at the paper preset: the gate stays shut in every run, so every N trains the same baseline target.
+    from mpc_bridge.io import write_csv
+    from studies.horizon_bound import PAPER_N_STAR, _env_text, bound_table
+
+    env = "mpc_bridge/UAVObstacle-v0"
+    runs = []
+    for n in (1, 2, 3):
+        for seed in (100, 101):
+            folder = tmp_path / f"n{n}-s{seed}"
+            folder.mkdir()
+            gates = [0, 0] if n != 3 or seed != 101 else [0, 1]  # one run of N = 3 opens its gate once
+            write_csv(folder / "episodes.csv", [{"episode": i + 1, "gate": g, "updates": 5} for i, g in
+                                                enumerate(gates)])
+            runs.append({"env": env, "horizon": n, "seed": seed, "status": "done", "folder": str(folder),
+                         "auc": -40.0 - seed + (n == 3), "first_hold": float("nan")})
+    _, digest = bound_table(runs, [])
+    assert (digest[env]["gate_shut"], digest[env]["runs"]) == (5, 6)
+    text = _env_text(env, digest[env])
+    assert "stayed shut in 5 of the 6 runs" in text and "measured best N by AUC" in text
+    shut = [r for r in runs if r["horizon"] != 3]
+    _, digest = bound_table(shut, [])
+    text = _env_text(env, digest[env])
+    assert "stayed shut in all 4 runs" in text and "no best N is measured" in text
+    assert "measured best N" not in text and f"'N* = {PAPER_N_STAR[env]} learns best': **untestable here**" in text
