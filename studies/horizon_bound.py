@@ -2,10 +2,11 @@
 that learns best.
 
 Grid: N = 1..6 on Pendulum-v1 (DDPG-MPC, tuned preset), CartPole-v1 (DQN-MPC, tuned preset), the UAV
-(``mpc_bridge/UAVObstacle-v0``, DDPG-MPC, paper preset) and CliffWalking-v1 (Dyna-MPC, paper preset), plus
+(``mpc_bridge/UAVObstacle-v0``, DDPG-MPC, paper preset with ``paper-uav``'s gate fix eps_m = 0.2) and
+CliffWalking-v1 (Dyna-MPC, paper preset), plus
 ``horizon="auto"`` on the three deep envs (N set at every evaluation point to the argmin of the Thm 4.3 form
 from the current proxies, N in 1..6). Equal buffers: every run of an env has the same capacity, and none fills
-within its budget (Pendulum 200k for 20k steps, CartPole 100k for 50k, the UAV 100k for 30 episodes), so each
+within its budget (Pendulum 200k for 20k steps, CartPole 100k for 50k, the UAV 100k for 60 episodes), so each
 holds its whole history. Seeds from 100: 5 per deep configuration, 10 on Cliff Walking.
 
 Every run logs its proxies while it trains (``proxies.csv``, ``proxy_buckets.csv``; see
@@ -32,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from studies.jobs import job_kind, register_job
+from studies.paper_deep import UAV_GATE_FIX
 from studies.report import run_gate_never_opened
 from studies.spec import REPORT_SEED_MIN, RunSpec, Study, register_study
 
@@ -54,13 +56,19 @@ FULL: dict[str, Any] = {
         PENDULUM: {"algo": "ddpg-mpc", "preset": "tuned", "steps": 20_000, "eval_every": 500, "eval_episodes": 10},
         CARTPOLE: {"algo": "dqn-mpc", "preset": "tuned", "steps": 50_000, "eval_every": 2000, "eval_episodes": 10,
                    "overrides": {"eps_decay_steps": 7000}},
-        UAV: {"algo": "ddpg-mpc", "preset": "paper", "episodes": 30, "eval_every": 500, "eval_episodes": 10},
+        UAV: {"algo": "ddpg-mpc", "preset": "paper", "episodes": 60, "eval_every": 500, "eval_episodes": 10,
+              "overrides": dict(UAV_GATE_FIX)},
         CLIFF: {"algo": "dyna-mpc", "preset": "paper", "episodes": 500},
     },
 }
 """The full preset. Pendulum and CartPole follow ``sample-efficiency``'s protocol (Pendulum evaluated every 500
 steps; CartPole's exploration decays over 16% of the run after learning starts), so its N = 2 and N = 3 runs are
-that study's, shared through the run store."""
+that study's, shared through the run store. The UAV runs with ``paper-uav``'s gate fix, eps_m = 0.2
+(:data:`studies.paper_deep.UAV_GATE_FIX`): at the repository's default 0.05 its model's gate cannot open (two
+obstacle-velocity outputs alone hold the held-out error above 0.05), and a shut gate makes every N train the
+baseline's target. Measured: 35 runs at 0.05 (30 episodes, seeds 100-104, still in the run store) kept the gate
+shut in all 35 and gave identical returns at every N; at 0.2 the gate opened at episode 21 of 30 on dev seed 7, so
+the UAV runs 60 episodes."""
 QUICK: dict[str, Any] = {
     "deep_seeds": 1, "tabular_seeds": 1, "auto": True, "horizons": (1, 2),
     "envs": {

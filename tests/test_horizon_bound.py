@@ -26,6 +26,9 @@ def test_full_grid_n_1_to_6_auto_seeds_from_100_equal_buffers():
         assert sorted({str(o["horizon"]) for o in runs}) == [*map(str, HORIZONS), "auto"]
         assert sorted({o["seed"] for o in runs}) == list(range(100, 105))
         assert len({o.get("buffer_size") for o in runs}) == 1  # one buffer for every N of an env
+    uav = [s.options for s in deep if s.options["env_id"] == "mpc_bridge/UAVObstacle-v0"]
+    # the UAV's gate opens only at paper-uav's eps_m = 0.2 (at 0.05 every N trained the baseline's target)
+    assert {o["overrides"]["eps_m"] for o in uav} == {0.2} and {o["episodes"] for o in uav} == {60}
     assert sorted({s.options["horizon"] for s in tab}) == list(HORIZONS)
     assert sorted({s.options["seed"] for s in tab}) == list(range(100, 110))
     with pytest.raises(ValueError, match="runs dyna-mpc"):
