@@ -1399,7 +1399,9 @@ def main_command(quick: bool = False) -> str:
 
 
 FULL_CPU_HOURS = ("about 18 CPU hours, estimated (not measured) from the quick run's per-step costs: 162 training "
-                  "runs of up to 20k steps and 696 evaluation runs of 10 episodes; LearnedMPC and the NMPCs dominate")
+                  "runs of up to 20k steps and 696 evaluation runs of 10 episodes; LearnedMPC and the NMPCs dominate; "
+                  "a clone also recomputes, once each, the weights of the committed training runs it evaluates "
+                  "(6 Pendulum runs of 20k steps)")
 """The full preset's cost as stated in ``summary.md``."""
 
 STUDY = register_study(Study(

@@ -576,6 +576,8 @@ STUDY = register_study(Study(
     report=report,
     cpu_hours="Cliff Walking: 60 runs, 1925 s of run time (33 min wall, 1 worker, on the shared 2-core machine at "
               "load ~12); CartPole: 35 runs, 25 new ones 1.27 h of summed run wall time (98-265 s each, 2 "
-              "workers), the other 10 sample-efficiency's; Pendulum: 35 runs (10 sample-efficiency's, 200-500 s "
-              "each there); the UAV: 35 runs; Pendulum's and the UAV's new runs not measured",
-))
+              "workers), the other 10 sample-efficiency's; the UAV: 35 runs, 1.64 h of summed run wall time "
+              "(84-248 s each, 2 workers, on a machine measured ~4x slower than the CartPole one, with a test "
+              "suite beside it); Pendulum: 35 runs, 10 sample-efficiency's (200-500 s each there), 5 of the 25 new "
+              "ones done, 239-522 s each last session and 1402 s this one (N = 1: 239 s on seed 100, 1402 s on "
+              "seed 101 on the slow machine)"))
