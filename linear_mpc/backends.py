@@ -206,14 +206,25 @@ class OSQPBackend:
             self._q_version = qp.q_version
         else:
             self.prob.update(l=qp.l, u=qp.u)
+        warm = not self._pristine
         res = self.prob.solve(raise_error=False)
         self._pristine = False
+        iters = int(res.info.iter)
+        if res.info.status_val == self._max_iter and warm:
+            # A warm start (iterates and rho adapted on earlier data) can stall ADMM where a fresh set-up on the
+            # same data converges (OSQP 1.1.3, the soft-bounded double integrator of
+            # tests/test_linear_mpc_errors.py at x0 = [0.726, 1.166] after 8 other solves: max_iter warm,
+            # optimal cold): one cold retry, so the answer does not depend on what was solved before.
+            self._setup()
+            res = self.prob.solve(raise_error=False)
+            self._pristine = False
+            iters += int(res.info.iter)
         info = res.info
         if info.status_val == self._solved:
-            return Outcome(res.x, "optimal", info.status, int(info.iter))
+            return Outcome(res.x, "optimal", info.status, iters)
         kind = ("infeasible" if info.status_val in self._infeasible else
                 "iteration limit" if info.status_val == self._max_iter else "failed")
-        return Outcome(None, kind, info.status, int(info.iter))
+        return Outcome(None, kind, info.status, iters)
 
     def reset(self) -> None:
         """Forget what earlier solves left (warm start, adapted rho, scaling): the next solve starts afresh."""
