@@ -403,8 +403,6 @@ def _env_filter(name: str, entries: Sequence[StoredRun], envs: Sequence[str] | N
     """Which runs :func:`run_study` executes: all, or those whose ``env`` tag is in ``envs`` (checked)."""
     if envs is None:
         return lambda e: True
-    if isinstance(envs, str):
-        envs = [envs]
     known = sorted({str(e.tags.get("env")) for e in entries if e.tags.get("env") is not None})
     unknown = [v for v in envs if v not in known]
     if not envs or unknown:
@@ -564,12 +562,13 @@ def run_study(
     root = _check_out(out)
     store = RunStore(root / STORE_FOLDER)
     entries = [store.entry(s) for s in specs]
+    envs = [envs] if isinstance(envs, str) else envs
     chosen = _env_filter(name, entries, envs)
     folder = root / name
     development = any(isinstance(e.tags.get("seed"), int) and e.tags["seed"] < REPORT_SEED_MIN for e in entries)
     write_json(folder / "study.json", {
         "name": name, "quick": quick, "seeds": seeds, "first_seed": first_seed, "development": development,
-        **({"ran_envs": [envs] if isinstance(envs, str) else list(envs)} if envs is not None else {}),
+        **({"ran_envs": list(envs)} if envs is not None else {}),
         "runs": [{"identity": e.identity, "folder": os.path.relpath(e.folder, folder), "kind": e.kind, **e.tags}
                  for e in entries]})
     execute_runs([s for s, e in zip(specs, entries) if chosen(e)], store, workers=workers or os.cpu_count() or 1,
