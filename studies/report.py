@@ -23,7 +23,7 @@ from studies.spec import REPORT_SEED_MIN, Study
 from studies.store import RunStore, StoredRun
 
 __all__ = ["gather", "write_report", "gate_never_opened", "run_gate_never_opened", "summary_rows", "run_metrics",
-           "RESULT_COLUMNS", "RUN_COLUMNS", "GROUP", "panels", "baseline_of", "format_number"]
+           "RESULT_COLUMNS", "RUN_COLUMNS", "GROUP", "panels", "baseline_of", "format_number", "aligned_curves"]
 
 TAGS = ("env", "method", "horizon", "model", "buffer_size", "seed")
 RESULT_COLUMNS = ("study", *TAGS, "step", "episode", "eval_return", "eval_return_std")
@@ -341,11 +341,54 @@ def panels(keys: Sequence[tuple], baselines: dict[str, str] | None = None) -> li
     return out
 
 
+def aligned_curves(points: Sequence[Sequence[Mapping[str, Any]]], x: str = "step") -> tuple[list[float], np.ndarray]:
+    """Evaluation curves of several runs on one x grid, for a median across runs.
+
+    Runs evaluated at the same x values (step-budgeted runs) are returned as they are. Runs whose evaluation
+    points differ (episode-budgeted runs evaluate at different env steps) are held piecewise constant: a run's
+    value at ``v`` is its latest evaluation at or before ``v``, on the union of the runs' x values between the
+    latest first point and the earliest last point, where every run has a value; a median over the union with
+    gaps would jump between the seeds that happen to have a point. Without such a common range, the union is
+    used and a run has no value (NaN) outside its own range.
+
+    Parameters
+    ----------
+    points : sequence of sequences of mappings
+        Per run, its evaluation points, each with ``x`` and ``"eval_return"``.
+    x : str, optional
+        The x key (``"step"`` or ``"episode"``).
+
+    Returns
+    -------
+    xs : list of float
+        The common grid, increasing.
+    curves : numpy.ndarray
+        Shape ``(runs, len(xs))``.
+    """
+    series = [sorted((float(p[x]), float(p["eval_return"])) for p in pts) for pts in points]
+    if not series or any(not s for s in series):
+        raise ValueError("points: every run needs at least one evaluation point")
+    union = sorted({v for s in series for v, _ in s})
+    if all(len(s) == len(union) for s in series):  # every run evaluated at every x
+        return union, np.array([[r for _, r in s] for s in series], dtype=float)
+    first, last = max(s[0][0] for s in series), min(s[-1][0] for s in series)
+    xs = [v for v in union if first <= v <= last] if first <= last else union
+    curves = np.full((len(series), len(xs)), np.nan)
+    for i, s in enumerate(series):
+        at = np.array([v for v, _ in s])
+        vals = np.array([r for _, r in s])
+        idx = np.searchsorted(at, xs, side="right") - 1
+        inside = (idx >= 0) & (np.asarray(xs) <= at[-1])
+        curves[i, inside] = vals[idx[inside]]
+    return xs, curves
+
+
 def _plot(runs: list[dict], env: str, path: Path, x: str, baselines: dict[str, str] | None = None) -> None:
     """Learning curves: median and interquartile band per configuration, grouped by baseline (:func:`panels`);
     a configuration drawn in several panels keeps its colour in each, the others take distinct colours; one
     evaluated only once (a reference controller) is a dotted horizontal line at its median; one whose every seed's
-    curve equals that of a configuration drawn before it in the panel is dashed and its legend names the twin."""
+    curve equals that of a configuration drawn before it in the panel is dashed and its legend names the twin.
+    Seeds evaluated at different steps (episode budgets) are aligned first (:func:`aligned_curves`)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -374,11 +417,9 @@ def _plot(runs: list[dict], env: str, path: Path, x: str, baselines: dict[str, s
                      if len(grid) > 1 and (panel[0] in repeated or panel[0] in based) else "", fontsize=8)
         drawn: dict[bytes, str] = {}
         for key in panel:
-            xs = sorted({p[x] for r in groups[key] for p in r["_points"]})
-            lowest = min(lowest, xs[0])
             runs_ = sorted(groups[key], key=lambda r: str(r.get("seed")))
-            curves = np.array([[{p[x]: p["eval_return"] for p in r["_points"]}.get(v, np.nan) for v in xs]
-                               for r in runs_], dtype=float)
+            xs, curves = aligned_curves([r["_points"] for r in runs_], x)
+            lowest = min(lowest, xs[0])
             med = np.nanmedian(curves, axis=0)
             if len(xs) == 1:  # one evaluation, no curve (a controller that does not learn): a reference line
                 ax.axhline(med[0], color=color[key], lw=1.1, ls=":",

@@ -351,3 +351,33 @@ def test_first_hold_figure_puts_never_at_each_configurations_own_budget(tmp_path
     never = [ln for ln in ax.get_lines() if ln.get_marker() == ">"]
     assert sorted(float(ln.get_xdata()[0]) for ln in never) == [2000.0, 4000.0]
     assert [t.get_text() for t in ax.get_yticklabels()] == ["base [4000 steps]", "mpc [2000 steps]"]
+
+
+def test_aligned_curves_hold_each_run_on_the_common_range():
+    from studies.report import aligned_curves
+
+    # two episode-budgeted runs that evaluated at different env steps
+    a = [{"step": 0, "eval_return": 1.0}, {"step": 100, "eval_return": 2.0}, {"step": 250, "eval_return": 3.0}]
+    b = [{"step": 40, "eval_return": 10.0}, {"step": 180, "eval_return": 20.0}, {"step": 300, "eval_return": 30.0}]
+    xs, curves = aligned_curves([a, b])
+    # common range [40, 250]: run a holds 1 until 100, 2 until 250; run b holds 10 until 180
+    assert xs == [40.0, 100.0, 180.0, 250.0]
+    np.testing.assert_array_equal(curves, [[1.0, 2.0, 2.0, 3.0], [10.0, 10.0, 20.0, 20.0]])
+    # a median over the aligned runs has no gaps (the union with gaps had a single seed at 0, 40, 250 and 300)
+    assert not np.isnan(np.median(curves, axis=0)).any()
+
+
+def test_aligned_curves_keep_shared_grids_and_refuse_empty_runs():
+    from studies.report import aligned_curves
+
+    a = [{"step": s, "eval_return": float(s)} for s in (0, 500, 1000)]
+    b = [{"step": s, "eval_return": -float(s)} for s in (1000, 0, 500)]
+    xs, curves = aligned_curves([a, b])
+    assert xs == [0.0, 500.0, 1000.0]
+    np.testing.assert_array_equal(curves, [[0, 500, 1000], [0, -500, -1000]])
+    # disjoint ranges: the union, each run NaN outside its own range
+    xs, curves = aligned_curves([a, [{"step": 2000, "eval_return": 7.0}]])
+    assert xs == [0.0, 500.0, 1000.0, 2000.0]
+    np.testing.assert_array_equal(curves[1], [np.nan, np.nan, np.nan, 7.0])
+    with pytest.raises(ValueError, match="points"):
+        aligned_curves([a, []])
