@@ -192,13 +192,33 @@ def test_killed_study_leaves_no_worker_and_resumes(tmp_path, how):
 
 
 @pytest.mark.slow
-def test_quick_then_full_paper_cliffwalking_reports_the_full_runs(tmp_path, capsys):
-    # The reported bug, as a user typed it: the full study must report 500-episode runs, not the quick ones.
-    assert main(["study", "paper-cliffwalking", "--quick", "--out", str(tmp_path)]) == 0
-    assert main(["study", "paper-cliffwalking", "--seeds", "1", "--out", str(tmp_path)]) == 0
-    assert "0 of 17 runs already done; 17 to run" in capsys.readouterr().out
-    rows = read_csv(tmp_path / "paper-cliffwalking" / "results.csv")
-    assert len(rows) == 17 * 500 and {r["episode"] for r in rows} == {str(e) for e in range(1, 501)}
+def test_quick_then_full_reports_the_full_runs(tmp_path, capsys):
+    # The reported bug, as a user typed it (`paper-cliffwalking --quick`, then the full preset into the same
+    # --out): the full study reported the quick runs. The same two commands on a two-run study with both presets
+    # (the full paper-cliffwalking is 17 runs of 500 episodes: over the test timeout on a loaded 2-core machine).
+    def build(quick, n, first):
+        return [RunSpec("train", {"env_id": "CliffWalking-v1", "algo": algo, "horizon": horizon, "seed": seed,
+                                  "episodes": 10 if quick else 40, "preset": "paper"})
+                for algo, horizon in (("q-learning", None), ("dyna-mpc", 2))
+                for seed in range(first or 100, (first or 100) + (n or 1))]
+
+    register_study(Study("test-cli-presets", "quick then full", build, x_axis="episode"))
+    assert main(["study", "test-cli-presets", "--quick", "--out", str(tmp_path)]) == 0
+    quick = read_csv(tmp_path / "test-cli-presets" / "results.csv")
+    assert {r["episode"] for r in quick} == {str(e) for e in range(1, 11)}
+    capsys.readouterr()
+    assert main(["study", "test-cli-presets", "--seeds", "1", "--out", str(tmp_path)]) == 0
+    assert "0 of 2 runs already done; 2 to run" in capsys.readouterr().out
+    rows = read_csv(tmp_path / "test-cli-presets" / "results.csv")
+    assert len(rows) == 2 * 40 and {r["episode"] for r in rows} == {str(e) for e in range(1, 41)}
+    # the real study's presets are different runs: its full preset never finds a quick run done
+    from studies.store import RunStore
+
+    store = RunStore(tmp_path / "runs")
+    study = get_study("paper-cliffwalking")
+    full = [store.entry(s).identity for s in study.build(False, 1, None)]
+    assert {s.options["episodes"] for s in study.build(False, 1, None)} == {500} and len(full) == 17
+    assert not set(full) & {store.entry(s).identity for s in study.build(True, 1, None)}
 
 
 def test_sample_efficiency_quick(tmp_path, capsys):
