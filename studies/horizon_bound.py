@@ -510,13 +510,16 @@ def _env_text(env: str, d: dict[str, Any]) -> str:
         if used is not None:
             text += "; N chosen at its proxy points: " + ", ".join(f"N={i + 1} {s:.0%}" for i, s in enumerate(used)
                                                                     if s > 0)
+            mean_n = float(np.dot(np.arange(1, len(used) + 1), used))
+            text += f" (mean N {mean_n:.1f}: the MPC target's cost grows with N, whatever the machine)"
         if "p_auto_vs_best" in d and not _all_shut(d):
             p, plo, phi = d["p_auto_vs_best"]
             text += f"; P(auto > best fixed N={d['best_auc']}) = {p:.2f} [{plo:.2f}, {phi:.2f}]"
         fixed_walls = [w for k, w in d["wall"].items() if k != "auto" and math.isfinite(w)]
         if fixed_walls and math.isfinite(d["wall"].get("auto", math.nan)):
             text += (f"; median wall time {d['wall']['auto']:.0f} s against {np.median(fixed_walls):.0f} s for a "
-                     "fixed N (one run, this machine)")
+                     "fixed N (medians over seeds, each run on the machine it ran on: runs made in different sessions "
+                     "may have run at different speeds)")
         lines.append(text)
     lines += _verdicts(env, d)
     return "\n".join(lines) + "\n"

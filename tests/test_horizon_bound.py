@@ -84,6 +84,10 @@ def test_quick_study_writes_bound_csv_summary_and_figures(tmp_path, capsys):
     assert "horizon='auto'" in text and any(r["N"] == "auto" for r in rows)
     proxies = read_csv(folder / "proxies.csv")
     assert {r["env"] for r in proxies} == {"Pendulum-v1", "CliffWalking-v1"}
+    # auto's compute in a machine-free unit: the mean N it trained with over its proxy points, from proxies.csv
+    used = [float(r["horizon_used"]) for r in proxies
+            if r["env"] == "Pendulum-v1" and r["horizon"] == "auto" and r["argmin_C_prime"] != ""]
+    assert used and f"(mean N {np.mean(used):.1f}: " in text
 
 
 def test_a_shared_run_without_proxies_counts_for_auc_not_for_the_bound(tmp_path):
