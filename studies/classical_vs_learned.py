@@ -65,9 +65,12 @@ PENDULUM, CARTPOLE, CARTPOLE_C, UAV = ("Pendulum-v1", "CartPole-v1", "mpc_bridge
                                        "mpc_bridge/UAVObstacle-v0")
 ENVS = (PENDULUM, CARTPOLE, CARTPOLE_C, UAV)
 RESULT_COLUMNS = ("study", "env", "method", "kind", "mismatch", "samples_used", "seed", "episodes", "return",
-                  "return_std", "success", "violations", "compute_ms_median", "compute_ms_p95", "notes")
+                  "return_std", "success", "violations", "compute_ms_median", "compute_ms_p95", "reference_ms",
+                  "compute_ref_median", "notes")
 """Columns of ``results.csv`` (one row per done run; ``return`` and ``success`` are means over its episodes,
-``violations`` the total)."""
+``violations`` the total; ``reference_ms`` the machine's speed unit timed right after the run's episodes
+(:func:`mpc_bridge.evaluation.reference_workload_ms`; empty for runs made before it was recorded) and
+``compute_ref_median`` = ``compute_ms_median / reference_ms``, compute per step in that unit)."""
 EPISODE_COLUMNS = ("env", "method", "kind", "mismatch", "samples_used", "seed", "episode", "return", "success",
                    "violations", "compute_ms_median", "compute_ms_p95")
 LEARNING_STARTS = 1000
@@ -777,7 +780,9 @@ def evaluate_in_setting(env_id: str, build: Callable[[gym.Env], Any], setting: M
 def _write_eval(folder: Path, res: Any, meta: Mapping[str, Any]) -> dict[str, Any]:
     rows = [{**meta, **r} for r in res.to_rows()]
     write_csv(Path(folder) / "episodes.csv", rows)
-    s = res.summary()
+    from mpc_bridge.evaluation import reference_workload_ms
+
+    s = {**res.summary(), "reference_ms": reference_workload_ms()}  # the machine's speed, just after the episodes
     write_csv(Path(folder) / "eval.csv", [{"step": int(meta.get("samples_used", 0)), "episode": 0,
                                             "eval_return_mean": s["return_mean"], "eval_return_std": s["return_std"]}],
               EVAL_COLUMNS)
@@ -1108,6 +1113,9 @@ def _rows(runs: list[dict[str, Any]]) -> tuple[list[dict], list[dict]]:
                       "episodes": summ["episodes"], "return": summ["return_mean"], "return_std": summ["return_std"],
                       "success": summ["success_rate"], "violations": summ["violations"],
                       "compute_ms_median": summ["compute_ms_median"], "compute_ms_p95": summ["compute_ms_p95"],
+                      "reference_ms": summ.get("reference_ms", ""),
+                      "compute_ref_median": (summ["compute_ms_median"] / summ["reference_ms"]
+                                             if summ.get("reference_ms") else ""),
                       "notes": summ.get("notes", "")})
     return table, episodes
 
@@ -1384,12 +1392,29 @@ def _report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder: Path
             "Notes: the `results.csv` of this study is one row per run with the SPEC 11 columns (the runner's generic "
             "table above reads `model` as the mismatch level and `buffer` as the samples used). Identifiers use the "
             "learner's first-step protocol (exact up to 1000 steps, uniform actions after; see the study module's "
-            "docstring). Compute is the median wall-clock time of `act` per control step on a shared 2-core machine.",
+            "docstring). " + _compute_note(table),
             "", "Figures: " + ", ".join(f"`{m}`" for m in made), "",
             f"Full preset: `{main_command(False)}` (one worker; {FULL_CPU_HOURS})." + (
                 " **The full run is pending: only this quick preset has been run.**" if quick else ""), ""]
     text = "\n".join(out)
     atomic_write_text(folder / "answer.md", text)
+    return text
+
+
+def _compute_note(table: Sequence[Mapping[str, Any]]) -> str:
+    """What the compute column measures, and how far the machines of this report's runs differed in speed."""
+    text = ("Compute is the median wall-clock time of `act` per control step, on the machine each run ran on; "
+            "`results.csv` also gives it in the machine's speed unit (`compute_ref_median`, over `reference_ms`, "
+            "a fixed workload timed in the same process after the episodes).")
+    refs = [float(r["reference_ms"]) for r in table if r.get("reference_ms") not in ("", None)]
+    missing = sum(r.get("reference_ms") in ("", None) for r in table)
+    if refs:
+        text += (f" The reference took {min(refs):.3g}-{max(refs):.3g} ms over {len(refs)} runs"
+                 + (f" (a {max(refs) / min(refs):.1f}x spread: compare compute across runs in the speed unit)"
+                    if max(refs) > 1.5 * min(refs) else ""))
+        text += f"; {missing} runs predate it." if missing else "."
+    elif missing:
+        text += f" No run here recorded it ({missing} runs predate it)."
     return text
 
 

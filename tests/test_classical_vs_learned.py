@@ -130,6 +130,12 @@ def test_quick_preset_end_to_end(quick):
         assert (folder / name).is_file()
     text = (folder / "summary.md").read_text()
     assert "QUICK PRESET" in text and "### CartPole-v1" in text
+    # every run timed the machine's speed unit after its episodes, and the normalised compute is its quotient
+    for r in rows:
+        assert float(r["reference_ms"]) > 0
+        assert float(r["compute_ref_median"]) == pytest.approx(float(r["compute_ms_median"]) / float(r["reference_ms"]))
+    refs = [float(r["reference_ms"]) for r in rows]
+    assert f"The reference took {min(refs):.3g}-{max(refs):.3g} ms over {len(rows)} runs" in text
 
 
 def test_quick_preset_true_linear_mpc_balances_nominal_cartpole_and_fails_at_length_x4(quick):
