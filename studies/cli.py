@@ -64,7 +64,8 @@ def _run_study_command(args: argparse.Namespace) -> int:
     previous = signal.signal(signal.SIGTERM, _interrupt)  # a killed study ends its workers like Ctrl-C does
     try:
         run_study(args.name, out=args.out, quick=args.quick, seeds=args.seeds, first_seed=args.first_seed,
-                  workers=args.workers, backend=args.backend, address=args.address, envs=args.envs)
+                  workers=args.workers, backend=args.backend, address=args.address, envs=args.envs,
+                  report_only=args.report_only)
     except RunsFailed as exc:
         print(f"mpc-bridge study: {exc}", file=sys.stderr)
         return 1
@@ -130,6 +131,8 @@ def build_parser(*, list_studies: bool = True) -> argparse.ArgumentParser:
     st.add_argument("--address", default=None, help="Ray cluster address (with --backend ray)")
     st.add_argument("--envs", nargs="+", default=None, metavar="ENV",
                     help="run only the runs on these envs (the report covers the whole grid, the rest as unfinished)")
+    st.add_argument("--report-only", action="store_true",
+                    help="run nothing: write the report from the runs done in the store (the rest as unfinished)")
     st.add_argument("--out", default=None, help="output root: OUT/NAME for the report, OUT/runs for the runs")
 
     de = sub.add_parser("demo", help="the README's main job: classical MPC next to MPC-RL, on local files")

@@ -518,6 +518,7 @@ def run_study(
     backend: str = "local",
     address: str | None = None,
     envs: Sequence[str] | None = None,
+    report_only: bool = False,
     log: Callable[[str], None] = print,
 ) -> Path:
     """Run (or resume) a registered study and write ``OUT/NAME/results.csv``, ``summary.md`` and PNGs.
@@ -543,6 +544,9 @@ def run_study(
     envs : sequence of str, optional
         Run only the runs whose ``env`` tag is one of these (a long study one env at a time); the report still
         covers the whole grid, the other runs listed as unfinished unless done. ``None``: every run.
+    report_only : bool, default False
+        Run nothing: write the report from the runs already done in the store (the others listed as unfinished),
+        e.g. while the study runs in another process, or after report code changed.
     log : callable, default print
         Progress lines.
 
@@ -559,6 +563,8 @@ def run_study(
     check_choice("backend", backend, ("local", "ray"))
     if address is not None and backend != "ray":
         raise ValueError("address is only used with backend 'ray' (add --backend ray, or drop --address)")
+    if report_only and (envs is not None or workers is not None or backend != "local"):
+        raise ValueError("report_only runs nothing: drop envs, workers and backend (--envs, --workers, --backend)")
     root = _check_out(out)
     store = RunStore(root / STORE_FOLDER)
     entries = [store.entry(s) for s in specs]
@@ -571,8 +577,12 @@ def run_study(
         **({"ran_envs": list(envs)} if envs is not None else {}),
         "runs": [{"identity": e.identity, "folder": os.path.relpath(e.folder, folder), "kind": e.kind, **e.tags}
                  for e in entries]})
-    execute_runs([s for s, e in zip(specs, entries) if chosen(e)], store, workers=workers or os.cpu_count() or 1,
-                 backend=backend, address=address, log=log)
+    if report_only:
+        done = sum(store.state(e) == "done" for e in entries)
+        log(f"report only: {done} of {len(entries)} runs done; nothing run")
+    else:
+        execute_runs([s for s, e in zip(specs, entries) if chosen(e)], store, workers=workers or os.cpu_count() or 1,
+                     backend=backend, address=address, log=log)
     failed = write_report(study, entries, store, folder, development=development)
     if failed:
         raise RunsFailed(folder, failed)

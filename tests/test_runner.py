@@ -322,3 +322,28 @@ def test_envs_runs_one_env_of_a_study_and_reports_the_whole_grid(tmp_path, capsy
     study = json.loads((tmp_path / "test-envs" / "study.json").read_text())
     assert study["ran_envs"] == ["CliffWalking-v1"] and len(study["runs"]) == 2  # the report's grid is whole
     assert [r["status"] for r in read_csv(tmp_path / "test-envs" / "runs.csv")] == ["done", "not finished"]
+
+
+def test_report_only_runs_nothing_and_reports_the_done_runs(tmp_path, capsys):
+    from studies.cli import main
+
+    cartpole = RunSpec("evaluate-controller", {"controller": "linear-mpc", "env_id": "CartPole-v1", "episodes": 1})
+    register_study(Study("test-report-only", "a study over two envs",
+                         lambda quick, n, first: [RunSpec("train", _train("q-learning", 100, 5)), cartpole],
+                         x_axis="episode"))
+    assert main(["study", "test-report-only", "--report-only", "--out", str(tmp_path)]) == 0
+    assert "report only: 0 of 2 runs done; nothing run" in capsys.readouterr().out
+    assert [r["status"] for r in read_csv(tmp_path / "test-report-only" / "runs.csv")] == ["not finished"] * 2
+    assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").iterdir())  # nothing started
+    assert main(["study", "test-report-only", "--envs", "CliffWalking-v1", "--workers", "1",
+                 "--out", str(tmp_path)]) == 0
+    before = sorted(p.name for p in (tmp_path / "runs").iterdir())
+    capsys.readouterr()
+    assert main(["study", "test-report-only", "--report-only", "--out", str(tmp_path)]) == 0
+    assert "report only: 1 of 2 runs done; nothing run" in capsys.readouterr().out
+    assert [r["status"] for r in read_csv(tmp_path / "test-report-only" / "runs.csv")] == ["done", "not finished"]
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == before  # the CartPole run never started
+    assert len(read_csv(tmp_path / "test-report-only" / "results.csv")) == 5  # the done run's 5 evaluations
+    # run-only options make no sense without a run: one line naming them
+    rc = main(["study", "test-report-only", "--report-only", "--workers", "2", "--out", str(tmp_path)])
+    assert rc == 2 and "report_only runs nothing: drop envs, workers and backend" in capsys.readouterr().err
