@@ -24,7 +24,7 @@ from mpc_bridge.controller import Controller
 from mpc_bridge.envs.registry import find_env_spec
 
 __all__ = ["EpisodeRecord", "EvaluationResult", "evaluate", "episode_seed", "markdown_table", "DEFAULT_STEP_CAP",
-           "step_cap_for", "reference_workload_ms"]
+           "step_cap_for"]
 
 DEFAULT_STEP_CAP = 10_000
 """Step cap used when ``max_steps`` is None, the env id has no registered spec and the env has no time limit."""
@@ -218,45 +218,6 @@ class EvaluationResult:
                 }
             )
         return rows
-
-
-def reference_workload_ms(repeats: int = 7) -> float:
-    """Wall time of a fixed workload shaped like a control step, in this process now: a machine's speed unit.
-
-    Compute per control step is measured on whatever machine an evaluation ran on; runs made in different
-    sessions may have run on machines of different speed (here up to 5-7x). Dividing a run's compute per step by
-    this reference, timed in the same process right after the evaluation, gives a number that compares across
-    machines (to the extent the controller's mix of interpreter work and small linear algebra resembles the
-    workload's). The workload: 200 steps of an 8-state linear system (a matrix-vector product, a small solve and a
-    pure-Python loop of 50 additions each); the median over ``repeats``.
-
-    Parameters
-    ----------
-    repeats : int, default 7
-        Timings to take the median of (each ~2-10 ms).
-
-    Returns
-    -------
-    float
-        Milliseconds.
-    """
-    check_positive("repeats", repeats, integer=True)
-    rng = np.random.default_rng(0)
-    A = 0.9 * np.eye(8) + 0.01 * rng.standard_normal((8, 8))
-    M = A @ A.T + np.eye(8)
-    x0 = rng.standard_normal(8)
-    times = []
-    for _ in range(repeats):
-        x = x0.copy()
-        t0 = time.perf_counter()
-        for _ in range(200):
-            x = A @ x + np.linalg.solve(M, x) * 1e-3
-            acc = 0.0
-            for k in range(50):
-                acc += k * 1e-9
-            x[0] += acc
-        times.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(times))
 
 
 def _has_time_limit(env: gym.Env) -> bool:

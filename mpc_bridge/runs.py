@@ -45,6 +45,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
 
+import numpy as np
+
+from mpc_bridge.checks import check_positive
 from mpc_bridge.io import _jsonable, atomic_write, read_json, write_json
 
 __all__ = [
@@ -56,6 +59,7 @@ __all__ = [
     "is_done",
     "read_summary",
     "portable_summary",
+    "reference_workload_ms",
     "read_checkpoint",
     "eval_summary",
     "first_difference",
@@ -274,6 +278,45 @@ def read_summary(path: str | os.PathLike) -> dict[str, Any]:
     if not isinstance(summary, dict):
         raise ValueError(f"summary {file} is not a JSON object: {_WAY_OUT}")
     return _resolved(summary, Path(path))
+
+
+def reference_workload_ms(repeats: int = 7) -> float:
+    """Wall time of a fixed workload shaped like a control step, in this process now: a machine's speed unit.
+
+    Wall times and compute per control step are measured on whatever machine a run ran on; runs made in different
+    sessions may have run on machines of different speed (here up to 5-7x). :meth:`RunFolder.finish` times this
+    workload in the run's process as it finishes and stores it as ``reference_ms``: a run's times divided by it
+    compare across machines (to the extent the run's mix of interpreter work and small linear algebra resembles
+    the workload's). The workload: 200 steps of an 8-state linear system (a matrix-vector product, a small solve
+    and a pure-Python loop of 50 additions each); the median over ``repeats``.
+
+    Parameters
+    ----------
+    repeats : int, default 7
+        Timings to take the median of (each ~2-10 ms).
+
+    Returns
+    -------
+    float
+        Milliseconds.
+    """
+    check_positive("repeats", repeats, integer=True)
+    rng = np.random.default_rng(0)
+    A = 0.9 * np.eye(8) + 0.01 * rng.standard_normal((8, 8))
+    M = A @ A.T + np.eye(8)
+    x0 = rng.standard_normal(8)
+    times = []
+    for _ in range(repeats):
+        x = x0.copy()
+        t0 = time.perf_counter()
+        for _ in range(200):
+            x = A @ x + np.linalg.solve(M, x) * 1e-3
+            acc = 0.0
+            for k in range(50):
+                acc += k * 1e-9
+            x[0] += acc
+        times.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(times))
 
 
 PATH_FIELDS = "relative_paths"
@@ -631,8 +674,9 @@ class RunFolder:
         Parameters
         ----------
         summary : mapping
-            The run's summary (JSON-able). ``wall_time_s`` (accumulated over sessions), ``out`` (the folder)
-            and ``files`` (the record and the outputs, by name) are added.
+            The run's summary (JSON-able). ``wall_time_s`` (accumulated over sessions), ``reference_ms`` (the
+            machine's speed unit now, :func:`reference_workload_ms`), ``out`` (the folder) and ``files`` (the
+            record and the outputs, by name) are added.
 
         Returns
         -------
@@ -645,8 +689,8 @@ class RunFolder:
             raise ValueError(f"run folder {self.path} is finished already")
         self._write_record()
         files = {name: str(self.path / name) for name in (CONFIG_FILE, *self.outputs) if (self.path / name).is_file()}
-        full = _no_nan(_roundtrip({**summary, "wall_time_s": self.wall_time(), "out": str(self.path),
-                                   "files": files}))
+        full = _no_nan(_roundtrip({**summary, "wall_time_s": self.wall_time(), "reference_ms": reference_workload_ms(),
+                                   "out": str(self.path), "files": files}))
         stored = portable_summary(full, self.path)
         self._write(self.summary_path, lambda: write_json(self.summary_path, stored))
         self._durable = True

@@ -69,7 +69,8 @@ RESULT_COLUMNS = ("study", "env", "method", "kind", "mismatch", "samples_used", 
                   "compute_ref_median", "notes")
 """Columns of ``results.csv`` (one row per done run; ``return`` and ``success`` are means over its episodes,
 ``violations`` the total; ``reference_ms`` the machine's speed unit timed right after the run's episodes
-(:func:`mpc_bridge.evaluation.reference_workload_ms`; empty for runs made before it was recorded) and
+(:func:`mpc_bridge.runs.reference_workload_ms`, timed as the run finished; empty for runs made before it was
+recorded) and
 ``compute_ref_median`` = ``compute_ms_median / reference_ms``, compute per step in that unit)."""
 EPISODE_COLUMNS = ("env", "method", "kind", "mismatch", "samples_used", "seed", "episode", "return", "success",
                    "violations", "compute_ms_median", "compute_ms_p95")
@@ -780,9 +781,7 @@ def evaluate_in_setting(env_id: str, build: Callable[[gym.Env], Any], setting: M
 def _write_eval(folder: Path, res: Any, meta: Mapping[str, Any]) -> dict[str, Any]:
     rows = [{**meta, **r} for r in res.to_rows()]
     write_csv(Path(folder) / "episodes.csv", rows)
-    from mpc_bridge.evaluation import reference_workload_ms
-
-    s = {**res.summary(), "reference_ms": reference_workload_ms()}  # the machine's speed, just after the episodes
+    s = res.summary()  # the run's lifecycle adds reference_ms, the machine's speed unit, right after the episodes
     write_csv(Path(folder) / "eval.csv", [{"step": int(meta.get("samples_used", 0)), "episode": 0,
                                             "eval_return_mean": s["return_mean"], "eval_return_std": s["return_std"]}],
               EVAL_COLUMNS)

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from mpc_bridge.io import read_json, write_json
-from mpc_bridge.runs import portable_summary, read_summary
+from mpc_bridge.runs import portable_summary, read_summary, reference_workload_ms
 from studies.jobs import canonical_options, job_kind
 from studies.spec import RunSpec
 
@@ -237,10 +237,13 @@ class RunStore:
         run : StoredRun
             The run.
         summary : mapping or None
-            What the job returned (JSON-able).
+            What the job returned (JSON-able); ``reference_ms``, the machine's speed unit now
+            (:func:`mpc_bridge.runs.reference_workload_ms`), is added as :meth:`mpc_bridge.runs.RunFolder.finish`
+            adds it to the runs that write their own.
         """
         if not (run.folder / SUMMARY_FILE).exists():
-            write_json(run.folder / SUMMARY_FILE, portable_summary(dict(summary or {}), run.folder))
+            full = {**dict(summary or {}), "reference_ms": reference_workload_ms()}
+            write_json(run.folder / SUMMARY_FILE, portable_summary(full, run.folder))
 
     def record_failure(self, run: StoredRun, error: str) -> None:
         """Record a failed attempt in ``failed.json`` (a foreign folder is left untouched).

@@ -203,11 +203,3 @@ def test_adapters():
     with pytest.raises(ValueError, match="policy must be callable"):
         PolicyController(3)
 
-
-def test_reference_workload_is_a_positive_time_and_checks_its_argument():
-    from mpc_bridge.evaluation import reference_workload_ms
-
-    t = reference_workload_ms(repeats=3)
-    assert np.isfinite(t) and t > 0
-    with pytest.raises(ValueError, match="repeats"):
-        reference_workload_ms(repeats=0)

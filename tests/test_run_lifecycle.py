@@ -185,8 +185,8 @@ def test_tabular_killed_then_resumed_equals_uninterrupted_and_wall_time_accumula
     assert seen == list(range(21, 31))
     assert outputs(tmp_path / "k") == outputs(tmp_path / "full")
     assert resumed["wall_time_s"] > ckpt["wall_time_s"] > 0  # the first session's time is carried over
-    assert {k: v for k, v in resumed.items() if k not in ("wall_time_s", "out", "files")} == \
-        {k: v for k, v in full.items() if k not in ("wall_time_s", "out", "files")}
+    timings = ("wall_time_s", "reference_ms", "out", "files")
+    assert {k: v for k, v in resumed.items() if k not in timings} == {k: v for k, v in full.items() if k not in timings}
 
 
 def test_a_relative_and_an_absolute_spelling_resume_the_same_run(tmp_path, monkeypatch):
@@ -356,3 +356,16 @@ def test_summary_on_disk_names_no_machine_path_and_reads_back_where_the_folder_i
     (tmp_path / "moved" / "summary.json").write_text(json.dumps(old))
     assert read_summary(tmp_path / "moved") == old
     assert runs.portable_summary(runs.portable_summary(summary, tmp_path / "a"), tmp_path / "a") == on_disk
+
+
+def test_finish_records_the_machine_speed_unit(tmp_path):
+    from mpc_bridge.runs import reference_workload_ms
+
+    t = reference_workload_ms(repeats=3)
+    assert np.isfinite(t) and t > 0
+    with pytest.raises(ValueError, match="repeats"):
+        reference_workload_ms(repeats=0)
+    run = RunFolder(tmp_path / "run", {"job": "speed"})
+    summary = run.finish({"x": 1})
+    assert summary["reference_ms"] > 0 and summary["x"] == 1
+    assert read_summary(tmp_path / "run")["reference_ms"] == summary["reference_ms"]

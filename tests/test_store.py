@@ -86,7 +86,8 @@ def test_folder_states(tmp_path):
     store.claim(run)  # a new attempt clears the failure
     assert store.state(run) == "partial"
     store.finish(run, {"final": 1.0})
-    assert store.state(run) == "done" and store.summary(run) == {"final": 1.0}
+    summary = store.summary(run)
+    assert store.state(run) == "done" and summary.pop("reference_ms") > 0 and summary == {"final": 1.0}
 
     other = store.entry(RunSpec("train", {**BASE, "seed": 101}))
     other.folder.mkdir()
@@ -146,7 +147,9 @@ def test_any_registered_job_kind_runs(tmp_path):
         failures = execute_runs(specs, store, workers=2, log=lambda s: None)
         echo, boom, echo2 = (store.entry(s) for s in specs)
         assert list(failures) == [boom.identity] and "RuntimeError: boom 7" in failures[boom.identity]
-        assert store.summary(echo) == {"sum": 3.0} and store.summary(echo2) == {"sum": 7.0}
+        speed_unit = ("reference_ms",)  # the store adds the machine's speed unit to every summary
+        assert {k: v for k, v in store.summary(echo).items() if k not in speed_unit} == {"sum": 3.0}
+        assert {k: v for k, v in store.summary(echo2).items() if k not in speed_unit} == {"sum": 7.0}
         assert [r["eval_return_mean"] for r in read_csv(echo.folder / "eval.csv")] == ["1.0", "2.0"]
         assert "progress" not in json.loads((echo.folder / "job.json").read_text())["options"]
         assert store.state(boom) == "failed"
