@@ -1419,13 +1419,14 @@ def _compute_note(table: Sequence[Mapping[str, Any]]) -> str:
 
 def main_command(quick: bool = False) -> str:
     """The exact command of the full (or quick) study with one worker."""
-    return ("mpc-bridge study classical-vs-learned " + ("--quick " if quick else "") + "--workers 1 --out runs")
+    return ("mpc-bridge study classical-vs-learned " + ("--quick " if quick else "") + "--workers 1 --out results")
 
 
-FULL_CPU_HOURS = ("about 18 CPU hours, estimated (not measured) from the quick run's per-step costs: 162 training "
-                  "runs of up to 20k steps and 696 evaluation runs of 10 episodes; LearnedMPC and the NMPCs dominate; "
-                  "a clone also recomputes, once each, the weights of the committed training runs it evaluates "
-                  "(6 Pendulum runs of 20k steps)")
+FULL_CPU_HOURS = ("162 training runs of up to 20k steps and 696 evaluation runs of 10 episodes; measured so far: "
+                  "CartPole-v1's 80 runs of seed 100 took ~67 min on one worker (2026-12-22, beside a 2-worker study "
+                  "on 2 cores); the rest is estimated at ~18 CPU hours from the quick run's per-step costs on the "
+                  "machine that made it, 5-7x that on the slower machines of 2026-12-22; a clone also recomputes, "
+                  "once each, the weights of the committed training runs it evaluates (6 Pendulum runs of 20k steps)")
 """The full preset's cost as stated in ``summary.md``."""
 
 STUDY = register_study(Study(
@@ -1435,5 +1436,6 @@ STUDY = register_study(Study(
     build=build,
     x_axis="step",
     report=_report,
-    cpu_hours="~18 h estimated, not yet run",
+    cpu_hours="86 of 858 runs done (CartPole-v1's 80 of seed 100: ~67 min on one worker; 6 Pendulum training "
+              "runs shared with sample-efficiency); the rest pending",
 ))
