@@ -228,11 +228,16 @@ def _describe(field: str) -> str:
     return field.split(".", 1)[1] if "." in field else field
 
 
+def _one_line(exc: BaseException, limit: int = 120) -> str:
+    """``Type: message`` of ``exc`` on one line (a reader's message may span lines), cut to ``limit`` characters."""
+    return f"{type(exc).__name__}: {' '.join(str(exc).split())[:limit]}"
+
+
 def _read_json_file(path: Path, what: str) -> Any:
     try:
         return read_json(path)
     except (OSError, ValueError) as exc:
-        raise ValueError(f"{what} {path} cannot be read ({type(exc).__name__}: {exc}); it is truncated or corrupt: "
+        raise ValueError(f"{what} {path} cannot be read ({_one_line(exc)}); it is truncated or corrupt: "
                          f"{_WAY_OUT}") from exc
 
 
@@ -412,7 +417,7 @@ def read_checkpoint(file: str | os.PathLike, serializer: Serializer = PICKLE) ->
         with open(file, "rb") as fh:
             envelope = serializer.load(fh)
     except Exception as exc:  # noqa: BLE001 - any failure to read is a corrupt checkpoint
-        raise ValueError(f"checkpoint {file} cannot be read ({type(exc).__name__}: {str(exc)[:120]}); it is empty, "
+        raise ValueError(f"checkpoint {file} cannot be read ({_one_line(exc)}); it is empty, "
                          f"truncated or corrupt: rerun with --no-resume (resume=False) or delete it") from exc
     keys = ("format", "record", "wall_time_s", "checkpoints", "state")
     if not isinstance(envelope, dict) or any(k not in envelope for k in keys):

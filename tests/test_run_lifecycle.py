@@ -95,13 +95,17 @@ def test_a_finished_run_asked_for_more_steps_names_the_field(tmp_path):
         RunFolder(tmp_path / "p", {"run": {"eval_every": 7}})
 
 
+# bytes that once made pickle's message span two lines (a persistent-id opcode): the error must stay one line
+GARBAGE = b"P" + bytes(range(7, 70))
+
+
 @pytest.mark.parametrize("serializer", [PICKLE, TORCH], ids=["pickle", "torch"])
 @pytest.mark.parametrize("damage", ["empty", "truncated", "garbage", "not-a-checkpoint"])
 def test_a_damaged_checkpoint_is_named_with_the_way_out(tmp_path, serializer, damage):
     folder = RunFolder(tmp_path, {"x": 1}, serializer=serializer)
     path = folder.save_checkpoint({"weights": list(range(1000))})
     data = path.read_bytes()
-    path.write_bytes({"empty": b"", "truncated": data[: len(data) // 2], "garbage": os.urandom(64),
+    path.write_bytes({"empty": b"", "truncated": data[: len(data) // 2], "garbage": GARBAGE,
                       "not-a-checkpoint": pickle.dumps([1, 2]) if serializer is PICKLE else b"PK\x03\x04"}[damage])
     again = RunFolder(tmp_path, {"x": 1}, serializer=serializer)
     with pytest.raises(ValueError, match=rf"checkpoint {path}.*--no-resume") as err:
