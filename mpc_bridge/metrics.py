@@ -294,6 +294,18 @@ def iqm_interval(
     return out
 
 
+def _win_rate(x: np.ndarray, y: np.ndarray) -> float:
+    """rliable's ``metrics.probability_of_improvement`` of ``(runs, tasks)`` scores, computed for all pairs at once.
+
+    Per task the Mann-Whitney U of X over Y divided by ``n_x * n_y`` (pairs won, ties counting a half), then the
+    mean over tasks: the very statistic rliable gets from one ``scipy.stats.mannwhitneyu`` call per task, without
+    that call's ~1 ms of overhead, which the 2000 replications of a bootstrap paid per comparison.
+    """
+    above = x[:, None, :] > y[None, :, :]
+    tied = x[:, None, :] == y[None, :, :]
+    return float(np.mean(np.mean(above + 0.5 * tied, axis=(0, 1))))
+
+
 def probability_of_improvement(
     x: Any, y: Any, *, reps: int = DEFAULT_REPS, seed: int = 0
 ) -> tuple[float, float, float]:
@@ -313,13 +325,10 @@ def probability_of_improvement(
     tuple of float
         ``(p, low, high)``; 0.5 is a tie.
     """
-    from rliable import metrics as rm
-
     a, b = _scores("x", x), _scores("y", y)
     if a.shape[1] != b.shape[1]:
         raise ValueError(f"x and y must have the same number of tasks, got {a.shape[1]} and {b.shape[1]}")
-    point, interval = _bootstrap({"xy": [a, b]}, lambda s, t: np.array([rm.probability_of_improvement(s, t)]),
-                                 reps, seed)
+    point, interval = _bootstrap({"xy": [a, b]}, lambda s, t: np.array([_win_rate(s, t)]), reps, seed)
     return float(point["xy"][0]), float(interval["xy"][0, 0]), float(interval["xy"][1, 0])
 
 

@@ -92,6 +92,18 @@ def test_probability_of_improvement_is_the_pairwise_win_rate():
     assert probability_of_improvement(y, y)[0] == 0.5
 
 
+def test_the_bootstrapped_statistic_is_rliables_probability_of_improvement():
+    from rliable import metrics as rm
+
+    from mpc_bridge.metrics import _win_rate
+
+    rng = np.random.default_rng(3)
+    for runs_x, runs_y, tasks in [(5, 5, 1), (7, 4, 3), (10, 10, 2)]:
+        x = rng.integers(0, 4, size=(runs_x, tasks)).astype(float)  # few values: ties in every task
+        y = rng.integers(0, 4, size=(runs_y, tasks)).astype(float) + rng.choice([0.0, 0.5], size=(runs_y, tasks))
+        assert _win_rate(x, y) == pytest.approx(rm.probability_of_improvement(x, y), abs=1e-12)
+
+
 def test_verdict():
     assert verdict(0.1, 0.3, 0.0) == "agrees"
     assert verdict(-0.1, 0.3, 0.0) == "inconclusive"
