@@ -262,6 +262,14 @@ def _bootstrap(data: Mapping[str, Any], func: Any, reps: int, seed: int) -> tupl
         np.random.set_state(saved)  # noqa: NPY002
 
 
+def _iqm(x: np.ndarray) -> float:
+    """rliable's ``metrics.aggregate_iqm``, bit for bit: scipy's ``trim_mean(x, 0.25, axis=None)`` without the
+    ~0.3 ms its argument handling costs per call, which the 2000 replications of a bootstrap paid per method."""
+    a = np.ravel(x)
+    cut = int(0.25 * a.size)
+    return float(np.mean(np.partition(a, (cut, a.size - cut - 1))[cut:a.size - cut]))
+
+
 def iqm_interval(
     scores: Mapping[str, Any], *, reps: int = DEFAULT_REPS, seed: int = 0
 ) -> dict[str, tuple[float, float, float]]:
@@ -282,14 +290,12 @@ def iqm_interval(
     dict
         ``method -> (iqm, low, high)``.
     """
-    from rliable import metrics as rm
-
     data = {k: _scores(k, v) for k, v in scores.items()}
     if not data:
         return {}
     out = {}
     for k, v in data.items():  # one bootstrap per method, each from ``seed``: an interval depends on its data only
-        point, interval = _bootstrap({k: v}, lambda x: np.array([rm.aggregate_iqm(x)]), reps, seed)
+        point, interval = _bootstrap({k: v}, lambda x: np.array([_iqm(x)]), reps, seed)
         out[k] = (float(point[k][0]), float(interval[k][0, 0]), float(interval[k][1, 0]))
     return out
 

@@ -104,6 +104,18 @@ def test_the_bootstrapped_statistic_is_rliables_probability_of_improvement():
         assert _win_rate(x, y) == pytest.approx(rm.probability_of_improvement(x, y), abs=1e-12)
 
 
+def test_the_bootstrapped_iqm_is_rliables_aggregate_iqm():
+    from rliable import metrics as rm
+
+    from mpc_bridge.metrics import _iqm
+
+    rng = np.random.default_rng(4)
+    for shape in [(1,), (2,), (3,), (5,), (8, 1), (7, 3), (10, 2)]:
+        x = rng.normal(size=shape) * 100.0
+        assert _iqm(x) == float(rm.aggregate_iqm(x))
+        assert _iqm(np.round(x)) == float(rm.aggregate_iqm(np.round(x)))  # ties
+
+
 def test_verdict():
     assert verdict(0.1, 0.3, 0.0) == "agrees"
     assert verdict(-0.1, 0.3, 0.0) == "inconclusive"
