@@ -4,8 +4,11 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 TORCH ?= torch==2.13.0
-# the suite runs on every core (pytest-xdist), a test file per worker: files share module fixtures
-PYTEST_ARGS ?= -n auto --dist loadfile
+# the suite runs on every core (pytest-xdist), a test file per worker: files share module fixtures; the slowest
+# tests are listed at the end, so a slow CI machine's log says where its time went
+PYTEST_ARGS ?= -n auto --dist loadfile --durations=25
+# one BLAS/OpenMP thread per process: xdist already puts a worker on every core
+THREADS := OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
 
 .PHONY: demo test lint bench clean install
 
@@ -26,7 +29,7 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q -p no:cacheprovider $(PYTEST_ARGS)
+	$(THREADS) $(BIN)/python -m pytest -q -p no:cacheprovider $(PYTEST_ARGS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -1018,12 +1018,12 @@ FULL = {"envs": ENVS, "seeds": 3, "budgets": (1000, 5000, 20_000), "episodes": 1
 """The full preset: every env and level, 3 seeds from 100, budgets 1k / 5k / 20k (learners at mismatched levels at
 20k only), 10 evaluation episodes per run."""
 QUICK = {"envs": (CARTPOLE, PENDULUM), "seeds": 1, "budgets": (300, 600), "episodes": 2, "settings": QUICK_SETTINGS,
-         "mismatch_budgets": (600,), "quick": True,
+         "mismatch_budgets": (600,), "id_budgets": (600,), "quick": True,
          "skip": {(PENDULUM, "NMPC (true)"), (PENDULUM, "NMPC (SINDy id.)"), (CARTPOLE, "NMPC (true)")},
          "planner": {"iterations": 2, "grad_steps": 0}}
 """The ``--quick`` preset (minutes): CartPole-v1 and Pendulum-v1, nominal and the strongest level, budgets of 300 and
-600 steps with the quick networks, 2 episodes, one seed; the slow NMPCs on the true model and Pendulum's SINDy NMPC
-are left out, and the planner runs 2 CEM iterations without the gradient refinement."""
+600 steps with the quick networks (the identifiers at 600 only), 2 episodes, one seed; the slow NMPCs on the true
+model and Pendulum's SINDy NMPC are left out, and the planner runs 2 CEM iterations without the gradient refinement."""
 
 
 def _learned_methods(env_id: str) -> list[tuple[str, str, str]]:
@@ -1063,7 +1063,7 @@ def build(quick: bool, seeds: int | None, first_seed: int | None = None) -> list
                     if (env_id, name) not in skip:
                         rest.append(RunSpec("evaluate-controller-mismatch", {**base, "controller": name}))
                 budgets = preset["budgets"] if k == 0 else preset["mismatch_budgets"]
-                for budget in preset["budgets"]:
+                for budget in preset.get("id_budgets", preset["budgets"]):
                     for method in IDENTIFIERS[env_id]:
                         if (env_id, method) not in skip:
                             rest.append(RunSpec("identify-and-evaluate", {**base, "method": method, "samples": budget,

@@ -479,12 +479,14 @@ def test_greedy_policy_reaches_the_optimal_return(algo, kwargs, episodes, values
 
 
 def test_dyna_mpc_n2_needs_fewer_episodes_than_q_learning_over_10_seeds():
-    def to_threshold(algo, **kwargs):
-        return [episodes_to_threshold(run_tabular(preset_config(algo, **kwargs), episodes=500, seed=s).eval_returns())
-                for s in range(10)]
+    def to_threshold(algo, episodes, **kwargs):
+        return [episodes_to_threshold(run_tabular(preset_config(algo, **kwargs), episodes=episodes, seed=s)
+                                      .eval_returns()) for s in range(10)]
 
-    mpc = to_threshold("dyna-mpc", horizon=2)
-    ql = to_threshold("q-learning")
+    # measured: Dyna-MPC holds from episodes 7-15, Q-learning from 337-386; Dyna-MPC's 100 episodes (it then holds
+    # for 85 or more) cost what its 500 did five times over
+    mpc = to_threshold("dyna-mpc", 100, horizon=2)
+    ql = to_threshold("q-learning", 500)
     assert None not in mpc and None not in ql, (mpc, ql)
     assert np.median(mpc) < np.median(ql)
     assert max(mpc) < min(ql), (mpc, ql)  # not only the median: every seed
