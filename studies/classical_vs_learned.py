@@ -73,7 +73,8 @@ RESULT_COLUMNS = ("study", "env", "method", "kind", "mismatch", "samples_used", 
 recorded) and
 ``compute_ref_median`` = ``compute_ms_median / reference_ms``, compute per step in that unit)."""
 EPISODE_COLUMNS = ("env", "method", "kind", "mismatch", "samples_used", "seed", "episode", "return", "success",
-                   "violations", "compute_ms_median", "compute_ms_p95")
+                   "violations", "compute_ms_median", "compute_ms_p95", "reference_ms")
+"""Columns of ``episodes.csv``: one row per evaluation episode; ``reference_ms`` is its run's speed unit."""
 LEARNING_STARTS = 1000
 """The tuned and paper presets' ``learning_starts`` for every env here: the learner's first 1000 actions are uniform."""
 
@@ -1106,7 +1107,8 @@ def _rows(runs: list[dict[str, Any]]) -> tuple[list[dict], list[dict]]:
                              "mismatch": summ["mismatch"], "samples_used": summ["samples_used"],
                              "seed": summ["seed_run"], "episode": e["episode"], "return": float(e["return"]),
                              "success": e["success"], "violations": e["violations"],
-                             "compute_ms_median": e["compute_ms_median"], "compute_ms_p95": e["compute_ms_p95"]})
+                             "compute_ms_median": e["compute_ms_median"], "compute_ms_p95": e["compute_ms_p95"],
+                             "reference_ms": summ.get("reference_ms", "")})
         table.append({"study": STUDY_NAME, "env": summ["env"], "method": summ["method"], "kind": summ["kind"],
                       "mismatch": summ["mismatch"], "samples_used": summ["samples_used"], "seed": summ["seed_run"],
                       "episodes": summ["episodes"], "return": summ["return_mean"], "return_std": summ["return_std"],
@@ -1131,9 +1133,14 @@ def _stats(eps: list[dict]) -> dict[str, float]:
     succ = [1.0 if str(e["success"]) in ("True", "1", "1.0") else 0.0 for e in eps if str(e["success"]) != ""]
     iqm, lo, hi = _interval(ret)
     comp = [float(e["compute_ms_median"]) for e in eps]
+    # in the machine's speed unit only when every episode's run timed it (runs of different sessions ran on
+    # machines up to 5x apart in speed)
+    ref = [float(e["compute_ms_median"]) / float(e["reference_ms"]) for e in eps
+           if e.get("reference_ms") not in ("", None)]
     return {"mean": float(np.mean(ret)), "iqm": iqm, "lo": lo, "hi": hi, "n": len(ret),
             "success": float(np.mean(succ)) if succ else float("nan"),
-            "compute": float(np.median(comp)) if comp else float("nan")}
+            "compute": float(np.median(comp)) if comp else float("nan"),
+            "compute_ref": float(np.median(ref)) if ref and len(ref) == len(eps) else float("nan")}
 
 
 _STYLE = {"true model": "--", "identified": "-", "learned": "-"}
@@ -1251,7 +1258,10 @@ def _figures(folder: Path, groups: dict[tuple, list[dict]]) -> list[str]:
         _plot_panels(folder / "return_vs_samples.png", panels, "samples used (env steps)", xlog=True,
                      plain_ticks=True)
         made.append("return_vs_samples.png")
-    # 2. return vs compute per step (nominal, largest budget of each method)
+    # 2. return vs compute per step (nominal, largest budget of each method), in the machine's speed unit when
+    # every run timed it, else in ms
+    nominal = [s for k, s in stats.items() if k[3] == "nominal"]
+    unit = "compute_ref" if nominal and all(np.isfinite(s["compute_ref"]) for s in nominal) else "compute"
     panels = []
     for env in envs:
         for kinds in (("true model", "identified"), ("learned",)):
@@ -1259,11 +1269,13 @@ def _figures(folder: Path, groups: dict[tuple, list[dict]]) -> list[str]:
             for m in sorted({k[2] for k in stats if k[0] == env and k[1] in kinds and k[3] == "nominal"}):
                 keys = sorted((k for k in stats if k[0] == env and k[2] == m and k[3] == "nominal"), key=lambda k: k[4])
                 s = stats[keys[-1]]
-                curves.append((f"{m} @ {keys[-1][4]}", [max(s["compute"], 1e-3)], [(s["iqm"], s["lo"], s["hi"])], "s"))
+                curves.append((f"{m} @ {keys[-1][4]}", [max(s[unit], 1e-5)], [(s["iqm"], s["lo"], s["hi"])], "s"))
             if curves:
                 panels.append((f"{env}, nominal: {' + '.join(kinds)}", curves[:5], []))
     if panels:
-        _plot_panels(folder / "return_vs_compute.png", panels, "compute per control step, median (ms)", xlog=True)
+        xlabel = ("compute per step, median, in reference_ms" if unit == "compute_ref"
+                  else "compute per control step, median (ms)")
+        _plot_panels(folder / "return_vs_compute.png", panels, xlabel, xlog=True)
         made.append("return_vs_compute.png")
     # 3. return vs mismatch (largest budget available at every level)
     panels = []
@@ -1404,7 +1416,8 @@ def _compute_note(table: Sequence[Mapping[str, Any]]) -> str:
     """What the compute column measures, and how far the machines of this report's runs differed in speed."""
     text = ("Compute is the median wall-clock time of `act` per control step, on the machine each run ran on; "
             "`results.csv` also gives it in the machine's speed unit (`compute_ref_median`, over `reference_ms`, "
-            "a fixed workload timed in the same process after the episodes).")
+            "a fixed workload timed in the same process after the episodes); `return_vs_compute.png` plots that unit "
+            "whenever every nominal run timed it, else ms (its axis label says which).")
     refs = [float(r["reference_ms"]) for r in table if r.get("reference_ms") not in ("", None)]
     missing = sum(r.get("reference_ms") in ("", None) for r in table)
     if refs:

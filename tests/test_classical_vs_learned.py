@@ -136,6 +136,20 @@ def test_quick_preset_end_to_end(quick):
         assert float(r["compute_ref_median"]) == pytest.approx(float(r["compute_ms_median"]) / float(r["reference_ms"]))
     refs = [float(r["reference_ms"]) for r in rows]
     assert f"The reference took {min(refs):.3g}-{max(refs):.3g} ms over {len(rows)} runs" in text
+    # each episode row carries its run's speed unit, which the compute figure divides by
+    with open(folder / "episodes.csv", newline="") as fh:
+        eps = list(csv.DictReader(fh))
+    unit = {(r["env"], r["method"], r["mismatch"], r["samples_used"]): r["reference_ms"] for r in rows}
+    assert all(e["reference_ms"] == unit[(e["env"], e["method"], e["mismatch"], e["samples_used"])] for e in eps)
+
+
+def test_compute_in_the_speed_unit_only_when_every_run_timed_it():
+    def ep(ms, ref):
+        return {"return": 1.0, "success": "True", "compute_ms_median": ms, "reference_ms": ref}
+
+    both = cvl._stats([ep("2.0", "4.0"), ep("3.0", "6.0"), ep("9.0", "6.0")])
+    assert both["compute_ref"] == pytest.approx(0.5) and both["compute"] == pytest.approx(3.0)
+    assert np.isnan(cvl._stats([ep("2.0", "4.0"), ep("3.0", "")])["compute_ref"])
 
 
 def test_quick_preset_true_linear_mpc_balances_nominal_cartpole_and_fails_at_length_x4(quick):
