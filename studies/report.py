@@ -383,6 +383,45 @@ def aligned_curves(points: Sequence[Sequence[Mapping[str, Any]]], x: str = "step
     return xs, curves
 
 
+def panel_colors(grid: Sequence[Sequence[Any]], keys: Sequence[Any], baselines: Mapping[str, str] | None,
+                 n_colors: int = 10) -> list[dict[Any, int | None]]:
+    """Each panel's colour per curve: ``None`` (black) for the panel's baseline or reference, else a colour index.
+
+    The first curve of a comparison panel (its baseline) and of a panel of the others (the reference, repeated from
+    another panel) is black; a curve drawn in several panels keeps one colour wherever it is neither (a baseline
+    of one panel may be a compared curve of another: Cliff Walking's dyna-mpc N=2 is compared against dyna-q, and
+    its update-form ablations against it); the other curves take the next indices, so within a panel no two
+    curves share a colour while there are at most ``n_colors`` curves drawn in several panels plus the panel's own.
+
+    Parameters
+    ----------
+    grid : sequence of sequences
+        The panels (:func:`panels`), each a list of configuration keys, its baseline or reference first.
+    keys : sequence
+        Every configuration key.
+    baselines : mapping, optional
+        The study's baseline rule (see :func:`baseline_of`).
+    n_colors : int, default 10
+        Size of the colour cycle.
+
+    Returns
+    -------
+    list of dict
+        Per panel, ``key -> colour index or None``.
+    """
+    repeated = [k for k in keys if sum(k in p for p in grid) > 1]
+    fixed = {key: i % n_colors for i, key in enumerate(repeated)}
+    out = []
+    for panel in grid:
+        free = iter(range(len(repeated), len(repeated) + len(panel)))
+        color: dict[Any, int | None] = {key: fixed[key] if key in fixed else next(free) % n_colors for key in panel}
+        compared = any(baseline_of(k, keys, baselines) == panel[0] for k in panel[1:])
+        if compared or (len(grid) > 1 and panel[0] in fixed and panel is not grid[0]):  # baseline, or reference
+            color[panel[0]] = None
+        out.append(color)
+    return out
+
+
 def _plot(runs: list[dict], env: str, path: Path, x: str, baselines: dict[str, str] | None = None) -> None:
     """Learning curves: median and interquartile band per configuration, grouped by baseline (:func:`panels`);
     a configuration drawn in several panels keeps its colour in each, the others take distinct colours; one
@@ -402,16 +441,12 @@ def _plot(runs: list[dict], env: str, path: Path, x: str, baselines: dict[str, s
     nrows = math.ceil(len(grid) / cols)
     fig, axes = plt.subplots(nrows, cols, figsize=(5.2 * cols, 3.8 * nrows), squeeze=False, sharey=True)
     cmap = plt.get_cmap("tab10")
-    # the baseline of a comparison panel is black in every panel; another curve drawn in several panels keeps one
-    # colour; the rest take distinct colours within their panel
     based = {p[0] for p in grid if any(baseline_of(k, keys, baselines) == p[0] for k in p[1:])}
-    repeated = [k for k in keys if sum(k in p for p in grid) > 1 and k not in based]
-    fixed = {key: cmap(i % cmap.N) for i, key in enumerate(repeated)} | {key: "black" for key in based}
+    repeated = {k for k in keys if sum(k in p for p in grid) > 1}
     thr = _threshold(env)
-    for ax, panel in zip(axes.ravel(), grid):
+    for ax, panel, color in zip(axes.ravel(), grid, panel_colors(grid, keys, baselines, cmap.N)):
+        color = {key: "black" if c is None else cmap(c) for key, c in color.items()}
         lowest = math.inf
-        free = iter(range(len(repeated), len(repeated) + len(panel)))
-        color = {key: fixed[key] if key in fixed else cmap(next(free) % cmap.N) for key in panel}
         compared = any(baseline_of(k, keys, baselines) == panel[0] for k in panel[1:])
         ax.set_title(f"against {labels[panel[0]]}" if compared else f"the others, {labels[panel[0]]} for reference"
                      if len(grid) > 1 and (panel[0] in repeated or panel[0] in based) else "", fontsize=8)

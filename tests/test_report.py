@@ -259,6 +259,28 @@ def test_figure_panels_group_each_method_with_its_baseline():
     assert all(len(p) <= MAX_CURVES for p in got)
 
 
+def test_panel_colours_black_the_baseline_only_where_it_is_one_and_never_repeat_within_a_panel():
+    """Cliff Walking's shape: dyna-mpc N=2 is compared against dyna-q and is itself the baseline of its ablations
+    (every curve of the 'against dyna-q' panel was black when black followed a key into every panel)."""
+    from studies.report import panel_colors, panels
+
+    env = "CliffWalking-v1"
+    k = {m: (env, m, "", "", "") for m in ("dyna-q", "N2", "N3", "N2 one-step", "N3 one-step", "n-step")}
+    base = {"N2": "dyna-q", "N3": "dyna-q", "N2 one-step": "N2", "N3 one-step": "N3"}
+    keys = list(k.values())
+    grid = panels(keys, base)
+    assert grid[:3] == [[k["dyna-q"], k["N2"], k["N3"]], [k["N2"], k["N2 one-step"]], [k["N3"], k["N3 one-step"]]]
+    colours = panel_colors(grid, keys, base)
+    assert colours[0][k["dyna-q"]] is None and colours[1][k["N2"]] is None and colours[2][k["N3"]] is None
+    for panel, colour in zip(grid, colours):
+        assert len(set(colour.values())) == len(panel), (panel, colour)  # distinct within the panel
+    assert colours[0][k["N2"]] is not None and colours[0][k["N3"]] is not None
+    # the reference panel ('the others') draws its reference, dyna-q, black too; without baselines nothing is black
+    assert grid[3] == [k["dyna-q"], k["n-step"]] and colours[3][k["dyna-q"]] is None
+    plain = panels(keys)
+    assert all(c is not None for colour in panel_colors(plain, keys, None) for c in colour.values())
+
+
 def test_baseline_of_pairs_a_lone_baseline_whatever_its_buffer_else_the_same_buffer_else_the_preset():
     from studies.report import baseline_of
 
