@@ -19,10 +19,12 @@ nbformat = pytest.importorskip("nbformat")
 nbclient = pytest.importorskip("nbclient")
 
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
-CELL_TIMEOUT = 60
-"""Seconds one cell may run."""
+CELL_TIMEOUT = 300
+"""Seconds one cell may run before it counts as hung (a hang guard, not a speed check: the machines running the
+suite differ up to 5x in speed)."""
 NOTEBOOK_BUDGET = 20.0
-"""Seconds a notebook should take on the project's 2-core machine (reported, checked loosely below)."""
+"""Seconds a notebook should take on an idle 2-core machine of the project's fast kind (reported, not asserted:
+a timed assertion fails on a slow or loaded machine without anything being wrong)."""
 
 EXPECTED = sorted(p.name for p in NOTEBOOKS.glob("*.ipynb"))
 
@@ -181,6 +183,4 @@ def test_notebook_executes_top_to_bottom(name, tmp_path, monkeypatch):
         if out.output_type == "stream" and out.name == "stdout"
     )
     CHECKS[name[:2]](text)
-    # Loose bound: the budget is 20 s on an idle 2-core machine; a shared, loaded one may take up to 3x.
-    assert elapsed < 3 * NOTEBOOK_BUDGET, f"{name} took {elapsed:.1f} s (budget {NOTEBOOK_BUDGET} s)"
-    print(f"{name}: {elapsed:.1f} s")  # shown with -s / -rA
+    print(f"{name}: {elapsed:.1f} s (budget {NOTEBOOK_BUDGET} s)")  # shown with -s / -rA
