@@ -581,7 +581,8 @@ STUDY = register_study(Study(
               "load ~12); CartPole: 35 runs, 25 new ones 1.27 h of summed run wall time (98-265 s each, 2 "
               "workers), the other 10 sample-efficiency's; the UAV: 35 runs, 1.64 h of summed run wall time "
               "(84-248 s each, 2 workers, on a machine measured ~4x slower than the CartPole one, with a test "
-              "suite beside it); Pendulum: 35 runs, 10 sample-efficiency's (200-500 s each there), 10 of the 25 new "
-              "ones done: 239-522 s each on the first machine (seed 100), 1401-3608 s each on the ~5x slower "
-              "machines of 2026-12-22 (N = 1: 1401 s, N = 4: 2700 s, N = 5: 2967 s, N = 6: 3608 s, auto: 3563 s; "
-              "2 workers, with tests beside them)"))
+              "suite beside it); Pendulum: 35 runs, 10 sample-efficiency's (200-500 s each there), the 25 new ones "
+              "7.62 h of summed run wall time: seed 100's fixed N 239-522 s each on the first machine, seed 100's "
+              "auto and N = 1 seeds 101-102, N = 4-6 seed 101 1401-3608 s each on the ~5x slower machines of the "
+              "morning of 2026-12-22, the 15 finished later that day 315-963 s each (reference workload 2.5-4.6 ms; "
+              "some resumed from the morning's checkpoints, their wall time summed over both; 1-2 workers)"))
