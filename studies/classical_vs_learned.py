@@ -1436,8 +1436,8 @@ def main_command(quick: bool = False) -> str:
 
 
 FULL_CPU_HOURS = ("162 training runs of up to 20k steps and 696 evaluation runs of 10 episodes; measured so far: "
-                  "CartPole-v1's 80 runs of seed 100 took ~67 min on one worker (2026-12-22, beside a 2-worker study "
-                  "on 2 cores); the rest is estimated at ~18 CPU hours from the quick run's per-step costs on the "
+                  "CartPole-v1's 240 runs took ~104 min on one worker (2026-12-22, beside another study on 2 "
+                  "cores); the rest is estimated at ~18 CPU hours from the quick run's per-step costs on the "
                   "machine that made it, 5-7x that on the slower machines of 2026-12-22; a clone also recomputes, "
                   "once each, the weights of the committed training runs it evaluates (6 Pendulum runs of 20k steps)")
 """The full preset's cost as stated in ``summary.md``."""
@@ -1449,6 +1449,7 @@ STUDY = register_study(Study(
     build=build,
     x_axis="step",
     report=_report,
-    cpu_hours="86 of 858 runs done (CartPole-v1's 80 of seed 100: ~67 min on one worker; 6 Pendulum training "
-              "runs shared with sample-efficiency); the rest pending",
+    cpu_hours="measured so far: CartPole-v1's 240 runs (3 seeds) in ~104 min on one worker (seed 100 ~67 min, "
+              "seeds 101-102 37 min, 2026-12-22, each beside another study on 2 cores); 6 Pendulum training runs "
+              "shared with sample-efficiency; the other envs in progress (the run count above says how far)",
 ))
