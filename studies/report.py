@@ -441,15 +441,14 @@ def _plot(runs: list[dict], env: str, path: Path, x: str, baselines: dict[str, s
     nrows = math.ceil(len(grid) / cols)
     fig, axes = plt.subplots(nrows, cols, figsize=(5.2 * cols, 3.8 * nrows), squeeze=False, sharey=True)
     cmap = plt.get_cmap("tab10")
-    based = {p[0] for p in grid if any(baseline_of(k, keys, baselines) == p[0] for k in p[1:])}
-    repeated = {k for k in keys if sum(k in p for p in grid) > 1}
     thr = _threshold(env)
-    for ax, panel, color in zip(axes.ravel(), grid, panel_colors(grid, keys, baselines, cmap.N)):
-        color = {key: "black" if c is None else cmap(c) for key, c in color.items()}
+    for ax, panel, index in zip(axes.ravel(), grid, panel_colors(grid, keys, baselines, cmap.N)):
+        color = {key: "black" if c is None else cmap(c) for key, c in index.items()}
         lowest = math.inf
         compared = any(baseline_of(k, keys, baselines) == panel[0] for k in panel[1:])
+        # black first curve: the panel's baseline (compared) or the reference of a panel of the others
         ax.set_title(f"against {labels[panel[0]]}" if compared else f"the others, {labels[panel[0]]} for reference"
-                     if len(grid) > 1 and (panel[0] in repeated or panel[0] in based) else "", fontsize=8)
+                     if index[panel[0]] is None else "", fontsize=8)
         drawn: dict[bytes, str] = {}
         for key in panel:
             runs_ = sorted(groups[key], key=lambda r: str(r.get("seed")))
