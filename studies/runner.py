@@ -571,10 +571,12 @@ def run_study(
     envs = [envs] if isinstance(envs, str) else envs
     chosen = _env_filter(name, entries, envs)
     folder = root / name
-    development = any(isinstance(e.tags.get("seed"), int) and e.tags["seed"] < REPORT_SEED_MIN for e in entries)
+    grid_seeds = sorted({e.tags["seed"] for e in entries if isinstance(e.tags.get("seed"), int)})
+    development = any(seed < REPORT_SEED_MIN for seed in grid_seeds)
+    # The grid as resolved (the seeds it holds, not the arguments that chose them), so that a later --report-only
+    # or a one-env --envs call of the same grid rewrites this file byte-identical.
     write_json(folder / "study.json", {
-        "name": name, "quick": quick, "seeds": seeds, "first_seed": first_seed, "development": development,
-        **({"ran_envs": list(envs)} if envs is not None else {}),
+        "name": name, "quick": quick, "seeds": grid_seeds, "development": development,
         "runs": [{"identity": e.identity, "folder": os.path.relpath(e.folder, folder), "kind": e.kind, **e.tags}
                  for e in entries]})
     if report_only:

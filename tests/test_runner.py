@@ -319,8 +319,13 @@ def test_envs_runs_one_env_of_a_study_and_reports_the_whole_grid(tmp_path, capsy
     store = RunStore(tmp_path / "runs")
     assert store.state(store.entry(RunSpec("train", _train("q-learning", 100, 5)))) == "done"
     assert store.state(store.entry(cartpole)) == "new"  # the other env's run is not started
-    study = json.loads((tmp_path / "test-envs" / "study.json").read_text())
-    assert study["ran_envs"] == ["CliffWalking-v1"] and len(study["runs"]) == 2  # the report's grid is whole
+    study_json = tmp_path / "test-envs" / "study.json"
+    study = json.loads(study_json.read_text())
+    assert len(study["runs"]) == 2  # the report's grid is whole
+    assert study["seeds"] == sorted({r["seed"] for r in study["runs"]})  # the grid's seeds, resolved
+    written = study_json.read_bytes()
+    assert main(["study", "test-envs", "--report-only", "--out", str(tmp_path)]) == 0
+    assert study_json.read_bytes() == written  # the same grid, however it was asked for: no churn
     assert [r["status"] for r in read_csv(tmp_path / "test-envs" / "runs.csv")] == ["done", "not finished"]
 
 
