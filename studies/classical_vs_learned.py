@@ -1435,11 +1435,14 @@ def main_command(quick: bool = False) -> str:
     return ("mpc-bridge study classical-vs-learned " + ("--quick " if quick else "") + "--workers 1 --out results")
 
 
-FULL_CPU_HOURS = ("162 training runs of up to 20k steps and 696 evaluation runs of 10 episodes; measured so far: "
-                  "CartPole-v1's 240 runs took ~104 min on one worker (2026-12-22, beside another study on 2 "
-                  "cores); the rest is estimated at ~18 CPU hours from the quick run's per-step costs on the "
-                  "machine that made it, 5-7x that on the slower machines of 2026-12-22; a clone also recomputes, "
-                  "once each, the weights of the committed training runs it evaluates (6 Pendulum runs of 20k steps)")
+FULL_CPU_HOURS = (
+    "162 training runs of up to 20k steps and 696 evaluation runs of 10 episodes; measured so far: CartPole-v1's "
+    "240 runs took ~104 min on one worker (2026-12-22, beside another study on 2 cores); the continuous CartPole's "
+    "240 runs ~3.5 CPU hours (its 42 training runs 2.3 h summed over their wall_time_s, its 198 evaluations ~37 min "
+    "on 2 workers, 2026-12-22); the three envs then unfinished were estimated at ~18 CPU hours from the quick run's "
+    "per-step costs on the machine that made it, 5-7x that on the slower machines of 2026-12-22; a clone also "
+    "recomputes, once each, the weights of the committed training runs whose evaluations it still has to run "
+    "(the 6 Pendulum runs of 20k steps shared with sample-efficiency, until their evaluations are committed)")
 """The full preset's cost as stated in ``summary.md``."""
 
 STUDY = register_study(Study(
@@ -1450,6 +1453,7 @@ STUDY = register_study(Study(
     x_axis="step",
     report=_report,
     cpu_hours="measured so far: CartPole-v1's 240 runs (3 seeds) in ~104 min on one worker (seed 100 ~67 min, "
-              "seeds 101-102 37 min, 2026-12-22, each beside another study on 2 cores); 6 Pendulum training runs "
-              "shared with sample-efficiency; the other envs in progress (the run count above says how far)",
+              "seeds 101-102 37 min, 2026-12-22, each beside another study on 2 cores); the continuous CartPole's "
+              "240 runs in ~3.5 CPU hours (2026-12-22, on 2 workers); Pendulum-v1 and the UAV in progress (the "
+              "run count above says how far)",
 ))
