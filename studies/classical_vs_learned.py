@@ -1442,7 +1442,7 @@ FULL_CPU_HOURS = (
     "on 2 workers, 2026-12-22); the three envs then unfinished were estimated at ~18 CPU hours from the quick run's "
     "per-step costs on the machine that made it, 5-7x that on the slower machines of 2026-12-22; a clone also "
     "recomputes, once each, the weights of the committed training runs whose evaluations it still has to run "
-    "(weights are never committed; on 2026-12-22 that is Pendulum-v1's 36 finished training runs)")
+    "(weights are never committed; on 2026-12-22 that is Pendulum-v1's 42 training runs)")
 """The full preset's cost as stated in ``summary.md``."""
 
 STUDY = register_study(Study(
@@ -1455,6 +1455,5 @@ STUDY = register_study(Study(
     cpu_hours="measured so far: CartPole-v1's 240 runs (3 seeds) in ~104 min on one worker (seed 100 ~67 min, "
               "seeds 101-102 37 min, 2026-12-22, each beside another study on 2 cores); the continuous CartPole's "
               "240 runs in ~3.5 CPU hours (2026-12-22, on 2 workers); Pendulum-v1 (its training runs first) and "
-              "the UAV in progress (the "
-              "run count above says how far)",
+              "the UAV in progress (the run count above says how far)",
 ))
