@@ -989,7 +989,7 @@ def _run_learned(options: dict[str, Any], folder: Path) -> dict[str, Any]:
     run = store.entry(RunSpec(options["train_kind"], options["train"]))
     if store.state(run) != "done":
         raise ValueError(f"the training run {run.folder.name} is not done in {store.root} (state "
-                         f"{store.state(run)}); run the study again: training runs come first")
+                         f"{store.state(run)}); run it first (the runner does, before this one)")
     store.restore_output(run, "agent.pt")  # a committed store has no weights: retrained, checked against its CSVs
     agent = load_agent(run.folder)
     env_id, method = options["env_id"], options["method"]
@@ -1008,7 +1008,8 @@ register_job("evaluate-controller-mismatch", _run_ctrl, normalise=_ctrl_normalis
 register_job("identify-and-evaluate", _run_id, normalise=_id_normalise,
              tags=lambda o: _tags(o, o["method"], o["samples"]))
 register_job("evaluate-learned", _run_learned, normalise=_learned_normalise,
-             tags=lambda o: _tags(o, o["method"], o["train"]["steps"]))
+             tags=lambda o: _tags(o, o["method"], o["train"]["steps"]),
+             needs=lambda o: [(RunSpec(o["train_kind"], o["train"]), ("agent.pt",))])
 register_job("train-in-setting", _run_train_in_setting, normalise=_train_in_setting_normalise,
              tags=_train_in_setting_tags)
 

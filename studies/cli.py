@@ -65,7 +65,7 @@ def _run_study_command(args: argparse.Namespace) -> int:
     try:
         run_study(args.name, out=args.out, quick=args.quick, seeds=args.seeds, first_seed=args.first_seed,
                   workers=args.workers, backend=args.backend, address=args.address, envs=args.envs,
-                  report_only=args.report_only)
+                  report_only=args.report_only, replace_unreproducible=args.replace_unreproducible)
     except RunsFailed as exc:
         print(f"mpc-bridge study: {exc}", file=sys.stderr)
         return 1
@@ -133,6 +133,9 @@ def build_parser(*, list_studies: bool = True) -> argparse.ArgumentParser:
                     help="run only the runs on these envs (the report covers the whole grid, the rest as unfinished)")
     st.add_argument("--report-only", action="store_true",
                     help="run nothing: write the report from the runs done in the store (the rest as unfinished)")
+    st.add_argument("--replace-unreproducible", action="store_true",
+                    help="a done run whose missing weights do not recompute bit for bit here (another machine or "
+                         "library) is replaced by its recomputation, instead of failing the runs that need it")
     st.add_argument("--out", default=None, help="output root: OUT/NAME for the report, OUT/runs for the runs")
 
     de = sub.add_parser("demo", help="the README's main job: classical MPC next to MPC-RL, on local files")

@@ -26,7 +26,7 @@ from typing import Any
 
 from mpc_bridge.checks import check_choice, check_positive
 from mpc_bridge.io import write_csv
-from studies.spec import check_jsonable
+from studies.spec import RunSpec, check_jsonable
 
 __all__ = ["JobKind", "JOBS", "PRESENTATION_FIELDS", "register_job", "job_kind", "CONTROLLERS", "EVAL_COLUMNS"]
 
@@ -63,6 +63,35 @@ class JobKind:
     version: int = 1
     """Results version of the kind's code: bump it when a code change changes what a run with the same options
     produces, so stored runs of the old code are never taken for the new ones (it enters the identity)."""
+    needs: Callable[[dict[str, Any]], list[tuple[RunSpec, tuple[str, ...]]]] | None = None
+    """``needs(canonical options) -> [(spec, outputs), ...]``: the runs this one reads, each with the files of it
+    that it opens. The runner starts a run only once each of them is done, and first recomputes a done one's
+    files that are missing (weights that are never committed: :meth:`studies.store.RunStore.restore_output`).
+    ``None``: the run reads no other run."""
+
+    def required(self, options: dict[str, Any]) -> list[tuple[RunSpec, tuple[str, ...]]]:
+        """The runs (and their files) a run of this kind with canonical ``options`` needs (see :attr:`needs`).
+
+        Parameters
+        ----------
+        options : dict
+            Canonical options of the run.
+
+        Returns
+        -------
+        list of (RunSpec, tuple of str)
+            Empty when the kind declares no needs.
+        """
+        if self.needs is None:
+            return []
+        out = []
+        for item in self.needs(options):
+            spec, outputs = item
+            if not isinstance(spec, RunSpec):
+                raise ValueError(f"needs of job kind {self.name!r} must give (RunSpec, outputs) pairs, got "
+                                 f"{type(spec).__name__}")
+            out.append((spec, tuple(str(o) for o in outputs)))
+        return out
 
 
 JOBS: dict[str, JobKind] = {}
@@ -83,6 +112,7 @@ def register_job(
     normalise: Callable[[Mapping[str, Any]], dict[str, Any]] | None = None,
     tags: Callable[[dict[str, Any]], dict[str, Any]] | None = None,
     version: int = 1,
+    needs: Callable[[dict[str, Any]], list[tuple[RunSpec, tuple[str, ...]]]] | None = None,
 ) -> JobKind:
     """Register a job kind (a later registration of the same kind replaces it).
 
@@ -101,6 +131,9 @@ def register_job(
         ``tags(canonical options) -> dict`` of tag columns. Default: ``env`` and ``seed`` if present.
     version : int, default 1
         Results version of ``fn``'s code (see :attr:`JobKind.version`); part of every run's identity.
+    needs : callable, optional
+        ``needs(canonical options) -> [(RunSpec, outputs), ...]``: the other runs a run reads and the files of
+        each it opens (see :attr:`JobKind.needs`); the runner orders runs by it. Not part of the identity.
 
     Returns
     -------
@@ -113,7 +146,9 @@ def register_job(
         raise ValueError(f"fn of job kind {kind!r} must be callable as fn(options, folder)")
     if isinstance(version, bool) or not isinstance(version, int) or version < 1:
         raise ValueError(f"version of job kind {kind!r} must be an integer >= 1, got {version!r}")
-    job = JobKind(kind, fn, normalise or _identity_options, tags or _default_tags, version)
+    if needs is not None and not callable(needs):
+        raise ValueError(f"needs of job kind {kind!r} must be callable as needs(options) -> [(RunSpec, outputs)]")
+    job = JobKind(kind, fn, normalise or _identity_options, tags or _default_tags, version, needs)
     JOBS[kind] = job
     return job
 

@@ -8,6 +8,8 @@ kind and its options. The runner
   whose recorded identity differs is never reused;
 - skips the done runs and starts the others (an interrupted run resumes from its own checkpoint; a failed one
   is retried and, if it fails again, reported as failed);
+- starts a run that reads other runs (:attr:`studies.jobs.JobKind.needs`) only once they are done, right after
+  them, and first recomputes the files of done runs it reads that a committed store lacks (weights);
 - writes ``OUT/NAME/results.csv``, ``summary.md`` (failed runs named there) and PNGs from the done runs only.
 
 Workers: a pool of ``spawn`` processes that ignore SIGINT (the parent handles Ctrl-C), and die with the parent
@@ -17,6 +19,7 @@ Rerunning the same command picks up where it stopped.
 
 from __future__ import annotations
 
+import heapq
 import multiprocessing as mp
 import os
 import queue
@@ -182,6 +185,7 @@ class _Pool:
         self.results = self.ctx.Queue()
         self.slots = self.ctx.Array("i", [-1] * (workers + tasks), lock=False)  # task index per worker
         self.procs: dict[int, Any] = {}  # slot -> process
+        self.size = workers
         self.finished = False
         for _ in range(workers):
             self._start()
@@ -220,14 +224,25 @@ class _Pool:
             q.cancel_join_thread()
             q.close()
 
-    def run(self, jobs: list[_Job], done: _Done) -> None:
-        for i, (fn, options, folder) in enumerate(jobs):
-            self.tasks.put((i, fn, options, folder))
-        for _ in self.procs:
-            self.tasks.put(None)
-        remaining = set(range(len(jobs)))
+    def run(self, jobs: list[_Job], plan: _Plan, done: _Done) -> None:
+        """Run ``jobs`` in the order ``plan`` gives, at most one per worker at a time (so that a run whose needs
+        were just met overtakes the queue)."""
+        running: set[int] = set()
+
+        def feed() -> None:
+            while len(running) < self.size and (i := plan.take()) is not None:
+                fn, options, folder = jobs[i]
+                running.add(i)
+                self.tasks.put((i, fn, options, folder))
+
+        def report(index: int, error: str | None, summary: Any) -> None:
+            running.discard(index)
+            done(index, error, summary)
+            feed()
+
+        feed()
         reaped: set[int] = set()
-        while remaining:
+        while running:
             try:
                 msg, index, payload = self.results.get(timeout=0.5)
             except queue.Empty:
@@ -236,46 +251,114 @@ class _Pool:
                         continue
                     reaped.add(slot)
                     index = self.slots[slot]
-                    if p.exitcode != 0 and index in remaining:  # died in a run (killed, out of memory)
-                        remaining.discard(index)
-                        done(index, f"worker died (exit code {p.exitcode}) while running this job", None)
-                        if remaining:
-                            self._start()
-                            self.tasks.put(None)
-                if remaining and not any(p.is_alive() for p in self.procs.values()):
-                    for index in sorted(remaining):
-                        done(index, "every worker died before this job reported back", None)
-                    remaining.clear()
+                    if p.exitcode != 0 and index in running:  # died in a run (killed, out of memory)
+                        self._start()  # in its place (slots are never reused)
+                        report(index, f"worker died (exit code {p.exitcode}) while running this job", None)
+                if running and not any(p.is_alive() for p in self.procs.values()):
+                    for index in sorted(running):
+                        report(index, "every worker died before this job reported back", None)
+                    while (index := plan.take()) is not None:
+                        done(index, "every worker died before this job started", None)
                 continue
-            if index in remaining:
-                remaining.discard(index)
-                done(index, payload if msg == "error" else None, payload if msg == "ok" else None)
+            if index in running:
+                report(index, payload if msg == "error" else None, payload if msg == "ok" else None)
+        for slot in self.procs:
+            if slot not in reaped:
+                self.tasks.put(None)
         self.finished = True
 
 
-def _run_ray(jobs: list[_Job], done: _Done, workers: int, address: str | None) -> None:
+def _run_ray(jobs: list[_Job], plan: _Plan, done: _Done, workers: int, address: str | None) -> None:
     import ray
 
     started = not ray.is_initialized()
     if started:
         ray.init(address=address, include_dashboard=False, log_to_driver=False,
                  **({} if address else {"num_cpus": workers}))
+    # As many tasks in flight as the cluster has CPUs (no deeper queue, so the plan's order holds).
+    size = max(1, int(ray.cluster_resources().get("CPU", workers))) if address else workers
     remote = ray.remote(num_cpus=1, max_retries=0)(_run_task)
-    refs = {remote.remote(fn, options, folder): i for i, (fn, options, folder) in enumerate(jobs)}
+    refs: dict[Any, int] = {}
+
+    def feed() -> None:
+        while len(refs) < size and (i := plan.take()) is not None:
+            refs[remote.remote(*jobs[i])] = i
+
     try:
+        feed()
         while refs:
             ready, _ = ray.wait(list(refs), num_returns=1)
             index = refs.pop(ready[0])
             try:
-                done(index, None, ray.get(ready[0]))
+                summary = ray.get(ready[0])
             except Exception as exc:  # one failed run must not sink the others
                 cause = getattr(exc, "cause", None) or exc
                 done(index, _error_text(cause) if isinstance(cause, BaseException) else str(exc), None)
+            else:
+                done(index, None, summary)
+            feed()
     finally:
         for ref in refs:
             ray.cancel(ref, force=True)
         if started:
             ray.shutdown()
+
+
+class _Plan:
+    """Which task starts next: a task waits until every task it needs is done; among the ready ones, first those
+    that needed another (depth first: a training's evaluations run before the next training starts, so weights
+    that are never committed are used while they are on disk, and a stop leaves finished work behind), then the
+    recomputations of missing files, then the rest in the study's order."""
+
+    def __init__(self, needs: list[set[int]], restores: set[int]) -> None:
+        self.needs = [set(n) for n in needs]
+        self.users: list[set[int]] = [set() for _ in needs]
+        for i, n in enumerate(needs):
+            for j in n:
+                self.users[j].add(i)
+        self.rank = [0 if n else 1 if i in restores else 2 for i, n in enumerate(needs)]
+        self.waiting = set(range(len(needs)))
+        self.ready = [(self.rank[i], i) for i in range(len(needs)) if not needs[i]]
+        heapq.heapify(self.ready)
+
+    def take(self) -> int | None:
+        """The next task to start (``None``: none is ready now)."""
+        while self.ready:
+            _, i = heapq.heappop(self.ready)
+            if i in self.waiting:
+                self.waiting.discard(i)
+                return i
+        return None
+
+    def finished(self, i: int, ok: bool) -> list[int]:
+        """Record task ``i`` as ended; if it failed, the waiting tasks that needed it (directly or not), which
+        will never start: the caller reports them failed."""
+        self.waiting.discard(i)
+        if ok:
+            for u in self.users[i]:
+                self.needs[u].discard(i)
+                if not self.needs[u] and u in self.waiting:
+                    heapq.heappush(self.ready, (self.rank[u], u))
+            return []
+        lost, stack = [], list(self.users[i])
+        while stack:
+            u = stack.pop()
+            if u in self.waiting:
+                self.waiting.discard(u)
+                lost.append(u)
+                stack.extend(self.users[u])
+        return sorted(lost)
+
+
+def _restore_task(options: dict[str, Any], folder: str) -> dict[str, Any]:
+    """Task: recompute the missing ``outputs`` of the done run ``options["run"]`` (module-level: picklable)."""
+    started = time.perf_counter()
+    store = RunStore(options["root"])
+    notes: list[str] = []
+    for name in options["outputs"]:
+        store.restore_output(options["run"], name, log=notes.append, run_fn=options["fn"],
+                             replace_unreproducible=options["replace"])
+    return {"wall_time_s": time.perf_counter() - started, "replaced": [n for n in notes if "replaces" in n]}
 
 
 def execute_runs(
@@ -286,8 +369,15 @@ def execute_runs(
     backend: str = "local",
     address: str | None = None,
     log: Callable[[str], None] = print,
+    replace_unreproducible: bool = False,
 ) -> dict[str, str]:
-    """Run every spec that is not done in ``store`` (each distinct identity once).
+    """Run every spec that is not done in ``store`` (each distinct identity once), a run only after those it needs.
+
+    A job kind may declare the runs it reads (:attr:`studies.jobs.JobKind.needs`, e.g. an evaluation of a
+    training run's agent): such a run starts once they are done, right after them (before other runs start); a
+    needed run that is done but misses the files it reads (weights are never committed) has them recomputed
+    first, as a task of its own, checked against its stored CSVs. A needed run that is neither done nor in
+    ``specs`` fails its users up front, and a needed run that fails fails them too; the others go on.
 
     Parameters
     ----------
@@ -303,7 +393,10 @@ def execute_runs(
     address : str, optional
         Ray cluster address (``backend="ray"`` only); ``None`` starts a local Ray instance.
     log : callable, default print
-        Receives one line per finished or failed run.
+        Receives one line per finished or failed run (and per recomputed file set).
+    replace_unreproducible : bool, default False
+        A needed done run whose recomputation does not reproduce its stored CSVs here becomes that recomputation
+        (:meth:`studies.store.RunStore.restore_output`); default: the runs that need it fail, saying so.
 
     Returns
     -------
@@ -333,30 +426,85 @@ def execute_runs(
     log(f"{len(entries) - len(pending) - len(failures)} of {len(entries)} runs already done; {len(pending)} to run")
     if not pending:
         return failures
+    jobs: list[_Job] = [(job_kind(r.kind).run, r.options, str(r.folder)) for r in pending]
+    needs: list[set[int]] = [set() for _ in pending]
+    blocked: dict[int, str] = {}
+    where = {r.identity: i for i, r in enumerate(pending)}
+    restore_of: dict[str, int] = {}  # identity of a done run -> its restore task
+    restoring: list[StoredRun] = []  # task index - len(pending) -> the done run
+    for i, run in enumerate(pending):
+        for spec, outputs in job_kind(run.kind).required(run.options):
+            dep = store.entry(spec)
+            if dep.identity in where:
+                needs[i].add(where[dep.identity])
+                continue
+            st = store.state(dep)
+            if st != "done":
+                blocked[i] = (f"needs run {dep.name}, which is {st} in {store.root} and not one of the runs asked "
+                              "for: run it first (the whole study, not one --envs, if it belongs to another env)")
+                continue
+            missing = [o for o in outputs if not (dep.folder / o).is_file()]
+            if not missing:
+                continue
+            if dep.identity not in restore_of:
+                restore_of[dep.identity] = len(jobs)
+                restoring.append(dep)
+                jobs.append((_restore_task, {"run": dep, "root": str(store.root), "outputs": [],
+                                             "fn": job_kind(dep.kind).run, "replace": replace_unreproducible},
+                             str(dep.folder)))
+                needs.append(set())
+            k = restore_of[dep.identity]
+            jobs[k][1]["outputs"] += [o for o in missing if o not in jobs[k][1]["outputs"]]
+            needs[i].add(k)
+    plan = _Plan(needs, set(range(len(pending), len(jobs))))
+    if restoring:
+        log(f"{len(restoring)} done run(s) miss files that runs to do read (never committed): recomputed first, each "
+            "checked against its stored CSVs")
     for run in pending:
         store.claim(run)
-    jobs = [(job_kind(r.kind).run, r.options, str(r.folder)) for r in pending]
     finished = [0]
 
     def done(index: int, error: str | None, summary: Any) -> None:
-        run = pending[index]
-        if error is None:
-            try:
-                store.finish(run, summary if isinstance(summary, dict) else None)
-            except Exception as exc:  # e.g. a summary that is not JSON-able
-                error = _error_text(exc)
-        finished[0] += 1
-        if error is None:
-            log(f"[{finished[0]}/{len(pending)}] done {run.name}")
+        if index >= len(pending):  # a restore task
+            dep = restoring[index - len(pending)]
+            what = ", ".join(jobs[index][1]["outputs"])
+            if error is None:
+                log(f"recomputed {what} of {dep.name} in {summary['wall_time_s'] / 60:.1f} min; " +
+                    ("it did not reproduce the stored CSVs here: the recomputation replaced the run (rewrite the "
+                     "reports of the studies that share it: --report-only)" if summary["replaced"] else
+                     "its CSVs checked"))
+            else:
+                log(f"FAILED to recompute {what} of {dep.name}: {_first_line(error)}")
+            lost = plan.finished(index, error is None)
+            why = f"needs {what} of run {dep.name}, which could not be recomputed: {_first_line(error or '')}"
         else:
-            failures[run.identity] = error
-            store.record_failure(run, error)
-            log(f"[{finished[0]}/{len(pending)}] FAILED {run.name}: {_first_line(error)}")
+            run = pending[index]
+            if error is None:
+                try:
+                    store.finish(run, summary if isinstance(summary, dict) else None)
+                except Exception as exc:  # e.g. a summary that is not JSON-able
+                    error = _error_text(exc)
+            finished[0] += 1
+            if error is None:
+                log(f"[{finished[0]}/{len(pending)}] done {run.name}")
+            else:
+                failures[run.identity] = error
+                store.record_failure(run, error)
+                log(f"[{finished[0]}/{len(pending)}] FAILED {run.name}: {_first_line(error)}")
+            lost = plan.finished(index, error is None)
+            why = f"needs run {run.name}, which failed: {_first_line(error or '')}"
+        for j in lost:
+            done(j, why, None)
 
+    for i in sorted(blocked):
+        if i in plan.waiting:
+            plan.waiting.discard(i)
+            done(i, blocked[i], None)
     if backend == "ray":
-        _run_ray(jobs, done, workers, address)
+        _run_ray(jobs, plan, done, workers, address)
     elif workers == 1 or len(jobs) == 1:
-        for i, (fn, options, folder) in enumerate(jobs):
+        while (i := plan.take()) is not None:
+            fn, options, folder = jobs[i]
             try:
                 summary = _run_task(fn, options, folder)
             except Exception as exc:
@@ -366,7 +514,7 @@ def execute_runs(
     else:
         pool = _Pool(min(workers, len(jobs)), len(jobs))
         try:
-            pool.run(jobs, done)
+            pool.run(jobs, plan, done)
         finally:
             pool.close()
     return failures
@@ -520,6 +668,7 @@ def run_study(
     envs: Sequence[str] | None = None,
     report_only: bool = False,
     log: Callable[[str], None] = print,
+    replace_unreproducible: bool = False,
 ) -> Path:
     """Run (or resume) a registered study and write ``OUT/NAME/results.csv``, ``summary.md`` and PNGs.
 
@@ -549,6 +698,8 @@ def run_study(
         e.g. while the study runs in another process, or after report code changed.
     log : callable, default print
         Progress lines.
+    replace_unreproducible : bool, default False
+        See :func:`execute_runs`.
 
     Returns
     -------
@@ -563,8 +714,9 @@ def run_study(
     check_choice("backend", backend, ("local", "ray"))
     if address is not None and backend != "ray":
         raise ValueError("address is only used with backend 'ray' (add --backend ray, or drop --address)")
-    if report_only and (envs is not None or workers is not None or backend != "local"):
-        raise ValueError("report_only runs nothing: drop envs, workers and backend (--envs, --workers, --backend)")
+    if report_only and (envs is not None or workers is not None or backend != "local" or replace_unreproducible):
+        raise ValueError("report_only runs nothing: drop envs, workers, backend and replace_unreproducible (--envs, "
+                         "--workers, --backend, --replace-unreproducible)")
     root = _check_out(out)
     store = RunStore(root / STORE_FOLDER)
     entries = [store.entry(s) for s in specs]
@@ -584,7 +736,7 @@ def run_study(
         log(f"report only: {done} of {len(entries)} runs done; nothing run")
     else:
         execute_runs([s for s, e in zip(specs, entries) if chosen(e)], store, workers=workers or os.cpu_count() or 1,
-                     backend=backend, address=address, log=log)
+                     backend=backend, address=address, log=log, replace_unreproducible=replace_unreproducible)
     failed = write_report(study, entries, store, folder, development=development)
     if failed:
         raise RunsFailed(folder, failed)

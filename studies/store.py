@@ -283,7 +283,7 @@ class RunStore:
             return "failed (failed.json unreadable)"
 
     def restore_output(self, run: StoredRun, name: str, *, verify: tuple[str, ...] = ("eval.csv", "episodes.csv"),
-                       log: Any = print) -> Path:
+                       log: Any = print, run_fn: Any = None, replace_unreproducible: bool = False) -> Path:
         """The done run's output file ``name``, recomputed if it is missing (weights that are never committed).
 
         A committed run store keeps each done run's small text only (``.gitignore``: no ``*.pt``), so a clone has
@@ -291,7 +291,8 @@ class RunStore:
         same result: the job is run again, by the same code, into a scratch folder of the store; only if every
         file in ``verify`` comes out byte-identical to the stored run's is ``name`` moved into the run folder
         (else ``ValueError`` names the first file that differs, and nothing is moved). A lock file makes a second
-        caller wait for the first one's result instead of recomputing it.
+        caller wait for the first one's result instead of recomputing it. A recomputation that is stopped keeps its
+        scratch folder, so the next one resumes from its checkpoint (the check above still applies).
 
         Parameters
         ----------
@@ -303,6 +304,14 @@ class RunStore:
             Files of the stored run that the recomputation must reproduce exactly.
         log : callable, default print
             Receives one line when the file is recomputed.
+        run_fn : callable, optional
+            The job's ``run(options, folder)``; default the registered kind's (given by a worker process that
+            may not have the kind registered).
+        replace_unreproducible : bool, default False
+            If the recomputation does not reproduce a ``verify`` file (the stored run came from another machine
+            or library version), make the recomputation the run: its files replace the stored ones
+            (``summary.json`` last), so the weights and the CSVs describe one agent; the studies that report the
+            run change when their report is rewritten. Default: ``ValueError``, nothing changed.
 
         Returns
         -------
@@ -326,20 +335,28 @@ class RunStore:
             fcntl.flock(lock, fcntl.LOCK_EX)  # a second caller waits here, then finds the file
             if target.is_file():
                 return target
-            scratch = self.root / f".restore-{run.folder.name}"
-            shutil.rmtree(scratch, ignore_errors=True)
+            scratch = self.root / f".restore-{run.folder.name}"  # kept when stopped: the next call resumes it
             log(f"recomputing {name} of {run.name}: not in the store (never committed); its CSVs are checked")
+            scratch.mkdir(parents=True, exist_ok=True)  # as the runner gives a job its folder
+            (run_fn or job_kind(run.kind).run)(dict(run.options), scratch)
             try:
-                job_kind(run.kind).run(dict(run.options), scratch)
-                for v in verify:
-                    if (scratch / v).read_bytes() != (run.folder / v).read_bytes():
-                        raise ValueError(f"recomputing run {run.folder.name} did not reproduce its {v} (another "
-                                         f"machine or library version?); {name} is not restored: delete the run "
-                                         "folder to train it again")
                 if not (scratch / name).is_file():
                     raise ValueError(f"job kind {run.kind!r} writes no {name}; nothing to restore")
-                os.replace(scratch / name, target)
-            finally:
+                differ = next((v for v in verify if (scratch / v).read_bytes() != (run.folder / v).read_bytes()), None)
+                if differ is None:
+                    os.replace(scratch / name, target)
+                elif replace_unreproducible:
+                    log(f"recomputing {run.name} did not reproduce its {differ} here (another machine or library "
+                        "version): the recomputation replaces the stored run (its CSVs and summary too)")
+                    files = sorted(f for f in scratch.iterdir() if f.is_file() and f.name != SUMMARY_FILE)
+                    for f in (*files, scratch / SUMMARY_FILE):
+                        os.replace(f, run.folder / f.name)
+                else:
+                    raise ValueError(f"recomputing run {run.folder.name} did not reproduce its {differ} (another "
+                                     f"machine or library version?); {name} is not restored: rerun with "
+                                     "--replace-unreproducible to make the recomputation the run, or delete the run "
+                                     "folder to train it again")
+            finally:  # done or refuted: the scratch run is of no further use
                 shutil.rmtree(scratch, ignore_errors=True)
         return target
 

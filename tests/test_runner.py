@@ -351,4 +351,123 @@ def test_report_only_runs_nothing_and_reports_the_done_runs(tmp_path, capsys):
     assert len(read_csv(tmp_path / "test-report-only" / "results.csv")) == 5  # the done run's 5 evaluations
     # run-only options make no sense without a run: one line naming them
     rc = main(["study", "test-report-only", "--report-only", "--workers", "2", "--out", str(tmp_path)])
-    assert rc == 2 and "report_only runs nothing: drop envs, workers and backend" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert rc == 2 and "report_only runs nothing: drop envs, workers, backend and replace_unreproducible" in err
+
+
+# ------------------------------------------------------------------ runs that need other runs (JobKind.needs)
+def _probe(options, folder):
+    """Job ``test-probe``: notes its start and end in ``options["log"]``, checks the ``out.txt`` of the runs it
+    needs, optionally waits (30 s at most) until the run named ``wait_for`` has started, and writes ``out.txt``."""
+    import time
+    from pathlib import Path
+
+    from studies.store import RunStore
+
+    log = Path(options["log"])
+
+    def note(what):
+        with open(log, "a") as f:
+            f.write(f"{what} {options['name']}\n")
+
+    note("start")
+    (log.parent / f"started-{options['name']}").touch()
+    store = RunStore(Path(folder).parent)
+    for need in options.get("needs", []):
+        if not (store.entry(RunSpec("test-probe", need)).folder / "out.txt").is_file():
+            raise RuntimeError(f"{need['name']} has no out.txt")
+    if options.get("wait_for"):
+        deadline = time.monotonic() + 30.0
+        while not (log.parent / f"started-{options['wait_for']}").exists():
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"{options['wait_for']} never started beside {options['name']}")
+            time.sleep(0.02)
+    time.sleep(options.get("sleep", 0.0))
+    if options.get("fail"):
+        raise RuntimeError(f"{options['name']} was asked to fail")
+    (Path(folder) / "out.txt").write_text(options["name"])
+    (Path(folder) / "eval.csv").write_text(f"step,episode,eval_return_mean,eval_return_std\n0,0,{options['name']},0\n")
+    (Path(folder) / "episodes.csv").write_text("episode,return\n1,0\n")
+    note("end")
+    return {"name": options["name"]}
+
+
+def _probe_needs(options):
+    return [(RunSpec("test-probe", need), ("out.txt",)) for need in options.get("needs", [])]
+
+
+from studies.jobs import register_job  # noqa: E402  (a test kind, registered on import: pool workers too)
+
+register_job("test-probe", _probe, needs=_probe_needs, tags=lambda o: {"method": o["name"], "seed": 100})
+
+
+def _p(log, name, **kw):
+    return RunSpec("test-probe", {"log": str(log), "name": name, **kw})
+
+
+def _order(log):
+    return log.read_text().split("\n")[:-1]
+
+
+def test_a_run_waits_for_the_run_it_needs_on_a_pool(tmp_path):
+    # Two workers, the needed run slow: spec order alone would start its user beside it, before its output.
+    log = tmp_path / "log.txt"
+    train = _p(log, "train", sleep=1.0)
+    evaluation = _p(log, "eval", needs=[dict(train.options)])
+    assert execute_runs([train, evaluation], tmp_path / "runs", workers=2, log=lambda s: None) == {}
+    order = _order(log)
+    assert order.index("end train") < order.index("start eval")
+
+
+def test_a_training_is_followed_by_its_evaluations_before_the_next_training(tmp_path):
+    # Depth first: what a training's weights are for runs while they are on disk, and a stop leaves it done.
+    log = tmp_path / "log.txt"
+    t1, t2 = _p(log, "t1"), _p(log, "t2")
+    specs = [t1, t2, _p(log, "e1", needs=[dict(t1.options)]), _p(log, "e2", needs=[dict(t2.options)]),
+             _p(log, "other")]
+    assert execute_runs(specs, tmp_path / "runs", workers=1, log=lambda s: None) == {}
+    assert [line.split()[1] for line in _order(log) if line.startswith("start")] == ["t1", "e1", "t2", "e2", "other"]
+
+
+def test_missing_outputs_of_done_runs_are_recomputed_first_and_side_by_side(tmp_path):
+    # Two done runs lost their out.txt (never committed); three runs need them, two the same one. Each is
+    # recomputed once, as a task of its own, the two side by side (each waits for the other to have started:
+    # one worker blocked behind the other's lock would fail it), each before the runs that need it.
+    log = tmp_path / "log.txt"
+    t1, t2 = _p(log, "t1", wait_for="t2"), _p(log, "t2", wait_for="t1")
+    store = RunStore(tmp_path / "runs")
+    assert execute_runs([t1, t2], store, workers=2, log=lambda s: None) == {}
+    for t in (t1, t2):
+        (store.entry(t).folder / "out.txt").unlink()
+    for marker in tmp_path.glob("started-*"):
+        marker.unlink()
+    log.write_text("")
+    specs = [_p(log, "e1a", needs=[dict(t1.options)]), _p(log, "e1b", needs=[dict(t1.options)]),
+             _p(log, "e2", needs=[dict(t2.options)])]
+    lines = []
+    assert execute_runs(specs, store, workers=2, log=lines.append) == {}
+    assert sum(line.startswith("recomputed out.txt of") and "its CSVs checked" in line for line in lines) == 2
+    order = _order(log)
+    assert sorted(line for line in order if line.startswith("start t")) == ["start t1", "start t2"]  # once each
+    assert order.index("end t1") < min(order.index("start e1a"), order.index("start e1b"))
+    assert order.index("end t2") < order.index("start e2")
+    assert all((store.entry(t).folder / "out.txt").read_text() == t.options["name"] for t in (t1, t2))
+    assert not list((tmp_path / "runs").glob(".restore-*"))
+
+
+def test_a_run_whose_need_failed_or_is_missing_fails_without_starting(tmp_path):
+    log = tmp_path / "log.txt"
+    bad, absent = _p(log, "bad", fail=True), _p(log, "absent")
+    specs = [bad, _p(log, "uses-bad", needs=[dict(bad.options)]), _p(log, "uses-absent", needs=[dict(absent.options)]),
+             _p(log, "fine")]
+    store = RunStore(tmp_path / "runs")
+    failures = execute_runs(specs, store, workers=2, log=lambda s: None)
+    assert sorted(store.entry(s).tags["method"] for s in specs if store.entry(s).identity in failures) == [
+        "bad", "uses-absent", "uses-bad"]
+    assert "needs run" in failures[store.entry(specs[1]).identity] and "which failed" in failures[
+        store.entry(specs[1]).identity]
+    assert "is new in" in failures[store.entry(specs[2]).identity]
+    assert "run it first" in failures[store.entry(specs[2]).identity]
+    starts = [line for line in _order(log) if line.startswith("start")]
+    assert sorted(starts) == ["start bad", "start fine"]  # neither user started
+    assert store.state(store.entry(specs[3])) == "done"

@@ -238,3 +238,11 @@ def test_restore_output_recomputes_missing_weights_and_checks_them_against_the_s
         store.restore_output(run, "agent.pt", log=lambda s: None)
     assert not (run.folder / "agent.pt").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == [run.folder.name]  # no scratch folder left
+    # asked to, the recomputation becomes the run: weights and CSVs of one agent again
+    damaged = (run.folder / "eval.csv").read_text()
+    lines = []
+    store.restore_output(run, "agent.pt", log=lines.append, replace_unreproducible=True)
+    assert "did not reproduce its eval.csv here" in lines[-1] and "replaces the stored run" in lines[-1]
+    assert (run.folder / "eval.csv").read_text() == damaged.replace(";", ",", 1)  # the recomputed one
+    assert store.state(run) == "done" and (run.folder / "agent.pt").is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [run.folder.name]
