@@ -986,11 +986,7 @@ def _run_learned(options: dict[str, Any], folder: Path) -> dict[str, Any]:
 
     torch.set_num_threads(1)
     store = RunStore(Path(folder).parent)
-    run = store.entry(RunSpec(options["train_kind"], options["train"]))
-    if store.state(run) != "done":
-        raise ValueError(f"the training run {run.folder.name} is not done in {store.root} (state "
-                         f"{store.state(run)}); run it first (the runner does, before this one)")
-    store.restore_output(run, "agent.pt")  # a committed store has no weights: retrained, checked against its CSVs
+    run = store.needed(RunSpec(options["train_kind"], options["train"]), "agent.pt")  # declared in register_job
     agent = load_agent(run.folder)
     env_id, method = options["env_id"], options["method"]
     res, _ = evaluate_in_setting(env_id, lambda env: learned_controller(agent, options["role"], seed=options["seed"],

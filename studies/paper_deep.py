@@ -14,10 +14,11 @@ fraction of training each run spent with its gate open (a run whose gate never o
 baseline in disguise) and one verdict per paper claim, read off rliable's probability of improvement.
 
 The UAV runs are job kind ``"uav-flights"``: the ``"train"`` run (kept in the store under its own identity, so
-any study sharing it shares the compute), then the greedy policy flown on the 20 evaluation scenarios and the
-paper's test obstacle, at the end and at fixed training episodes (the paper shows 7 and 23; those agents are
-the runs of the same options stopped after that many episodes, which train bit for bit like the first
-episodes of the long run). The best constant action and the keep-out MPC are job kind ``"uav-reference"``.
+any study sharing it shares the compute; the runner runs it first, as a run it needs), then the greedy policy
+flown on the 20 evaluation scenarios and the paper's test obstacle, at the end and at fixed training episodes
+(the paper shows 7 and 23; those agents are the runs of the same options stopped after that many episodes,
+which train bit for bit like the first episodes of the long run). The best constant action and the keep-out MPC
+are job kind ``"uav-reference"``.
 """
 
 from __future__ import annotations
@@ -302,20 +303,6 @@ def _uav_ablation_rows() -> list[Row]:
 
 
 # ------------------------------------------------------------------------------------------ job kinds (UAV)
-def _store_run(store_root: Path, options: dict[str, Any]) -> dict[str, Any]:
-    """Run (or find done) the ``"train"`` run of ``options`` in the store at ``store_root``; its folder."""
-    from studies.jobs import job_kind
-    from studies.store import RunStore
-
-    store = RunStore(store_root)
-    entry = store.entry(RunSpec("train", options))
-    if store.state(entry) != "done":
-        store.claim(entry)
-        summary = job_kind("train").run(dict(entry.options), entry.folder)
-        store.finish(entry, summary if isinstance(summary, dict) else None)
-    return {"folder": entry.folder, "identity": entry.identity}
-
-
 def _fly(controller: Any, env: Any, labels: Sequence[Any]) -> tuple[list[dict], list[dict]]:
     """Fly ``controller`` on the scenarios ``labels``: one metrics row per flight, and the flown paths."""
     from mpc_bridge.envs.uav import obstacle_state
@@ -372,27 +359,39 @@ def _flights_tags(options: dict[str, Any]) -> dict[str, Any]:
     return job_kind("train").tags(options["train"])
 
 
+def _flight_stages(options: Mapping[str, Any]) -> list[tuple[str, int, dict[str, Any]]]:
+    """``(stage, episodes, train options)``: the final agent, then each snapshot (the run stopped after that many
+    episodes)."""
+    train = dict(options["train"])
+    return [("final", train["episodes"], train),
+            *((f"episode {e}", e, {**train, "episodes": e}) for e in options["snapshots"])]
+
+
+def _flight_needs(options: dict[str, Any]) -> list[tuple[RunSpec, tuple[str, ...]]]:
+    """The ``"train"`` runs a ``"uav-flights"`` run flies (each its own run in the store, shared)."""
+    return [(RunSpec("train", opts), ("agent.pt",)) for _, _, opts in _flight_stages(options)]
+
+
 def _run_flights(options: dict[str, Any], folder: Path) -> dict[str, Any]:
-    """The ``"uav-flights"`` job: the train run (and its snapshot runs), then the greedy flights."""
+    """The ``"uav-flights"`` job: the greedy flights of its train run and snapshot runs (done first by the
+    runner: :func:`_flight_needs`)."""
     import torch
 
     from learned_mpc.training import greedy_controller, load_agent, make_env
+    from studies.store import RunStore
 
     torch.set_num_threads(1)
     folder = Path(folder)
-    train = dict(options["train"])
-    stages = [("final", train["episodes"], train)]
-    for e in options["snapshots"]:
-        stages.append((f"episode {e}", e, {**train, "episodes": e}))
+    store = RunStore(folder.parent)
     flights, paths, idents = [], [], {}
     main = None
-    for stage, episodes, opts in stages:
-        run = _store_run(folder.parent, opts)
-        idents[stage] = run["identity"]
+    for stage, episodes, opts in _flight_stages(options):
+        run = store.needed(RunSpec("train", opts), "agent.pt")
+        idents[stage] = run.identity
         if stage == "final":
-            main = run["folder"]
-        agent = load_agent(run["folder"])
-        env = make_env(UAV, read_json(run["folder"] / "config.json")["run"].get("env_kwargs"))
+            main = run.folder
+        agent = load_agent(run.folder)
+        env = make_env(UAV, read_json(run.folder / "config.json")["run"].get("env_kwargs"))
         try:
             rows, pts = _fly(greedy_controller(agent), env, _uav_labels(options["scenarios"]))
         finally:
@@ -475,7 +474,7 @@ def _run_reference(options: dict[str, Any], folder: Path) -> dict[str, Any]:
     return s
 
 
-register_job("uav-flights", _run_flights, normalise=_flights_normalise, tags=_flights_tags)
+register_job("uav-flights", _run_flights, normalise=_flights_normalise, tags=_flights_tags, needs=_flight_needs)
 register_job("uav-reference", _run_reference, normalise=_reference_normalise, tags=_reference_tags)
 
 

@@ -375,9 +375,10 @@ def execute_runs(
 
     A job kind may declare the runs it reads (:attr:`studies.jobs.JobKind.needs`, e.g. an evaluation of a
     training run's agent): such a run starts once they are done, right after them (before other runs start); a
-    needed run that is done but misses the files it reads (weights are never committed) has them recomputed
-    first, as a task of its own, checked against its stored CSVs. A needed run that is neither done nor in
-    ``specs`` fails its users up front, and a needed run that fails fails them too; the others go on.
+    needed run that is not done is run first, in this call, whether ``specs`` holds it or not; a done one that
+    misses the files it reads (weights are never committed) has them recomputed first, as a task of its own,
+    checked against its stored CSVs. A needed run that fails (or whose folder holds another run) fails the runs
+    that need it, which never start; the others go on.
 
     Parameters
     ----------
@@ -426,10 +427,19 @@ def execute_runs(
     log(f"{len(entries) - len(pending) - len(failures)} of {len(entries)} runs already done; {len(pending)} to run")
     if not pending:
         return failures
+    where = {r.identity: i for i, r in enumerate(pending)}
+    asked = len(pending)
+    for run in pending:  # grows: a needed run that is not done is run first, in this call
+        for spec, _ in job_kind(run.kind).required(run.options):
+            dep = store.entry(spec)
+            if dep.identity not in where and store.state(dep) not in ("done", "foreign"):
+                where[dep.identity] = len(pending)
+                pending.append(dep)
+    if len(pending) > asked:
+        log(f"and {len(pending) - asked} run(s) that those need, not done in the store: run first")
     jobs: list[_Job] = [(job_kind(r.kind).run, r.options, str(r.folder)) for r in pending]
     needs: list[set[int]] = [set() for _ in pending]
     blocked: dict[int, str] = {}
-    where = {r.identity: i for i, r in enumerate(pending)}
     restore_of: dict[str, int] = {}  # identity of a done run -> its restore task
     restoring: list[StoredRun] = []  # task index - len(pending) -> the done run
     for i, run in enumerate(pending):
@@ -438,10 +448,8 @@ def execute_runs(
             if dep.identity in where:
                 needs[i].add(where[dep.identity])
                 continue
-            st = store.state(dep)
-            if st != "done":
-                blocked[i] = (f"needs run {dep.name}, which is {st} in {store.root} and not one of the runs asked "
-                              "for: run it first (the whole study, not one --envs, if it belongs to another env)")
+            if store.state(dep) == "foreign":
+                blocked[i] = f"needs run {dep.name}, whose folder cannot be used: {store.foreign_reason(dep)}"
                 continue
             missing = [o for o in outputs if not (dep.folder / o).is_file()]
             if not missing:

@@ -282,6 +282,32 @@ class RunStore:
         except (OSError, ValueError):
             return "failed (failed.json unreadable)"
 
+    def needed(self, spec: RunSpec, *names: str) -> StoredRun:
+        """The done run of ``spec`` that a job reads, with its files ``names`` (recomputed if missing).
+
+        For a job whose kind declares ``spec`` in :attr:`studies.jobs.JobKind.needs`: the runner has run it (and
+        recomputed missing files) first, so this only checks; called outside the runner it recomputes.
+
+        Parameters
+        ----------
+        spec : RunSpec
+            The needed run.
+        *names : str
+            Files of it the job opens (e.g. ``"agent.pt"``).
+
+        Returns
+        -------
+        StoredRun
+            The run; ``ValueError`` if it is not done in this store.
+        """
+        run = self.entry(spec)
+        if self.state(run) != "done":
+            raise ValueError(f"the run {run.folder.name} that this one reads is not done in {self.root} (state "
+                             f"{self.state(run)}); run it first (the study runner does, before this one)")
+        for name in names:
+            self.restore_output(run, name)
+        return run
+
     def restore_output(self, run: StoredRun, name: str, *, verify: tuple[str, ...] = ("eval.csv", "episodes.csv"),
                        log: Any = print, run_fn: Any = None, replace_unreproducible: bool = False) -> Path:
         """The done run's output file ``name``, recomputed if it is missing (weights that are never committed).

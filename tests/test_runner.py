@@ -455,19 +455,21 @@ def test_missing_outputs_of_done_runs_are_recomputed_first_and_side_by_side(tmp_
     assert not list((tmp_path / "runs").glob(".restore-*"))
 
 
-def test_a_run_whose_need_failed_or_is_missing_fails_without_starting(tmp_path):
+def test_a_needed_run_not_asked_for_runs_first_and_a_failed_one_stops_its_users(tmp_path):
     log = tmp_path / "log.txt"
     bad, absent = _p(log, "bad", fail=True), _p(log, "absent")
     specs = [bad, _p(log, "uses-bad", needs=[dict(bad.options)]), _p(log, "uses-absent", needs=[dict(absent.options)]),
              _p(log, "fine")]
     store = RunStore(tmp_path / "runs")
-    failures = execute_runs(specs, store, workers=2, log=lambda s: None)
+    lines = []
+    failures = execute_runs(specs, store, workers=2, log=lines.append)
+    assert "and 1 run(s) that those need, not done in the store: run first" in lines
     assert sorted(store.entry(s).tags["method"] for s in specs if store.entry(s).identity in failures) == [
-        "bad", "uses-absent", "uses-bad"]
-    assert "needs run" in failures[store.entry(specs[1]).identity] and "which failed" in failures[
-        store.entry(specs[1]).identity]
-    assert "is new in" in failures[store.entry(specs[2]).identity]
-    assert "run it first" in failures[store.entry(specs[2]).identity]
+        "bad", "uses-bad"]
+    why = failures[store.entry(specs[1]).identity]
+    assert why.startswith("needs run bad seed=100") and "which failed: RuntimeError: bad was asked to fail" in why
     starts = [line for line in _order(log) if line.startswith("start")]
-    assert sorted(starts) == ["start bad", "start fine"]  # neither user started
-    assert store.state(store.entry(specs[3])) == "done"
+    assert sorted(starts) == ["start absent", "start bad", "start fine", "start uses-absent"]  # uses-bad never
+    order = _order(log)
+    assert order.index("end absent") < order.index("start uses-absent")
+    assert all(store.state(store.entry(s)) == "done" for s in (absent, *specs[2:]))
