@@ -1203,9 +1203,10 @@ _PD = register_study(Study(
     x_axis="step",
     baselines=_study_baselines(_pendulum_rows),
     report=deep_report(_pendulum_rows(False), "paper-pendulum", "step"),
-    cpu_hours="9.75 h, the sum of the 100 runs' wall times (two at a time on the shared 2-core machine, one torch "
-              "thread each; 30 of them are sample-efficiency's runs, timed there): 20 runs a seed, 10 of the paper "
-              "preset (200 episodes = 40k steps, 80-180 s each) and 10 tuned (20k steps, 200-500 s each)",
+    cpu_hours="8.20 h, the sum of the 100 runs' wall times (two at a time on the shared 2-core machine, one torch "
+              "thread each; 30 of them are sample-efficiency's runs, timed there, 6 of those recomputed on "
+              "2026-12-22): 20 runs a seed, 10 of the paper preset (200 episodes = 40k steps, 80-180 s each) and 10 "
+              "tuned (20k steps, 200-500 s each)",
 ))
 
 _HO = register_study(Study(

@@ -93,6 +93,7 @@ STUDY = register_study(Study(
     x_axis="step",
     baselines={"DDPG-MPC N=2": "DDPG", "DDPG-MPC N=3": "DDPG", "DQN-MPC N=2": "DQN", "DQN-MPC N=3": "DQN",
                "SB3 DDPG": "DDPG", "SB3 TD3": "DDPG", "SB3 DQN": "DQN"},  # the peers against our baselines
-    cpu_hours="6.6 h of run wall time summed over the 60 DDPG / DQN runs (two workers on a shared 2-core machine, "
-              "2026-12-15; the 15 SB3 runs are not timed)",
+    cpu_hours="5.0 h of run wall time summed over the 60 DDPG / DQN runs (two workers on a shared 2-core machine, "
+              "2026-12-15; the 6 Pendulum-v1 runs of seeds 100-102 at the preset buffer recomputed here on "
+              "2026-12-22, when their weights did not reproduce; the 15 SB3 runs are not timed)",
 ))
