@@ -1,7 +1,9 @@
 """The study runner on real runs: tidy results, skipping done runs, shared runs, failures named and excluded, Ray."""
 
 import json
+import os
 import shutil
+import sys
 
 import pytest
 
@@ -473,3 +475,24 @@ def test_a_needed_run_not_asked_for_runs_first_and_a_failed_one_stops_its_users(
     order = _order(log)
     assert order.index("end absent") < order.index("start uses-absent")
     assert all(store.state(store.entry(s)) == "done" for s in (absent, *specs[2:]))
+
+
+@pytest.mark.ray
+def test_ray_backend_orders_runs_by_their_needs(tmp_path):
+    # Ray tasks of one CPU each, two at a time; the evaluations come first in the list, yet start after their
+    # trainings (in list order they would start at once, before their trainings' out.txt, and fail).
+    ray = pytest.importorskip("ray")
+    from pathlib import Path
+
+    here = str(Path(__file__).resolve().parent)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {"PYTHONPATH": os.pathsep.join([here, *sys.path])}})
+    try:
+        log = tmp_path / "log.txt"
+        t1, t2 = _p(log, "t1", sleep=1.0), _p(log, "t2", sleep=1.0)
+        specs = [_p(log, "e1", needs=[dict(t1.options)]), _p(log, "e2", needs=[dict(t2.options)]), t1, t2]
+        assert execute_runs(specs, tmp_path / "runs", workers=2, backend="ray", log=lambda s: None) == {}
+    finally:
+        ray.shutdown()
+    order = _order(log)
+    assert order.index("end t1") < order.index("start e1") and order.index("end t2") < order.index("start e2")
