@@ -375,6 +375,7 @@ class RunStore:
                     log(f"recomputing {run.name} did not reproduce its {differ} here (another machine or library "
                         "version): the recomputation replaces the stored run (its CSVs and summary too)")
                     files = sorted(f for f in scratch.iterdir() if f.is_file() and f.name != SUMMARY_FILE)
+                    (run.folder / SUMMARY_FILE).unlink()  # not done while its files change: a report skips it
                     for f in (*files, scratch / SUMMARY_FILE):
                         os.replace(f, run.folder / f.name)
                 else:
