@@ -1433,13 +1433,13 @@ def main_command(quick: bool = False) -> str:
 
 
 FULL_CPU_HOURS = (
-    "162 training runs of up to 20k steps and 696 evaluation runs of 10 episodes; measured so far: CartPole-v1's "
-    "240 runs took ~104 min on one worker (2026-12-22, beside another study on 2 cores); the continuous CartPole's "
-    "240 runs ~3.5 CPU hours (its 42 training runs 2.3 h summed over their wall_time_s, its 198 evaluations ~37 min "
-    "on 2 workers, 2026-12-22); the three envs then unfinished were estimated at ~18 CPU hours from the quick run's "
-    "per-step costs on the machine that made it, 5-7x that on the slower machines of 2026-12-22; a clone also "
-    "recomputes, once each, the weights of the committed training runs whose evaluations it still has to run "
-    "(weights are never committed; on 2026-12-22 that is Pendulum-v1's 42 training runs)")
+    "162 training runs of up to 20k steps and 696 evaluation runs of 10 episodes, ~11 CPU hours on the machines of "
+    "2026-12-22: CartPole-v1's 240 runs ~104 min on one worker (beside another study on 2 cores); the continuous "
+    "CartPole's 240 runs ~3.5 CPU hours (its 42 training runs 2.3 h summed over their wall_time_s, its 198 "
+    "evaluations ~37 min on 2 workers); Pendulum-v1's 240 runs ~4.6 CPU hours (its 42 training runs 2.99 h summed "
+    "over their wall_time_s, its 198 evaluations ~1.6 worker-hours); the UAV's 138 runs 53 min on 2 workers (its 36 "
+    "training runs 1.37 h summed over their wall_time_s); a clone also recomputes, once each, the weights of the "
+    "committed training runs whose evaluations it still has to run (weights are never committed)")
 """The full preset's cost as stated in ``summary.md``."""
 
 STUDY = register_study(Study(
@@ -1451,6 +1451,6 @@ STUDY = register_study(Study(
     report=_report,
     cpu_hours="measured so far: CartPole-v1's 240 runs (3 seeds) in ~104 min on one worker (seed 100 ~67 min, "
               "seeds 101-102 37 min, 2026-12-22, each beside another study on 2 cores); the continuous CartPole's "
-              "240 runs in ~3.5 CPU hours (2026-12-22, on 2 workers); Pendulum-v1 (its training runs first) and "
-              "the UAV in progress (the run count above says how far)",
+              "240 runs in ~3.5 CPU hours, Pendulum-v1's 240 in ~4.6 CPU hours and the UAV's 138 in 53 min on 2 "
+              "workers (2026-12-22)",
 ))
