@@ -36,7 +36,7 @@ from mpc_bridge.checks import check_choice, check_positive
 from mpc_bridge.io import write_json
 from studies.jobs import job_kind
 from studies.spec import REPORT_SEED_MIN, STUDIES, RunSpec, Study
-from studies.store import LOCK_FILE, STATES, RunStore, StoredRun
+from studies.store import LOCK_FILE, STATES, SUMMARY_FILE, RunStore, StoredRun
 
 __all__ = ["execute_runs", "run_study", "study_status", "format_status", "study_names", "get_study", "RunsFailed",
            "STORE_FOLDER"]
@@ -353,12 +353,14 @@ class _Plan:
 def _restore_task(options: dict[str, Any], folder: str) -> dict[str, Any]:
     """Task: recompute the missing ``outputs`` of the done run ``options["run"]`` (module-level: picklable)."""
     started = time.perf_counter()
+    run = options["run"]
     store = RunStore(options["root"])
-    notes: list[str] = []
+    before = (run.folder / SUMMARY_FILE).read_bytes()  # a replaced run gets its recomputation's summary
     for name in options["outputs"]:
-        store.restore_output(options["run"], name, log=notes.append, run_fn=options["fn"],
+        store.restore_output(run, name, log=lambda s: None, run_fn=options["fn"],
                              replace_unreproducible=options["replace"])
-    return {"wall_time_s": time.perf_counter() - started, "replaced": [n for n in notes if "replaces" in n]}
+    return {"wall_time_s": time.perf_counter() - started,
+            "replaced": (run.folder / SUMMARY_FILE).read_bytes() != before}
 
 
 def execute_runs(
@@ -429,9 +431,10 @@ def execute_runs(
         return failures
     where = {r.identity: i for i, r in enumerate(pending)}
     asked = len(pending)
+    reads: list[list[tuple[StoredRun, tuple[str, ...]]]] = []  # per pending run: the runs it reads, their files
     for run in pending:  # grows: a needed run that is not done is run first, in this call
-        for spec, _ in job_kind(run.kind).required(run.options):
-            dep = store.entry(spec)
+        reads.append([(store.entry(spec), outputs) for spec, outputs in job_kind(run.kind).required(run.options)])
+        for dep, _ in reads[-1]:
             if dep.identity not in where and store.state(dep) not in ("done", "foreign"):
                 where[dep.identity] = len(pending)
                 pending.append(dep)
@@ -442,9 +445,8 @@ def execute_runs(
     blocked: dict[int, str] = {}
     restore_of: dict[str, int] = {}  # identity of a done run -> its restore task
     restoring: list[StoredRun] = []  # task index - len(pending) -> the done run
-    for i, run in enumerate(pending):
-        for spec, outputs in job_kind(run.kind).required(run.options):
-            dep = store.entry(spec)
+    for i, deps in enumerate(reads):
+        for dep, outputs in deps:
             if dep.identity in where:
                 needs[i].add(where[dep.identity])
                 continue
