@@ -49,6 +49,7 @@ import numpy as np
 
 from mpc_bridge.checks import check_positive
 from mpc_bridge.io import _jsonable, atomic_write, read_json, write_json
+from mpc_bridge.machine import machine_info
 
 __all__ = [
     "RunFolder",
@@ -680,7 +681,8 @@ class RunFolder:
         ----------
         summary : mapping
             The run's summary (JSON-able). ``wall_time_s`` (accumulated over sessions), ``reference_ms`` (the
-            machine's speed unit now, :func:`reference_workload_ms`), ``out`` (the folder) and ``files`` (the
+            machine's speed unit now, :func:`reference_workload_ms`), ``machine`` (the machine it ran on,
+            :func:`mpc_bridge.machine.machine_info`), ``out`` (the folder) and ``files`` (the
             record and the outputs, by name) are added.
 
         Returns
@@ -695,7 +697,7 @@ class RunFolder:
         self._write_record()
         files = {name: str(self.path / name) for name in (CONFIG_FILE, *self.outputs) if (self.path / name).is_file()}
         full = _no_nan(_roundtrip({**summary, "wall_time_s": self.wall_time(), "reference_ms": reference_workload_ms(),
-                                   "out": str(self.path), "files": files}))
+                                   "machine": machine_info(), "out": str(self.path), "files": files}))
         stored = portable_summary(full, self.path)
         self._write(self.summary_path, lambda: write_json(self.summary_path, stored))
         self._durable = True

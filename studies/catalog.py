@@ -12,7 +12,8 @@ __all__ = ["STUDY_MODULES"]
 #: Modules that register a study when imported.
 STUDY_MODULES: tuple[str, ...] = ("studies.paper_cliffwalking", "studies.sample_efficiency",
                                   "studies.classical_vs_learned", "studies.horizon_bound",
-                                  "studies.paper_deep", "studies.precision_parity")
+                                  "studies.paper_deep", "studies.precision_parity",
+                                  "studies.more_seeds")
 
 for _name in STUDY_MODULES:
     importlib.import_module(_name)

@@ -280,9 +280,10 @@ UAV_NOTES = f"""## Cuts and notes (paper-uav)
   table above.
 - Flown paths at training episodes {", ".join(map(str, UAV_SNAPSHOTS))}: the agents of the same options stopped
   after that many episodes (their `episodes.csv` equals the long run's first rows, checked on seed 100).
-- The obvious fixes, each a named row on 2 seeds, last in the order: `collision_terminates`, exploration `noise
-  0.1`, `eps_m=0.1` (and `heading_in_obs` above, on 5). A reward-scale row is not in the grid: neither the env's
-  config nor the agents' has a reward-scale setting (adding one is another work stream's file).
+- The obvious fixes, each a named row on 5 seeds (2 until 2026-12-24), last in the order:
+  `collision_terminates`, exploration `noise 0.1`, `eps_m=0.1` (and `heading_in_obs` above, on 5). A reward-scale
+  row is not in the grid: neither the env's config nor the agents' has a reward-scale setting (adding one is
+  another work stream's file).
 - With the gate shut (eps_m = 0.05), the P/R, PR, as-coded and equal-buffer rows give the same numbers in every
   table on all 5 seeds (the model never enters the critic's target): one experiment, DDPG-MPC's baseline in
   disguise; only the eps_m=0.2 rows use their model.
@@ -1156,7 +1157,7 @@ def _spec(row: Row, seed: int, quick: bool) -> RunSpec:
     return RunSpec("train", opts, {"method": row.label})
 
 
-UAV_ABLATION_SEEDS = 2
+UAV_ABLATION_SEEDS = 5
 """Seeds of the UAV ablation rows (the cheap fixes tried; the headline rows use the preset's seed count)."""
 
 

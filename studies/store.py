@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from mpc_bridge.io import read_json, write_json
+from mpc_bridge.machine import machine_info
 from mpc_bridge.runs import portable_summary, read_summary, reference_workload_ms
 from studies.jobs import canonical_options, job_kind
 from studies.spec import RunSpec
@@ -239,10 +240,11 @@ class RunStore:
         summary : mapping or None
             What the job returned (JSON-able); ``reference_ms``, the machine's speed unit now
             (:func:`mpc_bridge.runs.reference_workload_ms`), is added as :meth:`mpc_bridge.runs.RunFolder.finish`
-            adds it to the runs that write their own.
+            adds it to the runs that write their own, and so is ``machine``
+            (:func:`mpc_bridge.machine.machine_info`, SPEC 8's provenance).
         """
         if not (run.folder / SUMMARY_FILE).exists():
-            full = {**dict(summary or {}), "reference_ms": reference_workload_ms()}
+            full = {**dict(summary or {}), "reference_ms": reference_workload_ms(), "machine": machine_info()}
             write_json(run.folder / SUMMARY_FILE, portable_summary(full, run.folder))
 
     def record_failure(self, run: StoredRun, error: str) -> None:

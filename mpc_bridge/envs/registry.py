@@ -715,8 +715,9 @@ def env_spec(env_id: str) -> EnvSpec:
     if spec is None:
         raise ValueError(
             f"unknown env id {env_id!r}; registered: {', '.join(registered_env_ids())}. The project's envs live "
-            "under 'mpc_bridge/' (e.g. 'mpc_bridge/UAVObstacle-v0') and need `import mpc_bridge`; "
-            "add an env with mpc_bridge.envs.register_env_spec"
+            "under 'mpc_bridge/' (e.g. 'mpc_bridge/UAVObstacle-v0') and need `import mpc_bridge`; an env of your "
+            "own package is spelled 'module:Id' (e.g. 'my_pkg.envs:MyEnv-v0': the module is imported first and "
+            "registers it), or add it with mpc_bridge.envs.register_env_spec"
         )
     return spec
 
