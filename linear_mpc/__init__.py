@@ -39,6 +39,8 @@ is ``u[0]``. Controller protocol: ``reset(seed=None)``, ``act(obs)``.
   calculator) around a :class:`LinearMPC`.
 - Terminal sets ``terminal_set=None | "equality" | "invariant" | (H, h)`` (:mod:`linear_mpc.sets`), outputs
   ``C=, D=, Qy=, y_ref=, y_min=, y_max=``; state-only rows are never imposed on the measured ``x_0`` (the k = 0 rule).
+- :class:`SafetyFilter` (:mod:`linear_mpc.safety`): ``sf.filter(x, u)`` changes a proposed input only as much as the
+  constraints require (SPEC 13); ``sf.wrap(controller)`` filters any Controller.
 - :mod:`linear_mpc.examples`: the OSQP docs quadcopter, python-control's MPT3 aircraft, a linearised cart-pole.
 """
 
@@ -48,6 +50,7 @@ from linear_mpc.models import as_discrete_model, discretize
 from linear_mpc.mpc import LinearMPC, MPCResult, dare_terminal, is_stabilizable
 from linear_mpc.nonlinear import NonlinearMPC, SuccessiveLinearizationMPC
 from linear_mpc.offset_free import OffsetFreeMPC, disturbance_model
+from linear_mpc.safety import SafetyFilter
 from linear_mpc.sets import lqr_invariant_set, max_invariant_set
 
 __all__ = [
@@ -64,6 +67,7 @@ __all__ = [
     "SuccessiveLinearizationMPC",
     "NonlinearMPC",
     "OffsetFreeMPC",
+    "SafetyFilter",
     "disturbance_model",
     "max_invariant_set",
     "lqr_invariant_set",

@@ -1,0 +1,530 @@
+"""``SafetyFilter``: a predictive safety filter (SPEC 13) that lets any policy act and changes its input only as
+much as the constraints require.
+
+At state ``x`` with the proposal ``u_L`` the filter solves (Wabersich & Zeilinger, Automatica 2021)::
+
+    min ||u_0 - u_L||^2_R + w * sum_{k=1}^{N-1} ||u_k - ubar_k||^2_R
+    s.t. x_{k+1} = A x_k + B u_k,  x_1..x_N and u_0..u_{N-1} within their bounds,  x_N in a safe terminal set,
+
+applies ``u_0`` and keeps ``u_1 .. u_{N-1}`` as the backup plan. The constraint rows are :class:`LinearMPC`'s own
+(the same :class:`linear_mpc.qp.QPData` and backend, built by a ``LinearMPC`` with the design weights ``(G, E)``
+so that ``terminal_set="invariant"`` is the maximal positively invariant set of the LQR of ``(G, E)``); only the
+cost differs. The second term, with a tiny weight ``w`` (``plan_weight``, default 1e-8), pulls the inputs that the
+proposal does not fix toward the shifted stored plan ``ubar = (u_1 .. u_{N-1}, -K x_N)``: the plan becomes unique
+(a positive definite Hessian, which DAQP's condensed form needs) and continuous from step to step, and the first
+input moves by O(w) at most. On OSQP the solver starts from that shifted plan (and its predicted states).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from linear_mpc.backends import make_backend
+from linear_mpc.errors import InfeasibleError, MPCError
+from linear_mpc.mpc import LinearMPC
+from mpc_bridge.checks import check_choice, check_positive, check_positive_definite, reject_unknown
+
+__all__ = ["SafetyFilter", "FilterResult", "SafeController"]
+
+FALLBACKS = (None, "backup")
+WARM_STARTS = ("plan", "solver")
+
+
+@dataclass
+class FilterResult:
+    """The outcome of one :meth:`SafetyFilter.filter`.
+
+    Attributes
+    ----------
+    u : numpy.ndarray, shape (m,)
+        The input to apply (the proposal itself when it was already safe).
+    intervened : bool
+        Whether the applied input differs from the proposal (beyond the filter's ``tol``).
+    correction : float
+        ``||u_0 - u_L||`` (Euclidean), the size of the change; 0 for a proposal that passed unchanged.
+    plan : numpy.ndarray, shape (N, m)
+        The safe plan ``u_0 .. u_{N-1}`` (for ``status == "backup"``: the rest of the stored plan, padded with NaN
+        where nothing is planned any more).
+    x : numpy.ndarray, shape (N+1, n)
+        Predicted states of the plan on the filter's model (NaN where the plan is NaN).
+    status : str
+        ``"optimal"`` (the filter problem was solved) or ``"backup"`` (it failed; the stored plan's next input).
+    solve_time : float
+        Wall-clock seconds of the whole ``filter`` call.
+    proposal : numpy.ndarray, shape (m,)
+        The proposal ``u_L`` as given (validated).
+    backup_left : int
+        How many inputs of the stored backup plan remain after this step.
+    error : str or None
+        The failure message when ``status == "backup"``.
+    iterations : int or None
+        Solver iterations (None for a backup step and where the solver does not report them).
+    """
+
+    u: np.ndarray
+    intervened: bool
+    correction: float
+    plan: np.ndarray
+    x: np.ndarray
+    status: str
+    solve_time: float
+    proposal: np.ndarray
+    backup_left: int
+    error: str | None = None
+    iterations: int | None = None
+
+
+def _real_vector(name: str, value: Any, size: int) -> np.ndarray:
+    """A finite real vector of ``size`` entries (any shape with that many entries, or a scalar when size is 1)."""
+    arr = np.asarray(value)
+    if arr.dtype == object or np.iscomplexobj(arr) or not np.issubdtype(arr.dtype, np.number) and arr.dtype != bool:
+        raise ValueError(f"{name} must be a real array of shape ({size},), got {type(value).__name__} {value!r}")
+    arr = arr.astype(float)
+    if arr.size != size:
+        raise ValueError(f"{name} must have shape ({size},) (or any shape with {size} entries), got {arr.shape}")
+    arr = arr.reshape(size)
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} must have finite entries (no NaN or inf), got {arr}")
+    return arr
+
+
+class SafetyFilter:
+    """Predictive safety filter (SPEC 13): the smallest change of a proposed input that keeps a safe plan.
+
+    Solves ``min ||u_0 - u_L||^2_R`` over plans that meet the state and input bounds at every step of the horizon
+    and end in a safe terminal set, with :class:`LinearMPC`'s problem construction and backends (the QP differs
+    only in its cost). With an invariant terminal set and an exact model the filtered closed loop never leaves
+    the constraints from any state where the problem was once feasible (recursive feasibility).
+
+    Parameters
+    ----------
+    model : control.StateSpace or tuple (A, B)
+        As for :class:`LinearMPC` (a continuous model with ``dt=``; a tuple with ``continuous=True`` and ``dt``).
+    horizon : int
+        Prediction horizon ``N >= 1``.
+    x_min, x_max : array_like (n,) or float, optional
+        State bounds on the predictions ``x_1 .. x_N`` (``-inf``/``inf``: no bound).
+    u_min, u_max : array_like (m,) or float, optional
+        Input bounds (hard).
+    terminal_set : {"invariant", "equality"} or tuple (H, h) or None, default "invariant"
+        ``"invariant"``: the maximal positively invariant set of the LQR of ``(G, E)`` under the state, input and
+        output bounds; ``"equality"``: ``x_N = 0`` (or ``x_ref``); ``(H, h)``: ``H x_N <= h``; None: no terminal
+        set (then the filter is not recursively feasible in general).
+    R : array_like (m, m), (m,) or float, optional
+        Positive definite weight of the correction ``||u_0 - u_L||^2_R`` (identity by default).
+    G, E : array_like, optional
+        Weights of the LQR whose invariant set is the terminal set (identity by default; ``E`` positive definite).
+    solver : {"osqp", "daqp", "casadi"}, default "osqp"
+        Backend, as for :class:`LinearMPC`.
+    **options
+        Keyword-only extras.
+
+        The options of :class:`LinearMPC` that apply to a filter: ``dt``, ``continuous``, ``soft_x``,
+        ``slack_weights``, ``x_ref`` (the state that ``terminal_set="equality"`` ends at), ``constraints``,
+        ``n_constraints``, ``soft_constraints``, ``C``, ``D``, ``y_min``, ``y_max`` (output bounds),
+        ``solver_options``, ``plugin``, ``dynamics_sparsity``. Options of the MPC cost (``P``, ``Qy``, ``y_ref``,
+        ``u_ref``, ``rate_weight``) do not apply and raise ``TypeError`` like any unknown keyword.
+
+        ``fallback`` : None (default: a failed solve raises) or ``"backup"`` (apply the stored plan's next input,
+        status ``"backup"``; :class:`InfeasibleError` once it is used up).
+        ``tol`` : float, default 1e-6; a correction ``||u_0 - u_L|| <= tol * max(1, ||u_L||)`` is solver precision:
+        the proposal passes unchanged (clipped to the input bounds) and is not counted as an intervention.
+        ``plan_weight`` : float > 0, default 1e-8; the weight ``w`` (relative to ``R``) that pulls ``u_1 ..`` toward
+        the shifted stored plan.
+        ``warm_start`` : ``"plan"`` (default: OSQP starts from the shifted stored plan) or ``"solver"`` (from the
+        backend's own last iterate; DAQP and CasADi always use their own warm start).
+
+    Attributes
+    ----------
+    mpc : LinearMPC
+        The underlying problem (its ``qp`` holds the filter's cost; use it for its constraint data only).
+    n, m, N : int
+        State and input dimensions, horizon.
+    terminal_rows : tuple or None
+        ``(H, lo, hi)`` of the terminal set ``lo <= H x_N <= hi``.
+    terminal_gain : numpy.ndarray or None
+        The LQR gain ``K`` (``u = -K x``) of the invariant set (``terminal_set="invariant"`` only).
+    steps, interventions, backups : int
+        Counters since construction or :meth:`reset_counters`: filter calls, calls whose input differed from the
+        proposal, and backup steps.
+
+    Raises
+    ------
+    ValueError
+        Bad shapes or values (the message names the argument and the expected shape or the allowed values).
+    TypeError
+        Unknown keyword arguments.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from linear_mpc import SafetyFilter
+    >>> A = np.array([[1.0, 0.1], [0.0, 1.0]]); B = np.array([[0.005], [0.1]])
+    >>> sf = SafetyFilter((A, B), 10, x_min=[-1, -1], x_max=[1, 1], u_min=-1, u_max=1)
+    >>> r = sf.filter([0.7, 0.7], [1.0])   # pushing toward the bound: corrected
+    >>> bool(r.intervened), float(r.u[0]) < 0
+    (True, True)
+    """
+
+    _MPC_OPTIONS = ("dt", "continuous", "soft_x", "slack_weights", "x_ref", "constraints", "n_constraints",
+                    "soft_constraints", "C", "D", "y_min", "y_max", "solver_options", "plugin", "dynamics_sparsity")
+    _OWN_OPTIONS = ("fallback", "tol", "plan_weight", "warm_start")
+
+    def __init__(
+        self,
+        model: Any,
+        horizon: int,
+        *,
+        x_min: Any = None,
+        x_max: Any = None,
+        u_min: Any = None,
+        u_max: Any = None,
+        terminal_set: Any = "invariant",
+        R: Any = None,
+        G: Any = None,
+        E: Any = None,
+        solver: str = "osqp",
+        **options: Any,
+    ) -> None:
+        reject_unknown("SafetyFilter", options, self._MPC_OPTIONS + self._OWN_OPTIONS)
+        fallback = options.pop("fallback", None)
+        check_choice("fallback", fallback, FALLBACKS)
+        tol = options.pop("tol", 1e-6)
+        check_positive("tol", tol)
+        w = options.pop("plan_weight", 1e-8)
+        check_positive("plan_weight", w)
+        warm = options.pop("warm_start", "plan")
+        check_choice("warm_start", warm, WARM_STARTS)
+        if terminal_set is not None and not isinstance(terminal_set, str | tuple | list):
+            raise ValueError("terminal_set must be one of 'invariant', 'equality', a pair (H, h) or None, got "
+                             f"{terminal_set!r}")
+        # the design weights (G, E) only shape the invariant terminal set; the cost is replaced below
+        n, m = self._dims(model, options)
+        Gd = np.eye(n) if G is None else G
+        Ed = np.eye(m) if E is None else E
+        self.mpc = LinearMPC(model, Gd, Ed, horizon, None, x_min=x_min, x_max=x_max, u_min=u_min, u_max=u_max,
+                             solver=solver, terminal_set=terminal_set, **options)
+        mpc = self.mpc
+        self.n, self.m, self.N = mpc.n, mpc.m, mpc.N
+        self.R = self._weight(R, self.m)
+        self.solver, self.fallback, self.tol, self.plan_weight, self.warm_start = solver, fallback, float(tol), \
+            float(w), warm
+        self.u_min, self.u_max, self.x_min, self.x_max = mpc.u_min, mpc.u_max, mpc.x_min, mpc.x_max
+        self.terminal_set = mpc.terminal_set
+        self.terminal_rows = mpc.terminal_rows
+        self.terminal_gain: np.ndarray | None = getattr(mpc, "terminal_gain", None) if terminal_set == "invariant" \
+            else None
+        self._install_cost(options.get("solver_options"), options.get("plugin"))
+        self.steps = self.interventions = self.backups = 0
+        self._backup: np.ndarray | None = None  # the stored plan's remaining inputs (k, m)
+        self._xplan: np.ndarray | None = None  # its predicted states x_1.. (k+1, n) of the last solved plan
+        self.last: FilterResult | None = None
+
+    # -- construction ------------------------------------------------------------------------------
+    @staticmethod
+    def _dims(model: Any, options: dict) -> tuple[int, int]:
+        """``(n, m)`` of ``model`` (validated again by :class:`LinearMPC`; only the sizes are needed here)."""
+        from linear_mpc.models import as_discrete_model
+
+        if isinstance(model, tuple | list):  # a continuous (A, B) has the sizes of its discretisation
+            _, B, _ = as_discrete_model(tuple(model))
+        else:
+            _, B, _ = as_discrete_model(model, options.get("dt"))
+        return B.shape
+
+    @staticmethod
+    def _weight(R: Any, m: int) -> np.ndarray:
+        if R is None:
+            return np.eye(m)
+        arr = np.asarray(R, dtype=float) if not isinstance(R, np.ndarray) else R.astype(float)
+        if arr.ndim == 0:
+            arr = float(arr) * np.eye(m)
+        elif arr.ndim == 1:
+            if arr.shape != (m,):
+                raise ValueError(f"R must have shape ({m}, {m}), ({m},) or be a float, got {arr.shape}")
+            arr = np.diag(arr)
+        if arr.shape != (m, m):
+            raise ValueError(f"R must have shape ({m}, {m}), ({m},) or be a float, got {arr.shape}")
+        return check_positive_definite("R", arr)
+
+    def _install_cost(self, solver_options: Any, plugin: Any) -> None:
+        """Replace the MPC cost of the shared QP by the filter's and set the backend up on it."""
+        qp = self.mpc.qp
+        N, nX, nU = self.N, qp.nX, qp.nU
+        wR = [2.0 * self.R] + [2.0 * self.plan_weight * self.R] * (N - 1)
+        blocks = [sp.csc_matrix((nX, nX)), sp.block_diag(wR, format="csc")]
+        if qp.nz > nX + nU:
+            blocks.append(qp.H[nX + nU :, nX + nU :])  # the slack penalty stays as LinearMPC built it
+        H = sp.block_diag(blocks, format="csc")
+        H.eliminate_zeros()
+        H.sort_indices()
+        qp.H = H
+        qp.H_triu = sp.triu(H, format="csc")
+        qp.q[: nX + nU] = 0.0
+        qp.const = 0.0
+        qp.q_version += 1
+        t0 = time.perf_counter()
+        self.mpc.backend = make_backend(self.solver, qp, solver_options, plugin)
+        self.setup_time = self.mpc.setup_time + time.perf_counter() - t0
+        self._wR = wR
+
+    # -- filtering ---------------------------------------------------------------------------------
+    def _reference(self) -> np.ndarray:
+        """``ubar`` (N-1, m): the shifted stored plan, ending with ``-K x_N`` (or its last input); zeros at first."""
+        N, m = self.N, self.m
+        if self._backup is None or len(self._backup) == 0 or self._xplan is None:
+            return np.zeros((N - 1, m))
+        ub = self._backup
+        if len(ub) >= N - 1:
+            return ub[: N - 1]
+        tail = self._tail_input(self._xplan[-1])
+        return np.vstack([ub, np.tile(tail, (N - 1 - len(ub), 1))])
+
+    def _tail_input(self, xN: np.ndarray) -> np.ndarray:
+        if self.terminal_gain is not None:
+            return np.clip(-self.terminal_gain @ xN, self.u_min, self.u_max)
+        return self._backup[-1] if self._backup is not None and len(self._backup) else np.zeros(self.m)
+
+    def _set_cost(self, u_L: np.ndarray, ubar: np.ndarray) -> None:
+        qp = self.mpc.qp
+        nX, m = qp.nX, self.m
+        q = qp.q
+        q[nX : nX + m] = -2.0 * (self.R @ u_L)
+        const = float(u_L @ self.R @ u_L)
+        if self.N > 1:
+            q[nX + m : nX + self.N * m] = (-2.0 * self.plan_weight * (ubar @ self.R)).ravel()
+            const += self.plan_weight * float(np.einsum("ki,ij,kj->", ubar, self.R, ubar))
+        qp.const = const
+        qp.q_version += 1
+
+    def _warm_start(self, x: np.ndarray, ubar: np.ndarray, u_L: np.ndarray) -> None:
+        """OSQP only: start from the shifted plan (u_L first) and its predicted states on the nominal model."""
+        if self.warm_start != "plan" or self.solver != "osqp" or self._backup is None:
+            return
+        backend = self.mpc.backend
+        prob = getattr(backend, "prob", None)
+        if prob is None or getattr(backend, "_pristine", True) or getattr(backend, "_stale", False):
+            return  # a fresh set-up starts cold anyway
+        qp = self.mpc.qp
+        u = np.vstack([np.clip(u_L, self.u_min, self.u_max)[None, :], ubar]) if self.N > 1 else u_L[None, :]
+        z = np.zeros(qp.nz)
+        xs = z[: qp.nX].reshape(self.N + 1, self.n)
+        xs[0] = x
+        for k in range(self.N):
+            xs[k + 1] = qp.A_seq[k] @ xs[k] + qp.B_seq[k] @ u[k] + qp.c_seq[k]
+        z[qp.nX : qp.nX + qp.nU] = u.ravel()
+        prob.warm_start(x=z)
+
+    def filter(self, x: Any, u: Any, *, dynamics: Any = None, constraints: Any = None) -> FilterResult:
+        """Filter the proposal ``u`` at state ``x``: the closest input (in ``R``) that keeps a safe plan.
+
+        Parameters
+        ----------
+        x : array_like, shape (n,)
+            Current state (any shape with n real entries).
+        u : array_like, shape (m,)
+            Proposed input ``u_L`` (any shape with m real entries; a float when m is 1).
+        dynamics : tuple, optional
+            ``(A_k, B_k)`` or ``(A_k, B_k, c_k)`` for this solve, as :meth:`LinearMPC.solve` (successive
+            linearisation along the plan).
+        constraints : tuple, optional
+            Polytopic row values for this solve, as :meth:`LinearMPC.solve`.
+
+        Returns
+        -------
+        FilterResult
+            ``u`` to apply, ``intervened``, ``correction``, ``plan``, ``status``, ``solve_time``.
+
+        Raises
+        ------
+        InfeasibleError
+            No plan from ``x`` meets the constraints (and no backup is left, or ``fallback`` is None).
+        SolverError
+            The solver stopped early (and no backup is left, or ``fallback`` is None).
+        ValueError
+            Bad shapes or non-finite entries (one line naming the argument and the expected shape).
+        """
+        t0 = time.perf_counter()
+        x = _real_vector("x", x, self.n)
+        u_L = _real_vector("u", u, self.m)
+        ubar = self._reference()
+        self._set_cost(u_L, ubar)
+        self._warm_start(x, ubar, u_L)
+        try:
+            res = self.mpc.solve(x, dynamics=dynamics, constraints=constraints)
+        except MPCError as exc:
+            return self._use_backup(exc, x, u_L, t0)
+        u0 = res.u[0]
+        corr = float(np.linalg.norm(u0 - u_L))
+        passed = corr <= self.tol * max(1.0, float(np.linalg.norm(u_L)))
+        applied = np.clip(u_L if passed else u0, self.u_min, self.u_max)
+        plan = res.u.copy()
+        plan[0] = applied
+        self._backup = plan[1:].copy()
+        self._xplan = res.x[1:].copy()
+        intervened = bool(np.any(applied != u_L))
+        self._count(intervened, backup=False)
+        out = FilterResult(applied.copy(), intervened, 0.0 if not intervened else float(np.linalg.norm(applied - u_L)),
+                           plan, res.x, "optimal", time.perf_counter() - t0, u_L, self.N - 1,
+                           iterations=res.iterations)
+        self.last = out
+        return out
+
+    def _use_backup(self, exc: MPCError, x: np.ndarray, u_L: np.ndarray, t0: float) -> FilterResult:
+        if self.fallback != "backup":
+            raise exc
+        if self._backup is None or len(self._backup) == 0:
+            if isinstance(exc, InfeasibleError) or self._backup is not None:
+                raise InfeasibleError(f"{exc}; and no backup plan is left (fallback='backup' applies the stored plan "
+                                      f"for at most N-1 = {self.N - 1} steps)", exc.status,
+                                      bound=getattr(exc, "bound", None), step=getattr(exc, "step", None),
+                                      component=getattr(exc, "component", None),
+                                      violation=getattr(exc, "violation", None)) from exc
+            raise exc
+        applied = self._backup[0].copy()
+        rest = self._backup[1:]
+        plan = np.full((self.N, self.m), np.nan)
+        plan[0] = applied
+        plan[1 : 1 + len(rest)] = rest
+        xs = np.full((self.N + 1, self.n), np.nan)
+        xs[0] = x
+        qp = self.mpc.qp
+        for k in range(1 + len(rest)):
+            xs[k + 1] = qp.A_seq[k] @ xs[k] + qp.B_seq[k] @ plan[k] + qp.c_seq[k]
+        self._backup = rest.copy()
+        self._xplan = self._xplan[1:] if self._xplan is not None and len(self._xplan) > 1 else self._xplan
+        intervened = bool(np.any(applied != u_L))
+        self._count(intervened, backup=True)
+        out = FilterResult(applied, intervened, float(np.linalg.norm(applied - u_L)), plan, xs, "backup",
+                           time.perf_counter() - t0, u_L, len(rest), error=str(exc))
+        self.last = out
+        return out
+
+    def _count(self, intervened: bool, *, backup: bool) -> None:
+        self.steps += 1
+        self.interventions += int(intervened)
+        self.backups += int(backup)
+
+    # -- state -------------------------------------------------------------------------------------
+    def reset(self, seed: int | None = None) -> None:
+        """Forget the stored plan and the solver's warm start (the counters stay; see :meth:`reset_counters`).
+
+        Parameters
+        ----------
+        seed : int, optional
+            Ignored (the filter is deterministic); accepted for the :class:`mpc_bridge.Controller` protocol.
+        """
+        self.mpc.reset()
+        self._backup = None
+        self._xplan = None
+        self.last = None
+
+    def reset_counters(self) -> None:
+        """Set ``steps``, ``interventions`` and ``backups`` to zero."""
+        self.steps = self.interventions = self.backups = 0
+
+    @property
+    def backup_plan(self) -> np.ndarray | None:
+        """The stored plan's remaining inputs ``(k, m)`` (``k <= N-1``), or None before the first solve."""
+        return None if self._backup is None else self._backup.copy()
+
+    def wrap(self, controller: Any, *, obs_to_state: Any = None, **kwargs: Any) -> SafeController:
+        """A :class:`mpc_bridge.Controller` that filters each ``act`` of ``controller``.
+
+        Parameters
+        ----------
+        controller : object
+            Any controller with ``act(obs)`` (and optionally ``reset(seed=None)``) returning a continuous input
+            of m entries.
+        obs_to_state : callable, optional
+            Map from the observation to the filter's state ``x`` (default: the observation is the state).
+        **kwargs
+            None accepted: unknown keywords raise ``TypeError``.
+
+        Returns
+        -------
+        SafeController
+        """
+        reject_unknown("SafetyFilter.wrap", kwargs)
+        return SafeController(controller, self, obs_to_state=obs_to_state)
+
+    def __repr__(self) -> str:
+        return (f"SafetyFilter(n={self.n}, m={self.m}, horizon={self.N}, terminal_set={self.terminal_set!r}, "
+                f"solver={self.solver!r}, fallback={self.fallback!r})")
+
+
+class SafeController:
+    """A :class:`mpc_bridge.Controller` whose every action is filtered by a :class:`SafetyFilter`.
+
+    Parameters
+    ----------
+    controller : object
+        The proposing controller: ``act(obs)`` returns the proposal; ``reset(seed=None)`` is called on
+        :meth:`reset` when it exists.
+    safety_filter : SafetyFilter
+        The filter.
+    obs_to_state : callable, optional
+        Observation to state (default: the observation, as a float array).
+
+    Attributes
+    ----------
+    last : FilterResult or None
+        The last filter result.
+    episode_steps, episode_interventions : int
+        Counts since the last :meth:`reset`.
+    """
+
+    def __init__(self, controller: Any, safety_filter: SafetyFilter, *, obs_to_state: Any = None) -> None:
+        if not callable(getattr(controller, "act", None)):
+            raise ValueError(f"controller must have an act(obs) method (the Controller protocol), got "
+                             f"{type(controller).__name__}")
+        if not isinstance(safety_filter, SafetyFilter):
+            raise ValueError(f"safety_filter must be a SafetyFilter, got {type(safety_filter).__name__}")
+        if obs_to_state is not None and not callable(obs_to_state):
+            raise ValueError(f"obs_to_state must be callable, got {type(obs_to_state).__name__}")
+        self.controller, self.filter, self.obs_to_state = controller, safety_filter, obs_to_state
+        self.last: FilterResult | None = None
+        self.episode_steps = self.episode_interventions = 0
+
+    def reset(self, seed: int | None = None) -> None:
+        """Reset the proposing controller (with ``seed``), the filter's stored plan and the episode counts.
+
+        Parameters
+        ----------
+        seed : int, optional
+            Passed to the proposing controller's ``reset``.
+        """
+        fn = getattr(self.controller, "reset", None)
+        if callable(fn):
+            fn(seed=seed)
+        self.filter.reset()
+        self.last = None
+        self.episode_steps = self.episode_interventions = 0
+
+    def act(self, obs: Any) -> np.ndarray:
+        """The filtered action for ``obs``.
+
+        Parameters
+        ----------
+        obs : array_like
+            Observation (the state unless ``obs_to_state`` is given).
+
+        Returns
+        -------
+        numpy.ndarray, shape (m,)
+        """
+        proposal = self.controller.act(obs)
+        if isinstance(proposal, int | np.integer) and not isinstance(proposal, bool):
+            raise ValueError(f"the wrapped controller returned the discrete action {proposal!r}; the safety filter "
+                             "needs a continuous input of shape (m,)")
+        x = obs if self.obs_to_state is None else self.obs_to_state(obs)
+        res = self.filter.filter(x, proposal)
+        self.last = res
+        self.episode_steps += 1
+        self.episode_interventions += int(res.intervened)
+        return res.u
