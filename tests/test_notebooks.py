@@ -123,8 +123,8 @@ def _check_03(text: str) -> None:
         assert float(arg) == pytest.approx(float(ks), abs=1e-3) and float(qmax) == pytest.approx(float(v), abs=1e-5)
     m = re.search(r"discounted return over \d+ steps = (\S+)\s+V\*\(s0\) = (\S+)", text)
     assert m and float(m[1]) == pytest.approx(float(m[2]), abs=1e-5)
-    errs = _floats(r"\|a - u\|=(\S+)", text)
-    assert len(errs) == 4 and max(errs) < 1e-6, text  # CEM + gradient refinement: exact to ~1e-7
+    refined = _floats(r"largest \|a - u\| with 4 CEM iterations \+ 15 L-BFGS: (\S+)", text)
+    assert len(refined) == 1 and refined[0] < 1e-6, text  # CEM + gradient refinement: equ6's action
 
 
 def _check_04(text: str) -> None:
@@ -137,7 +137,9 @@ def _check_04(text: str) -> None:
 
 
 def _check_05(text: str) -> None:
-    rows = dict(re.findall(r"^(Q-learning|Dyna-Q|Dyna-MPC N=3)\s+(.*)$", text, re.M))
+    rows = {}
+    for k, v in re.findall(r"^(Q-learning|Dyna-Q|Dyna-MPC N=3)\s+(-.*)$", text, re.M):  # the table's rows
+        rows.setdefault(k, v)
     assert set(rows) == {"Q-learning", "Dyna-Q", "Dyna-MPC N=3"}
     comp = {k: [float(x) for x in v.split()[-2:]] for k, v in rows.items()}  # look-ups, Q writes per step
     assert comp["Q-learning"] == [0.0, 1.0] and comp["Dyna-Q"] == [20.0, 21.0]  # compute accounting
