@@ -7,7 +7,6 @@ from the ``QPData`` on every call.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -126,26 +125,43 @@ def osqp_setting_names() -> list[str]:
                                                                                       "cg_preconditioner"})
 
 
-@dataclass
 class Outcome:
     """What a backend returns from one solve.
 
     Attributes
     ----------
     z : numpy.ndarray or None
-        The stacked solution (None unless ``kind == "optimal"``).
+        The stacked solution (None unless ``kind == "optimal"``); computed when first read where the backend
+        solves a smaller problem (DAQP expands the states from the inputs only then).
     kind : str
         One of :data:`STATUSES`: ``"optimal"``, ``"infeasible"``, ``"iteration limit"`` or ``"failed"``.
     status : str
         The solver's own status text.
     iterations : int or None
         Solver iterations (None where the solver does not report them, e.g. CasADi's osqp plugin).
+    u0 : numpy.ndarray or None
+        The first planned input (a read-only view where it is one; None unless optimal).
+    path : str
+        Which path answered (``"warm"``, ``"cold"``, or a recovery of :data:`RECOVERIES`).
     """
 
-    z: np.ndarray | None
-    kind: str
-    status: str
-    iterations: int | None
+    __slots__ = ("_z", "_expand", "kind", "status", "iterations", "u0", "path")
+
+    def __init__(self, z: np.ndarray | None, kind: str, status: str, iterations: int | None,
+                 u0: np.ndarray | None = None, expand: Any = None, path: str = "warm") -> None:
+        self._z, self._expand = z, expand
+        self.kind, self.status, self.iterations, self.u0, self.path = kind, status, iterations, u0, path
+
+    @property
+    def z(self) -> np.ndarray | None:
+        """The stacked solution ``[x, u, slacks]`` (expanded on first read)."""
+        if self._z is None and self._expand is not None:
+            self._z = self._expand()
+            self._expand = None
+        return self._z
+
+    def __repr__(self) -> str:
+        return f"Outcome(kind={self.kind!r}, status={self.status!r}, iterations={self.iterations}, path={self.path!r})"
 
 
 class OSQPBackend:
@@ -186,6 +202,41 @@ class OSQPBackend:
         self._q_version = qp.q_version
         self._pristine = True  # set up and not solved since
         self._stale = False  # reset() asks the next solve to start afresh
+        # l and u as OSQP takes them (clipped to +-OSQP_INFTY, as its update() does), refreshed in full when the
+        # bounds or the affine term change, else only the x0 rows are written
+        inf = float(self.prob.constant("OSQP_INFTY"))
+        self._inf = inf
+        self._lc = np.maximum(qp.l, -inf)
+        self._uc = np.minimum(qp.u, inf)
+        self._vec_key = (qp.bounds_version, qp.c_version, qp.structure_version)
+        # the extension's vector update (osqp >= 1.0): what OSQP.update(q=, l=, u=) calls after clipping, without
+        # its per-call copies; None on an osqp without it (the public update is used then)
+        self._update_vec = getattr(getattr(self.prob, "_solver", None), "update_data_vec", None)
+        self._iu0 = qp.nX
+
+    def _push_vectors(self, with_q: bool) -> None:
+        """Hand OSQP the current ``l, u`` (and ``q``): the x0 rows only, unless the bounds or ``c`` changed."""
+        qp = self.qp
+        key = (qp.bounds_version, qp.c_version, qp.structure_version)
+        if key != self._vec_key:
+            np.maximum(qp.l, -self._inf, out=self._lc)
+            np.minimum(qp.u, self._inf, out=self._uc)
+            self._vec_key = key
+        else:
+            n = qp.n
+            self._lc[:n] = qp.l[:n]
+            self._uc[:n] = qp.u[:n]
+        if self._update_vec is not None:
+            self._update_vec(q=qp.q if with_q else None, l=self._lc, u=self._uc)
+        elif with_q:
+            self.prob.update(q=qp.q, l=self._lc, u=self._uc)
+        else:
+            self.prob.update(l=self._lc, u=self._uc)
+
+    def _run(self) -> tuple[Any, int]:
+        res = self.prob.solve(raise_error=False)
+        self._pristine = False
+        return res, int(res.info.iter)
 
     def solve(self) -> Outcome:
         """Update the vectors (and matrix values when changed), solve, and classify the status.
@@ -201,30 +252,28 @@ class OSQPBackend:
         if qp.matrix_version != self._version:
             self.prob.update(Ax=qp.A.data)
             self._version = qp.matrix_version
-        if qp.q_version != self._q_version:
-            self.prob.update(q=qp.q, l=qp.l, u=qp.u)
-            self._q_version = qp.q_version
-        else:
-            self.prob.update(l=qp.l, u=qp.u)
+        with_q = qp.q_version != self._q_version
+        self._q_version = qp.q_version
+        self._push_vectors(with_q)
         warm = not self._pristine
-        res = self.prob.solve(raise_error=False)
-        self._pristine = False
-        iters = int(res.info.iter)
+        res, iters = self._run()
+        path = "warm" if warm else "cold"
         if res.info.status_val == self._max_iter and warm:
             # A warm start (iterates and rho adapted on earlier data) can stall ADMM where a fresh set-up on the
             # same data converges (OSQP 1.1.3, the soft-bounded double integrator of
             # tests/test_linear_mpc_errors.py at x0 = [0.726, 1.166] after 8 other solves: max_iter warm,
             # optimal cold): one cold retry, so the answer does not depend on what was solved before.
             self._setup()
-            res = self.prob.solve(raise_error=False)
-            self._pristine = False
-            iters += int(res.info.iter)
+            res, more = self._run()
+            iters += more
+            path = "cold retry"
         info = res.info
         if info.status_val == self._solved:
-            return Outcome(res.x, "optimal", info.status, iters)
+            x = res.x
+            return Outcome(x, "optimal", info.status, iters, x[self._iu0 : self._iu0 + qp.m], path=path)
         kind = ("infeasible" if info.status_val in self._infeasible else
                 "iteration limit" if info.status_val == self._max_iter else "failed")
-        return Outcome(None, kind, info.status, iters)
+        return Outcome(None, kind, info.status, iters, path=path)
 
     def reset(self) -> None:
         """Forget what earlier solves left (warm start, adapted rho, scaling): the next solve starts afresh."""
@@ -356,69 +405,116 @@ class DAQPBackend:
         O = AgX @ T
         self.O0, self.Oc = np.ascontiguousarray(O[:, :n]), np.ascontiguousarray(O[:, n:])
         self.F0, self.Fc = self.Kx @ self.T0, self.Kx @ self.Tc
+        # the step's data [f | bupper | blower] is affine in x0 (and c, u_prev): one product with W0 (x0), Wc (c)
+        # and Wp (u_prev) and one sum with the constant part, in one preallocated buffer; the simple-bound rows
+        # of bupper/blower do not depend on the state
+        nW, ng = self.nW, len(self.g_rows)
+        nb = nW + ng
+        self._sl_f, self._sl_u, self._sl_l = slice(0, nW), slice(nW, nW + nb), slice(nW + nb, nW + 2 * nb)
+
+        def stack(F, O):
+            Z = np.zeros((nW, F.shape[1]))
+            return np.ascontiguousarray(np.vstack([F, Z, -O, Z, -O]))
+
+        self.W0 = stack(self.F0, self.O0)
+        self.Wc = stack(self.Fc, self.Oc)
+        self.Wp = None
+        if qp.rate is not None:
+            # f depends on u_prev through q's u_0 part, dq = -2 R_d u_prev; the bounds do not
+            dq = np.zeros((qp.nz, qp.m))
+            dq[nX : nX + qp.m] = -2.0 * qp.rate
+            Fp = np.column_stack([self._f_of_q(dq[:, j]) for j in range(qp.m)])
+            self.Wp = np.ascontiguousarray(np.vstack([Fp, np.zeros((2 * nb, qp.m))]))
+        self._buf = np.zeros(nW + 2 * nb)
+        self._f, self._bu, self._bl = self._buf[self._sl_f], self._buf[self._sl_u], self._buf[self._sl_l]
         self._version = qp.matrix_version
         self._model = None  # a daqp.Model is set up at the next solve
         self._cache_key = None
 
+    def _f_of_q(self, q: np.ndarray) -> np.ndarray:
+        """The condensed linear term's part from ``q``: ``Mt qX' + q_W`` (``qX'`` with the pre-stabilising change)."""
+        qp = self.qp
+        nX = qp.nX
+        qX = q[:nX]
+        if self.K is not None:
+            qX = qX.copy()
+            qX[: qp.N * qp.n] -= (q[nX : nX + qp.nU].reshape(qp.N, qp.m) @ self.K).ravel()
+        return self.Mt @ qX + q[nX:]
+
+    def _refresh_constants(self) -> None:
+        """The step's constant part, from the references (q), the bounds and the matrices."""
+        qp = self.qp
+        f_const = self._f_of_q(qp.q)
+        if self.Wp is not None:
+            f_const = f_const - self.Wp[self._sl_f] @ qp.u_prev  # q holds the current u_prev term: kept apart
+        g = self.g_rows
+        self._const = np.concatenate((f_const, self.uw, qp.u[g], self.lw, qp.l[g]))
+        self._cache_key = (qp.q_version - qp.uprev_version, qp.bounds_version, self._version)
+
     def solve(self) -> Outcome:
-        """Form the condensed linear term and bounds, solve with DAQP, and expand the states."""
+        """Form the condensed linear term and bounds, solve with DAQP; the states are expanded when read."""
         qp = self.qp
         if qp.matrix_version != self._version:
             self._condense()
-        n, nX = qp.n, qp.nX
+        if (qp.q_version - qp.uprev_version, qp.bounds_version, self._version) != self._cache_key:
+            self._refresh_constants()
+        n = qp.n
         x0 = qp.l[:n]
-        key = (qp.q_version, qp.bounds_version, self._version)
-        if key != self._cache_key:
-            # parts that change only with the references, the polytopic bounds or the matrices
-            q = qp.q
-            qX = q[:nX]
-            if self.K is not None:
-                qX = qX.copy()
-                qX[: qp.N * n] -= (q[nX : nX + qp.nU].reshape(qp.N, qp.m) @ self.K).ravel()
-            self._f_const = self.Mt @ qX + q[nX:]
-            g = self.g_rows
-            self._ug, self._lg = qp.u[g], qp.l[g]
-            self._bu = np.concatenate((self.uw, self._ug))
-            self._bl = np.concatenate((self.lw, self._lg))
-            self._cache_key = key
-        X0 = self.T0 @ x0
-        f = self.F0 @ x0 + self._f_const
-        off = self.O0 @ x0
-        c = qp.l[n : qp.n_eq]
-        if c.any():
-            X0 = X0 + self.Tc @ c
-            f = f + self.Fc @ c
-            off = off + self.Oc @ c
-        nW = self.nW
-        bu, bl = self._bu, self._bl
-        np.subtract(self._ug, off, out=bu[nW:])
-        np.subtract(self._lg, off, out=bl[nW:])
+        buf = self._buf
+        np.dot(self.W0, x0, out=buf)
+        c = None
+        if qp.c_nonzero:
+            c = qp.l[n : qp.n_eq].copy()
+            buf += self.Wc @ c
+        if self.Wp is not None:
+            buf += self.Wp @ qp.u_prev
+        buf += self._const
         if self._model is None or not self.warm:
             self._model = self._daqp.Model()
             if self.options:
                 self._model.settings = self.options
-            pre = self._model.setup(self.Hc, f, self.Ac, bu, bl, self.sense)
+            pre = self._model.setup(self.Hc, self._f, self.Ac, self._bu, self._bl, self.sense)
             pre = pre[0] if isinstance(pre, tuple) else pre
+            path = "cold"
         else:
-            pre = self._model.update(f=f, bupper=bu, blower=bl)  # keeps the last active set: a warm start
+            pre = self._model.update(f=self._f, bupper=self._bu, blower=self._bl)  # keeps the last active set
+            path = "warm"
         if pre is not None and pre < 0:
             # infeasibility (or bad data) detected while setting up / updating: solve() would return the last
             # solution, or raise on a model that was never set up
             self._model = None
             return Outcome(None, "infeasible" if pre == -1 else "failed",
-                           _DAQP_FLAGS.get(int(pre), f"exitflag {pre}") + " (detected at set-up)", 0)
+                           _DAQP_FLAGS.get(int(pre), f"exitflag {pre}") + " (detected at set-up)", 0, path=path)
         w, fval, flag, info = self._model.solve()
-        status = _DAQP_FLAGS.get(int(flag), f"exitflag {flag}")
-        it = int(info.get("iterations", 0))
-        if flag in (1, 2):
-            X = X0 + self.M @ w
-            if self.K is not None:
-                w = w.copy()
-                w[: qp.nU] -= (X[: qp.N * n].reshape(qp.N, n) @ self.K.T).ravel()
-            return Outcome(np.concatenate((X, w)), "optimal", status, it)
+        if flag == 1 or flag == 2:
+            m = qp.m
+            if self.K is None:
+                u0 = w[:m]
+            else:
+                u0 = w[:m] - x0 @ self.K.T  # x_0 = x0 exactly (the first rows of T are the identity)
+            return Outcome(None, "optimal", _DAQP_FLAGS[int(flag)], int(info.get("iterations", 0)), u0,
+                           self._expander(x0.copy(), c, w), path=path)
         self._model = None  # start cold after a failure
         kind = "infeasible" if flag == -1 else "iteration limit" if flag == -4 else "failed"
-        return Outcome(None, kind, status, it)
+        return Outcome(None, kind, _DAQP_FLAGS.get(int(flag), f"exitflag {flag}"), int(info.get("iterations", 0)),
+                       path=path)
+
+    def _expander(self, x0: np.ndarray, c: np.ndarray | None, w: np.ndarray):
+        """The stacked solution from the condensed one, computed when read (``x = T0 x0 + Tc c + M w``)."""
+        T0, Tc, M, K, qp = self.T0, self.Tc, self.M, self.K, self.qp
+        N, n, nU = qp.N, qp.n, qp.nU
+
+        def expand() -> np.ndarray:
+            X = T0 @ x0 + M @ w
+            if c is not None:
+                X += Tc @ c
+            ww = w
+            if K is not None:
+                ww = w.copy()
+                ww[:nU] -= (X[: N * n].reshape(N, n) @ K.T).ravel()
+            return np.concatenate((X, ww))
+
+        return expand
 
     def reset(self) -> None:
         """Forget the warm start (the next solve sets the DAQP workspace up again)."""
@@ -546,7 +642,7 @@ class CasadiBackend:
         if st.get("success", False):
             z = np.asarray(sol["x"]).ravel()
             self._z = z
-            return Outcome(z, "optimal", status, it)
+            return Outcome(z, "optimal", status, it, z[qp.nX : qp.nX + qp.m])
         low = status.lower()
         dual = "dual" in low
         kind = ("infeasible" if ("infeas" in low and not dual) else

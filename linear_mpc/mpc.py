@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -24,12 +23,16 @@ from mpc_bridge.checks import (
 __all__ = ["LinearMPC", "MPCResult", "dare_terminal", "is_stabilizable"]
 
 FALLBACKS = (None, "hold", "shift")
+_STEP_KEYWORDS = ("x_ref", "u_ref", "y_ref", "u_prev", "dynamics", "constraints")
+_F64 = np.dtype(np.float64)
 TERMINAL_SETS = (None, "equality", "invariant", "(H, h)")
 
 
-@dataclass
 class MPCResult:
     """The outcome of one :meth:`LinearMPC.solve`.
+
+    The plan (``u``, ``x``, ``cost``, the slacks) is read out of the solver's answer when first read: a loop that
+    uses only ``u[0]`` (or :meth:`LinearMPC.control`) never pays for the trajectory.
 
     Attributes
     ----------
@@ -46,7 +49,7 @@ class MPCResult:
         ``"optimal"`` on every backend for a returned solution (the vocabulary of
         :data:`linear_mpc.backends.STATUSES`); a fallback plan keeps the failure's kind (``"infeasible"``, ...).
     solve_time : float
-        Wall-clock seconds of the whole ``solve`` call (data update, solve and read-out).
+        Wall-clock seconds of the ``solve`` call (data update and solve; the plan is read out when first read).
     iterations : int or None
         Solver iterations (None where the solver does not report them: CasADi's osqp plugin).
     slack_x : numpy.ndarray or None, shape (N, n)
@@ -62,20 +65,63 @@ class MPCResult:
         The failure message when ``fallback`` is set.
     solver_status : str
         The backend's own status text (``"solved"`` for OSQP, ``"optimal"`` for DAQP, CasADi's return status).
+    path : str
+        Which path answered: ``"warm"`` (warm-started solve), ``"cold"`` (a fresh set-up), or a recovery of
+        :data:`linear_mpc.backends.RECOVERIES` (``"cold retry"``, ...); ``""`` where not reported.
     """
 
-    u: np.ndarray
-    x: np.ndarray
-    cost: float
-    status: str
-    solve_time: float
-    iterations: int | None
-    slack_x: np.ndarray | None = None
-    slack_c: np.ndarray | None = None
-    solver: str = ""
-    fallback: str | None = None
-    error: str | None = None
-    solver_status: str = ""
+    __slots__ = ("_u", "_x", "_cost", "_slack_x", "_slack_c", "_expand", "status", "solve_time", "iterations",
+                 "solver", "fallback", "error", "solver_status", "path")
+
+    def __init__(self, u: np.ndarray, x: np.ndarray, cost: float, status: str, solve_time: float,
+                 iterations: int | None, slack_x: np.ndarray | None = None, slack_c: np.ndarray | None = None,
+                 solver: str = "", fallback: str | None = None, error: str | None = None, solver_status: str = "",
+                 path: str = "") -> None:
+        self._u, self._x, self._cost, self._slack_x, self._slack_c = u, x, cost, slack_x, slack_c
+        self._expand = None
+        self.status, self.solve_time, self.iterations, self.solver = status, solve_time, iterations, solver
+        self.fallback, self.error, self.solver_status, self.path = fallback, error, solver_status, path
+
+    @classmethod
+    def _lazy(cls, expand: Any, status: str, solve_time: float, iterations: int | None, solver: str,
+              solver_status: str, path: str) -> MPCResult:
+        """A result whose plan ``expand() -> (u, x, cost, slack_x, slack_c)`` computes when first read."""
+        r = cls.__new__(cls)
+        r._expand = expand
+        r.status, r.solve_time, r.iterations, r.solver = status, solve_time, iterations, solver
+        r.fallback = r.error = None
+        r.solver_status, r.path = solver_status, path
+        return r
+
+    def _read(self) -> None:
+        if self._expand is not None:
+            self._u, self._x, self._cost, self._slack_x, self._slack_c = self._expand()
+            self._expand = None
+
+    def _get(name: str):  # noqa: N805 (a property factory run in the class body)
+        def get(self):
+            self._read()
+            return getattr(self, name)
+
+        def put(self, value):
+            self._read()
+            setattr(self, name, value)
+
+        return property(get, put)
+
+    u = _get("_u")
+    x = _get("_x")
+    cost = _get("_cost")
+    slack_x = _get("_slack_x")
+    slack_c = _get("_slack_c")
+    del _get
+
+    def __repr__(self) -> str:
+        self._read()
+        fields = ", ".join(f"{k}={getattr(self, k)!r}" for k in ("u", "x", "cost", "status", "solve_time",
+                                                                  "iterations", "slack_x", "slack_c", "solver",
+                                                                  "fallback", "error", "solver_status", "path"))
+        return f"MPCResult({fields})"
 
 
 def is_stabilizable(A: np.ndarray, B: np.ndarray, tol: float = 1e-9) -> bool:
@@ -490,7 +536,9 @@ class LinearMPC:
         self.backend = make_backend(solver, self.qp, options.get("solver_options"), options.get("plugin"))
         self.setup_time = time.perf_counter() - t0
         self._u_last: np.ndarray | None = None
-        self._plan: np.ndarray | None = None
+        self._plan_src: Any = None  # the last plan: an array, or the backend's Outcome (read out when needed)
+        self._zero_m = np.zeros(m)
+        self._n_shape = (n,)
 
     # -- construction helpers ----------------------------------------------------------------------
     @staticmethod
@@ -684,9 +732,38 @@ class LinearMPC:
             Bad input.
         """
         t0 = time.perf_counter()
+        x0 = self._prepare(x0, x_ref, u_ref, y_ref, u_prev, dynamics, constraints)
+        out = self.backend.solve()
+        if out.kind != "optimal":
+            return self._fail(out, x0, t0)
+        self._plan_src = out
+        self._u_last = out.u0
+        return MPCResult._lazy(self._read_out(out), "optimal", time.perf_counter() - t0, out.iterations, self.solver,
+                               out.status, out.path)
+
+    def _prepare(self, x0: Any, x_ref: Any, u_ref: Any, y_ref: Any, u_prev: Any, dynamics: Any,
+                 constraints: Any) -> np.ndarray:
+        """Validate the step's inputs and write them into the QP; returns ``x0`` as a float array.
+
+        The common step (a float64 state of shape (n,), nothing else given, nothing to undo from the last solve)
+        checks only that the state is finite and writes it; anything else takes the full validation.
+        """
         qp = self.qp
-        x0 = self._vector("x0", x0, self.n)
-        qp.set_x0(x0)
+        if x0.__class__ is np.ndarray and x0.dtype is _F64 and x0.shape == self._n_shape:
+            s = x0.dot(x0)
+            if s - s != 0.0:  # NaN or inf somewhere (or an overflow of the square: validated in full)
+                x0 = self._vector("x0", x0, self.n)
+        else:
+            x0 = self._vector("x0", x0, self.n)
+        n = self.n
+        qp.l[:n] = x0
+        qp.u[:n] = x0
+        if (dynamics is None and constraints is None and x_ref is None and u_ref is None and y_ref is None
+                and u_prev is None and self._refs_default and not self._custom_dynamics
+                and not self._custom_constraints):
+            if self.rate is not None:
+                qp.set_u_prev(self._u_last if self._u_last is not None else self._zero_m)
+            return x0
         if dynamics is not None:
             if not isinstance(dynamics, tuple | list) or len(dynamics) not in (2, 3):
                 raise ValueError("dynamics must be a tuple (A_k, B_k) or (A_k, B_k, c_k)")
@@ -710,39 +787,63 @@ class LinearMPC:
             self._custom_constraints = False
         if y_ref is not None and (self.output is None or self.output[2] is None):
             raise ValueError("y_ref needs an output weight: give Qy= (and C=) to LinearMPC")
-        if (x_ref is not None or u_ref is not None or y_ref is not None or self.rate is not None
-                or not self._refs_default):
+        if u_prev is not None:
+            up = self._vector("u_prev", u_prev, self.m)  # validated even when no rate penalty uses it
+        else:
+            up = self._u_last if self._u_last is not None else self._zero_m
+        given = x_ref is not None or u_ref is not None or y_ref is not None
+        if given or not self._refs_default:
             xr = self._x_ref0 if x_ref is None else self._ref("x_ref", x_ref, self.N + 1, self.n)
             ur = self._u_ref0 if u_ref is None else self._ref("u_ref", u_ref, self.N, self.m)
             yr = self._y_ref0 if y_ref is None else self._ref("y_ref", y_ref, self.N, self.py)
-            if u_prev is not None:
-                up = self._vector("u_prev", u_prev, self.m)
-            else:
-                up = self._u_last if self._u_last is not None else np.zeros(self.m)
             qp.set_refs(xr, ur, up, yr)
-            self._refs_default = x_ref is None and u_ref is None and y_ref is None and self.rate is None
-        elif u_prev is not None:
-            self._vector("u_prev", u_prev, self.m)  # validated even when no rate penalty uses it
-        out = self.backend.solve()
-        if out.kind != "optimal":
-            exc: MPCError
-            diag = diagnose_infeasibility(qp, out.status)
-            if out.kind == "infeasible" or diag.bound is not None:
-                # a solver that stops early on a problem the relaxed diagnosis proves infeasible is reported
-                # as infeasible (OSQP can hit its iteration limit instead of detecting infeasibility)
-                exc = diag
-            else:
-                exc = SolverError(f"the {self.solver} solver stopped without a solution: status {out.status!r} "
-                                  f"after {out.iterations} iterations", out.status)
-            return self._fallback(exc, x0, out, t0)
-        z = out.z
-        z[: self.n] = x0  # x_0 is the measurement (the solver meets it to its tolerance)
-        x, u, sx, sc = qp.split(z)
-        cost = qp.objective(z)  # the cost of the returned plan, in the project's convention
-        self._plan = u
-        self._u_last = u[0]
-        return MPCResult(u, x, cost, "optimal", time.perf_counter() - t0, out.iterations, sx, sc, self.solver,
-                         solver_status=out.status)
+            self._refs_default = not given
+        elif self.rate is not None:
+            qp.set_u_prev(up)
+        return x0
+
+    def _read_out(self, out: Any):
+        """The plan of ``out`` in the project's terms, computed when first read: ``(u, x, cost, slack_x, slack_c)``.
+
+        Holds what the next solve overwrites (``x0``, ``q`` and the constant of the cost) by value.
+        """
+        qp = self.qp
+        x0 = qp.l[: self.n].copy()
+        q, const, H = qp.q.copy(), qp.const, qp.H
+
+        def read():
+            z = out.z.copy()
+            z[: qp.n] = x0  # x_0 is the measurement (the solver meets it to its tolerance)
+            x, u, sx, sc = qp.split(z)
+            cost = float(0.5 * z @ (H @ z) + q @ z + const)  # the cost of the returned plan, project's convention
+            return u, x, cost, sx, sc
+
+        return read
+
+    def _fail(self, out: Any, x0: np.ndarray, t0: float) -> MPCResult:
+        """The typed error of a failed solve (or the fallback plan, when one is on)."""
+        exc: MPCError
+        diag = diagnose_infeasibility(self.qp, out.status)
+        if out.kind == "infeasible" or diag.bound is not None:
+            # a solver that stops early on a problem the relaxed diagnosis proves infeasible is reported
+            # as infeasible (OSQP can hit its iteration limit instead of detecting infeasibility)
+            exc = diag
+        else:
+            exc = SolverError(f"the {self.solver} solver stopped without a solution: status {out.status!r} "
+                              f"after {out.iterations} iterations", out.status)
+        return self._fallback(exc, x0, out, t0)
+
+    @property
+    def _plan(self) -> np.ndarray | None:
+        src = self._plan_src
+        if src is not None and not isinstance(src, np.ndarray):
+            qp = self.qp
+            src = self._plan_src = src.z[qp.nX : qp.nX + qp.nU].reshape(self.N, self.m)
+        return src
+
+    @_plan.setter
+    def _plan(self, value: np.ndarray | None) -> None:
+        self._plan_src = value
 
     def _fallback(self, exc: MPCError, x0: np.ndarray, out, t0: float) -> MPCResult:
         if self.fallback is None or self._plan is None:
@@ -764,10 +865,13 @@ class LinearMPC:
         self._plan = u
         self._u_last = u[0]
         return MPCResult(u, x, cost, out.kind, time.perf_counter() - t0, out.iterations, None, None, self.solver,
-                         fallback=self.fallback, error=str(exc), solver_status=out.status)
+                         fallback=self.fallback, error=str(exc), solver_status=out.status, path=out.path)
 
     def control(self, x0: Any, **kwargs: Any) -> np.ndarray:
         """The first planned input ``u_0`` for state ``x0`` (keywords as :meth:`solve`).
+
+        The same solve as :meth:`solve`, without reading the plan out: only ``u_0`` is formed (the full plan,
+        :attr:`last_plan`, is read out of the solver's answer when asked for).
 
         Parameters
         ----------
@@ -780,8 +884,18 @@ class LinearMPC:
         -------
         numpy.ndarray, shape (m,)
         """
-        reject_unknown("control", kwargs, ("x_ref", "u_ref", "y_ref", "u_prev", "dynamics", "constraints"))
-        return self.solve(x0, **kwargs).u[0].copy()
+        if kwargs:
+            reject_unknown("control", kwargs, _STEP_KEYWORDS)
+            x0 = self._prepare(x0, kwargs.get("x_ref"), kwargs.get("u_ref"), kwargs.get("y_ref"),
+                               kwargs.get("u_prev"), kwargs.get("dynamics"), kwargs.get("constraints"))
+        else:
+            x0 = self._prepare(x0, None, None, None, None, None, None)
+        out = self.backend.solve()
+        if out.kind != "optimal":
+            return self._fail(out, x0, 0.0).u[0].copy()
+        self._plan_src = out
+        self._u_last = u0 = out.u0
+        return u0.copy()
 
     # -- Controller protocol -----------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> None:
@@ -794,7 +908,7 @@ class LinearMPC:
         """
         self.backend.reset()
         self._u_last = None
-        self._plan = None
+        self._plan_src = None
 
     def act(self, obs: Any) -> np.ndarray:
         """``control(obs)``: for environments whose observation is the state.

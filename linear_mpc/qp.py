@@ -179,7 +179,12 @@ class QPData:
         self.q = np.zeros(nz)
         self.q[nX + nU :] = self.slack_l1
         self.q_version = 0  # bumped whenever q changes
+        # bumped (with q_version) when only the previous input's term of q changed: q_version - uprev_version
+        # moves only when q changed otherwise (the condensed backend keeps the u_prev term apart)
+        self.uprev_version = 0
         self.bounds_version = 0  # bumped whenever l/u change outside the x0 and c rows
+        self.c_version = 0  # bumped whenever the affine term c (the dynamics rows' bounds) changes
+        self.c_nonzero = False
         self.const = 0.0
 
         self.matrix_version = 0  # bumped whenever A's values change
@@ -187,6 +192,8 @@ class QPData:
         self.u_ref = np.zeros((N, m))
         self.y_ref = np.zeros((N, self.py))
         self.u_prev = np.zeros(m)
+        self._qu0_base = np.zeros(m)  # q at u_0 without the rate term of u_prev
+        self._const_base = 0.0
         self.refs_zero = True
         if self.terminal_equality:
             self._set_terminal_bounds(np.zeros(n), np.zeros(n))
@@ -412,10 +419,13 @@ class QPData:
             self.vals[self.slot_A] = -self.A_seq[:, self.mask_A]
             self.vals[self.slot_B] = -self.B_seq[:, self.mask_B]
             self._refresh_A()
-        self.c_seq[...] = c_seq
-        n = self.n
-        self.l[n : self.n_eq] = self.c_seq.ravel()
-        self.u[n : self.n_eq] = self.c_seq.ravel()
+        if not np.array_equal(c_seq, self.c_seq):
+            self.c_seq[...] = c_seq
+            n = self.n
+            self.l[n : self.n_eq] = self.c_seq.ravel()
+            self.u[n : self.n_eq] = self.c_seq.ravel()
+            self.c_nonzero = bool(self.c_seq.any())
+            self.c_version += 1
 
     def set_polytopic(self, C_seq, D_seq, lb_seq, ub_seq) -> None:
         """Set the polytopic rows ``lb_k <= C_k x_k + D_k u_k <= ub_k`` (k = 0 rows without ``D_0``: inactive).
@@ -513,18 +523,40 @@ class QPData:
             qx = qx - 2.0 * (wy @ self.Cy)
             qu = qu - 2.0 * (wy @ self.Dy)
             const += float(np.einsum("ki,ki->", wy, y_ref))
-        if self.rate is not None:
-            qu = qu.copy()
-            qu[0] -= 2.0 * (self.rate @ u_prev)
-            const += float(u_prev @ self.rate @ u_prev)
         self.q[: N * self.n] = qx.ravel()
         self.q[N * self.n : nX] = qN
         self.q[nX : nX + nU] = qu.ravel()
         self.const = const
         self.refs_zero = False
         self.q_version += 1
+        if self.rate is not None:
+            self._qu0_base = qu[0].copy()
+            self._const_base = const
+            self._apply_u_prev(u_prev)
         if self.terminal_equality:
             self._set_terminal_bounds(x_ref[N], x_ref[N])
+
+    def set_u_prev(self, u_prev: np.ndarray) -> None:
+        """Set the previous input of the rate penalty (only its term of ``q`` and of the constant changes).
+
+        Parameters
+        ----------
+        u_prev : numpy.ndarray, shape (m,)
+            Previous input ``u_{-1}``.
+        """
+        if self.rate is None:
+            self.u_prev = u_prev
+            return
+        self._apply_u_prev(u_prev)
+        self.q_version += 1
+        self.uprev_version += 1
+
+    def _apply_u_prev(self, u_prev: np.ndarray) -> None:
+        """``q_u0 = q_u0(refs) - 2 R_d u_prev`` and ``const = const(refs) + u_prev' R_d u_prev``."""
+        self.u_prev = u_prev
+        nX, m = self.nX, self.m
+        self.q[nX : nX + m] = self._qu0_base - 2.0 * (self.rate @ u_prev)
+        self.const = self._const_base + float(u_prev @ self.rate @ u_prev)
 
     # -- read-out ----------------------------------------------------------------------------------
     def objective(self, z: np.ndarray) -> float:
