@@ -156,7 +156,8 @@ class Outcome:
     def z(self) -> np.ndarray | None:
         """The stacked solution ``[x, u, slacks]`` (expanded on first read)."""
         if self._z is None and self._expand is not None:
-            self._z = self._expand()
+            e = self._expand  # a callable, or (function, *arguments)
+            self._z = e[0](*e[1:]) if isinstance(e, tuple) else e()
             self._expand = None
         return self._z
 
@@ -487,34 +488,26 @@ class DAQPBackend:
                            _DAQP_FLAGS.get(int(pre), f"exitflag {pre}") + " (detected at set-up)", 0, path=path)
         w, fval, flag, info = self._model.solve()
         if flag == 1 or flag == 2:
-            m = qp.m
-            if self.K is None:
-                u0 = w[:m]
-            else:
-                u0 = w[:m] - x0 @ self.K.T  # x_0 = x0 exactly (the first rows of T are the identity)
-            return Outcome(None, "optimal", _DAQP_FLAGS[int(flag)], int(info.get("iterations", 0)), u0,
-                           self._expander(x0.copy(), c, w), path=path)
+            K = self.K
+            u0 = w[: qp.m] if K is None else w[: qp.m] - x0 @ K.T  # x_0 = x0 exactly (T's first rows: identity)
+            return Outcome(None, "optimal", _DAQP_FLAGS[flag], info["iterations"], u0,
+                           (self._expand_z, self.T0, self.Tc, self.M, K, x0.copy(), c, w), path)
         self._model = None  # start cold after a failure
         kind = "infeasible" if flag == -1 else "iteration limit" if flag == -4 else "failed"
         return Outcome(None, kind, _DAQP_FLAGS.get(int(flag), f"exitflag {flag}"), int(info.get("iterations", 0)),
                        path=path)
 
-    def _expander(self, x0: np.ndarray, c: np.ndarray | None, w: np.ndarray):
-        """The stacked solution from the condensed one, computed when read (``x = T0 x0 + Tc c + M w``)."""
-        T0, Tc, M, K, qp = self.T0, self.Tc, self.M, self.K, self.qp
-        N, n, nU = qp.N, qp.n, qp.nU
-
-        def expand() -> np.ndarray:
-            X = T0 @ x0 + M @ w
-            if c is not None:
-                X += Tc @ c
-            ww = w
-            if K is not None:
-                ww = w.copy()
-                ww[:nU] -= (X[: N * n].reshape(N, n) @ K.T).ravel()
-            return np.concatenate((X, ww))
-
-        return expand
+    def _expand_z(self, T0: np.ndarray, Tc: np.ndarray, M: np.ndarray, K: np.ndarray | None, x0: np.ndarray,
+                  c: np.ndarray | None, w: np.ndarray) -> np.ndarray:
+        """The stacked solution from the condensed one (``x = T0 x0 + Tc c + M w``), computed when read."""
+        qp = self.qp
+        X = T0 @ x0 + M @ w
+        if c is not None:
+            X += Tc @ c
+        if K is not None:
+            w = w.copy()
+            w[: qp.nU] -= (X[: qp.N * qp.n].reshape(qp.N, qp.n) @ K.T).ravel()
+        return np.concatenate((X, w))
 
     def reset(self) -> None:
         """Forget the warm start (the next solve sets the DAQP workspace up again)."""

@@ -748,22 +748,15 @@ class LinearMPC:
         The common step (a float64 state of shape (n,), nothing else given, nothing to undo from the last solve)
         checks only that the state is finite and writes it; anything else takes the full validation.
         """
-        qp = self.qp
-        if x0.__class__ is np.ndarray and x0.dtype is _F64 and x0.shape == self._n_shape:
-            s = x0.dot(x0)
-            if s - s != 0.0:  # NaN or inf somewhere (or an overflow of the square: validated in full)
-                x0 = self._vector("x0", x0, self.n)
-        else:
-            x0 = self._vector("x0", x0, self.n)
-        n = self.n
-        qp.l[:n] = x0
-        qp.u[:n] = x0
         if (dynamics is None and constraints is None and x_ref is None and u_ref is None and y_ref is None
                 and u_prev is None and self._refs_default and not self._custom_dynamics
                 and not self._custom_constraints):
-            if self.rate is not None:
-                qp.set_u_prev(self._u_last if self._u_last is not None else self._zero_m)
-            return x0
+            return self._prepare_plain(x0)
+        x0 = self._vector("x0", x0, self.n)
+        qp = self.qp
+        n = self.n
+        qp.l[:n] = x0
+        qp.u[:n] = x0
         if dynamics is not None:
             if not isinstance(dynamics, tuple | list) or len(dynamics) not in (2, 3):
                 raise ValueError("dynamics must be a tuple (A_k, B_k) or (A_k, B_k, c_k)")
@@ -800,6 +793,22 @@ class LinearMPC:
             self._refs_default = not given
         elif self.rate is not None:
             qp.set_u_prev(up)
+        return x0
+
+    def _prepare_plain(self, x0: Any) -> np.ndarray:
+        """:meth:`_prepare` for a step that gives only the state (the model's dynamics, the default references)."""
+        if x0.__class__ is np.ndarray and x0.dtype is _F64 and x0.shape == self._n_shape:
+            s = x0.dot(x0)
+            if s - s != 0.0:  # NaN or inf somewhere (or an overflow of the square: validated in full)
+                x0 = self._vector("x0", x0, self.n)
+        else:
+            x0 = self._vector("x0", x0, self.n)
+        qp = self.qp
+        n = self.n
+        qp.l[:n] = x0
+        qp.u[:n] = x0
+        if self.rate is not None:
+            qp.set_u_prev(self._u_last if self._u_last is not None else self._zero_m)
         return x0
 
     def _read_out(self, out: Any):
@@ -888,6 +897,8 @@ class LinearMPC:
             reject_unknown("control", kwargs, _STEP_KEYWORDS)
             x0 = self._prepare(x0, kwargs.get("x_ref"), kwargs.get("u_ref"), kwargs.get("y_ref"),
                                kwargs.get("u_prev"), kwargs.get("dynamics"), kwargs.get("constraints"))
+        elif self._refs_default and not self._custom_dynamics and not self._custom_constraints:
+            x0 = self._prepare_plain(x0)
         else:
             x0 = self._prepare(x0, None, None, None, None, None, None)
         out = self.backend.solve()
