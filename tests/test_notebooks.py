@@ -14,7 +14,7 @@ Two kinds of test per notebook in ``notebooks/``:
   own ``assert`` cells and its hidden solutions. The run must store at least one figure, and every figure drawn
   is inspected as it is rendered: each visible axes has labelled axes (on itself or on a panel sharing its row
   or column, a twin counting as the same panel; 3-D axes their z label too), and an axes with more than one line
-  has a legend (on itself, a twin, or the figure). A few printed numbers are checked here too, as a second
+  has a legend (on itself, a twin, the figure, or another panel of the figure: small multiples share one). A few printed numbers are checked here too, as a second
   guard beside the notebooks' own asserts.
 """
 
@@ -72,7 +72,7 @@ def _check_figure(fig):
             _FIGURE_PROBLEMS.append(f"{where}: no y label")
         if hasattr(ax, "get_zlabel") and not ax.get_zlabel():
             _FIGURE_PROBLEMS.append(f"{where}: no z label")
-        if len(ax.lines) > 1 and not (any(b.get_legend() for b in twins) or fig.legends):
+        if len(ax.lines) > 1 and not (any(b.get_legend() for b in axes) or fig.legends):
             _FIGURE_PROBLEMS.append(f"{where}: {len(ax.lines)} lines and no legend")
 
 
