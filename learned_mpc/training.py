@@ -19,7 +19,8 @@ The folder's lifecycle (record, checkpoints, resume, the done marker, wall time)
   because it is the only output that differs between two runs with the same seed: ``eval.csv`` and
   ``episodes.csv`` are bit-for-bit identical on the same machine, and a resumed run writes the same bytes as
   an uninterrupted one;
-- ``checkpoint.pt`` while it runs; ``agent.pt`` and ``summary.json`` (the one done marker, with
+- ``checkpoint.pt`` while it runs (every ``checkpoint_every`` env steps and at least once a minute, at an
+  episode's end); ``agent.pt`` and ``summary.json`` (the one done marker, with
   ``wall_time_s``) at the end.
 
 Checkpoint state (``torch.save``, inside the lifecycle's envelope): ``algo``, ``env_id``, ``agent`` (the
@@ -57,8 +58,8 @@ from mpc_bridge.envs.registry import find_env_spec
 from mpc_bridge.envs.registry import make_env as _registry_make_env
 from mpc_bridge.evaluation import episode_seed
 from mpc_bridge.evaluation import evaluate as harness_evaluate
-from mpc_bridge.io import atomic_write, read_json, write_csv
-from mpc_bridge.runs import TORCH, RunFolder, eval_summary, read_checkpoint
+from mpc_bridge.io import UnsafeFileError, atomic_write, read_json, write_csv
+from mpc_bridge.runs import TORCH, RunFolder, eval_summary, load_torch, read_checkpoint
 
 __all__ = ["train_deep", "load_agent", "make_env", "make_agent", "evaluate", "greedy_controller",
            "EPISODE_COLUMNS", "EVAL_COLUMNS", "TIMING_COLUMNS", "OUTPUTS"]
@@ -371,7 +372,8 @@ def _train(folder: RunFolder, options: TrainOptions, config: Any, run: RunSettin
                                          "wall_time": folder.wall_time()})
             if run.episodes is not None:
                 bar.update(1)
-            if state["step"] - state["last_checkpoint"] >= run.checkpoint_every and not finished():
+            due = state["step"] - state["last_checkpoint"] >= run.checkpoint_every or folder.checkpoint_due()
+            if due and not finished():
                 checkpoint()
     finally:
         bar.close()
@@ -424,6 +426,13 @@ def load_agent(run_dir: str | Path) -> Any:
     DQNAgent or DDPGAgent
         The agent, with ``model`` (``dynamics(s, a)`` and ``reward(s, a)`` on batched torch tensors;
         ``None`` for a baseline), ``critic`` and ``actor`` (``None`` for DQN).
+
+    Raises
+    ------
+    mpc_bridge.io.UnsafeFileError
+        If the file would run code when read (``torch.load(weights_only=True)`` refuses it; nothing in it runs).
+    ValueError
+        If it is missing, truncated or corrupt (one line naming it).
     """
     from learned_mpc.agents.ddpg import DDPGConfig
     from learned_mpc.agents.dqn import DQNConfig
@@ -436,10 +445,14 @@ def load_agent(run_dir: str | Path) -> Any:
         raise ValueError(f"run_dir {run_dir} has neither agent.pt nor checkpoint.pt")
     if path.name == "agent.pt":
         try:
-            blob = torch.load(path, weights_only=False)
-        except Exception as exc:  # noqa: BLE001 - any failure to read is a corrupt file
-            raise ValueError(f"agent file {path} cannot be read ({type(exc).__name__}); it is truncated or corrupt: "
-                             "train the run again with --no-resume") from exc
+            blob = load_torch(path, name=f"agent file {path}")
+        except UnsafeFileError:
+            raise
+        except ValueError as exc:
+            raise ValueError(f"{' '.join(str(exc).split())}: delete it and rerun (a study recomputes it, checked "
+                             "against the run's CSVs; `mpc-bridge train` needs --no-resume)") from exc
+        if not isinstance(blob, dict) or not {"algo", "env_id", "agent"} <= set(blob):
+            raise ValueError(f"agent file {path} is not an agent of mpc-bridge (no algo, env_id, agent); delete it")
     else:
         blob = read_checkpoint(path, TORCH)["state"]
     record = read_json(run_dir / "config.json")

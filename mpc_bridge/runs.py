@@ -7,7 +7,9 @@ Every job that writes a run folder (the deep and the tabular training loops, and
   path). Opening a folder whose record differs raises ``ValueError`` naming the first differing field.
 - ``checkpoint.<suffix>`` while the run is unfinished: one atomic file (:func:`mpc_bridge.io.atomic_write`)
   holding the job's state, the record and the wall time so far. Its serialisation is pluggable
-  (:data:`PICKLE`, :data:`TORCH`); the lifecycle is the same.
+  (:data:`NPZ`, :data:`TORCH`), and both read as data only (never a pickle that could run code); the
+  lifecycle is the same. A job checkpoints every so many steps and at least every ``checkpoint_seconds`` of wall
+  time (:meth:`RunFolder.checkpoint_due`, 60 s by default), so a killed run loses about a minute at most.
 - ``summary.json``: THE done marker, written last and atomically, with ``wall_time_s`` accumulated over
   every session of the run (a killed and resumed run adds the time of each session up to its last
   checkpoint). The checkpoint is removed after it.
@@ -21,7 +23,7 @@ checkpoint of a session, as if the process had been killed there.
 
 Typical use::
 
-    folder = RunFolder(out, record, resume=True, serializer=PICKLE, outputs=("eval.csv",))
+    folder = RunFolder(out, record, resume=True, serializer=NPZ, outputs=("eval.csv",))
     if folder.state() == "done":
         return folder.summary()
     with folder:  # cleans up on error
@@ -37,7 +39,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import pickle
 import shutil
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -48,15 +49,27 @@ from typing import Any, BinaryIO
 import numpy as np
 
 from mpc_bridge.checks import check_positive
-from mpc_bridge.io import _jsonable, atomic_write, read_json, write_json
+from mpc_bridge.io import (
+    UnsafeFileError,
+    _jsonable,
+    atomic_write,
+    check_file,
+    load_tree,
+    read_json,
+    save_tree,
+    write_json,
+)
 from mpc_bridge.machine import machine_info
 
 __all__ = [
     "RunFolder",
     "RunKilled",
     "Serializer",
-    "PICKLE",
+    "NPZ",
     "TORCH",
+    "LEGACY_CHECKPOINTS",
+    "load_torch",
+    "check_run_file",
     "is_done",
     "read_summary",
     "portable_summary",
@@ -98,26 +111,170 @@ class Serializer:
     load: Callable[[BinaryIO], Any]
 
 
-def _pickle_dump(obj: Any, fh: BinaryIO) -> None:
-    pickle.dump(obj, fh, protocol=pickle.HIGHEST_PROTOCOL)
+_NDARRAY = "__ndarray__"
+_TORCH_DTYPES = frozenset(np.dtype(t).str for t in (np.float16, np.float32, np.float64, np.int8, np.int16, np.int32,
+                                                    np.int64, np.uint8, np.bool_, np.complex64, np.complex128))
+
+
+def _torch_safe(obj: Any) -> Any:
+    """``obj`` with its numpy arrays and scalars as tagged tensors: what ``torch.load(weights_only=True)`` reads."""
+    import torch
+
+    if isinstance(obj, np.ndarray) and not obj.dtype.hasobject:
+        arr = np.ascontiguousarray(obj)
+        if arr.dtype.str in _TORCH_DTYPES:
+            data = torch.from_numpy(arr)
+        else:  # a dtype torch has no tensor for (uint64, ...): its bytes
+            data = torch.from_numpy(np.frombuffer(arr.tobytes(), dtype=np.uint8).copy())
+        return {_NDARRAY: data, "dtype": arr.dtype.str, "shape": list(arr.shape), "scalar": False}
+    if isinstance(obj, np.generic) and not isinstance(obj, np.object_):
+        tagged = _torch_safe(np.asarray(obj))
+        tagged["scalar"] = True
+        return tagged
+    if isinstance(obj, dict):
+        return {k: _torch_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_torch_safe(v) for v in obj]
+    if isinstance(obj, tuple):
+        return tuple(_torch_safe(v) for v in obj)
+    return obj
+
+
+def _torch_unsafe(obj: Any) -> Any:
+    """:func:`_torch_safe` undone: the tagged tensors as the numpy arrays and scalars they were."""
+    if isinstance(obj, dict):
+        if _NDARRAY in obj and set(obj) == {_NDARRAY, "dtype", "shape", "scalar"}:
+            dtype = np.dtype(obj["dtype"])
+            data = obj[_NDARRAY].numpy()
+            arr = (data if data.dtype == dtype else np.frombuffer(data.tobytes(), dtype=dtype)).reshape(obj["shape"])
+            arr = np.array(arr, copy=True)
+            return arr[()] if obj["scalar"] else arr
+        return {k: _torch_unsafe(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_torch_unsafe(v) for v in obj]
+    if isinstance(obj, tuple):
+        return tuple(_torch_unsafe(v) for v in obj)
+    return obj
+
+
+def _numpy_globals() -> list[Any]:
+    """The numpy types that arrays pickled by older versions name: allowlisted for ``weights_only`` (they build
+    arrays and dtypes, nothing else)."""
+    core = getattr(np, "_core", None) or np.core
+    items: list[Any] = [np.ndarray, np.dtype]
+    for module in ("numpy.core.multiarray", "numpy._core.multiarray"):
+        items += [(core.multiarray._reconstruct, f"{module}._reconstruct"),
+                  (core.multiarray.scalar, f"{module}.scalar")]
+    items += [t for t in vars(getattr(np, "dtypes", object)).values()
+              if isinstance(t, type) and issubclass(t, np.dtype)]
+    return items
+
+
+def _unsupported(exc: BaseException) -> str | None:
+    """The global a refused pickle asked for (``posix.system``), from torch's weights-only error."""
+    import re
+
+    found = re.search(r"Unsupported global: GLOBAL ([\w.]+)", str(exc))
+    return found.group(1) if found else None
+
+
+def load_torch(source: str | os.PathLike | BinaryIO, *, name: str | None = None, mmap: bool = False) -> Any:
+    """Read a ``torch.save`` file as data: ``torch.load(weights_only=True)``, numpy arrays allowlisted.
+
+    Tensors, containers, plain scalars, ``torch.Size`` and dtypes load (what weights, optimiser states and the
+    checkpoints of this toolkit hold); anything else a pickle could name (a function to call, a class to build)
+    is refused before it runs, with one line naming the file and the global it asked for.
+
+    Parameters
+    ----------
+    source : str, path-like or binary file object
+        The file.
+    name : str, optional
+        The file's name in messages (default: its path).
+    mmap : bool, default False
+        Map the tensors' storage instead of reading it (a check that need not hold a large file in memory; a
+        path only).
+
+    Returns
+    -------
+    object
+        What was saved (tagged numpy arrays restored as arrays).
+
+    Raises
+    ------
+    mpc_bridge.io.UnsafeFileError
+        If the file asks to run or build anything beyond data.
+    ValueError
+        If it cannot be read (empty, truncated, corrupt).
+    """
+    import pickle
+    import warnings
+
+    import torch
+
+    label = name or str(getattr(source, "name", source))
+    try:
+        with torch.serialization.safe_globals(_numpy_globals()), warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Detected pickle protocol")  # a foreign pickle: refused below
+            obj = torch.load(source, weights_only=True, map_location="cpu", **({"mmap": True} if mmap else {}))
+    except pickle.UnpicklingError as exc:
+        wanted = _unsupported(exc)
+        if wanted is not None or "weights only" in str(exc).lower() or "weights_only" in str(exc):
+            raise UnsafeFileError(f"{label} was refused: it asks to run or build {wanted or 'an object'} when read, "
+                                  "which weights never need (torch.load weights_only=True); nothing in it was run"
+                                  ) from exc
+        raise ValueError(f"{label} cannot be read ({_one_line(exc)}); it is empty, truncated or corrupt") from exc
+    except Exception as exc:  # noqa: BLE001 - any other failure to read is a corrupt file
+        raise ValueError(f"{label} cannot be read ({_one_line(exc)}); it is empty, truncated or corrupt") from exc
+    return _torch_unsafe(obj)
 
 
 def _torch_dump(obj: Any, fh: BinaryIO) -> None:
     import torch
 
-    torch.save(obj, fh)
+    torch.save(_torch_safe(obj), fh)
 
 
 def _torch_load(fh: BinaryIO) -> Any:
-    import torch
-
-    return torch.load(fh, weights_only=False)
+    return load_torch(fh)
 
 
-PICKLE = Serializer("pkl", _pickle_dump, pickle.load)
-"""Checkpoints with :mod:`pickle` (numpy state, e.g. the tabular suite)."""
+NPZ = Serializer("npz", save_tree, load_tree)
+"""Checkpoints as data-only ``.npz`` (:func:`mpc_bridge.io.save_tree`: numpy state, e.g. the tabular suite)."""
 TORCH = Serializer("pt", _torch_dump, _torch_load)
-"""Checkpoints with ``torch.save`` / ``torch.load`` (networks, optimisers; torch is imported lazily)."""
+"""Checkpoints with ``torch.save``, read back with ``torch.load(weights_only=True)`` (:func:`load_torch`; numpy
+arrays in the state are stored as tagged tensors); torch is imported lazily."""
+LEGACY_CHECKPOINTS = ("checkpoint.pkl",)
+"""Checkpoints of earlier versions that are never read (a pickle can run code): removed, the run starts afresh."""
+
+
+def check_run_file(path: str | os.PathLike) -> str | None:
+    """:func:`mpc_bridge.io.check_file`, and for a ``.pt`` or ``.npz`` whether it loads as data.
+
+    Parameters
+    ----------
+    path : str or path-like
+        A file of a run folder.
+
+    Returns
+    -------
+    str or None
+        What is wrong with it (one short phrase), ``None`` if it is fine.
+    """
+    path = Path(path)
+    reason = check_file(path)
+    if reason is not None or path.suffix not in (".pt", ".npz"):
+        return reason
+    try:
+        if path.suffix == ".pt":
+            load_torch(path, mmap=True)
+        else:
+            load_tree(path)
+    except UnsafeFileError:
+        return "was refused: it asks to run code when read"
+    except ValueError as exc:
+        return f"cannot be read ({' '.join(str(exc).split())[:80]})"
+    return None
 
 
 class RunKilled(Exception):
@@ -393,14 +550,14 @@ def _resolved(summary: dict[str, Any], folder: Path) -> dict[str, Any]:
     return summary
 
 
-def read_checkpoint(file: str | os.PathLike, serializer: Serializer = PICKLE) -> dict[str, Any]:
+def read_checkpoint(file: str | os.PathLike, serializer: Serializer = NPZ) -> dict[str, Any]:
     """Read a checkpoint envelope written by :meth:`RunFolder.save_checkpoint`.
 
     Parameters
     ----------
     file : str or path-like
         The checkpoint file.
-    serializer : Serializer, default PICKLE
+    serializer : Serializer, default NPZ
         How it was written.
 
     Returns
@@ -411,12 +568,17 @@ def read_checkpoint(file: str | os.PathLike, serializer: Serializer = PICKLE) ->
     Raises
     ------
     ValueError
-        Naming the file and suggesting ``--no-resume`` when it is empty, truncated, corrupt or not a checkpoint.
+        Naming the file and suggesting ``--no-resume`` when it is empty, truncated, corrupt or not a checkpoint;
+        :class:`mpc_bridge.io.UnsafeFileError` (a ``ValueError``) when reading it could run code (refused, nothing
+        run).
     """
     file = Path(file)
     try:
         with open(file, "rb") as fh:
             envelope = serializer.load(fh)
+    except UnsafeFileError as exc:
+        raise UnsafeFileError(f"checkpoint {' '.join(str(exc).split())}: rerun with --no-resume (resume=False) or "
+                              "delete it") from exc
     except Exception as exc:  # noqa: BLE001 - any failure to read is a corrupt checkpoint
         raise ValueError(f"checkpoint {file} cannot be read ({_one_line(exc)}); it is empty, "
                          f"truncated or corrupt: rerun with --no-resume (resume=False) or delete it") from exc
@@ -449,12 +611,15 @@ class RunFolder:
         Resume a partial run and return a finished one. ``False``: start afresh; the folder's run files (record,
         summary, checkpoint and ``outputs``) are removed at this run's first write (so a run that fails before
         writing anything leaves the old one as it was).
-    serializer : Serializer, default PICKLE
-        Checkpoint format (:data:`PICKLE` or :data:`TORCH`, or your own).
+    serializer : Serializer, default NPZ
+        Checkpoint format (:data:`NPZ` or :data:`TORCH`, or your own).
     outputs : sequence of str, default ()
         Names of the files the job writes in the folder (removed by ``resume=False`` and on an early failure).
     stop_after_checkpoints : int, optional
         Test hook: raise :class:`RunKilled` right after this many checkpoints of this session.
+    checkpoint_seconds : float, default 60.0
+        :meth:`checkpoint_due` turns true once this much wall time passed since the last checkpoint (or the start
+        of the session): the job then checkpoints at its next safe point.
 
     Raises
     ------
@@ -469,16 +634,18 @@ class RunFolder:
         record: Mapping[str, Any],
         *,
         resume: bool = True,
-        serializer: Serializer = PICKLE,
+        serializer: Serializer = NPZ,
         outputs: Sequence[str] = (),
         stop_after_checkpoints: int | None = None,
+        checkpoint_seconds: float = 60.0,
     ) -> None:
         if not isinstance(path, (str, os.PathLike)) or str(path) == "":
             raise ValueError(f"path must be a folder path, got {path!r}")
         if not isinstance(record, Mapping):
             raise ValueError(f"record must be a mapping (the run's JSON-able config), got {type(record).__name__}")
         if not isinstance(serializer, Serializer):
-            raise ValueError(f"serializer must be a Serializer (PICKLE, TORCH), got {type(serializer).__name__}")
+            raise ValueError(f"serializer must be a Serializer (NPZ, TORCH), got {type(serializer).__name__}")
+        check_positive("checkpoint_seconds", checkpoint_seconds)
         if stop_after_checkpoints is not None and (isinstance(stop_after_checkpoints, bool) or not isinstance(
                 stop_after_checkpoints, int) or stop_after_checkpoints < 1):
             raise ValueError("stop_after_checkpoints must be a positive integer or None, "
@@ -488,6 +655,7 @@ class RunFolder:
         self.serializer = serializer
         self.outputs = tuple(str(o) for o in outputs)
         self.stop_after_checkpoints = stop_after_checkpoints
+        self.checkpoint_seconds = float(checkpoint_seconds)
         self.config_path = self.path / CONFIG_FILE
         self.summary_path = self.path / SUMMARY_FILE
         self.checkpoint_path = self.path / f"checkpoint.{serializer.suffix}"
@@ -499,6 +667,7 @@ class RunFolder:
         self._durable = False  # a checkpoint or summary exists: the folder is no longer ours to remove
         self._wall_before = 0.0
         self._t0 = time.perf_counter()
+        self._last_checkpoint_t = self._t0
         self._pending_clear = not resume  # --no-resume: the old run's files go at the first write, not before
         self._state = "new" if self._pending_clear else self._inspect()
         self._durable = self._state != "new"
@@ -517,7 +686,7 @@ class RunFolder:
         self._pending_clear = False
         if not self.path.is_dir():
             return
-        for name in (CONFIG_FILE, SUMMARY_FILE, self.checkpoint_path.name, *self.outputs):
+        for name in (CONFIG_FILE, SUMMARY_FILE, self.checkpoint_path.name, *LEGACY_CHECKPOINTS, *self.outputs):
             (self.path / name).unlink(missing_ok=True)
 
     def _inspect(self) -> str:
@@ -606,6 +775,19 @@ class RunFolder:
         """Seconds of wall time of the run: earlier sessions (up to their last checkpoint) plus this one."""
         return self._wall_before + (time.perf_counter() - self._t0)
 
+    def checkpoint_due(self) -> bool:
+        """Whether ``checkpoint_seconds`` of wall time passed since the last checkpoint (or the session's start).
+
+        A job asks at its safe points (an episode's end) besides its own step count, so that a killed run loses
+        at most about that much work however slow its steps are.
+
+        Returns
+        -------
+        bool
+            True when a checkpoint is due by wall time.
+        """
+        return time.perf_counter() - self._last_checkpoint_t >= self.checkpoint_seconds
+
     def save_checkpoint(self, state: Any) -> Path:
         """Write ``state`` (with the record and the wall time so far) as the folder's checkpoint, atomically.
 
@@ -632,6 +814,7 @@ class RunFolder:
         self._write(self.checkpoint_path,
                     lambda: atomic_write(self.checkpoint_path, lambda fh: self.serializer.dump(envelope, fh)))
         self._checkpoints += 1
+        self._last_checkpoint_t = time.perf_counter()
         self._durable = True
         self._state = "partial"
         if self.stop_after_checkpoints is not None and self._checkpoints >= self.stop_after_checkpoints:
@@ -670,7 +853,7 @@ class RunFolder:
                 raise ValueError(f"checkpoint {self.checkpoint_path} does not fit this run ({type(exc).__name__}: "
                                  f"{str(exc)[:120]}): rerun with --no-resume (resume=False)") from exc
         self._wall_before = float(envelope["wall_time_s"])
-        self._t0 = time.perf_counter()
+        self._t0 = self._last_checkpoint_t = time.perf_counter()
         self._checkpoints_before = int(envelope["checkpoints"])
         return envelope["state"]
 
@@ -703,6 +886,8 @@ class RunFolder:
         self._durable = True
         self._state = "done"
         self.checkpoint_path.unlink(missing_ok=True)
+        for name in LEGACY_CHECKPOINTS:
+            (self.path / name).unlink(missing_ok=True)
         return _resolved(stored, self.path)
 
     # -- clean-up on failure ----------------------------------------------------------------------------------

@@ -114,7 +114,7 @@ def _run_tabular(options: dict[str, Any], folder: Path) -> dict[str, Any]:
     from learned_mpc.tabular.training import config_from_options, train_tabular
     from mpc_bridge.envs.registry import find_env_spec, make_env
     from mpc_bridge.io import read_csv, write_csv
-    from mpc_bridge.runs import PICKLE, read_checkpoint
+    from mpc_bridge.runs import NPZ, read_checkpoint
 
     opts = TrainOptions(**options, out=Path(folder), progress=False, resume=True)
     config = config_from_options(opts)
@@ -127,9 +127,9 @@ def _run_tabular(options: dict[str, Any], folder: Path) -> dict[str, Any]:
         return train_tabular(opts)
     if path.is_file():
         log.load_csv_rows(read_csv(path))
-    ckpt = folder / f"checkpoint.{PICKLE.suffix}"
+    ckpt = folder / f"checkpoint.{NPZ.suffix}"
     if ckpt.is_file():  # resume: keep the rows up to the checkpoint's episode, measure it if it was missed
-        st = read_checkpoint(ckpt, PICKLE)["state"]
+        st = read_checkpoint(ckpt, NPZ)["state"]
         log.truncate(int(st["episode"]))
         if int(st["episode"]) % config.eval_every == 0 and (not log.rows or log.rows[-1]["episode"] < st["episode"]):
             log.measure(np.asarray(st["q"]), np.asarray(st["model"]["visited"], dtype=bool), step=st["total_steps"],

@@ -128,9 +128,9 @@ def gather(entries: Sequence[StoredRun], store: RunStore, *, study: str) -> tupl
                            "eval_return": float(r["eval_return_mean"]), "eval_return_std": float(r["eval_return_std"])}
                           for r in points]
                 status = "done"
-            except (OSError, KeyError, ValueError) as exc:
+            except (OSError, KeyError, ValueError, TypeError) as exc:  # TypeError: a short row's None
                 status, error, points = "failed", f"done, but {path} is unreadable ({exc})", []
-        elif state in ("failed", "foreign"):
+        elif state in ("failed", "foreign", "damaged"):
             status, error = "failed", store.failure(run) or "failed"
         runs.append({**run.tags, "study": study, **tags, "status": status, "folder": str(run.folder), "error": error,
                      "_run": run, "_points": points})

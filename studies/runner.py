@@ -363,6 +363,37 @@ def _restore_task(options: dict[str, Any], folder: str) -> dict[str, Any]:
             "replaced": (run.folder / SUMMARY_FILE).read_bytes() != before}
 
 
+def _verified_state(store: RunStore, run: StoredRun, log: Callable[[str], None]) -> str:
+    """The run's state after :meth:`studies.store.RunStore.verify`: a damaged done run is repaired (its bad files
+    set aside, one line logged) and is then new (recomputed in this call) or, with only weights damaged, done."""
+    st = store.state(run)
+    if st == "foreign" and (line := store.restore_record(run)) is not None:
+        log(line)
+        st = store.state(run)
+    if st == "done":
+        damage = store.verify(run)
+        if damage is not None:
+            log(store.repair(damage))
+            st = store.state(run)
+    return st
+
+
+def _check_checkpoints(store: RunStore, run: StoredRun, log: Callable[[str], None]) -> None:
+    """Set aside a checkpoint of a run to do that is cut short, corrupt or would run code when read (one line):
+    the run then starts afresh in this call instead of failing on it at every call."""
+    from mpc_bridge.runs import check_run_file
+
+    for ckpt in sorted(run.folder.glob("checkpoint.*")):
+        if not ckpt.is_file() or ckpt.suffix not in (".pt", ".npz"):
+            continue
+        reason = check_run_file(ckpt)
+        if reason is None:
+            continue
+        aside = store.aside(run)
+        os.replace(ckpt, aside / ckpt.name)
+        log(f"damaged checkpoint of run {run.name}: {ckpt.name} {reason}; set aside in {aside}, the run starts afresh")
+
+
 def execute_runs(
     specs: Sequence[RunSpec],
     store: RunStore | str | os.PathLike,
@@ -418,7 +449,7 @@ def execute_runs(
     failures: dict[str, str] = {}
     pending: list[StoredRun] = []
     for run in entries.values():
-        st = store.state(run)
+        st = _verified_state(store, run, log)
         if st == "done":
             continue
         if st == "foreign":
@@ -435,7 +466,7 @@ def execute_runs(
     for run in pending:  # grows: a needed run that is not done is run first, in this call
         reads.append([(store.entry(spec), outputs) for spec, outputs in job_kind(run.kind).required(run.options)])
         for dep, _ in reads[-1]:
-            if dep.identity not in where and store.state(dep) not in ("done", "foreign"):
+            if dep.identity not in where and _verified_state(store, dep, log) not in ("done", "foreign"):
                 where[dep.identity] = len(pending)
                 pending.append(dep)
     if len(pending) > asked:
@@ -472,6 +503,7 @@ def execute_runs(
             "checked against its stored CSVs")
     for run in pending:
         store.claim(run)
+        _check_checkpoints(store, run, log)
     finished = [0]
 
     def done(index: int, error: str | None, summary: Any) -> None:
@@ -742,12 +774,29 @@ def run_study(
         "runs": [{"identity": e.identity, "folder": os.path.relpath(e.folder, folder), "kind": e.kind, **e.tags}
                  for e in entries]})
     if report_only:
+        damaged = _verify_all(store, entries, log, "left out of this report: rerun without --report-only to "
+                              "recompute it")
         done = sum(store.state(e) == "done" for e in entries)
-        log(f"report only: {done} of {len(entries)} runs done; nothing run")
+        log(f"report only: {done} of {len(entries)} runs done" + (f" ({damaged} damaged)" if damaged else "")
+            + "; nothing run")
     else:
         execute_runs([s for s, e in zip(specs, entries) if chosen(e)], store, workers=workers or os.cpu_count() or 1,
                      backend=backend, address=address, log=log, replace_unreproducible=replace_unreproducible)
+        _verify_all(store, entries, log, "not run in this call (--envs): left out of this report")
     failed = write_report(study, entries, store, folder, development=development)
+    log(f"report written to {folder / 'summary.md'}")
     if failed:
         raise RunsFailed(folder, failed)
     return folder
+
+
+def _verify_all(store: RunStore, entries: Sequence[StoredRun], log: Callable[[str], None], why: str) -> int:
+    """Verify every done run a report reads (each once per store object); log one line per damaged run, which the
+    report then names as failed. Returns how many are damaged."""
+    damaged = 0
+    for run in {e.identity: e for e in entries}.values():
+        damage = store.verify(run) if store.state(run) == "done" else None
+        if damage is not None:
+            damaged += 1
+            log(f"{damage.line()}; {why}")
+    return damaged

@@ -10,7 +10,20 @@ before the job starts, plus whatever the job writes. A run is:
 - ``"partial"`` when it started and did not finish (the job resumes its own checkpoint);
 - ``"foreign"`` when the folder's ``job.json`` records another identity, or is missing from a folder that has
   files: such a folder is never reused as this run;
+- ``"damaged"`` when it is done but :meth:`RunStore.verify` found a file of it missing, cut short or malformed
+  (this store object remembers it until the run is repaired);
 - ``"new"`` otherwise.
+
+Integrity: a done run's ``manifest.json`` records the sha256 and size of each of its files (written atomically
+right after ``summary.json``). Every study call verifies each run it reports or reads (:meth:`RunStore.verify`):
+a missing file, or one whose bytes differ from the manifest, damages the run. A run done before manifests existed
+(a legacy run) has its files checked by their form instead (:func:`mpc_bridge.runs.check_run_file`: CSV rows as
+long as the header, numbers in ``eval.csv``, JSON that parses, whole zip archives, ``.pt`` that loads as data;
+``eval.csv`` and the files its summary lists must be there) and, if they pass, its manifest is recorded then.
+:meth:`RunStore.repair` sets the damaged files aside under ``root/.damaged/`` (nothing is deleted): a damaged CSV
+or JSON file makes the whole run new again (the runner recomputes it in the same call); any other file (weights)
+is only set aside, and recomputed when a run reads it, checked against the run's CSVs
+(:meth:`RunStore.restore_output`), as the weights a committed store never holds.
 """
 
 from __future__ import annotations
@@ -18,21 +31,29 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mpc_bridge.io import read_json, write_json
+from mpc_bridge.io import _jsonable, file_sha256, read_json, write_json
 from mpc_bridge.machine import machine_info
-from mpc_bridge.runs import portable_summary, read_summary, reference_workload_ms
+from mpc_bridge.runs import check_run_file, portable_summary, read_summary, reference_workload_ms
 from studies.jobs import canonical_options, job_kind
 from studies.spec import RunSpec
 
-__all__ = ["RunStore", "StoredRun", "identity", "STATES", "LOCK_FILE"]
+__all__ = ["RunStore", "StoredRun", "Damage", "identity", "STATES", "LOCK_FILE", "MANIFEST_FILE", "DAMAGED_FOLDER"]
 
-STATES = ("new", "partial", "done", "failed", "foreign")
+STATES = ("new", "partial", "done", "failed", "foreign", "damaged")
 JOB_FILE, FAILED_FILE, SUMMARY_FILE, LOCK_FILE = "job.json", "failed.json", "summary.json", ".lock"
+MANIFEST_FILE = "manifest.json"
+"""A done run's checksums: ``{"format": 1, "files": {name: {"sha256": hex, "bytes": n}}}``."""
+MANIFEST_FORMAT = 1
+DAMAGED_FOLDER = ".damaged"
+"""Folder of the store where :meth:`RunStore.repair` sets damaged files aside (``<run folder>/<UTC time>/``)."""
+DATA_SUFFIXES = (".csv", ".json")
+"""A damaged file with one of these suffixes (the run's record and tables) makes the whole run be recomputed."""
 LABEL_TAGS = ("method",)
 """Tags a :class:`RunSpec` may set over the ones its options give (the row's label); others only add."""
 
@@ -84,6 +105,41 @@ class StoredRun:
         return f"{env}{self.tags.get('method', self.kind)} seed={self.tags.get('seed', '?')} ({self.folder.name})"
 
 
+@dataclass(frozen=True)
+class Damage:
+    """What :meth:`RunStore.verify` found wrong with a done run."""
+
+    run: StoredRun
+    """The run."""
+    files: tuple[tuple[str, str], ...]
+    """``(file name, what is wrong)`` for each damaged file, the first one first."""
+
+    @property
+    def data(self) -> bool:
+        """Whether a record or table file (:data:`DATA_SUFFIXES`) is damaged: the whole run is recomputed."""
+        return any(name.endswith(DATA_SUFFIXES) for name, _ in self.files)
+
+    def reason(self) -> str:
+        """``<file> <what is wrong>`` of the first damaged file (and how many more)."""
+        (name, why), more = self.files[0], len(self.files) - 1
+        return f"{name} {why}" + (f" (and {more} more file(s))" if more else "")
+
+    def line(self) -> str:
+        """One line: ``damaged run <name>: <file> <what is wrong>``."""
+        return f"damaged run {self.run.name}: {self.reason()}"
+
+
+def _manifest_names(folder: Path) -> list[str]:
+    """The files of a run folder that its manifest covers: all but locks, hidden files, failure notes,
+    checkpoints and the manifest itself."""
+    return sorted(p.name for p in folder.iterdir() if p.is_file() and not p.name.startswith(".")
+                  and p.name not in (MANIFEST_FILE, FAILED_FILE) and not p.name.startswith("checkpoint."))
+
+
+def _entry(path: Path) -> dict[str, Any]:
+    return {"sha256": file_sha256(path), "bytes": path.stat().st_size}
+
+
 def _is_done(folder: Path) -> bool:
     try:
         from mpc_bridge.runs import is_done
@@ -106,6 +162,8 @@ class RunStore:
         if root.exists() and not root.is_dir():
             raise ValueError(f"root {root} is a file; the run store needs a folder (pick another --out)")
         self.root = root
+        self._damaged: dict[str, Damage] = {}  # identity -> the damage verify found (until repaired)
+        self._verified: set[str] = set()  # identities verified whole in this object's lifetime
 
     def __repr__(self) -> str:
         return f"RunStore({str(self.root)!r})"
@@ -184,7 +242,7 @@ class RunStore:
         if recorded != run.identity:
             return "foreign"
         if _is_done(folder):
-            return "done"
+            return "damaged" if run.identity in self._damaged else "done"
         if (folder / FAILED_FILE).exists():
             return "failed"
         others = {p.name for p in folder.iterdir()} - {JOB_FILE, LOCK_FILE}
@@ -246,6 +304,204 @@ class RunStore:
         if not (run.folder / SUMMARY_FILE).exists():
             full = {**dict(summary or {}), "reference_ms": reference_workload_ms(), "machine": machine_info()}
             write_json(run.folder / SUMMARY_FILE, portable_summary(full, run.folder))
+        self.write_manifest(run)
+
+    # -- integrity ----------------------------------------------------------------------------------------------
+    def write_manifest(self, run: StoredRun, names: list[str] | None = None) -> None:
+        """Record the checksums of the done run's files in ``manifest.json`` (atomically).
+
+        Parameters
+        ----------
+        run : StoredRun
+            A run whose files are final.
+        names : list of str, optional
+            Update only these files' entries (others kept; a listed file that is absent is dropped); ``None``:
+            every file of the folder, anew.
+        """
+        path = run.folder / MANIFEST_FILE
+        files: dict[str, Any] = {}
+        if names is not None:
+            old = self._read_manifest(run)
+            files = dict(old) if old is not None else {}
+        for name in (_manifest_names(run.folder) if names is None else names):
+            file = run.folder / name
+            if file.is_file():
+                files[name] = _entry(file)
+            else:
+                files.pop(name, None)
+        write_json(path, {"format": MANIFEST_FORMAT, "files": files})
+        self._damaged.pop(run.identity, None)
+        self._verified.add(run.identity)
+
+    def _read_manifest(self, run: StoredRun) -> dict[str, Any] | None:
+        """The manifest's ``files``; ``None`` when there is none or it cannot be read (checked as legacy)."""
+        try:
+            rec = read_json(run.folder / MANIFEST_FILE)
+        except (OSError, ValueError):
+            return None
+        files = rec.get("files") if isinstance(rec, dict) and rec.get("format") == MANIFEST_FORMAT else None
+        if not isinstance(files, dict) or not all(isinstance(v, dict) and isinstance(v.get("sha256"), str)
+                                                   for v in files.values()):
+            return None
+        return files
+
+    def _legacy_damage(self, run: StoredRun) -> list[tuple[str, str]]:
+        """The damage of a run without a (readable) manifest, judged by each file's form."""
+        folder = run.folder
+        bad = [(name, why) for name in _manifest_names(folder) if (why := check_run_file(folder / name)) is not None]
+        expected = {"eval.csv"}  # every tabulating kind writes it, and a report reads it
+        try:
+            summary = read_json(folder / SUMMARY_FILE)
+        except (OSError, ValueError):
+            summary = None
+        if not isinstance(summary, dict):
+            if not any(name == SUMMARY_FILE for name, _ in bad):
+                bad.insert(0, (SUMMARY_FILE, "is not a JSON object"))
+        elif isinstance(summary.get("files"), dict):
+            expected |= {os.path.basename(str(v)) for v in summary["files"].values() if isinstance(v, str)}
+        bad += [(name, "is missing") for name in sorted(expected)
+                if name.endswith(DATA_SUFFIXES) and not (folder / name).is_file()]
+        return bad
+
+    def verify(self, run: StoredRun) -> Damage | None:
+        """Check a done run's files against its manifest (a legacy run: by their form, then record its manifest).
+
+        A file the manifest lists that is missing, or whose size or sha256 differs, is damage; so is, for a run
+        without a manifest, a malformed file (:func:`mpc_bridge.runs.check_run_file`) or a missing ``eval.csv``
+        or file its summary lists. Missing weights (a file other than CSV or JSON) are no damage: a committed
+        store never holds them, and :meth:`restore_output` recomputes them when a run reads them. Cheap to call
+        again: a run found whole is not checked twice by one store object.
+
+        Parameters
+        ----------
+        run : StoredRun
+            The run (anything but a done run is left alone: ``None``).
+
+        Returns
+        -------
+        Damage or None
+            What is wrong (the run's :meth:`state` is then ``"damaged"``), ``None`` if it is whole.
+        """
+        if run.identity in self._verified or not run.folder.is_dir() or not _is_done(run.folder):
+            return None
+        if self.recorded_identity(run) != run.identity:
+            return None  # foreign: never this run's files
+        files = self._read_manifest(run)
+        bad: list[tuple[str, str]] = []
+        if files is None:
+            bad = self._legacy_damage(run)
+            if not bad:
+                self.write_manifest(run)  # legacy and whole: its manifest from now on
+                return None
+        else:
+            for name, rec in files.items():
+                path = run.folder / name
+                if not path.is_file():
+                    if name.endswith(DATA_SUFFIXES):
+                        bad.append((name, "is missing"))
+                    continue  # weights: recomputed when read (restore_output)
+                size = path.stat().st_size
+                if size != rec.get("bytes"):
+                    bad.append((name, f"has {size} bytes, its manifest records {rec.get('bytes')} (cut short or "
+                                      "changed)"))
+                elif file_sha256(path) != rec["sha256"]:
+                    bad.append((name, "does not match its manifest's sha256 (changed or corrupt)"))
+        if not bad:
+            self._verified.add(run.identity)
+            return None
+        bad.sort(key=lambda item: not item[0].endswith(DATA_SUFFIXES))  # the files that decide the repair first
+        damage = Damage(run, tuple(bad))
+        self._damaged[run.identity] = damage
+        return damage
+
+    def aside(self, run: StoredRun) -> Path:
+        """A new, empty folder ``root/.damaged/<run folder>/<UTC time>[-k]/`` to set a run's damaged files in.
+
+        Parameters
+        ----------
+        run : StoredRun
+            The run.
+
+        Returns
+        -------
+        pathlib.Path
+            The folder, made (never one used before: nothing set aside is overwritten).
+        """
+        base = self.root / DAMAGED_FOLDER / run.folder.name
+        base.mkdir(parents=True, exist_ok=True)
+        stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+        for k in range(10_000):
+            path = base / (stamp if k == 0 else f"{stamp}-{k}")
+            try:
+                path.mkdir()
+            except FileExistsError:
+                continue
+            return path
+        raise ValueError(f"cannot make a folder under {base} to set damaged files aside")
+
+    def restore_record(self, run: StoredRun) -> str | None:
+        """Rewrite a cut or corrupt ``job.json`` when the run's manifest proves what it held.
+
+        ``job.json`` is the store's own record of the run (kind, canonical options, identity), so its bytes
+        follow from the identity asked for; if their sha256 is the one the folder's manifest recorded, the folder
+        is this run's and the record is written again. Otherwise the folder stays ``"foreign"``.
+
+        Parameters
+        ----------
+        run : StoredRun
+            The run whose folder's ``job.json`` cannot be read.
+
+        Returns
+        -------
+        str or None
+            One line for the log when the record was rewritten, else ``None``.
+        """
+        if self.recorded_identity(run) != "corrupt":
+            return None
+        files = self._read_manifest(run)
+        entry = (files or {}).get(JOB_FILE)
+        text = json.dumps(_jsonable(self._record(run)), indent=2, sort_keys=True) + "\n"
+        if entry is None or hashlib.sha256(text.encode("utf-8")).hexdigest() != entry["sha256"]:
+            return None
+        write_json(run.folder / JOB_FILE, self._record(run))
+        return (f"damaged run {run.name}: {JOB_FILE} cannot be read; rewritten from the run's identity (its manifest's "
+                "sha256 matches)")
+
+    def repair(self, damage: Damage) -> str:
+        """Set a damaged run's bad files aside under :data:`DAMAGED_FOLDER` so that the runner recomputes them.
+
+        A damaged CSV or JSON file: every file of the run but ``job.json`` is moved aside, and the run is new
+        (the runner runs it in the same call). Only other files (weights): those are moved aside and the run
+        stays done; they are recomputed when a run reads them (:meth:`restore_output`).
+
+        Parameters
+        ----------
+        damage : Damage
+            What :meth:`verify` found.
+
+        Returns
+        -------
+        str
+            One line for the log: the damage, where the files went and what happens next.
+        """
+        run = damage.run
+        aside = self.aside(run)
+        if damage.data:
+            names = [p.name for p in run.folder.iterdir() if p.is_file() and p.name not in (JOB_FILE, LOCK_FILE)
+                     and not p.name.startswith(".")]
+            (run.folder / SUMMARY_FILE).replace(aside / SUMMARY_FILE)  # first: not done while files move
+            for name in names:
+                if (run.folder / name).is_file():
+                    os.replace(run.folder / name, aside / name)
+            next_step = "recomputed now"
+        else:
+            for name, _ in damage.files:
+                if (run.folder / name).is_file():
+                    os.replace(run.folder / name, aside / name)
+            next_step = "recomputed when a run reads it, checked against the run's CSVs"
+        self._damaged.pop(run.identity, None)
+        self._verified.discard(run.identity)
+        return f"{damage.line()}; set aside in {aside}, {next_step}"
 
     def record_failure(self, run: StoredRun, error: str) -> None:
         """Record a failed attempt in ``failed.json`` (a foreign folder is left untouched).
@@ -276,6 +532,9 @@ class RunStore:
         """
         if self.state(run) == "foreign":
             return self.foreign_reason(run)
+        if self.state(run) == "damaged":
+            return (f"damaged: {self._damaged[run.identity].reason()}; rerun the study (not --report-only) to "
+                    "recompute it")
         path = run.folder / FAILED_FILE
         if self.state(run) != "failed":
             return None
@@ -373,13 +632,17 @@ class RunStore:
                 differ = next((v for v in verify if (scratch / v).read_bytes() != (run.folder / v).read_bytes()), None)
                 if differ is None:
                     os.replace(scratch / name, target)
+                    if (run.folder / MANIFEST_FILE).is_file():
+                        self.write_manifest(run, [name])  # the recomputed bytes are the run's now
                 elif replace_unreproducible:
                     log(f"recomputing {run.name} did not reproduce its {differ} here (another machine or library "
                         "version): the recomputation replaces the stored run (its CSVs and summary too)")
                     files = sorted(f for f in scratch.iterdir() if f.is_file() and f.name != SUMMARY_FILE)
                     (run.folder / SUMMARY_FILE).unlink()  # not done while its files change: a report skips it
-                    for f in (*files, scratch / SUMMARY_FILE):
+                    for f in files:
                         os.replace(f, run.folder / f.name)
+                    os.replace(scratch / SUMMARY_FILE, run.folder / SUMMARY_FILE)
+                    self.write_manifest(run)
                 else:
                     raise ValueError(f"recomputing run {run.folder.name} did not reproduce its {differ} (another "
                                      f"machine or library version?); {name} is not restored: rerun with "

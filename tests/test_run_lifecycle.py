@@ -2,7 +2,6 @@
 
 import json
 import os
-import pickle
 
 import numpy as np
 import pytest
@@ -13,7 +12,7 @@ from learned_mpc.run import train
 from learned_mpc.tabular import train_tabular
 from learned_mpc.training import load_agent
 from mpc_bridge.io import read_csv, read_json
-from mpc_bridge.runs import PICKLE, TORCH, RunFolder, RunKilled, Serializer, first_difference, is_done, read_summary
+from mpc_bridge.runs import NPZ, TORCH, RunFolder, RunKilled, Serializer, first_difference, is_done, read_summary
 from studies.cli import main
 
 
@@ -56,7 +55,7 @@ def test_states_wall_time_across_sessions_and_the_done_marker(tmp_path, monkeypa
     assert folder.state() == "new" and not (tmp_path / "a").exists()  # nothing is made before the first write
     clock.t = 103.0
     folder.save_checkpoint({"k": 1})
-    assert folder.state() == "partial" and (tmp_path / "a" / "b" / "checkpoint.pkl").is_file()
+    assert folder.state() == "partial" and (tmp_path / "a" / "b" / "checkpoint.npz").is_file()
     assert read_json(tmp_path / "a" / "b" / "config.json") == record
     clock.t = 104.5  # killed here: the 1.5 s after the last checkpoint are lost, as with a real kill
     clock.t = 200.0
@@ -66,7 +65,7 @@ def test_states_wall_time_across_sessions_and_the_done_marker(tmp_path, monkeypa
     summary = again.finish({"final": 1.0, "never": float("nan")})
     assert summary["wall_time_s"] == 8.0  # 3 s of the first session + 5 s of the second
     assert summary["never"] is None  # strict JSON: NaN is written as null
-    assert not (tmp_path / "a" / "b" / "checkpoint.pkl").exists() and is_done(tmp_path / "a" / "b")
+    assert not (tmp_path / "a" / "b" / "checkpoint.npz").exists() and is_done(tmp_path / "a" / "b")
     assert read_summary(tmp_path / "a" / "b") == summary
     assert RunFolder(tmp_path / "a" / "b", record).state() == "done"
     fresh = RunFolder(tmp_path / "a" / "b", {"other": 1}, resume=False)
@@ -99,14 +98,14 @@ def test_a_finished_run_asked_for_more_steps_names_the_field(tmp_path):
 GARBAGE = b"P" + bytes(range(7, 70))
 
 
-@pytest.mark.parametrize("serializer", [PICKLE, TORCH], ids=["pickle", "torch"])
+@pytest.mark.parametrize("serializer", [NPZ, TORCH], ids=["npz", "torch"])
 @pytest.mark.parametrize("damage", ["empty", "truncated", "garbage", "not-a-checkpoint"])
 def test_a_damaged_checkpoint_is_named_with_the_way_out(tmp_path, serializer, damage):
     folder = RunFolder(tmp_path, {"x": 1}, serializer=serializer)
     path = folder.save_checkpoint({"weights": list(range(1000))})
     data = path.read_bytes()
     path.write_bytes({"empty": b"", "truncated": data[: len(data) // 2], "garbage": GARBAGE,
-                      "not-a-checkpoint": pickle.dumps([1, 2]) if serializer is PICKLE else b"PK\x03\x04"}[damage])
+                      "not-a-checkpoint": b"PK\x03\x04"}[damage])
     again = RunFolder(tmp_path, {"x": 1}, serializer=serializer)
     with pytest.raises(ValueError, match=rf"checkpoint {path}.*--no-resume") as err:
         again.load_checkpoint()
@@ -129,13 +128,13 @@ def _failing(exc):
         fh.write(b"half")
         raise exc
 
-    return Serializer("pkl", dump, pickle.load)
+    return Serializer("npz", dump, NPZ.load)
 
 
 def test_a_failed_first_checkpoint_leaves_no_folder(tmp_path):
     made = tmp_path / "new" / "run"
     folder = RunFolder(made, {"x": 1}, serializer=_failing(OSError(28, "No space left on device")))
-    with pytest.raises(ValueError, match=r"cannot write .*checkpoint.pkl \(No space left on device\)"):
+    with pytest.raises(ValueError, match=r"cannot write .*checkpoint.npz \(No space left on device\)"):
         with folder:
             folder.output("eval.csv").write_text("step\n")
             folder.save_checkpoint({})
@@ -182,7 +181,7 @@ def test_tabular_killed_then_resumed_equals_uninterrupted_and_wall_time_accumula
     assert rerun["final_eval_return"] == full["final_eval_return"]
     with pytest.raises(RunKilled):
         train(tab(tmp_path / "k"), stop_after_checkpoints=2)
-    ckpt = runs.read_checkpoint(tmp_path / "k" / "checkpoint.pkl", PICKLE)
+    ckpt = runs.read_checkpoint(tmp_path / "k" / "checkpoint.npz", NPZ)
     assert ckpt["state"]["episode"] == 20 and ckpt["checkpoints"] == 2
     seen = []
     resumed = train_tabular(tab(tmp_path / "k"), callback=lambda run, row: seen.append(row["episode"]))
@@ -220,8 +219,8 @@ def test_tabular_summary_uses_the_registry_threshold_and_the_metrics_module(tmp_
 def test_a_tabular_run_whose_first_checkpoint_fails_leaves_no_folder(tmp_path, monkeypatch):
     import learned_mpc.tabular.training as tabular_training
 
-    monkeypatch.setattr(tabular_training, "PICKLE", _failing(OSError(28, "No space left on device")))
-    with pytest.raises(ValueError, match=r"cannot write .*checkpoint.pkl \(No space left on device\)"):
+    monkeypatch.setattr(tabular_training, "NPZ", _failing(OSError(28, "No space left on device")))
+    with pytest.raises(ValueError, match=r"cannot write .*checkpoint.npz \(No space left on device\)"):
         train(tab(tmp_path / "x" / "y"))  # eval.csv, episodes.csv and config.json were written before it
     assert not (tmp_path / "x").exists()
 
@@ -229,13 +228,13 @@ def test_a_tabular_run_whose_first_checkpoint_fails_leaves_no_folder(tmp_path, m
 def test_a_damaged_tabular_checkpoint_gives_one_clear_line(tmp_path, capsys):
     with pytest.raises(RunKilled):
         train(tab(tmp_path / "c"), stop_after_checkpoints=1)
-    (tmp_path / "c" / "checkpoint.pkl").write_bytes(b"\x80\x05garbage")
+    (tmp_path / "c" / "checkpoint.npz").write_bytes(b"\x80\x05garbage")
     args = ["train", "--env", "CliffWalking-v1", "--algo", "dyna-mpc", "--horizon", "2", "--episodes", "30",
             "--seed", "101", "--set", "checkpoint_every=10", "--set", "n_planning=5", "--no-progress",
             "--out", str(tmp_path / "c")]
     assert main(args) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "checkpoint.pkl" in err and "--no-resume" in err
+    assert len(err.splitlines()) == 1 and "checkpoint.npz" in err and "--no-resume" in err
     assert main([*args, "--no-resume"]) == 0
     train(tab(tmp_path / "ref"))
     assert outputs(tmp_path / "c") == outputs(tmp_path / "ref")

@@ -77,30 +77,24 @@ def test_quick_then_full_reports_the_full_runs(tmp_path, capsys):
     assert len(list((tmp_path / "runs").iterdir())) == 4  # the quick runs are kept as runs of their own
 
 
-def test_corrupt_run_is_named_and_excluded(tmp_path):
+def test_a_corrupt_checkpoint_is_named_set_aside_and_its_run_recomputed(tmp_path):
     _study("test-corrupt", episodes=20, seeds=1)
-    folder = run_study("test-corrupt", out=tmp_path, workers=1)
+    folder = run_study("test-corrupt", out=tmp_path, workers=1, log=lambda s: None)
     first = (folder / "results.csv").read_bytes()
     store = RunStore(tmp_path / "runs")
     bad = store.entry(RunSpec("train", _train("dyna-mpc", 100, 20, 2))).folder
     # an unfinished run with a garbage checkpoint; its eval.csv (all 20 rows) is still there
     (bad / "summary.json").unlink()
-    (bad / "checkpoint.pkl").write_bytes(b"not a pickle")
-    with pytest.raises(RunsFailed) as exc:
-        run_study("test-corrupt", out=tmp_path, workers=1)
-    assert (bad / "eval.csv").exists()
-    assert len(exc.value.failed) == 1 and bad.name in next(iter(exc.value.failed))
-    summary = (folder / "summary.md").read_text()
-    failed_part = summary.split("## Failed runs")[1]
-    assert bad.name in failed_part and "checkpoint" in failed_part
-    assert "| dyna-mpc |" not in summary  # no table row from its partial eval.csv
-    rows = read_csv(folder / "results.csv")
-    assert {r["method"] for r in rows} == {"q-learning"} and len(rows) == 20
-    assert [r["status"] for r in read_csv(folder / "runs.csv")] == ["done", "failed"]
-    # Removing the folder (the way out the message gives) redoes the run, identically.
-    shutil.rmtree(bad)
-    run_study("test-corrupt", out=tmp_path, workers=1)
+    (bad / "checkpoint.npz").write_bytes(b"not a checkpoint")
+    lines = []
+    run_study("test-corrupt", out=tmp_path, workers=1, log=lines.append)  # no RunsFailed: recomputed
+    named = [line for line in lines if "checkpoint.npz" in line]
+    assert len(named) == 1 and named[0].startswith("damaged checkpoint of run") and bad.name in named[0]
+    assert "the run starts afresh" in named[0]
+    assert list((tmp_path / "runs" / ".damaged" / bad.name).glob("*/checkpoint.npz"))  # kept, not deleted
     assert (folder / "results.csv").read_bytes() == first
+    assert [r["status"] for r in read_csv(folder / "runs.csv")] == ["done", "done"]
+    assert lines[-1] == f"report written to {folder / 'summary.md'}"
 
 
 def test_runs_shared_between_studies_are_computed_once(tmp_path, capsys):

@@ -87,7 +87,8 @@ def test_folder_states(tmp_path):
     assert store.state(run) == "partial"
     store.finish(run, {"final": 1.0})
     summary = store.summary(run)
-    assert store.state(run) == "done" and summary.pop("reference_ms") > 0 and summary == {"final": 1.0}
+    assert store.state(run) == "done" and summary.pop("reference_ms") > 0 and summary.pop("machine")["cpu"]
+    assert summary == {"final": 1.0}
 
     other = store.entry(RunSpec("train", {**BASE, "seed": 101}))
     other.folder.mkdir()
@@ -147,7 +148,7 @@ def test_any_registered_job_kind_runs(tmp_path):
         failures = execute_runs(specs, store, workers=2, log=lambda s: None)
         echo, boom, echo2 = (store.entry(s) for s in specs)
         assert list(failures) == [boom.identity] and "RuntimeError: boom 7" in failures[boom.identity]
-        speed_unit = ("reference_ms",)  # the store adds the machine's speed unit to every summary
+        speed_unit = ("reference_ms", "machine")  # the store adds the machine and its speed unit
         assert {k: v for k, v in store.summary(echo).items() if k not in speed_unit} == {"sum": 3.0}
         assert {k: v for k, v in store.summary(echo2).items() if k not in speed_unit} == {"sum": 7.0}
         assert [r["eval_return_mean"] for r in read_csv(echo.folder / "eval.csv")] == ["1.0", "2.0"]
@@ -213,6 +214,8 @@ def test_restore_output_recomputes_missing_weights_and_checks_them_against_the_s
     # A committed store has each run's CSVs but no *.pt: the weights come back by recomputation, verified.
     import torch
 
+    from mpc_bridge.runs import load_torch
+
     spec = RunSpec("train", {"env_id": "CartPole-v1", "algo": "dqn-mpc", "horizon": 2, "steps": 300, "seed": 100,
                              "eval_every": 150, "eval_episodes": 1, "quick": True,
                              "overrides": {"hidden": [16], "model_hidden": [16], "batch_size": 16,
@@ -222,12 +225,12 @@ def test_restore_output_recomputes_missing_weights_and_checks_them_against_the_s
     with pytest.raises(ValueError, match=r"is not done .*state new"):
         store.restore_output(run, "agent.pt")
     assert execute_runs([spec], store, log=lambda s: None) == {}
-    weights = torch.load(run.folder / "agent.pt", weights_only=False)["agent"]
+    weights = load_torch(run.folder / "agent.pt")["agent"]
     (run.folder / "agent.pt").unlink()
     lines = []
     assert store.restore_output(run, "agent.pt", log=lines.append) == run.folder / "agent.pt"
     assert len(lines) == 1 and "recomputing agent.pt" in lines[0]
-    again = torch.load(run.folder / "agent.pt", weights_only=False)["agent"]
+    again = load_torch(run.folder / "agent.pt")["agent"]
     flat = [(k, v) for k, v in weights.items() if isinstance(v, dict)]
     assert flat and all(torch.equal(a, again[k][n]) for k, d in flat for n, a in d.items() if torch.is_tensor(a))
     assert store.restore_output(run, "agent.pt", log=lines.append) and len(lines) == 1  # there: nothing recomputed

@@ -10,8 +10,10 @@ Same seed, same rows.
 
 A run folder (lifecycle: :class:`mpc_bridge.runs.RunFolder`, shared with the deep loop) holds
 ``config.json``, ``eval.csv`` (``step, episode, eval_return_mean, eval_return_std`` and the cumulative
-compute), ``episodes.csv`` (``episode, step, return, length`` and the compute columns), ``checkpoint.pkl``
-while it runs and ``summary.json`` (the done marker, with ``wall_time_s`` over every session) once finished.
+compute), ``episodes.csv`` (``episode, step, return, length`` and the compute columns), ``checkpoint.npz``
+(data only: :data:`mpc_bridge.runs.NPZ`, read with ``allow_pickle=False``; every ``checkpoint_every`` episodes
+and at least once a minute) while it runs and ``summary.json`` (the done marker, with ``wall_time_s`` over every
+session) once finished.
 All writes are atomic; a finished folder is not rerun, and a killed run resumes from its last checkpoint with
 identical results.
 """
@@ -34,7 +36,7 @@ from mpc_bridge.evaluation import episode_seed
 from mpc_bridge.evaluation import evaluate as harness_evaluate
 from mpc_bridge.io import write_csv
 from mpc_bridge.metrics import first_hold
-from mpc_bridge.runs import PICKLE, RunFolder, eval_summary
+from mpc_bridge.runs import NPZ, RunFolder, eval_summary
 
 __all__ = [
     "TabularRun",
@@ -429,7 +431,7 @@ def train_tabular(options: TrainOptions, *, callback: Callable[[TabularRun, dict
                          f"--eval-every {episodes} or less, or more --episodes")
     # resolved settings first: a difference is reported by its resolved value (episodes=500, not episodes=null)
     record = {"episodes": episodes, "steps": steps, "config": config.to_dict(), "options": options.identity()}
-    folder = RunFolder(options.out, record, resume=options.resume, serializer=PICKLE, outputs=OUTPUTS,
+    folder = RunFolder(options.out, record, resume=options.resume, serializer=NPZ, outputs=OUTPUTS,
                        stop_after_checkpoints=stop_after_checkpoints)
     if folder.state() == "done":
         return folder.summary()
@@ -459,7 +461,8 @@ def _train(folder: RunFolder, run: TabularRun, options: TrainOptions, episodes: 
             before = run.total_steps
             row = run.run_episode(step_limit=steps)
             bar.update(1 if episodes is not None else run.total_steps - before)
-            if run.episode % run.config.checkpoint_every == 0 and not run.done(episodes, steps):
+            due = run.episode % run.config.checkpoint_every == 0 or folder.checkpoint_due()
+            if due and not run.done(episodes, steps):
                 write_csvs()
                 folder.save_checkpoint(run.state_dict())
             if callback is not None:
