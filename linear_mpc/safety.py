@@ -33,6 +33,11 @@ __all__ = ["SafetyFilter", "FilterResult", "SafeController"]
 
 FALLBACKS = (None, "backup")
 WARM_STARTS = ("plan", "solver")
+RETRIES = ("daqp", None)
+
+#: OSQP's iteration limit in the filter (unless ``solver_options`` sets one): a filter solve that has not converged
+#: by then is on a degenerate problem and is retried with DAQP (see :class:`SafetyFilter`, ``retry``).
+FILTER_OSQP_MAX_ITER = 500
 
 
 @dataclass
@@ -61,9 +66,11 @@ class FilterResult:
     backup_left : int
         How many inputs of the stored backup plan remain after this step.
     error : str or None
-        The failure message when ``status == "backup"``.
+        The failure message when ``status == "backup"`` (or of the first solver, when ``retried``).
     iterations : int or None
         Solver iterations (None for a backup step and where the solver does not report them).
+    retried : bool
+        The filter's backend stopped early and DAQP solved the same QP (see ``retry``).
     """
 
     u: np.ndarray
@@ -77,6 +84,7 @@ class FilterResult:
     backup_left: int
     error: str | None = None
     iterations: int | None = None
+    retried: bool = False
 
 
 def _real_vector(name: str, value: Any, size: int) -> np.ndarray:
@@ -138,6 +146,14 @@ class SafetyFilter:
         the shifted stored plan.
         ``warm_start`` : ``"plan"`` (default: OSQP starts from the shifted stored plan) or ``"solver"`` (from the
         backend's own last iterate; DAQP and CasADi always use their own warm start).
+        ``retry`` : ``"daqp"`` (default) or None. A filter that lets a policy push against the constraints rides
+        the boundary of its feasible set, where the safe plans have no interior and first-order solvers stall: on
+        a double integrator driven into its position bound (300 steps, N = 10) OSQP stopped early on 188 steps and
+        CasADi's proxqp plugin on 30, while DAQP and qpOASES (active-set) solved all. With ``"daqp"`` a solve that
+        stops early (or a marginal infeasibility, whose relaxed problem meets every bound) on ``"osqp"`` or
+        ``"casadi"`` is solved once more by DAQP's condensed active-set method on the same QP
+        (``FilterResult.retried``, counter ``retries``), and so are the next N solves before the backend is tried
+        again; OSQP then runs with ``max_iter`` 500 unless ``solver_options`` sets it.
 
     Attributes
     ----------
@@ -149,9 +165,9 @@ class SafetyFilter:
         ``(H, lo, hi)`` of the terminal set ``lo <= H x_N <= hi``.
     terminal_gain : numpy.ndarray or None
         The LQR gain ``K`` (``u = -K x``) of the invariant set (``terminal_set="invariant"`` only).
-    steps, interventions, backups : int
+    steps, interventions, backups, retries : int
         Counters since construction or :meth:`reset_counters`: filter calls, calls whose input differed from the
-        proposal, and backup steps.
+        proposal, backup steps and solves retried with DAQP.
 
     Raises
     ------
@@ -173,7 +189,7 @@ class SafetyFilter:
 
     _MPC_OPTIONS = ("dt", "continuous", "soft_x", "slack_weights", "x_ref", "constraints", "n_constraints",
                     "soft_constraints", "C", "D", "y_min", "y_max", "solver_options", "plugin", "dynamics_sparsity")
-    _OWN_OPTIONS = ("fallback", "tol", "plan_weight", "warm_start")
+    _OWN_OPTIONS = ("fallback", "tol", "plan_weight", "warm_start", "retry")
 
     def __init__(
         self,
@@ -200,6 +216,12 @@ class SafetyFilter:
         check_positive("plan_weight", w)
         warm = options.pop("warm_start", "plan")
         check_choice("warm_start", warm, WARM_STARTS)
+        retry = options.pop("retry", "daqp")
+        check_choice("retry", retry, RETRIES)
+        self.retry = None if solver == "daqp" else retry
+        if self.retry is not None:
+            options["solver_options"] = self._retry_settings(solver, options.get("solver_options"),
+                                                             options.get("plugin"))
         if terminal_set is not None and not isinstance(terminal_set, str | tuple | list):
             raise ValueError("terminal_set must be one of 'invariant', 'equality', a pair (H, h) or None, got "
                              f"{terminal_set!r}")
@@ -220,7 +242,7 @@ class SafetyFilter:
         self.terminal_gain: np.ndarray | None = getattr(mpc, "terminal_gain", None) if terminal_set == "invariant" \
             else None
         self._install_cost(options.get("solver_options"), options.get("plugin"))
-        self.steps = self.interventions = self.backups = 0
+        self.steps = self.interventions = self.backups = self.retries = 0
         self._backup: np.ndarray | None = None  # the stored plan's remaining inputs (k, m)
         self._xplan: np.ndarray | None = None  # its predicted states x_1.. (k+1, n) of the last solved plan
         self.last: FilterResult | None = None
@@ -236,6 +258,20 @@ class SafetyFilter:
         else:
             _, B, _ = as_discrete_model(model, options.get("dt"))
         return B.shape
+
+    @staticmethod
+    def _retry_settings(solver: str, so: Any, plugin: Any) -> Any:
+        """OSQP (direct or CasADi's osqp plugin) stops at :data:`FILTER_OSQP_MAX_ITER` unless told otherwise."""
+        if so is not None and not isinstance(so, dict):
+            return so  # a preset name: as given
+        so = dict(so or {})
+        if solver == "osqp":
+            so.setdefault("max_iter", FILTER_OSQP_MAX_ITER)
+        elif solver == "casadi" and plugin in (None, "osqp"):
+            inner = so.get("osqp")
+            if inner is None or isinstance(inner, dict):
+                so["osqp"] = {"max_iter": FILTER_OSQP_MAX_ITER, **(inner or {})}
+        return so or None
 
     @staticmethod
     def _weight(R: Any, m: int) -> np.ndarray:
@@ -269,7 +305,8 @@ class SafetyFilter:
         qp.const = 0.0
         qp.q_version += 1
         t0 = time.perf_counter()
-        self.mpc.backend = make_backend(self.solver, qp, solver_options, plugin)
+        backend = make_backend(self.solver, qp, solver_options, plugin)
+        self.mpc.backend = _RetryBackend(backend, qp, N) if self.retry == "daqp" else backend
         self.setup_time = self.mpc.setup_time + time.perf_counter() - t0
         self._wR = wR
 
@@ -355,10 +392,16 @@ class SafetyFilter:
         ubar = self._reference()
         self._set_cost(u_L, ubar)
         self._warm_start(x, ubar, u_L)
+        backend = self.mpc.backend
+        if isinstance(backend, _RetryBackend):
+            backend.retried = False
         try:
             res = self.mpc.solve(x, dynamics=dynamics, constraints=constraints)
         except MPCError as exc:
             return self._use_backup(exc, x, u_L, t0)
+        retried = isinstance(backend, _RetryBackend) and backend.retried
+        first_error = backend.first_status if retried else None
+        self.retries += int(retried)
         u0 = res.u[0]
         corr = float(np.linalg.norm(u0 - u_L))
         passed = corr <= self.tol * max(1.0, float(np.linalg.norm(u_L)))
@@ -370,8 +413,8 @@ class SafetyFilter:
         intervened = bool(np.any(applied != u_L))
         self._count(intervened, backup=False)
         out = FilterResult(applied.copy(), intervened, 0.0 if not intervened else float(np.linalg.norm(applied - u_L)),
-                           plan, res.x, "optimal", time.perf_counter() - t0, u_L, self.N - 1,
-                           iterations=res.iterations)
+                           plan, res.x, "optimal", time.perf_counter() - t0, u_L, self.N - 1, error=first_error,
+                           iterations=res.iterations, retried=retried)
         self.last = out
         return out
 
@@ -425,8 +468,8 @@ class SafetyFilter:
         self.last = None
 
     def reset_counters(self) -> None:
-        """Set ``steps``, ``interventions`` and ``backups`` to zero."""
-        self.steps = self.interventions = self.backups = 0
+        """Set ``steps``, ``interventions``, ``backups`` and ``retries`` to zero."""
+        self.steps = self.interventions = self.backups = self.retries = 0
 
     @property
     def backup_plan(self) -> np.ndarray | None:
@@ -456,6 +499,64 @@ class SafetyFilter:
     def __repr__(self) -> str:
         return (f"SafetyFilter(n={self.n}, m={self.m}, horizon={self.N}, terminal_set={self.terminal_set!r}, "
                 f"solver={self.solver!r}, fallback={self.fallback!r})")
+
+
+class _RetryBackend:
+    """A backend that hands the solves its backend stops early on (or finds infeasible) to DAQP, on the same QP.
+
+    After the primary backend stalls, the next ``hold`` solves go to DAQP directly (a filter that rides the
+    boundary of its feasible set stays there for a while, and each stalled OSQP solve costs its iteration limit
+    twice plus a fresh set-up); then the primary backend is tried again.
+
+    Parameters
+    ----------
+    primary : OSQPBackend or CasadiBackend
+        The filter's own backend.
+    qp : QPData
+        The shared problem data (DAQP's condensed backend is set up on it at the first retry).
+    hold : int
+        Solves that go to DAQP directly after a stall.
+    """
+
+    def __init__(self, primary: Any, qp: Any, hold: int) -> None:
+        self.primary, self.qp, self.hold = primary, qp, int(hold)
+        self.name = getattr(primary, "name", "")
+        self.secondary: Any = None
+        self.retried = False
+        self.first_status = ""
+        self._skip = 0
+
+    def _daqp(self):
+        if self.secondary is None:
+            self.secondary = make_backend("daqp", self.qp)
+        return self.secondary.solve()
+
+    def solve(self):
+        """The primary backend's outcome when optimal, else DAQP's on the same data (``retried`` is set)."""
+        if self._skip > 0:
+            self._skip -= 1
+            out = self._daqp()
+            if out.kind == "optimal":
+                self.retried = True
+                self.first_status = f"solved by daqp ({self.name} stalled on a recent step)"
+                return out
+        out = self.primary.solve()
+        if out.kind == "optimal":
+            return out
+        second = self._daqp()
+        if second.kind == "optimal":
+            self.retried = True
+            self.first_status = f"{self.name} stopped with status {out.status!r}; solved by daqp"
+            self._skip = self.hold
+            return second
+        return out if out.kind == "infeasible" else second
+
+    def reset(self) -> None:
+        """Reset both backends and go back to the primary one."""
+        self._skip = 0
+        self.primary.reset()
+        if self.secondary is not None:
+            self.secondary.reset()
 
 
 class SafeController:
