@@ -48,16 +48,29 @@ import numpy as np
 
 from mpc_bridge.checks import check_choice, check_positive
 from mpc_bridge.envs import env_spec, make_env
-from mpc_bridge.envs.registry import find_env_spec, register_env_spec
+from mpc_bridge.envs.registry import register_env_spec
 from mpc_bridge.io import atomic_write, atomic_write_text, read_csv, read_json, write_csv
 from studies.jobs import EVAL_COLUMNS, register_job
+from studies.plant_controllers import (
+    ROLES,
+    HoldOnFailure,
+    ProcessNoise,
+    identified_controller,
+    learned_controller,
+    learner_transitions,
+    learners,
+    make_setting_env,
+    methods,
+    plant_of,
+    true_controller,
+)
 from studies.spec import REPORT_SEED_MIN, RunSpec, Study, dqn_exploration, register_study
 
 __all__ = [
     "STUDY", "build", "FULL", "QUICK", "SETTINGS", "QUICK_SETTINGS", "Setting", "ProcessNoise", "make_setting_env",
-    "setting_env_id", "learner_transitions", "true_controller", "identified_controller", "learned_controller",
-    "TRUE_CONTROLLERS", "IDENTIFIERS", "LEARNERS", "RESULT_COLUMNS", "main_command", "evaluate_in_setting",
-    "HoldOnFailure", "AffineMPC", "train_options",
+    "setting_env_id", "register_setting_env", "learner_transitions", "true_controller", "identified_controller",
+    "learned_controller", "RESULT_COLUMNS", "main_command", "evaluate_in_setting", "HoldOnFailure", "train_options",
+    "report", "grid",
 ]
 
 STUDY_NAME = "classical-vs-learned"
@@ -77,11 +90,6 @@ EPISODE_COLUMNS = ("env", "method", "kind", "mismatch", "samples_used", "seed", 
 """Columns of ``episodes.csv``: one row per evaluation episode; ``reference_ms`` is its run's speed unit."""
 LEARNING_STARTS = 1000
 """The tuned and paper presets' ``learning_starts`` for every env here: the learner's first 1000 actions are uniform."""
-
-
-def _seed(*parts: int) -> int:
-    """The seed rule of :mod:`learned_mpc.training` (``SeedSequence(parts)``, first 32-bit word)."""
-    return int(np.random.SeedSequence([int(p) for p in parts]).generate_state(1)[0])
 
 
 # ------------------------------------------------------------------------------------------------ settings
@@ -125,93 +133,22 @@ QUICK_SETTINGS: dict[str, tuple[Setting, ...]] = {
 }
 """The ``--quick`` preset's levels: nominal and the strongest."""
 
-NOISE_INDEX = {"pendulum": (1,), "cartpole": (1, 3)}
-"""Which state components the process noise perturbs, per env family (the velocities)."""
-
-
-class ProcessNoise(gym.Wrapper):
-    """Add Gaussian noise of std ``std`` to the velocity states of the env's internal state after every step.
-
-    For envs whose ``unwrapped.state`` is the physical state (CartPole: ``x, x_dot, theta, theta_dot``;
-    Pendulum: ``theta, theta_dot``); the observation is rebuilt from the perturbed state. Seeded by ``reset(seed=)``.
-
-    Parameters
-    ----------
-    env : gymnasium.Env
-        A CartPole or Pendulum env (its registered family names the velocity components).
-    std : float
-        Noise std (> 0), in the state's units (m/s, rad/s).
-    """
-
-    def __init__(self, env: gym.Env, std: float) -> None:
-        super().__init__(env)
-        check_positive("std", std)
-        spec = find_env_spec(env.spec.id) if env.spec is not None else None
-        family = None if spec is None else spec.family
-        if family not in NOISE_INDEX:
-            raise ValueError(f"process noise is defined for the families {sorted(NOISE_INDEX)}, got env "
-                             f"{getattr(env.spec, 'id', env)} of family {family!r}")
-        self.std, self.index = float(std), list(NOISE_INDEX[family])
-        self.rng = np.random.default_rng(0)
-
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
-        """Reset the env (and reseed the noise from ``seed``)."""
-        if seed is not None:
-            self.rng = np.random.default_rng([int(seed), 0x5EED])
-        return self.env.reset(seed=seed, options=options)
-
-    def step(self, action: Any) -> Any:
-        """Step, then perturb the velocities of the internal state."""
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        base = self.env.unwrapped
-        state = np.array(base.state, dtype=float)
-        state[self.index] += self.std * self.rng.normal(size=len(self.index))
-        base.state = state
-        obs = base._get_obs() if hasattr(base, "_get_obs") else np.array(state, dtype=np.asarray(obs).dtype)
-        return obs, reward, terminated, truncated, info
-
-
-def make_setting_env(env_id: str, factors: Mapping[str, float] | None = None, noise: float = 0.0,
-                     **make_kwargs: Any) -> gym.Env:
-    """The env ``env_id`` at a mismatch setting: made, scaled (``env_spec(id).scale``), with process noise.
-
-    Parameters
-    ----------
-    env_id : str
-        A registered id.
-    factors : mapping, optional
-        Scale factors (none: nominal).
-    noise : float, default 0.0
-        Process-noise std (0: none).
-    **make_kwargs
-        Keyword arguments of the env (e.g. ``action_mode="velocity"`` for the UAV).
-
-    Returns
-    -------
-    gymnasium.Env
-    """
-    env = make_env(env_id, **make_kwargs)
-    if factors:
-        env = env_spec(env_id).scale(env, **dict(factors))
-    if noise:
-        env = ProcessNoise(env, noise)
-    return env
-
-
 def setting_env_id(env_id: str) -> str:
     """The gymnasium id ``cvl/<name>`` that builds ``env_id`` at a setting (``base_id``, ``factors``, ``noise``
-    kwargs): what the learners of a mismatched setting train on. Registered on import of this module.
+    kwargs): what the learners of a mismatched setting train on. Registered on import of this module for the
+    built-in envs, and for any other env with a plant when a setting of it is first used
+    (:func:`register_setting_env`).
 
     Parameters
     ----------
     env_id : str
-        One of the study's envs.
+        An env with a plant (``module:Id`` spellings give ``cvl/Id``).
 
     Returns
     -------
     str
     """
-    return "cvl/" + env_id.split("/")[-1]
+    return "cvl/" + env_id.split(":")[-1].split("/")[-1]
 
 
 def _make_in_setting(base_id: str, factors: Mapping[str, float] | None = None, noise: float = 0.0,
@@ -219,516 +156,29 @@ def _make_in_setting(base_id: str, factors: Mapping[str, float] | None = None, n
     return make_setting_env(base_id, factors, noise, **kwargs)
 
 
-def _register_setting_envs() -> None:
-    for env_id in ENVS:
-        new = setting_env_id(env_id)
-        spec = dataclasses.replace(env_spec(env_id), id=new,
-                                   notes=f"{env_id} at a mismatch setting (classical-vs-learned): gymnasium.make("
-                                         f"'{new}', base_id='{env_id}', factors=..., noise=...)")
-        register_env_spec(spec, entry_point=_make_in_setting, replace=True)
-
-
-_register_setting_envs()
-
-
-# --------------------------------------------------------------------------------------- per-env adapters
-def _uav_config() -> Any:
-    from mpc_bridge.envs.uav_config import UAVConfig
-
-    return UAVConfig(action_mode="velocity")
-
-
-def _classical_kwargs(env_id: str) -> dict[str, Any]:
-    return {"action_mode": "velocity"} if env_id == UAV else {}
-
-
-def _episode_options(env_id: str, episodes: int) -> Any:
-    """UAV: the fixed evaluation scenarios 0..episodes-1 (SPEC 6); others: the env's own reset."""
-    return [{"scenario": k} for k in range(episodes)] if env_id == UAV else None
-
-
-def _state_and_input(env_id: str) -> tuple[Callable[[Any], np.ndarray], Callable[[Any], np.ndarray]]:
-    """``(obs -> identification state, env action -> controller input)`` of an env's classical side."""
-    if env_id == PENDULUM:
-        from mpc_bridge.dynamics import pendulum
-
-        return pendulum.obs_to_state, lambda a: np.asarray(a, dtype=float).reshape(1)
-    if env_id in (CARTPOLE, CARTPOLE_C):
-        from mpc_bridge.dynamics import cartpole
-
-        if env_id == CARTPOLE:  # the controller's command: +-10 N (the env's own force_mag may be scaled)
-            force = cartpole.FORCE_MAG
-            return cartpole.obs_to_state, lambda a: np.array([force if int(a) == 1 else -force])
-        return cartpole.obs_to_state, lambda a: np.asarray(a, dtype=float).reshape(1)
-    from mpc_bridge.envs.uav import positions_from_obs
-
-    config = _uav_config()
-    return (lambda obs: positions_from_obs(obs, config)[0],
-            lambda a: config.v_max * np.clip(np.asarray(a, dtype=float).reshape(3), -1.0, 1.0))
-
-
-def _delta_wrap(env_id: str) -> Callable[[np.ndarray], np.ndarray]:
-    if env_id == PENDULUM:
-        from mpc_bridge.dynamics import pendulum
-
-        def wrap(d: np.ndarray) -> np.ndarray:
-            d = d.copy()
-            d[..., 0] = pendulum.angle_normalize(d[..., 0])
-            return d
-
-        return wrap
-    return lambda d: d
-
-
-def learner_transitions(env_id: str, steps: int, seed: int, factors: Mapping[str, float] | None = None,
-                        noise: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``steps`` transitions collected as a learner of seed ``seed`` collects its first ``learning_starts`` ones.
-
-    Episode ``e`` resets with ``SeedSequence([seed, 0, e])``; actions are uniform draws from the generator
-    ``SeedSequence([seed, 4])`` (``integers(n)`` for Discrete, ``uniform(low, high)`` for Box), exactly as
-    :mod:`learned_mpc.training` before learning starts. The UAV flies velocity mode (the classical action space).
+def register_setting_env(env_id: str) -> str:
+    """Register :func:`setting_env_id` of ``env_id`` (its spec the base env's, plant included); idempotent.
 
     Parameters
     ----------
     env_id : str
-        One of the study's envs.
-    steps : int
-        Number of transitions.
-    seed : int
-        The learner's run seed.
-    factors, noise
-        The mismatch setting (see :func:`make_setting_env`).
+        An env with a spec.
 
     Returns
     -------
-    X, U, X_next : numpy.ndarray
-        Identification states, controller inputs and next states (Pendulum: ``(theta, theta_dot)`` with the
-        angle change wrapped, so ``X_next - X`` is the true change).
+    str
+        The setting env id.
     """
-    check_positive("steps", steps, integer=True)
-    env = make_setting_env(env_id, factors, noise, **_classical_kwargs(env_id))
-    to_state, to_input = _state_and_input(env_id)
-    wrap = _delta_wrap(env_id)
-    rng = np.random.default_rng(_seed(seed, 4))
-    space = env.action_space
-    X, U, Xn = [], [], []
-    episode = 0
-    try:
-        while len(X) < steps:
-            obs, _ = env.reset(seed=_seed(seed, 0, episode))
-            done = False
-            while not done and len(X) < steps:
-                if isinstance(space, gym.spaces.Discrete):
-                    action: Any = int(rng.integers(space.n))
-                else:
-                    action = rng.uniform(space.low.astype(np.float64), space.high.astype(np.float64))
-                nxt, _, terminated, truncated, _ = env.step(action)
-                x, x2 = to_state(obs), to_state(nxt)
-                X.append(x)
-                U.append(to_input(action))
-                Xn.append(x + wrap(x2 - x))
-                obs = nxt
-                done = terminated or truncated
-            episode += 1
-    finally:
-        env.close()
-    return np.array(X, dtype=float), np.array(U, dtype=float), np.array(Xn, dtype=float)
-
-
-# ------------------------------------------------------------------------------------ true-model controllers
-def _cartpole_weights() -> tuple[np.ndarray, np.ndarray, int]:
-    from studies.baselines.cartpole import CartPoleMPCSettings
-
-    s = CartPoleMPCSettings()
-    return np.diag(np.asarray(s.state_weights, dtype=float)), np.array([[s.input_weight]]), s.horizon
-
-
-def _cartpole_action_map(env_id: str) -> Any:
-    from mpc_bridge.adapters import BangBang, ClipToBox
-
-    return BangBang() if env_id == CARTPOLE else ClipToBox([-10.0], [10.0], dtype=np.float32)
-
-
-def _cartpole_nonlinear(env_id: str, kind: str, f: Any, A: np.ndarray, B: np.ndarray) -> Any:
-    """SL-MPC or NMPC (``kind``) on the CartPole model ``f`` with the LinearMPC's weights and a DARE terminal."""
-    from linear_mpc import NonlinearMPC, SuccessiveLinearizationMPC
-    from linear_mpc.mpc import dare_terminal
-    from mpc_bridge.adapters import PolicyController
-    from mpc_bridge.dynamics import cartpole
-
-    G, E, N = _cartpole_weights()
-    P = dare_terminal(A, B, G, E)
-    if kind == "slmpc":
-        mpc = SuccessiveLinearizationMPC(f, G, E, N, P, n=4, m=1, u_min=-10.0, u_max=10.0, fallback="shift")
-    else:
-        mpc = NonlinearMPC(f, G, E, N, P, n=4, m=1, u_min=-10.0, u_max=10.0)
-    return PolicyController(mpc, obs_to_state=cartpole.obs_to_state, action_map=_cartpole_action_map(env_id))
-
-
-def _true_cartpole(kind: str) -> Callable[[str, gym.Env], Any]:
-    def build(env_id: str, env: gym.Env) -> Any:
-        from mpc_bridge.dynamics import cartpole
-        from studies.baselines.cartpole import make_cartpole_mpc
-
-        if kind == "linear":  # DAQP, as the identified LinearMPC: equal solvers for a fair compute column
-            from studies.baselines.cartpole import CartPoleMPCSettings
-
-            return make_cartpole_mpc(CartPoleMPCSettings(solver="daqp"), env_id=env_id)
-        A, B = cartpole.linearize()
-        return _cartpole_nonlinear(env_id, kind, lambda x, u: cartpole.step(x, u), A, B)
-
-    return build
-
-
-def _true_pendulum(kind: str) -> Callable[[str, gym.Env], Any]:
-    def build(env_id: str, env: gym.Env) -> Any:
-        from studies.baselines import pendulum as p
-
-        if kind == "linear":  # DAQP, as the identified LinearMPC
-            return p.make_upright_mpc(p.PendulumMPCSettings(solver="daqp"), horizon=20)
-        return p.make_swingup_slmpc() if kind == "slmpc" else p.make_swingup_nmpc()
-
-    return build
-
-
-def _true_uav(env_id: str, env: gym.Env) -> Any:
-    from studies.baselines.uav import UAVKeepOutMPC
-
-    # Built on the nominal config (the env is scaled only after this, see evaluate_in_setting): the controller's model
-    # keeps the nominal speeds; the scenario predictor reads the nominal obstacle path.
-    return UAVKeepOutMPC(config=_uav_config(), env=env)
-
-
-TRUE_CONTROLLERS: dict[str, dict[str, Callable[[str, gym.Env], Any]]] = {
-    PENDULUM: {"LinearMPC (true lin.)": _true_pendulum("linear"), "SL-MPC (true)": _true_pendulum("slmpc"),
-               "NMPC (true)": _true_pendulum("nmpc")},
-    CARTPOLE: {"LinearMPC (true lin.)": _true_cartpole("linear"), "SL-MPC (true)": _true_cartpole("slmpc"),
-               "NMPC (true)": _true_cartpole("nmpc")},
-    CARTPOLE_C: {"LinearMPC (true lin.)": _true_cartpole("linear"), "SL-MPC (true)": _true_cartpole("slmpc"),
-                 "NMPC (true)": _true_cartpole("nmpc")},
-    UAV: {"LinearMPC keep-out (true)": _true_uav},
-}
-"""Env -> label -> ``build(env_id, env) -> Controller`` on the nominal model."""
-
-
-def true_controller(env_id: str, name: str, env: gym.Env) -> Any:
-    """The true-model controller ``name`` of ``env_id`` (see :data:`TRUE_CONTROLLERS`).
-
-    Parameters
-    ----------
-    env_id : str
-        Env id.
-    name : str
-        Controller label.
-    env : gymnasium.Env
-        The (still nominal) env it will control (the UAV's scenario predictor reads it).
-
-    Returns
-    -------
-    Controller
-    """
-    check_choice("env_id", env_id, sorted(TRUE_CONTROLLERS))
-    check_choice(f"controller of {env_id}", name, sorted(TRUE_CONTROLLERS[env_id]))
-    return TRUE_CONTROLLERS[env_id][name](env_id, env)
-
-
-# -------------------------------------------------------------------------------------- identified controllers
-IDENTIFIERS: dict[str, tuple[str, ...]] = {
-    PENDULUM: ("LinearMPC (LS id.)", "NMPC (SINDy id.)"),
-    CARTPOLE: ("LinearMPC (LS id.)", "NMPC (SINDy id.)"),
-    CARTPOLE_C: ("LinearMPC (LS id.)", "NMPC (SINDy id.)"),
-    UAV: ("LinearMPC keep-out (LS id.)",),
-}
-"""Env -> identified-model controller labels."""
-SINDY_ANGLES = {PENDULUM: (0,), CARTPOLE: (2,), CARTPOLE_C: (2,)}
-
-
-class AffineMPC:
-    """LinearMPC on an identified affine model ``x+ = A x + B u + c`` (``dynamics=(A, B, c)`` at every solve).
-
-    Used where the controller owns the constraint rows of the state (the UAV keep-out MPC); elsewhere
-    :func:`_augmented` folds ``c`` into an LTI model, which needs no per-solve matrix update.
-
-    Parameters
-    ----------
-    mpc : linear_mpc.LinearMPC
-        Built on ``(A, B)``.
-    c : numpy.ndarray
-        The affine term.
-    """
-
-    def __init__(self, mpc: Any, c: np.ndarray) -> None:
-        self.mpc = mpc
-        N = mpc.N
-        self._dyn = (np.repeat(mpc.A[None], N, 0), np.repeat(mpc.B[None], N, 0), np.repeat(c[None], N, 0))
-
-    def solve(self, x0: Any, **kwargs: Any) -> Any:
-        """:meth:`LinearMPC.solve` with the affine dynamics."""
-        return self.mpc.solve(x0, dynamics=self._dyn, **kwargs)
-
-    def control(self, x0: Any) -> np.ndarray:
-        """First planned input."""
-        return self.solve(x0).u[0].copy()
-
-    def reset(self, seed: int | None = None) -> None:
-        """Forget the warm start."""
-        self.mpc.reset()
-
-
-def _augmented(model: Any, G: np.ndarray, E: np.ndarray, N: int, u_bound: float,
-               obs_to_state: Callable[[Any], np.ndarray]) -> tuple[Any, Callable[[Any], np.ndarray], str]:
-    """LinearMPC on ``(x, 1)``: ``[[A, c], [0, 1]]``, ``[B; 0]``, no weight on the constant; terminal weight the
-    DARE solution of the identified ``(A, B)`` (none when it is not stabilisable) with a zero row and column.
-
-    Solved with DAQP (condensed, active set): OSQP needs about 10x the iterations on this augmented problem (the
-    constant's unit mode; measured 4325 against 450 on CartPole), so the true-model LinearMPC runs on DAQP too."""
-    from linear_mpc import LinearMPC
-
-    n, m = model.B.shape
-    At = np.block([[model.A, model.c[:, None]], [np.zeros((1, n)), np.ones((1, 1))]])
-    Bt = np.vstack([model.B, np.zeros((1, m))])
-    Gt = np.zeros((n + 1, n + 1))
-    Gt[:n, :n] = G
-    P, note = _terminal(model.A, model.B, G, E)
-    Pt = None
-    if P is not None:
-        Pt = np.zeros((n + 1, n + 1))
-        Pt[:n, :n] = P
-    mpc = LinearMPC((At, Bt), Gt, E, N, Pt, u_min=-u_bound, u_max=u_bound, solver="daqp")
-    return mpc, (lambda obs: np.append(obs_to_state(obs), 1.0)), note
-
-
-def _terminal(A: np.ndarray, B: np.ndarray, G: np.ndarray, E: np.ndarray) -> tuple[Any, str]:
-    """DARE terminal weight of an identified model, or none when (A, B) is not stabilisable."""
-    from linear_mpc.mpc import dare_terminal
-
-    try:
-        return dare_terminal(A, B, G, E), "dare"
-    except (ValueError, np.linalg.LinAlgError):
-        return None, "none (identified (A, B) not stabilisable)"
-
-
-def identified_controller(env_id: str, method: str, data: tuple[np.ndarray, np.ndarray, np.ndarray],
-                          env: gym.Env) -> tuple[Any, dict[str, Any]]:
-    """The controller ``method`` on a model identified from ``data`` (transitions of :func:`learner_transitions`).
-
-    Parameters
-    ----------
-    env_id : str
-        Env id.
-    method : str
-        One of ``IDENTIFIERS[env_id]``.
-    data : tuple of numpy.ndarray
-        ``(X, U, X_next)``.
-    env : gymnasium.Env
-        The env it will control (the UAV's scenario predictor reads it).
-
-    Returns
-    -------
-    controller : Controller
-    info : dict
-        What was identified (coefficients, residuals, the terminal weight used).
-    """
-    from linear_mpc.identification import fit_linear, fit_sindy
-    from mpc_bridge.adapters import ClipToBox, PolicyController
-
-    check_choice(f"method of {env_id}", method, IDENTIFIERS[env_id])
-    X, U, Xn = data
-    if "SINDy" not in method:
-        model = fit_linear(X, U, Xn)
-        info = {"A": model.A.tolist(), "B": model.B.tolist(), "c": model.c.tolist(),
-                "residual_std": model.residual_std.tolist(), "rank": model.rank}
-        if env_id == PENDULUM:
-            from mpc_bridge.dynamics import pendulum
-            from studies.baselines.pendulum import PendulumMPCSettings
-
-            s = PendulumMPCSettings()
-            G, E = np.diag([s.angle_weight, s.speed_weight]), np.array([[s.input_weight]])
-            mpc, to_state, info["terminal"] = _augmented(model, G, E, 20, 2.0, pendulum.obs_to_state)
-            ctrl = PolicyController(mpc, obs_to_state=to_state, action_map=ClipToBox([-2.0], [2.0], dtype=np.float32))
-        elif env_id in (CARTPOLE, CARTPOLE_C):
-            from mpc_bridge.dynamics import cartpole
-
-            G, E, N = _cartpole_weights()
-            mpc, to_state, info["terminal"] = _augmented(model, G, E, N, 10.0, cartpole.obs_to_state)
-            ctrl = PolicyController(mpc, obs_to_state=to_state, action_map=_cartpole_action_map(env_id))
-        else:
-            ctrl = _identified_uav(model, env)
-            info["terminal"] = "10 I (the keep-out MPC's)"
-        return ctrl, info
-    angles = SINDY_ANGLES[env_id]
-    sparse = fit_sindy(X, U, Xn, angles=angles)
-    info = {"features": list(sparse.features), "coefficients": sparse.coefficients.tolist(),
-            "terms": {str(k): v for k, v in sparse.terms().items()}}
-    F = sparse.casadi_function()
-    if env_id == PENDULUM:
-        ctrl = _sindy_pendulum(F)
-        info["terminal"] = "the true-model NMPC's (upright DARE on (sin theta, theta_dot))"
-    else:
-        A, B = _jacobians(F, np.zeros(4), np.zeros(1))
-        G, E, _ = _cartpole_weights()
-        _, info["terminal"] = _terminal(A, B, G, E)  # DARE at the identified model's upright Jacobians
-        ctrl = (_cartpole_nonlinear(env_id, "nmpc", F, A, B) if info["terminal"] == "dare"
-                else _cartpole_nmpc_no_terminal(env_id, F))
-    return ctrl, info
-
-
-def _jacobians(F: Any, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    import casadi as ca
-
-    xs, us = ca.SX.sym("x", x.size), ca.SX.sym("u", u.size)
-    J = ca.Function("J", [xs, us], [ca.jacobian(F(xs, us), xs), ca.jacobian(F(xs, us), us)])
-    A, B = J(x, u)
-    return np.array(A), np.array(B)
-
-
-def _cartpole_nmpc_no_terminal(env_id: str, F: Any) -> Any:
-    from linear_mpc import NonlinearMPC
-    from mpc_bridge.adapters import PolicyController
-    from mpc_bridge.dynamics import cartpole
-
-    G, E, N = _cartpole_weights()
-    mpc = NonlinearMPC(F, G, E, N, None, n=4, m=1, u_min=-10.0, u_max=10.0)
-    return PolicyController(mpc, obs_to_state=cartpole.obs_to_state, action_map=_cartpole_action_map(env_id))
-
-
-def _sindy_pendulum(F: Any) -> Any:
-    """The swing-up NMPC of :mod:`studies.baselines.pendulum` on a SINDy model of ``(theta, theta_dot)``,
-    composed into observation coordinates ``z = (cos, sin, theta_dot)`` (same weights, guesses and restarts)."""
-    import casadi as ca
-
-    from linear_mpc import NonlinearMPC
-    from mpc_bridge.dynamics import pendulum
-    from studies.baselines import pendulum as p
-
-    def z_model(z: Any, u: Any) -> Any:
-        theta = ca.atan2(z[1], z[0])
-        nxt = F(ca.vertcat(theta, z[2]), u)
-        return ca.vertcat(ca.cos(nxt[0]), ca.sin(nxt[0]), nxt[1])
-
-    s = p.PendulumMPCSettings()
-    G3, E, P3 = p._z_weights(s)
-    cands = [NonlinearMPC(z_model, G3, E, s.horizon, P3, n=3, m=1, x_ref=p.Z_REF, u_min=-pendulum.MAX_TORQUE,
-                          u_max=pendulum.MAX_TORQUE) for _ in s.guesses]
-    prime = [(lambda c, x, g=g: c.solve(x, u_ref=[g])) for g in s.guesses]
-    def score(z: np.ndarray, u: np.ndarray) -> float:  # the plan's cost under the identified model
-        total, x = 0.0, np.asarray(z, dtype=float)
-        for uk in np.asarray(u, dtype=float).reshape(-1, 1):
-            d = x - p.Z_REF
-            total += float(d @ G3 @ d + uk @ E @ uk)
-            x = np.asarray(z_fn(x, uk)).ravel()
-        d = x - p.Z_REF
-        return total + float(d @ P3 @ d)
-
-    zs, us = ca.SX.sym("z", 3), ca.SX.sym("u", 1)
-    z_fn = ca.Function("z_sindy", [zs, us], [z_model(zs, us)])
-    return p.MultiStartMPC(cands, score, prime=prime, action_map=p._torque_map(), restart_every=s.restart_every)
-
-
-def _identified_uav(model: Any, env: gym.Env) -> Any:
-    """The keep-out MPC with its point-mass model replaced by the identified ``(A, B, c)``."""
-    from linear_mpc import LinearMPC
-    from studies.baselines.uav import UAVKeepOutMPC
-
-    ctrl = UAVKeepOutMPC(config=_uav_config(), env=env)
-    st = ctrl.settings
-    c = _uav_config()
-    vz = st.speed_fraction * c.v_max * 0.5
-    mpc = LinearMPC(
-        (model.A, model.B), st.position_weight * np.eye(3), st.input_weight * np.eye(3), ctrl.N,
-        st.terminal_weight * np.eye(3), u_min=[-c.v_max, -c.v_max, -vz], u_max=[c.v_max, c.v_max, vz],
-        solver=st.solver, x_ref=np.asarray(c.goal), rate_weight=st.rate_weight if st.rate_weight > 0 else None,
-        constraints=(ctrl._C, ctrl._D, ctrl._lb, ctrl._ub), soft_constraints=True,
-        slack_weights=(st.slack_weight, 0.1 * st.slack_weight),
-    )
-    ctrl.mpc = AffineMPC(mpc, model.c)
-    return ctrl
-
-
-# --------------------------------------------------------------------------------------- learned controllers
-LEARNERS: dict[str, tuple[str, str, int, str]] = {
-    PENDULUM: ("ddpg-mpc", "ddpg", 2, "tuned"),
-    CARTPOLE: ("dqn-mpc", "dqn", 2, "tuned"),
-    CARTPOLE_C: ("ddpg-mpc", "ddpg", 2, "tuned"),
-    UAV: ("ddpg-mpc", "ddpg", 2, "paper"),
-}
-"""Env -> (MPC algorithm, model-free baseline, horizon N, preset): the paper studies' learners."""
-ROLES = ("planner", "policy")
-
-
-def learned_controller(agent: Any, role: str, seed: int = 0, **planner: Any) -> Any:
-    """A trained agent as a controller: ``"planner"`` (``LearnedMPC`` over its model and critic) or ``"policy"``.
-
-    Parameters
-    ----------
-    agent : DQNAgent or DDPGAgent
-        From :func:`learned_mpc.training.load_agent`.
-    role : {"planner", "policy"}
-        Which controller.
-    seed : int, default 0
-        Seed of the planner's sampling.
-    **planner
-        :class:`learned_mpc.planner.PlannerConfig` fields for the planner (default: the planner's defaults).
-
-    Returns
-    -------
-    Controller
-    """
-    from learned_mpc.training import greedy_controller
-
-    check_choice("role", role, ROLES)
-    if role == "policy":
-        return greedy_controller(agent)
-    from learned_mpc.planner import LearnedMPC
-
-    if agent.model is None:
-        raise ValueError("role 'planner' needs an agent with a learned model (an -mpc algorithm)")
-    N = int(agent.config.horizon)
-    if not agent.discrete:
-        return LearnedMPC.from_agent(agent, N, seed=seed, **planner)
-    return LearnedMPC(agent.model, None, agent.value, N, gym.spaces.Discrete(agent.action_dim),
-                      gamma=float(agent.config.gamma), termination=agent.learner.termination_fn, seed=seed, **planner)
-
-
-class HoldOnFailure:
-    """A controller that holds its last action when the wrapped MPC's solver fails (counted in ``failures``).
-
-    An NMPC whose IPOPT stops early (``linear_mpc.MPCError``) would otherwise end the whole evaluation; holding the
-    last action (the first step: the zero action of the env) is the opt-in fallback of SPEC 3, reported per run.
-
-    Parameters
-    ----------
-    controller : Controller
-        The controller.
-    space : gymnasium.spaces.Space
-        The env's action space (for the first step's zero action).
-    """
-
-    def __init__(self, controller: Any, space: gym.spaces.Space) -> None:
-        self.controller = controller
-        self._zero = (0 if isinstance(space, gym.spaces.Discrete)
-                      else np.zeros(space.shape, dtype=space.dtype))
-        self.failures = 0
-        self._last: Any = None
-
-    def reset(self, seed: int | None = None) -> None:
-        """Reset the controller and forget the last action."""
-        self.controller.reset(seed=seed)
-        self._last = None
-
-    def act(self, obs: Any) -> Any:
-        """The controller's action, or the last one if its solver failed."""
-        from linear_mpc import MPCError
-
-        try:
-            self._last = self.controller.act(obs)
-        except MPCError:
-            self.failures += 1
-            if self._last is None:
-                self._last = self._zero
-            if hasattr(self.controller, "reset"):  # drop a warm start that led the solver astray
-                self.controller.reset()
-        return self._last
+    new = setting_env_id(env_id)
+    spec = dataclasses.replace(env_spec(env_id), id=new,
+                               notes=f"{env_id} at a mismatch setting (classical-vs-learned): gymnasium.make("
+                                     f"'{new}', base_id='{env_id}', factors=..., noise=...)")
+    register_env_spec(spec, entry_point=_make_in_setting, replace=True)
+    return new
+
+
+for _env in ENVS:
+    register_setting_env(_env)
 
 
 # ------------------------------------------------------------------------------------------------- the jobs
@@ -763,7 +213,8 @@ def evaluate_in_setting(env_id: str, build: Callable[[gym.Env], Any], setting: M
     """
     from mpc_bridge.evaluation import evaluate
 
-    kwargs = _classical_kwargs(env_id) if classical else {}
+    plant = plant_of(env_id)
+    kwargs = dict(plant.env_kwargs) if classical else {}
     env = make_env(env_id, **kwargs)
     ctrl = HoldOnFailure(build(env), env.action_space) if classical else build(env)
     if setting["factors"]:
@@ -772,8 +223,9 @@ def evaluate_in_setting(env_id: str, build: Callable[[gym.Env], Any], setting: M
         env = ProcessNoise(env, setting["noise"])
     spec = env_spec(env_id)
     try:
+        options = plant.episode_options(episodes) if plant.episode_options is not None else None
         res = evaluate(ctrl, env, episodes=episodes, seed=seed, success_fn=spec.success, violation_fn=spec.constraints,
-                       options=_episode_options(env_id, episodes), label=label)
+                       options=options, label=label)
     finally:
         env.close()
     return res, ctrl
@@ -807,7 +259,8 @@ def _common(kind: str, options: Mapping[str, Any], allowed: set[str], required: 
     missing = sorted(required - set(options))
     if missing:
         raise ValueError(f"options of job kind {kind!r} miss required field(s) {missing}")
-    env_id = check_choice("env_id", options["env_id"], list(ENVS))
+    env_id = str(options["env_id"])
+    plant_of(env_id)  # an env without a plant declaration is refused here, with the way to declare one
     out = {"env_id": env_id, **_setting_fields(options),
            "episodes": int(check_positive("episodes", options.get("episodes", 10), integer=True)),
            "seed": int(check_positive("seed", options.get("seed", REPORT_SEED_MIN), strict=False, integer=True))}
@@ -826,7 +279,7 @@ def _tags(options: dict[str, Any], method: str, samples: int) -> dict[str, Any]:
 def _ctrl_normalise(options: Mapping[str, Any]) -> dict[str, Any]:
     out = _common("evaluate-controller-mismatch", options, _SETTING_KEYS | {"controller"}, {"env_id", "controller"})
     out["controller"] = check_choice(f"controller of {out['env_id']}", options["controller"],
-                                     sorted(TRUE_CONTROLLERS[out["env_id"]]))
+                                     methods(out["env_id"])[0])
     return out
 
 
@@ -848,7 +301,7 @@ def _run_ctrl(options: dict[str, Any], folder: Path) -> dict[str, Any]:
 def _id_normalise(options: Mapping[str, Any]) -> dict[str, Any]:
     out = _common("identify-and-evaluate", options, _SETTING_KEYS | {"method", "samples", "data_seed"},
                   {"env_id", "method", "samples"})
-    out["method"] = check_choice(f"method of {out['env_id']}", options["method"], list(IDENTIFIERS[out["env_id"]]))
+    out["method"] = check_choice(f"method of {out['env_id']}", options["method"], methods(out["env_id"])[1])
     out["samples"] = int(check_positive("samples", options["samples"], integer=True))
     out["data_seed"] = int(check_positive("data_seed", options.get("data_seed", out["seed"]), strict=False,
                                           integer=True))
@@ -873,7 +326,8 @@ def _run_id(options: dict[str, Any], folder: Path) -> dict[str, Any]:
 
     res, ctrl = evaluate_in_setting(env_id, build, options, options["episodes"], options["seed"], classical=True,
                                     label=method)
-    exact = min(options["samples"], LEARNING_STARTS) if env_id != UAV else 0
+    # the learner's own first transitions, unless the classical side flies another action space (the UAV)
+    exact = min(options["samples"], LEARNING_STARTS) if not plant_of(env_id).env_kwargs else 0
     write_json(Path(folder) / "model.json", info)
     meta = {"env": env_id, "method": method, "kind": "identified", "mismatch": options["mismatch"],
             "samples_used": options["samples"], "seed_run": options["seed"], "exact_prefix": exact,
@@ -900,9 +354,12 @@ def _train_in_setting_tags(options: dict[str, Any]) -> dict[str, Any]:
 
 
 def _run_train_in_setting(options: dict[str, Any], folder: Path) -> Any:
-    """Job ``"train-in-setting"``: the ``"train"`` job on a ``cvl/`` env id (registered by importing this module)."""
+    """Job ``"train-in-setting"``: the ``"train"`` job on a ``cvl/`` env id (registered here for its base env)."""
     from studies.jobs import JOBS
 
+    base = (options.get("overrides") or {}).get("env_kwargs", {}).get("base_id")
+    if base is not None:
+        register_setting_env(base)
     return JOBS["train"].run(options, folder)
 
 
@@ -920,7 +377,7 @@ def train_options(env_id: str, algo: str, steps: int, seed: int, setting: Settin
     env_id : str
         Env id.
     algo : str
-        Algorithm (see :data:`LEARNERS`).
+        Algorithm (see :func:`studies.plant_controllers.learners`).
     steps : int
         Budget in env steps.
     seed : int
@@ -936,9 +393,9 @@ def train_options(env_id: str, algo: str, steps: int, seed: int, setting: Settin
         ``(kind, options)``.
     """
     s = setting.options() if isinstance(setting, Setting) else dict(setting)
-    mpc_algo, _, horizon, preset = LEARNERS[env_id]
+    mpc_algo, _, horizon, preset = learners(env_id)
     overrides: dict[str, Any] = {}
-    if env_id == CARTPOLE and not quick:  # the sample-efficiency study's exploration rule for the tuned DQN
+    if algo in ("dqn", "dqn-mpc") and not quick:  # the sample-efficiency study's exploration rule for the tuned DQN
         overrides.update(dqn_exploration(steps))
     if quick:
         overrides["learning_starts"] = 100
@@ -955,7 +412,7 @@ def train_options(env_id: str, algo: str, steps: int, seed: int, setting: Settin
             opts["overrides"] = overrides
         return "train", opts
     env_kwargs = {"base_id": env_id, "factors": s["factors"], "noise": s["noise"]}
-    opts["env_id"] = setting_env_id(env_id)
+    opts["env_id"] = register_setting_env(env_id)
     opts["overrides"] = {**overrides, "env_kwargs": env_kwargs}
     return "train-in-setting", opts
 
@@ -1025,7 +482,7 @@ model and Pendulum's SINDy NMPC are left out, and the planner runs 2 CEM iterati
 
 
 def _learned_methods(env_id: str) -> list[tuple[str, str, str]]:
-    mpc_algo, base_algo, horizon, _ = LEARNERS[env_id]
+    mpc_algo, base_algo, horizon, _ = learners(env_id)
     return [(mpc_algo, "planner", f"LearnedMPC ({mpc_algo.upper()} N={horizon})"),
             (mpc_algo, "policy", f"policy ({mpc_algo.upper()} N={horizon})"),
             (base_algo, "policy", f"model-free ({base_algo.upper()})")]
@@ -1047,7 +504,28 @@ def build(quick: bool, seeds: int | None, first_seed: int | None = None) -> list
     -------
     list of RunSpec
     """
-    preset = QUICK if quick else FULL
+    return grid(QUICK if quick else FULL, seeds, first_seed)
+
+
+def grid(preset: Mapping[str, Any], seeds: int | None = None, first_seed: int | None = None) -> list[RunSpec]:
+    """The runs of a classical-vs-learned grid on any envs with a plant declaration (``compare`` builds its own).
+
+    Parameters
+    ----------
+    preset : mapping
+        ``envs``, ``seeds``, ``budgets``, ``episodes``, ``settings`` (env -> tuple of :class:`Setting`, the first
+        nominal), ``mismatch_budgets``, ``quick``; optional ``id_budgets``, ``skip`` (a set of ``(env, label)``) and
+        ``planner`` (:class:`learned_mpc.planner.PlannerConfig` fields), as :data:`FULL` and :data:`QUICK`.
+    seeds : int, optional
+        Number of seeds (default the preset's).
+    first_seed : int, optional
+        First seed (default 100).
+
+    Returns
+    -------
+    list of RunSpec
+        Training runs first, then the evaluations; every controller the plants' declarations support.
+    """
     start = REPORT_SEED_MIN if first_seed is None else first_seed
     skip = preset.get("skip", set())
     train: list[RunSpec] = []
@@ -1057,12 +535,13 @@ def build(quick: bool, seeds: int | None, first_seed: int | None = None) -> list
             for k, setting in enumerate(preset["settings"][env_id]):
                 s = setting.options()
                 base = {"env_id": env_id, **s, "episodes": preset["episodes"], "seed": seed}
-                for name in TRUE_CONTROLLERS[env_id]:
+                true, identified, _ = methods(env_id)
+                for name in true:
                     if (env_id, name) not in skip:
                         rest.append(RunSpec("evaluate-controller-mismatch", {**base, "controller": name}))
                 budgets = preset["budgets"] if k == 0 else preset["mismatch_budgets"]
                 for budget in preset.get("id_budgets", preset["budgets"]):
-                    for method in IDENTIFIERS[env_id]:
+                    for method in identified:
                         if (env_id, method) not in skip:
                             rest.append(RunSpec("identify-and-evaluate", {**base, "method": method, "samples": budget,
                                                                           "data_seed": seed}))
@@ -1332,9 +811,12 @@ def _plot_mismatch(path: Path, panels: list, levels: dict[str, list[str]]) -> No
     plt.close(fig)
 
 
+_LEVELS: dict[str, list[str]] = {}
+"""Mismatch levels per env in the grid's order, set by :func:`report` from its runs (figures and answer table)."""
+
+
 def _level_order(env: str) -> list[str]:
-    names = [s.name for s in SETTINGS.get(env, ())] + [s.name for s in QUICK_SETTINGS.get(env, ())]
-    return list(dict.fromkeys(names))
+    return _LEVELS.get(env, [])
 
 
 def _answer(groups: dict[tuple, list[dict]]) -> str:
@@ -1363,7 +845,8 @@ def _answer(groups: dict[tuple, list[dict]]) -> str:
                     continue
                 ranked = sorted(cands.items(), key=lambda kv: -kv[1][1]["iqm"])
                 (m1, (n1, s1)) = ranked[0]
-                text = f"**{m1}** {s1['iqm']:.1f} [{s1['lo']:.1f}, {s1['hi']:.1f}], success {s1['success']:.2f}"
+                text = f"**{m1}** {s1['iqm']:.1f} [{s1['lo']:.1f}, {s1['hi']:.1f}]" + (
+                    f", success {s1['success']:.2f}" if np.isfinite(s1["success"]) else "")
                 if len(ranked) > 1:
                     m2, (n2, s2) = ranked[1]
                     tie = s2["hi"] >= s1["lo"]
@@ -1376,8 +859,47 @@ def _answer(groups: dict[tuple, list[dict]]) -> str:
 
 
 def _report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder: Path) -> str:
+    return report(rows, runs, folder)
+
+
+def report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder: Path, *, name: str = STUDY_NAME,
+           command: str | None = None, cost: str | None = None, left_out: Mapping[str, Mapping[str, str]] | None = None
+           ) -> str:
+    """The classical-vs-learned report of a grid's runs: ``results.csv``, ``episodes.csv``, three figures and the
+    answer table (``answer.md``, returned for ``summary.md``).
+
+    Parameters
+    ----------
+    rows : list of dict
+        The runner's generic rows (unused: this report reads the runs' own files).
+    runs : list of dict
+        The runs (tags, ``status``, ``folder``), in the grid's order (which orders the mismatch levels).
+    folder : path-like
+        The report's folder.
+    name : str, default "classical-vs-learned"
+        The study's name (heading and ``results.csv``'s ``study`` column).
+    command : str, optional
+        The command of the full run (default the study's).
+    cost : str, optional
+        Its cost, in words (default the study's measured one).
+    left_out : mapping, optional
+        Env -> controller label -> the reason the declaration cannot support it (listed in the report).
+
+    Returns
+    -------
+    str
+        The answer's markdown.
+    """
     folder = Path(folder)
     table, episodes = _rows(runs)
+    _LEVELS.clear()
+    for e in episodes:  # the grid's order of the levels: the runs come in it
+        if e["mismatch"] not in _LEVELS.setdefault(e["env"], []):
+            _LEVELS[e["env"]].append(e["mismatch"])
+    if left_out is None:
+        left_out = {env: methods(env)[2] for env in _LEVELS}
+    for row in table:
+        row["study"] = name
     write_csv(folder / "results.csv", table, RESULT_COLUMNS)
     write_csv(folder / "episodes.csv", episodes, EPISODE_COLUMNS)
     # the runner's generic learning-curve figures do not fit this study (one point per run): replaced below
@@ -1388,7 +910,7 @@ def _report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder: Path
     made = _figures(folder, groups) if groups else []
     study_json = folder / "study.json"
     quick = bool(read_json(study_json).get("quick")) if study_json.is_file() else False
-    out = ["## classical-vs-learned: the answer", ""]
+    out = [f"## {name}: the answer", ""]
     if quick:
         out += ["**QUICK PRESET: a smoke test of the pipeline (tiny budgets, quick networks, 2 episodes, one seed). "
                 "These are not the study's results.**", ""]
@@ -1402,8 +924,12 @@ def _report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder: Path
             "learner's first-step protocol (exact up to 1000 steps, uniform actions after; see the study module's "
             "docstring). " + _compute_note(table),
             "", "Figures: " + ", ".join(f"`{m}`" for m in made), "",
-            f"Full preset: `{main_command(False)}` (one worker; {FULL_CPU_HOURS})." + (
+            f"Full preset: `{command or main_command(False)}` (one worker; {cost or FULL_CPU_HOURS})." + (
                 " **The full run is pending: only this quick preset has been run.**" if quick else ""), ""]
+    if any(left_out.values()):
+        out += ["### Controllers left out", "", "| env | controller | why |", "|---|---|---|"]
+        out += [f"| {env} | {label} | {why} |" for env, items in left_out.items() for label, why in items.items()]
+        out += [""]
     text = "\n".join(out)
     atomic_write_text(folder / "answer.md", text)
     return text

@@ -74,6 +74,27 @@ def _run_study_command(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_compare_command(args: argparse.Namespace) -> int:
+    import os
+
+    from studies.compare import compare
+    from studies.runner import RunsFailed
+
+    if os.getcwd() not in sys.path:  # --env my_plant:Id finds my_plant.py here, as `python -m` would (workers too)
+        sys.path.insert(0, os.getcwd())
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        compare(args.env, out=args.out, budgets=args.budgets, mismatch=args.mismatch, noise=args.noise,
+                seeds=args.seeds, first_seed=args.first_seed, quick=args.quick, episodes=args.episodes,
+                workers=args.workers, backend=args.backend, address=args.address)
+    except RunsFailed as exc:
+        print(f"mpc-bridge compare: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    return 0
+
+
 def build_parser(*, list_studies: bool = True) -> argparse.ArgumentParser:
     """The argument parser of ``mpc-bridge`` (sub-commands ``train``, ``study``, ``demo``).
 
@@ -138,6 +159,27 @@ def build_parser(*, list_studies: bool = True) -> argparse.ArgumentParser:
                          "library) is replaced by its recomputation, instead of failing the runs that need it")
     st.add_argument("--out", default=None, help="output root: OUT/NAME for the report, OUT/runs for the runs")
 
+    co = sub.add_parser("compare", help="classical MPC against MPC-RL on one plant (yours too): the "
+                                        "classical-vs-learned grid, report in OUT/compare-<env>",
+                        description="Run (or resume) the classical-vs-learned grid on one env with a plant "
+                                    "declaration (README 'Your own plant'): true-model, identified and learned "
+                                    "controllers at equal samples, nominal and under each --mismatch / --noise.")
+    co.add_argument("--env", required=True, help="env id with a plant declaration; module:Id imports module first")
+    co.add_argument("--budgets", type=int, nargs="+", default=None, metavar="S",
+                    help="sample budgets (default 1000 5000 20000; --quick 300 600)")
+    co.add_argument("--mismatch", nargs="+", action="extend", default=[], metavar="NAME=FACTOR",
+                    help="a setting scaling a declared parameter (repeatable)")
+    co.add_argument("--noise", type=float, nargs="+", action="extend", default=[], metavar="SIGMA",
+                    help="a setting with process noise of this std on the declared states (repeatable)")
+    co.add_argument("--seeds", type=int, default=None, help="number of seeds (default 3; --quick 1)")
+    co.add_argument("--first-seed", type=int, default=None, help="first seed (default 100)")
+    co.add_argument("--episodes", type=int, default=None, help="evaluation episodes per run (default 10; --quick 2)")
+    co.add_argument("--quick", action="store_true", help="tiny budgets and quick networks (minutes)")
+    co.add_argument("--workers", type=int, default=None, help="runs at a time (default: the number of CPUs)")
+    co.add_argument("--backend", choices=("local", "ray"), default="local")
+    co.add_argument("--address", default=None, help="Ray cluster address (with --backend ray)")
+    co.add_argument("--out", required=True, help="output root: OUT/compare-<env> for the report, OUT/runs for runs")
+
     de = sub.add_parser("demo", help="the README's main job: classical MPC next to MPC-RL, on local files")
     de.add_argument("--out", default="runs/demo")
     de.add_argument("--seed", type=int, default=0)
@@ -163,6 +205,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(json.dumps(summary, indent=2, sort_keys=True, default=str))
         elif args.command == "study":
             return _run_study_command(args)
+        elif args.command == "compare":
+            return _run_compare_command(args)
         elif args.command == "demo":
             from studies.demo import run_demo
 

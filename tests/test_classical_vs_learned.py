@@ -73,12 +73,13 @@ def test_setting_env_ids_build_the_scaled_env_with_the_base_spec():
 def test_sindy_pendulum_model_in_observation_coordinates_is_the_true_step():
     """The swing-up NMPC's model: SINDy on (theta, theta_dot) composed into z = (cos, sin, theta_dot)."""
     import casadi as ca
+    import gymnasium as gym
 
     from linear_mpc.identification import fit_sindy
 
     X, U, Xn = cvl.learner_transitions("Pendulum-v1", 1000, 100)
-    F = fit_sindy(X, U, Xn, angles=cvl.SINDY_ANGLES["Pendulum-v1"]).casadi_function()
-    ctrl = cvl._sindy_pendulum(F)
+    F = fit_sindy(X, U, Xn, angles=pendulum.PLANT.periodic).casadi_function()
+    ctrl, _ = cvl.identified_controller("Pendulum-v1", "NMPC (SINDy id.)", (X, U, Xn), gym.make("Pendulum-v1"))
     z, u = ca.SX.sym("z", 3), ca.SX.sym("u", 1)
     fz = ca.Function("fz", [z, u], [ctrl.candidates[0].F(z, u)])
     rng = np.random.default_rng(0)
@@ -163,13 +164,15 @@ def test_quick_preset_true_linear_mpc_balances_nominal_cartpole_and_fails_at_len
 def test_uav_identified_path_with_the_true_point_mass_flies_like_the_true_model_controller():
     """The keep-out MPC with its model swapped for an AffineModel: given the true (I, dt I, 0) it is the same MPC."""
     from linear_mpc.identification import AffineModel
+    from mpc_bridge.envs.uav import PLANT
+    from studies.baselines.uav import identified_keepout_controller
 
-    dt = cvl._uav_config().dt
+    dt = PLANT.params["dt"]
     true = AffineModel(A=np.eye(3), B=dt * np.eye(3), c=np.zeros(3), residual_std=np.zeros(3),
                        stderr=np.zeros((3, 7)), samples=0, rank=7)
     nominal = cvl.Setting("nominal").options()
-    ours, _ = cvl.evaluate_in_setting(cvl.UAV, lambda env: cvl._identified_uav(true, env), nominal, 1, 100,
-                                      classical=True, label="identified")
+    ours, _ = cvl.evaluate_in_setting(cvl.UAV, lambda env: identified_keepout_controller(PLANT, env, true), nominal,
+                                      1, 100, classical=True, label="identified")
     ref, _ = cvl.evaluate_in_setting(
         cvl.UAV, lambda env: cvl.true_controller(cvl.UAV, "LinearMPC keep-out (true)", env), nominal, 1, 100,
         classical=True, label="true")

@@ -57,18 +57,24 @@ def test_every_supported_id_has_a_spec_with_the_spec8_threshold():
     assert env_spec("gymnasium.envs.classic_control:CartPole-v1") is env_spec("CartPole-v1")
 
 
-def test_known_models_are_importable_modules_with_a_step():
-    import importlib
+def test_known_models_are_plant_declarations_whose_step_is_the_env_step():
+    import gymnasium as gym
 
-    for i in SUPPORTED:
-        path = env_spec(i).known_model
-        if path is not None:
-            assert env_spec(i).model() is importlib.import_module(path) and callable(env_spec(i).model().step)
-        else:
-            assert env_spec(i).model() is None
-    assert env_spec("CartPole-v1").known_model == "mpc_bridge.dynamics.cartpole"
-    assert env_spec("Pendulum-v1").known_model == "mpc_bridge.dynamics.pendulum"
+    from mpc_bridge.dynamics import cartpole, pendulum
+    from mpc_bridge.plant import Plant
 
+    assert env_spec("CartPole-v1").get_plant() is cartpole.PLANT
+    assert env_spec("Pendulum-v1").get_plant() is pendulum.PLANT
+    assert env_spec("Humanoid-v5").get_plant() is None
+    for i in ("CartPole-v1", "Pendulum-v1", "mpc_bridge/CartPoleContinuous-v0"):
+        plant = env_spec(i).get_plant()
+        assert isinstance(plant, Plant)
+        env = gym.make(i)
+        obs, _ = env.reset(seed=1)
+        action = env.action_space.sample()
+        nxt, *_ = env.step(action)
+        predicted = plant.numpy_step()(plant.to_state(obs), plant.input_of_action(action, env.action_space))
+        assert np.allclose(predicted, plant.to_state(nxt), atol=1e-5)  # the env's own step (float32 observations)
 
 def test_step_caps_only_where_there_is_no_time_limit():
     assert env_spec("CliffWalking-v1").step_cap == 100  # the tabular suite's greedy-evaluation cap

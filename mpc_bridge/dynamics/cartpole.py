@@ -17,6 +17,7 @@ exact update (explicit Euler, ``tau = 0.02`` s, gymnasium's operation order), ch
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import casadi as ca
@@ -24,6 +25,7 @@ import numpy as np
 
 from mpc_bridge.dynamics import _ops
 from mpc_bridge.envs.registry import CARTPOLE_THETA_THRESHOLD, CARTPOLE_X_THRESHOLD
+from mpc_bridge.plant import Plant
 
 __all__ = [
     "GRAVITY",
@@ -45,6 +47,8 @@ __all__ = [
     "casadi_functions",
     "linearize",
     "upright",
+    "PLANT",
+    "PLANT_CONTINUOUS",
 ]
 
 GRAVITY = 9.8
@@ -253,3 +257,24 @@ def linearize(
     fns = casadi_functions(params=params)
     a, b = ("A", "B") if discrete else ("Ac", "Bc")
     return np.array(fns[a](x0, u0), dtype=float), np.array(fns[b](x0, u0), dtype=float)
+
+
+def _plant_step(x: Any, u: Any, p: Any) -> Any:
+    return step(x, u, params=p)
+
+
+PLANT = Plant(
+    n=STATE_DIM, m=INPUT_DIM, step=_plant_step, params=PARAMS, obs_to_state=obs_to_state,
+    G=np.diag([1.0, 1.0, 10.0, 1.0]), E=np.array([[0.1]]), horizon=20,
+    u_min=-FORCE_MAG, u_max=FORCE_MAG, action_inputs=[[-FORCE_MAG], [FORCE_MAG]],
+    sindy={"angles": (2,)}, noise_index=(1, 3), name="cartpole",
+    notes="CartPole-v1 / v0: action 0 pushes -10 N, action 1 +10 N. The track (|x| <= 2.4) and angle (|theta| <= "
+          "12 deg) limits terminate the episode: the env's termination rule, not controller constraints.",
+)
+"""The declaration of gymnasium's CartPole (discrete pushes of +-10 N): upright regulation, G = diag(1, 1, 10, 1) on
+(x, x_dot, theta, theta_dot), E = 0.1, N = 20; SINDy with sin/cos of the pole angle."""
+
+PLANT_CONTINUOUS = dataclasses.replace(PLANT, action_inputs=None, name="cartpole-continuous",
+                                       notes="mpc_bridge/CartPoleContinuous-v0: the force in [-10, 10] N is the "
+                                             "action.")
+"""The continuous-force CartPole's declaration (the action is the force)."""

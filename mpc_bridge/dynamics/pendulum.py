@@ -23,6 +23,7 @@ import casadi as ca
 import numpy as np
 
 from mpc_bridge.dynamics import _ops
+from mpc_bridge.plant import Plant
 
 __all__ = [
     "GRAVITY",
@@ -45,6 +46,7 @@ __all__ = [
     "casadi_functions",
     "linearize",
     "upright",
+    "PLANT",
 ]
 
 GRAVITY = 10.0
@@ -272,13 +274,13 @@ def state_to_obs(x: Any) -> Any:
 
     Returns
     -------
-    numpy.ndarray or torch.Tensor
-        Observation: numpy float32 (as the env returns it), or a tensor of the input's dtype.
+    numpy.ndarray or torch.Tensor or casadi expression
+        Observation: numpy float32 (as the env returns it), a tensor of the input's dtype, or a CasADi column.
     """
     kind = _ops.backend(x)
     (theta, w), _ = _ops.split("x", x, STATE_DIM, kind)
     out = _ops.stack([_ops.cos(theta, kind), _ops.sin(theta, kind), w], kind)
-    return out if kind == _ops.TORCH else out.astype(np.float32)
+    return out.astype(np.float32) if kind == _ops.NUMPY else out
 
 
 def upright() -> tuple[np.ndarray, np.ndarray]:
@@ -347,3 +349,35 @@ def linearize(
     fns = casadi_functions(clip=False, params=params)
     a, b = ("A", "B") if discrete else ("Ac", "Bc")
     return np.array(fns[a](x0, u0), dtype=float), np.array(fns[b](x0, u0), dtype=float)
+
+
+def _plant_step(x: Any, u: Any, p: Any) -> Any:
+    return step(x, u, params=p)
+
+
+def _plant_smooth_step(x: Any, u: Any, p: Any) -> Any:
+    return step(x, u, clip=False, params=p)
+
+
+def _plant_obs_step(z: Any, u: Any, p: Any) -> Any:
+    return step_obs(z, u, params=p)
+
+
+def _plant_smooth_obs_step(z: Any, u: Any, p: Any) -> Any:
+    return step_obs(z, u, clip=False, params=p)
+
+
+PLANT = Plant(
+    n=STATE_DIM, m=INPUT_DIM, step=_plant_step, smooth_step=_plant_smooth_step, params=PARAMS,
+    obs_to_state=obs_to_state, state_to_obs=state_to_obs, obs_step=_plant_obs_step,
+    smooth_obs_step=_plant_smooth_obs_step, G=np.diag([1.0, 0.1]), E=np.array([[0.001]]),
+    horizon=20, nonlinear_horizon=60, sl_horizon=30, u_min=-MAX_TORQUE, u_max=MAX_TORQUE, periodic=(0,),
+    plan_in="obs", guesses=(-2.0, 0.0, 2.0), restart_every=20, noise_index=(1,), name="pendulum",
+    notes="Pendulum-v1: the env's reward weights (1, 0.1, 0.001). The linear MPC regulates near upright (N = 20); "
+          "the swing-up MPCs plan on the observation (cos, sin, theta_dot), where the angle's cost 2 (1 - cos theta) "
+          "is smooth and periodic: NMPC N = 60 (3 s), SL-MPC N = 30 (one linearisation along 3 s is poor: mean "
+          "return -191 at 30 against -467 at 60 on 8 starts), each multi-started from constant torques -2, 0, 2 and "
+          "restarted every 20 steps (rescues plans that hold the pendulum below the horizontal: 3 stalls in 100 "
+          "episodes without).",
+)
+"""The declaration of gymnasium's Pendulum-v1 (state (theta, theta_dot), the torque the input)."""

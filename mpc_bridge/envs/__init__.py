@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
+from mpc_bridge.envs.control import from_control
 from mpc_bridge.envs.registry import (
     EnvSpec,
     env_spec,
@@ -24,6 +25,7 @@ __all__ = [
     "EnvSpec",
     "env_spec",
     "find_env_spec",
+    "from_control",
     "make_env",
     "register_env_spec",
     "register_envs",

@@ -478,8 +478,10 @@ class EnvSpec:
     step_cap : int, optional
         Step cap of a greedy evaluation; only for envs with no time limit of their own (Cliff Walking).
         ``None``: the env ends its episodes itself (a ``TimeLimit`` or its own ``max_steps``).
-    known_model : str, optional
-        Module path of the known model (:mod:`mpc_bridge.dynamics`), ``None`` if none.
+    plant : Plant or str, optional
+        The env's known model and what a classical controller needs (:class:`mpc_bridge.plant.Plant`), or
+        ``"module:NAME"`` of one (imported when first read, :meth:`get_plant`); ``None``: no known model. A
+        :class:`~mpc_bridge.plant.Plant` given directly is checked against the env's spaces at registration.
     constraints : callable, optional
         ``constraints(obs, info) -> int``: violations of the env's stated constraints on a step (obs the new
         observation); pass it as the harness's ``violation_fn``. ``None``: nothing observable to count.
@@ -502,7 +504,7 @@ class EnvSpec:
     threshold: float | None = None
     success_threshold: float | None = None
     step_cap: int | None = None
-    known_model: str | None = None
+    plant: Any = None
     constraints: Callable[[Any, Mapping[str, Any]], int] | None = None
     constraint_notes: str = ""
     termination_factory: Callable[[Any], TerminationFn | None] | None = None
@@ -528,8 +530,12 @@ class EnvSpec:
             isinstance(self.step_cap, bool) or not isinstance(self.step_cap, int) or self.step_cap <= 0
         ):
             raise ValueError(f"step_cap must be a positive int or None, got {self.step_cap!r}")
-        if self.known_model is not None and not isinstance(self.known_model, str):
-            raise ValueError(f"known_model must be a module path string or None, got {self.known_model!r}")
+        if isinstance(self.plant, str):
+            if self.plant.count(":") != 1:
+                raise ValueError(f"plant must be a Plant, a 'module:NAME' string or None, got {self.plant!r}")
+        elif self.plant is not None and type(self.plant).__name__ != "Plant":
+            raise ValueError(f"plant must be a mpc_bridge.plant.Plant, a 'module:NAME' string or None, got "
+                             f"{type(self.plant).__name__}")
         for name in ("constraints", "termination_factory", "success_fn", "scale_fn"):
             v = getattr(self, name)
             if v is not None and not callable(v):
@@ -555,19 +561,23 @@ class EnvSpec:
         """
         return None if self.termination_factory is None else self.termination_factory(env)
 
-    def model(self) -> Any:
-        """The known-model module (imported now: it needs CasADi), or ``None`` when the env has none.
+    def get_plant(self) -> Any:
+        """The env's plant declaration (a ``"module:NAME"`` reference is imported now), or ``None``.
 
         Returns
         -------
-        module or None
-            E.g. :mod:`mpc_bridge.dynamics.cartpole` (``step``, ``linearize``, ``casadi_functions`` ...).
+        mpc_bridge.plant.Plant or None
         """
-        if self.known_model is None:
-            return None
+        if not isinstance(self.plant, str):
+            return self.plant
         import importlib
 
-        return importlib.import_module(self.known_model)
+        module, _, name = self.plant.partition(":")
+        try:
+            plant = getattr(importlib.import_module(module), name)
+        except (ImportError, AttributeError) as exc:
+            raise ValueError(f"plant {self.plant!r} of env {self.id} cannot be read: {exc}") from exc
+        return plant
 
     def success(self, ep: Any) -> bool | None:
         """Success of a finished episode (an :class:`mpc_bridge.evaluation.EpisodeRecord`), ``None`` if undefined.
@@ -665,6 +675,12 @@ def register_env_spec(
         raise ValueError(f"{spec.id} is registered already with another spec; pass replace=True to replace it")
     if entry_point is not None and spec.id not in gym.registry:
         gym.register(id=spec.id, entry_point=entry_point, max_episode_steps=max_episode_steps)
+    if spec.plant is not None and not isinstance(spec.plant, str) and spec.id in gym.registry:
+        env = gym.make(spec.id)  # a declaration whose dimensions disagree with the env's spaces is refused now
+        try:
+            spec.plant.check_spaces(env.observation_space, env.action_space, spec.id)
+        finally:
+            env.close()
     _SPECS[spec.id] = spec
     return spec
 
@@ -691,7 +707,16 @@ def find_env_spec(env_id: str) -> EnvSpec | None:
     -------
     EnvSpec or None
     """
-    return _SPECS.get(_normalise(env_id))
+    key = _normalise(env_id)
+    if key not in _SPECS and ":" in env_id:  # "module:Id": importing the module registers it, as gymnasium.make does
+        import importlib
+
+        module = env_id.split(":")[0]
+        try:
+            importlib.import_module(module)
+        except ImportError as exc:
+            raise ValueError(f"env id {env_id!r}: cannot import its module {module!r} ({exc})") from exc
+    return _SPECS.get(key)
 
 
 def env_spec(env_id: str) -> EnvSpec:
@@ -752,7 +777,7 @@ def make_env(env_id: str, **kwargs: Any) -> gym.Env:
 _CARTPOLE_NOTES = "|x| <= 2.4 m (leaving the track terminates); |theta| <= 12 deg terminates too"
 _CARTPOLE_COMMON = dict(
     family="cartpole",
-    known_model="mpc_bridge.dynamics.cartpole",
+    plant="mpc_bridge.dynamics.cartpole:PLANT",
     constraints=_cartpole_constraints,
     constraint_notes=_CARTPOLE_NOTES,
     termination_factory=_cartpole_termination,
@@ -774,10 +799,11 @@ _BUILTIN = (
         scale_factors=("masspole", "length", "gain"),
         notes="CartPole-v1 with a force in [-10, 10] N, 500-step time limit; gain wraps the env in ActuatorGain "
               "(the 10 N bound stays).",
-        **{**_CARTPOLE_COMMON, "constraint_notes": _CARTPOLE_NOTES + "; |F| <= 10 N (the env clips)"},
+        **{**_CARTPOLE_COMMON, "constraint_notes": _CARTPOLE_NOTES + "; |F| <= 10 N (the env clips)",
+           "plant": "mpc_bridge.dynamics.cartpole:PLANT_CONTINUOUS"},
     ),
     EnvSpec(
-        id="Pendulum-v1", family="pendulum", threshold=-200.0, known_model="mpc_bridge.dynamics.pendulum",
+        id="Pendulum-v1", family="pendulum", threshold=-200.0, plant="mpc_bridge.dynamics.pendulum:PLANT",
         constraints=None,
         constraint_notes="|u| <= 2 N m (max_torque) and |theta_dot| <= 8 rad/s: the env clips both, so no step "
                          "can violate them and nothing is counted",
@@ -793,6 +819,7 @@ _BUILTIN = (
     ),
     EnvSpec(
         id="mpc_bridge/UAVObstacle-v0", family="uav", threshold=None, success_threshold=0.9,
+        plant="mpc_bridge.envs.uav:PLANT",
         constraints=_uav_constraints,
         constraint_notes="keep out of the obstacle: d_ou >= R (info['collision']); altitude in [z_min, z_max] "
                          "(the env clips); speed <= v_max (the env clips)",

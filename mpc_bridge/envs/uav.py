@@ -55,8 +55,10 @@ from mpc_bridge.envs.uav_scenarios import (
     paper_test_scenario,
     resolve_scenario,
 )
+from mpc_bridge.plant import Plant
 
 __all__ = [
+    "PLANT",
     "UAVObstacleEnv",
     "UAVConfig",
     "UAVScenario",
@@ -523,3 +525,35 @@ class UAVObstacleEnv(gym.Env):
             from mpc_bridge.envs.uav_plot import close_renderer
 
             close_renderer()
+
+
+# ---------------------------------------------------------------- the plant declaration (SPEC 12)
+_VELOCITY = UAVConfig(action_mode="velocity")
+
+
+def _plant_step(x: Any, u: Any, p: Mapping[str, float]) -> Any:
+    return x + p["dt"] * u  # velocity mode: the commanded velocity, held for one step
+
+
+def _plant_obs_to_state(obs: Any) -> np.ndarray:
+    return positions_from_obs(np.asarray(obs, dtype=float), _VELOCITY)[0]
+
+
+def _scenario_options(episodes: int) -> list[dict[str, int]]:
+    return [{"scenario": k} for k in range(int(episodes))]
+
+
+PLANT = Plant(
+    n=3, m=3, step=_plant_step, params={"dt": _VELOCITY.dt}, obs_to_state=_plant_obs_to_state,
+    x_eq=_VELOCITY.goal, x_ref=_VELOCITY.goal, G=np.eye(3), E=0.1 * np.eye(3), horizon=15,
+    action_scale=_VELOCITY.v_max, env_kwargs={"action_mode": "velocity"}, episode_options=_scenario_options,
+    generic=False, learner_preset="paper", name="uav",
+    controllers={"LinearMPC keep-out (true)": "studies.baselines.uav:keepout_controller",
+                 "LinearMPC keep-out (LS id.)": "studies.baselines.uav:identified_keepout_controller"},
+    notes="the UAV's constraint is the moving obstacle (keep out of it), which the generic MPCs cannot state: its "
+          "keep-out LinearMPC (velocity mode, positions as the state) is its own controller, on the true and on a "
+          "least-squares model",
+)
+"""The UAV's declaration: positions ``(x, y, z)``, velocity commands ``v_max * action`` (velocity mode) as inputs, the
+point-mass step ``p' = p + dt v``; the fixed evaluation scenarios ``0 .. episodes-1``; the learners fly the paper's
+IFDS mode (the env's default) with the paper preset."""

@@ -36,6 +36,9 @@ __all__ = [
     "RandomAction",
     "evaluate_uav_baseline",
     "constant_action_success",
+    "AffineMPC",
+    "keepout_controller",
+    "identified_keepout_controller",
     "path_metrics",
 ]
 
@@ -482,3 +485,84 @@ def main(argv: list[str] | None = None) -> None:  # pragma: no cover - a report 
 
 if __name__ == "__main__":  # pragma: no cover
     main()
+
+
+class AffineMPC:
+    """LinearMPC on an identified affine model ``x+ = A x + B u + c`` (``dynamics=(A, B, c)`` at every solve).
+
+    Used where the controller owns the constraint rows of the state (the keep-out MPC); elsewhere an identified
+    affine model is folded into an LTI model on ``(x, 1)``, which needs no per-solve matrix update.
+
+    Parameters
+    ----------
+    mpc : linear_mpc.LinearMPC
+        Built on ``(A, B)``.
+    c : numpy.ndarray
+        The affine term.
+    """
+
+    def __init__(self, mpc: Any, c: np.ndarray) -> None:
+        self.mpc = mpc
+        N = mpc.N
+        self._dyn = (np.repeat(mpc.A[None], N, 0), np.repeat(mpc.B[None], N, 0), np.repeat(c[None], N, 0))
+
+    def solve(self, x0: Any, **kwargs: Any) -> Any:
+        """:meth:`LinearMPC.solve` with the affine dynamics."""
+        return self.mpc.solve(x0, dynamics=self._dyn, **kwargs)
+
+    def control(self, x0: Any) -> np.ndarray:
+        """First planned input."""
+        return self.solve(x0).u[0].copy()
+
+    def reset(self, seed: int | None = None) -> None:
+        """Forget the warm start."""
+        self.mpc.reset()
+
+
+def keepout_controller(plant: Any, env: gym.Env) -> UAVKeepOutMPC:
+    """The keep-out MPC on the true point-mass model (the UAV plant's own true-model controller, SPEC 12).
+
+    Parameters
+    ----------
+    plant : mpc_bridge.plant.Plant
+        The UAV's declaration (unused: the keep-out MPC reads the env's configuration).
+    env : gymnasium.Env
+        The velocity-mode env, still nominal (its scenario predictor reads the nominal obstacle path).
+
+    Returns
+    -------
+    UAVKeepOutMPC
+    """
+    return UAVKeepOutMPC(env=env)
+
+
+def identified_keepout_controller(plant: Any, env: gym.Env, model: Any) -> UAVKeepOutMPC:
+    """The keep-out MPC with its point-mass model replaced by an identified affine ``(A, B, c)``.
+
+    Parameters
+    ----------
+    plant : mpc_bridge.plant.Plant
+        The UAV's declaration.
+    env : gymnasium.Env
+        The velocity-mode env, still nominal.
+    model : linear_mpc.identification.LinearModel
+        The least-squares model of the positions.
+
+    Returns
+    -------
+    UAVKeepOutMPC
+        With ``terminal_note`` saying which terminal weight it uses.
+    """
+    ctrl = UAVKeepOutMPC(env=env)
+    st, c = ctrl.settings, ctrl.config
+    vz = st.speed_fraction * c.v_max * 0.5
+    mpc = LinearMPC(
+        (model.A, model.B), st.position_weight * np.eye(3), st.input_weight * np.eye(3), ctrl.N,
+        st.terminal_weight * np.eye(3), u_min=[-c.v_max, -c.v_max, -vz], u_max=[c.v_max, c.v_max, vz],
+        solver=st.solver, x_ref=np.asarray(c.goal), rate_weight=st.rate_weight if st.rate_weight > 0 else None,
+        constraints=(ctrl._C, ctrl._D, ctrl._lb, ctrl._ub), soft_constraints=True,
+        slack_weights=(st.slack_weight, 0.1 * st.slack_weight),
+    )
+    ctrl.mpc = AffineMPC(mpc, model.c)
+    ctrl.terminal_note = f"{st.terminal_weight:g} I (the keep-out MPC's)"
+    return ctrl
