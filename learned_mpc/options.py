@@ -10,13 +10,15 @@ from __future__ import annotations
 import copy
 import dataclasses
 import numbers
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from mpc_bridge.checks import check_choice, check_positive
 
-__all__ = ["TrainOptions", "ALGOS", "TABULAR_ALGOS", "DEEP_ALGOS", "PRESENTATION_FIELDS", "NAMED_OPTIONS"]
+__all__ = ["TrainOptions", "ALGOS", "TABULAR_ALGOS", "DEEP_ALGOS", "PRESENTATION_FIELDS", "NAMED_OPTIONS",
+           "check_precision", "FORCE_BF16_ENV"]
 
 TABULAR_ALGOS = ("q-learning", "n-step-td", "dyna-q", "dyna-mpc")
 """The tabular methods (Cliff Walking and other Discrete envs)."""
@@ -30,6 +32,10 @@ PRESENTATION_FIELDS = ("out", "progress", "resume")
 
 NAMED_OPTIONS = ("horizon", "model", "buffer_size", "steps", "episodes", "eval_every", "eval_episodes")
 """Options that have their own flag; giving one also in ``overrides`` with another value is an error."""
+
+FORCE_BF16_ENV = "MPC_BRIDGE_FORCE_BF16"
+"""Environment variable that, set to ``1``, runs ``precision="bf16-mixed"`` on a CPU without native bf16 anyway
+(an environment variable, so that a study's worker processes and Ray tasks see it, and no run's identity changes)."""
 
 _FLAG = {"buffer_size": "--buffer-size", "eval_every": "--eval-every", "eval_episodes": "--eval-episodes"}
 
@@ -159,3 +165,42 @@ class TrainOptions:
         if unknown:
             raise ValueError(f"unknown TrainOptions field(s) {', '.join(unknown)}; valid: {', '.join(names)}")
         return cls(**data)
+
+
+def check_precision(precision: str, *, flags: frozenset[str] | None = None, force: bool | None = None) -> None:
+    """Refuse ``precision="bf16-mixed"`` on a CPU that has no native bf16, unless forced.
+
+    Without AVX512-BF16 / AMX-BF16 (x86) or the ``bf16`` feature (arm64), bf16 autocast is emulated: a DDPG update
+    measured ~9x slower than fp32 on an AVX2-only AMD EPYC, where an EPYC with ``avx512_bf16`` ran it ~1.8x
+    faster. The capability is read from the CPU's flags (:func:`mpc_bridge.machine.native_bf16`), not from
+    ``torch.backends.cpu.get_cpu_capability()``, which says ``"AVX512"`` with or without them.
+
+    Parameters
+    ----------
+    precision : str
+        The run's precision (``"fp32"`` always passes).
+    flags : frozenset of str, optional
+        The CPU flags to judge (default: this machine's, :func:`mpc_bridge.machine.cpu_flags`).
+    force : bool, optional
+        Run it anyway; default: whether the environment variable :data:`FORCE_BF16_ENV` is set to ``1``.
+
+    Raises
+    ------
+    ValueError
+        One line naming the missing capability and the two ways on.
+    """
+    if precision != "bf16-mixed":
+        return
+    from mpc_bridge.machine import BF16_FLAGS, cpu_flags, native_bf16
+
+    flags = cpu_flags() if flags is None else frozenset(flags)
+    if native_bf16(flags):
+        return
+    if force is None:
+        force = os.environ.get(FORCE_BF16_ENV, "").strip().lower() in ("1", "true", "yes")
+    if force:
+        return
+    isa = "avx512f" if "avx512f" in flags else "avx2" if "avx2" in flags else "no AVX2"
+    raise ValueError(f"precision 'bf16-mixed' refused: this CPU has no native bf16 (none of the flags "
+                     f"{', '.join(BF16_FLAGS)}; it has {isa}), where bf16 autocast is emulated and a DDPG update ran "
+                     f"~9x slower than fp32; use precision=fp32, or set {FORCE_BF16_ENV}=1 to run it anyway")

@@ -49,7 +49,7 @@ import numpy as np
 import torch
 
 from learned_mpc.buffer import ReplayBuffer
-from learned_mpc.options import TrainOptions
+from learned_mpc.options import TrainOptions, check_precision
 from learned_mpc.presets import RunSettings, build_settings
 from learned_mpc.proxies import BUCKET_COLUMNS, PROXY_COLUMNS, DeepProxyLog
 from learned_mpc.termination import termination_for
@@ -237,6 +237,7 @@ def train_deep(options: TrainOptions, *, stop_after_checkpoints: int | None = No
                        outputs=OUTPUTS, stop_after_checkpoints=stop_after_checkpoints)
     if folder.state() == "done":
         return folder.summary()
+    check_precision(config.precision)  # a done run reads back on any CPU; a new one refuses emulated bf16
 
     seed = int(options.seed)
     env = make_env(env_id, run.env_kwargs)

@@ -9,6 +9,7 @@ from learned_mpc.agents.ddpg import DDPGAgent, DDPGConfig
 from learned_mpc.agents.dqn import DQNAgent, DQNConfig
 from learned_mpc.buffer import ReplayBuffer
 from learned_mpc.models import PRECISIONS, FP32Linear, autocast, mlp
+from learned_mpc.options import FORCE_BF16_ENV, check_precision
 from learned_mpc.presets import build_settings
 from learned_mpc.termination import cartpole
 from studies.cli import main
@@ -99,8 +100,9 @@ def _train_twice_cli(tmp_path, precision, name):
     return (out / "eval.csv").read_bytes(), (out / "episodes.csv").read_bytes()
 
 
-def test_bf16_training_is_deterministic_per_seed_and_differs_from_fp32(tmp_path, capsys):
+def test_bf16_training_is_deterministic_per_seed_and_differs_from_fp32(tmp_path, capsys, monkeypatch):
     # 300 updates of DDPG-MPC N = 2 through `mpc-bridge train --set precision=...`, with the gate open
+    monkeypatch.setenv(FORCE_BF16_ENV, "1")  # the numbers, whatever CPU runs the test
     first = _train_twice_cli(tmp_path, "bf16-mixed", "a")
     second = _train_twice_cli(tmp_path, "bf16-mixed", "b")
     fp32 = _train_twice_cli(tmp_path, "fp32", "c")
@@ -137,7 +139,8 @@ def test_dqn_mpc_bf16_is_deterministic_and_close_to_fp32():
     assert float((qa - qc).abs().max() / qc.abs().max()) < 0.02
 
 
-def test_parity_study_shares_the_fp32_runs_and_reports_parity_quick(tmp_path, capsys):
+def test_parity_study_shares_the_fp32_runs_and_reports_parity_quick(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv(FORCE_BF16_ENV, "1")
     from mpc_bridge.io import read_csv
     from studies.runner import get_study
     from studies.store import identity
@@ -157,3 +160,34 @@ def test_parity_study_shares_the_fp32_runs_and_reports_parity_quick(tmp_path, ca
     table = summary[summary.index("## Parity of bf16-mixed"):]
     for method in ("| DDPG |", "| DDPG-MPC N=2 |", "| DQN |", "| DQN-MPC N=2 |"):
         assert method in table
+
+
+def test_bf16_is_refused_on_a_cpu_without_native_bf16_unless_forced(tmp_path, capsys, monkeypatch):
+    import mpc_bridge.machine as machine
+
+    monkeypatch.delenv(FORCE_BF16_ENV, raising=False)
+    avx2 = frozenset({"sse4_2", "avx", "avx2", "fma"})
+    with pytest.raises(ValueError, match=r"precision 'bf16-mixed' refused: this CPU has no native bf16 \(none of the "
+                                         r"flags avx512_bf16, amx_bf16, bf16; it has avx2\).*MPC_BRIDGE_FORCE_BF16=1"):
+        check_precision("bf16-mixed", flags=avx2)
+    check_precision("fp32", flags=avx2)
+    check_precision("bf16-mixed", flags=avx2 | {"avx512f", "avx512_bf16"})  # Zen 4 / Sapphire Rapids
+    check_precision("bf16-mixed", flags=avx2 | {"amx_bf16"})
+    check_precision("bf16-mixed", flags=frozenset({"asimd", "bf16"}))  # arm64 with the bf16 feature
+    # an AVX-512 CPU without AVX512-BF16 (torch says "AVX512" there too) is refused as well
+    with pytest.raises(ValueError, match="it has avx512f"):
+        check_precision("bf16-mixed", flags=avx2 | {"avx512f"})
+    check_precision("bf16-mixed", flags=avx2, force=True)
+    # the CLI on such a CPU: one line, nothing written; the environment variable forces it
+    monkeypatch.setattr(machine, "cpu_flags", lambda: avx2)
+    args = ["train", "--env", "Pendulum-v1", "--algo", "ddpg", "--steps", "200", "--seed", "5", "--eval-every", "200",
+            "--eval-episodes", "1", "--no-progress", "--quick", "--set", "learning_starts=100",
+            "--set", "precision=bf16-mixed", "--out", str(tmp_path / "r")]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "no native bf16" in err and "avx512_bf16" in err
+    assert not (tmp_path / "r" / "eval.csv").exists()
+    monkeypatch.setenv(FORCE_BF16_ENV, "1")
+    assert main(args) == 0
+    monkeypatch.delenv(FORCE_BF16_ENV)
+    assert main(args) == 0  # a done run reads back on any CPU: nothing is run
