@@ -17,8 +17,8 @@ input moves by O(w) at most. On OSQP the solver starts from that shifted plan (a
 
 from __future__ import annotations
 
+import math
 import time
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -40,7 +40,6 @@ RETRIES = ("daqp", None)
 FILTER_OSQP_MAX_ITER = 500
 
 
-@dataclass
 class FilterResult:
     """The outcome of one :meth:`SafetyFilter.filter`.
 
@@ -73,22 +72,35 @@ class FilterResult:
         The filter's backend stopped early and DAQP solved the same QP (see ``retry``).
     """
 
-    u: np.ndarray
-    intervened: bool
-    correction: float
-    plan: np.ndarray
-    x: np.ndarray
-    status: str
-    solve_time: float
-    proposal: np.ndarray
-    backup_left: int
-    error: str | None = None
-    iterations: int | None = None
-    retried: bool = False
+    __slots__ = ("u", "intervened", "correction", "plan", "_x", "status", "solve_time", "proposal", "backup_left",
+                 "error", "iterations", "retried")
+
+    def __init__(self, u: np.ndarray, intervened: bool, correction: float, plan: np.ndarray, x: Any, status: str,
+                 solve_time: float, proposal: np.ndarray, backup_left: int, error: str | None = None,
+                 iterations: int | None = None, retried: bool = False) -> None:
+        self.u, self.intervened, self.correction, self.plan, self._x = u, intervened, correction, plan, x
+        self.status, self.solve_time, self.proposal, self.backup_left = status, solve_time, proposal, backup_left
+        self.error, self.iterations, self.retried = error, iterations, retried
+
+    @property
+    def x(self) -> np.ndarray:
+        """Predicted states ``(N+1, n)`` of the plan (computed when first read)."""
+        if callable(self._x):
+            self._x = self._x()
+        return self._x
+
+    def __repr__(self) -> str:
+        fields = ", ".join(f"{k}={getattr(self, k)!r}" for k in ("u", "intervened", "correction", "status",
+                                                                  "solve_time", "backup_left", "retried"))
+        return f"FilterResult({fields})"
 
 
 def _real_vector(name: str, value: Any, size: int) -> np.ndarray:
     """A finite real vector of ``size`` entries (any shape with that many entries, or a scalar when size is 1)."""
+    if value.__class__ is np.ndarray and value.dtype == np.float64 and value.shape == (size,):
+        s = value.dot(value)
+        if s - s == 0.0:  # finite (NaN, inf and an overflowing square fall through to the full check)
+            return value.copy()
     arr = np.asarray(value)
     if arr.dtype == object or np.iscomplexobj(arr) or not np.issubdtype(arr.dtype, np.number) and arr.dtype != bool:
         raise ValueError(f"{name} must be a real array of shape ({size},), got {type(value).__name__} {value!r}")
@@ -244,7 +256,7 @@ class SafetyFilter:
         self._install_cost(options.get("solver_options"), options.get("plugin"))
         self.steps = self.interventions = self.backups = self.retries = 0
         self._backup: np.ndarray | None = None  # the stored plan's remaining inputs (k, m)
-        self._xplan: np.ndarray | None = None  # its predicted states x_1.. (k+1, n) of the last solved plan
+        self._xN: np.ndarray | None = None  # the terminal state x_N of the last solved plan
         self.last: FilterResult | None = None
 
     # -- construction ------------------------------------------------------------------------------
@@ -308,35 +320,50 @@ class SafetyFilter:
         backend = make_backend(self.solver, qp, solver_options, plugin)
         self.mpc.backend = _RetryBackend(backend, qp, N) if self.retry == "daqp" else backend
         self.setup_time = self.mpc.setup_time + time.perf_counter() - t0
-        self._wR = wR
+        self._m2R = -2.0 * self.R
+        self._m2wR = -2.0 * self.plan_weight * self.R  # symmetric: ubar @ R == (R ubar')'
+        self._zero_ref = np.zeros((N - 1, self.m))
+        self._ref_buf = np.zeros((N - 1, self.m))
+        A, B = self.mpc.A, self.mpc.B
+        powers = [np.eye(self.n)]
+        for _ in range(N):
+            powers.append(A @ powers[-1])
+        self._Phi = powers[N]
+        self._Gam = np.hstack([powers[N - 1 - k] @ B for k in range(N)])
 
     # -- filtering ---------------------------------------------------------------------------------
     def _reference(self) -> np.ndarray:
-        """``ubar`` (N-1, m): the shifted stored plan, ending with ``-K x_N`` (or its last input); zeros at first."""
-        N, m = self.N, self.m
-        if self._backup is None or len(self._backup) == 0 or self._xplan is None:
-            return np.zeros((N - 1, m))
-        ub = self._backup
-        if len(ub) >= N - 1:
-            return ub[: N - 1]
-        tail = self._tail_input(self._xplan[-1])
-        return np.vstack([ub, np.tile(tail, (N - 1 - len(ub), 1))])
+        """``ubar`` (N-1, m) for stages 1..N-1: the stored plan shifted once more (its inputs 2..N-1 of the last
+        solve), ending with ``-K x_N`` (or its last input); zeros before the first solve."""
+        N = self.N
+        ub, xN = self._backup, self._xN
+        if ub is None or xN is None or len(ub) == 0 or N == 1:
+            return self._zero_ref
+        ref = self._ref_buf
+        rest = ub[1:]
+        k = len(rest)
+        ref[:k] = rest
+        ref[k:] = self._tail_input(xN)
+        return ref
 
     def _tail_input(self, xN: np.ndarray) -> np.ndarray:
         if self.terminal_gain is not None:
-            return np.clip(-self.terminal_gain @ xN, self.u_min, self.u_max)
-        return self._backup[-1] if self._backup is not None and len(self._backup) else np.zeros(self.m)
+            return self._clip(-self.terminal_gain @ xN)
+        return self._backup[-1]
+
+    def _terminal_state(self, x: np.ndarray, plan: np.ndarray) -> np.ndarray:
+        """``x_N`` of ``plan`` from ``x`` on the model (``A^N x + sum_k A^(N-1-k) B u_k``)."""
+        return self._Phi @ x + self._Gam @ plan.ravel()
 
     def _set_cost(self, u_L: np.ndarray, ubar: np.ndarray) -> None:
+        """The linear term of the cost: ``-2 R u_L`` at stage 0, ``-2 w R ubar_k`` at stages 1..N-1 (the constant
+        of the cost is left out: the filter reports the correction, not the cost)."""
         qp = self.mpc.qp
         nX, m = qp.nX, self.m
         q = qp.q
-        q[nX : nX + m] = -2.0 * (self.R @ u_L)
-        const = float(u_L @ self.R @ u_L)
+        q[nX : nX + m] = self._m2R @ u_L
         if self.N > 1:
-            q[nX + m : nX + self.N * m] = (-2.0 * self.plan_weight * (ubar @ self.R)).ravel()
-            const += self.plan_weight * float(np.einsum("ki,ij,kj->", ubar, self.R, ubar))
-        qp.const = const
+            q[nX + m : nX + self.N * m] = (ubar @ self._m2wR).ravel()
         qp.q_version += 1
 
     def _warm_start(self, x: np.ndarray, ubar: np.ndarray, u_L: np.ndarray) -> None:
@@ -344,11 +371,12 @@ class SafetyFilter:
         if self.warm_start != "plan" or self.solver != "osqp" or self._backup is None:
             return
         backend = self.mpc.backend
+        backend = getattr(backend, "primary", backend)  # the OSQP backend inside the retrying one
         prob = getattr(backend, "prob", None)
         if prob is None or getattr(backend, "_pristine", True) or getattr(backend, "_stale", False):
             return  # a fresh set-up starts cold anyway
         qp = self.mpc.qp
-        u = np.vstack([np.clip(u_L, self.u_min, self.u_max)[None, :], ubar]) if self.N > 1 else u_L[None, :]
+        u = np.vstack([self._clip(u_L)[None, :], ubar]) if self.N > 1 else self._clip(u_L)[None, :]
         z = np.zeros(qp.nz)
         xs = z[: qp.nX].reshape(self.N + 1, self.n)
         xs[0] = x
@@ -400,23 +428,35 @@ class SafetyFilter:
         except MPCError as exc:
             return self._use_backup(exc, x, u_L, t0)
         retried = isinstance(backend, _RetryBackend) and backend.retried
-        first_error = backend.first_status if retried else None
-        self.retries += int(retried)
-        u0 = res.u[0]
-        corr = float(np.linalg.norm(u0 - u_L))
-        passed = corr <= self.tol * max(1.0, float(np.linalg.norm(u_L)))
-        applied = np.clip(u_L if passed else u0, self.u_min, self.u_max)
-        plan = res.u.copy()
+        self.retries += retried
+        plan = self.mpc.last_plan.copy()  # the plan without the MPC's cost read-out
+        u0 = plan[0]
+        d = u0 - u_L
+        scale = u_L.dot(u_L)
+        passed = d.dot(d) <= self.tol * self.tol * (scale if scale > 1.0 else 1.0)
+        applied = self._clip(u_L if passed else u0)
         plan[0] = applied
-        self._backup = plan[1:].copy()
-        self._xplan = res.x[1:].copy()
-        intervened = bool(np.any(applied != u_L))
-        self._count(intervened, backup=False)
-        out = FilterResult(applied.copy(), intervened, 0.0 if not intervened else float(np.linalg.norm(applied - u_L)),
-                           plan, res.x, "optimal", time.perf_counter() - t0, u_L, self.N - 1, error=first_error,
-                           iterations=res.iterations, retried=retried)
+        self._backup = plan[1:]
+        if dynamics is None:
+            self._xN = self._terminal_state(x, plan)
+            xs: Any = lambda: res.x  # noqa: E731 (read when asked for)
+        else:
+            xs = res.x
+            self._xN = xs[-1]
+        d = applied - u_L
+        corr = math.sqrt(d.dot(d))
+        intervened = corr > 0.0
+        self.steps += 1
+        self.interventions += intervened
+        out = FilterResult(applied, intervened, corr, plan, xs, "optimal", time.perf_counter() - t0, u_L, self.N - 1,
+                           error=backend.first_status if retried else None, iterations=res.iterations,
+                           retried=retried)
         self.last = out
         return out
+
+    def _clip(self, u: np.ndarray) -> np.ndarray:
+        """``u`` clipped to the input bounds (a copy)."""
+        return np.minimum(np.maximum(u, self.u_min), self.u_max)
 
     def _use_backup(self, exc: MPCError, x: np.ndarray, u_L: np.ndarray, t0: float) -> FilterResult:
         if self.fallback != "backup":
@@ -440,18 +480,14 @@ class SafetyFilter:
         for k in range(1 + len(rest)):
             xs[k + 1] = qp.A_seq[k] @ xs[k] + qp.B_seq[k] @ plan[k] + qp.c_seq[k]
         self._backup = rest.copy()
-        self._xplan = self._xplan[1:] if self._xplan is not None and len(self._xplan) > 1 else self._xplan
         intervened = bool(np.any(applied != u_L))
-        self._count(intervened, backup=True)
+        self.steps += 1
+        self.interventions += intervened
+        self.backups += 1
         out = FilterResult(applied, intervened, float(np.linalg.norm(applied - u_L)), plan, xs, "backup",
                            time.perf_counter() - t0, u_L, len(rest), error=str(exc))
         self.last = out
         return out
-
-    def _count(self, intervened: bool, *, backup: bool) -> None:
-        self.steps += 1
-        self.interventions += int(intervened)
-        self.backups += int(backup)
 
     # -- state -------------------------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> None:
@@ -464,7 +500,7 @@ class SafetyFilter:
         """
         self.mpc.reset()
         self._backup = None
-        self._xplan = None
+        self._xN = None
         self.last = None
 
     def reset_counters(self) -> None:
@@ -542,6 +578,10 @@ class _RetryBackend:
                 return out
         out = self.primary.solve()
         if out.kind == "optimal":
+            if getattr(out, "path", "") == "active-set fallback":  # the backend's own DAQP fallback answered
+                self.retried = True
+                self.first_status = f"{self.name} stalled; solved by daqp (the backend's active-set fallback)"
+                self._skip = self.hold
             return out
         second = self._daqp()
         if second.kind == "optimal":

@@ -272,22 +272,23 @@ def _boundary_loop(sf: SafetyFilter, steps: int = 60):
     return out
 
 
-@pytest.mark.parametrize("solver", ["osqp", "casadi"])
-def test_degenerate_steps_are_retried_with_daqp_and_agree_with_it(solver):
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_riding_the_boundary_agrees_with_daqp(solver):
+    # full throttle into the bound: the filtered state rides the boundary of the feasible set (degenerate QPs)
     sf, ref = _double_integrator(solver), _double_integrator("daqp")
-    res = _boundary_loop(sf)
-    exact = _boundary_loop(ref)
+    res, exact = _boundary_loop(sf), _boundary_loop(ref)
     assert max(float(np.max(np.abs(a.u - b.u))) for a, b in zip(res, exact, strict=True)) < 1e-6
+    assert sf.retries == sum(r.retried for r in res)
+
+
+@pytest.mark.parametrize(("solver", "options"), [("osqp", {"max_iter": 1}), ("casadi", {"osqp": {"max_iter": 1}})])
+def test_a_solve_that_stops_early_is_retried_with_daqp(solver, options):
+    sf = _double_integrator(solver, solver_options=options)
+    ref = _double_integrator("daqp")
+    res, exact = _boundary_loop(sf, 15), _boundary_loop(ref, 15)
+    assert max(float(np.max(np.abs(a.u - b.u))) for a, b in zip(res, exact, strict=True)) < 1e-8
     assert sf.retries == sum(r.retried for r in res) > 0
-    assert all(r.error for r in res if r.retried)
-
-
-def test_without_retry_osqp_stalls_on_the_boundary():
-    # the reason for retry="daqp": at the bound the safe plans have no interior and ADMM stops early
-    from linear_mpc import SolverError
-
-    with pytest.raises((SolverError, InfeasibleError)):
-        _boundary_loop(_double_integrator("osqp", retry=None))
+    assert all("daqp" in r.error for r in res if r.retried)
 
 
 # -- infeasible states ------------------------------------------------------------------------------------------
