@@ -323,13 +323,20 @@ class SafetyFilter:
         self._m2R = -2.0 * self.R
         self._m2wR = -2.0 * self.plan_weight * self.R  # symmetric: ubar @ R == (R ubar')'
         self._zero_ref = np.zeros((N - 1, self.m))
+        self._custom_dynamics = False
         self._ref_buf = np.zeros((N - 1, self.m))
-        A, B = self.mpc.A, self.mpc.B
-        powers = [np.eye(self.n)]
+        # predictions on the model: X = Sx x + Su U (stages 0..N), for the warm start and x_N
+        A, B, n, m = self.mpc.A, self.mpc.B, self.n, self.m
+        powers = [np.eye(n)]
         for _ in range(N):
             powers.append(A @ powers[-1])
-        self._Phi = powers[N]
-        self._Gam = np.hstack([powers[N - 1 - k] @ B for k in range(N)])
+        self._Sx = np.vstack(powers)
+        Su = np.zeros(((N + 1) * n, N * m))
+        for k in range(1, N + 1):
+            for j in range(k):
+                Su[k * n : (k + 1) * n, j * m : (j + 1) * m] = powers[k - 1 - j] @ B
+        self._Su = Su
+        self._Phi, self._Gam = self._Sx[N * n :], Su[N * n :]
 
     # -- filtering ---------------------------------------------------------------------------------
     def _reference(self) -> np.ndarray:
@@ -376,13 +383,13 @@ class SafetyFilter:
         if prob is None or getattr(backend, "_pristine", True) or getattr(backend, "_stale", False):
             return  # a fresh set-up starts cold anyway
         qp = self.mpc.qp
+        if qp.c_seq.any() or self._custom_dynamics:
+            return  # the predictions of the model's own (A, B) would be no better than the solver's iterate
         u = np.vstack([self._clip(u_L)[None, :], ubar]) if self.N > 1 else self._clip(u_L)[None, :]
         z = np.zeros(qp.nz)
-        xs = z[: qp.nX].reshape(self.N + 1, self.n)
-        xs[0] = x
-        for k in range(self.N):
-            xs[k + 1] = qp.A_seq[k] @ xs[k] + qp.B_seq[k] @ u[k] + qp.c_seq[k]
-        z[qp.nX : qp.nX + qp.nU] = u.ravel()
+        U = u.ravel()
+        z[: qp.nX] = self._Sx @ x + self._Su @ U
+        z[qp.nX : qp.nX + qp.nU] = U
         prob.warm_start(x=z)
 
     def filter(self, x: Any, u: Any, *, dynamics: Any = None, constraints: Any = None) -> FilterResult:
@@ -419,12 +426,16 @@ class SafetyFilter:
         u_L = _real_vector("u", u, self.m)
         ubar = self._reference()
         self._set_cost(u_L, ubar)
+        self._custom_dynamics = dynamics is not None
         self._warm_start(x, ubar, u_L)
         backend = self.mpc.backend
         if isinstance(backend, _RetryBackend):
             backend.retried = False
         try:
-            res = self.mpc.solve(x, dynamics=dynamics, constraints=constraints)
+            if dynamics is None and constraints is None:
+                res = self.mpc.solve(x)  # LinearMPC's plain step (no keyword checks)
+            else:
+                res = self.mpc.solve(x, dynamics=dynamics, constraints=constraints)
         except MPCError as exc:
             return self._use_backup(exc, x, u_L, t0)
         retried = isinstance(backend, _RetryBackend) and backend.retried
