@@ -113,8 +113,14 @@ class PlannerConfig:
     """Torch dtype of the rollouts: one of ``"float32"`` (learned nets) or ``"float64"`` (exact models)."""
     device: str = "cpu"
     """Torch device of the rollouts (the callables must accept tensors there), e.g. ``"cpu"`` or ``"cuda"``."""
+    threads: int | None = 1
+    """Torch CPU threads while planning (set for the call, restored after); ``None`` leaves torch's setting. One
+    by default: the rollouts are small batches, where more threads cost more than they give (a user's script with
+    torch's default threads took 1.16 s a step against 78 ms with one, measured for issue #24)."""
 
     def __post_init__(self) -> None:
+        if self.threads is not None:
+            check_positive("threads", self.threads, integer=True)
         check_positive("samples", self.samples, integer=True)
         if self.samples < 2:
             raise ValueError(f"samples must be >= 2, got {self.samples}")
@@ -590,6 +596,16 @@ class LearnedMPC:
         PlanResult
             First action, best plan, its objective, solve time and number of evaluated sequences.
         """
+        threads, previous = self.config.threads, torch.get_num_threads()
+        if threads is None or threads == previous:
+            return self._planned(obs)
+        torch.set_num_threads(threads)
+        try:
+            return self._planned(obs)
+        finally:
+            torch.set_num_threads(previous)
+
+    def _planned(self, obs: np.ndarray) -> PlanResult:
         start, cpu_start = time.perf_counter(), time.thread_time()
         obs_arr = np.asarray(obs, dtype=float)
         if obs_arr.ndim != 1 or not np.all(np.isfinite(obs_arr)):

@@ -173,7 +173,7 @@ def register_setting_env(env_id: str) -> str:
     spec = dataclasses.replace(env_spec(env_id), id=new,
                                notes=f"{env_id} at a mismatch setting (classical-vs-learned): gymnasium.make("
                                      f"'{new}', base_id='{env_id}', factors=..., noise=...)")
-    register_env_spec(spec, entry_point=_make_in_setting, replace=True)
+    register_env_spec(spec, entry_point=_make_in_setting, replace=True, check_plant=False)
     return new
 
 

@@ -251,3 +251,50 @@ def test_a_stored_run_reproduces_through_the_declaration(tmp_path):
     new = next(csv.DictReader(open(tmp_path / "episodes.csv")))
     old = next(csv.DictReader(open(folder / "episodes.csv")))
     assert (new["return"], new["success"], new["violations"]) == (old["return"], old["success"], old["violations"])
+
+
+# ------------------------------------------------------------------------------------------------ end to end
+def _fragile(t, x, u, params):  # the Duffing oscillator, whose model returns inf once its gain is scaled past 1.5
+    if params["gain"] > 1.5:
+        return np.array([np.inf, np.inf])
+    return np.array([x[1], -x[0] - 0.5 * x[0] ** 3 - 0.2 * x[1] + params["gain"] * u[0]])
+
+
+def test_compare_on_a_nonlinear_iosystem_runs_the_grid_and_fails_only_the_runs_whose_dynamics_blow_up(tmp_path):
+    from studies.compare import compare
+    from studies.runner import RunsFailed
+
+    sys_ = control.nlsys(_fragile, None, inputs=1, states=2, outputs=2, params={"gain": 1.0})
+    env_id = from_control(sys_, id="test/Fragile-v0", G=np.eye(2), E=[[0.1]], u_min=-2, u_max=2, x0_low=-1,
+                          x0_high=1, max_steps=30, dt=0.1, replace=True)
+    with pytest.raises(RunsFailed) as failed:
+        compare(env_id, out=tmp_path, quick=True, budgets=[150], episodes=1, workers=1, mismatch=["gain=2"],
+                log=lambda line: None)
+    folder = failed.value.folder
+    assert failed.value.failed and all("non-finite state" in err for err in failed.value.failed.values())
+    rows = list(__import__("csv").DictReader(open(folder / "results.csv")))
+    nominal = {r["method"] for r in rows if r["mismatch"] == "nominal"}
+    assert nominal == {"LinearMPC (true lin.)", "SL-MPC (true)", "NMPC (true)", "LinearMPC (LS id.)",
+                       "NMPC (SINDy id.)", "LearnedMPC (DDPG-MPC N=2)", "policy (DDPG-MPC N=2)", "model-free (DDPG)"}
+    assert not [r for r in rows if r["mismatch"] == "gain x2"]  # every run at the blowing-up setting failed
+    summary = (folder / "summary.md").read_text()
+    assert "Failed runs" in summary and "QUICK PRESET" in summary and "| nominal |" in summary
+    for png in ("return_vs_samples.png", "return_vs_compute.png"):
+        assert (folder / png).stat().st_size > 10_000
+
+
+def test_compare_on_a_hand_written_env_and_its_bad_input(tmp_path, capsys):
+    from studies.cli import main
+    from studies.compare import compare
+
+    register_env_spec(EnvSpec(id="test/Cart-v0", plant=CART), entry_point=_Cart, replace=True)
+    folder = compare("test/Cart-v0", out=tmp_path, quick=True, budgets=[150], episodes=1, workers=1,
+                     log=lambda line: None)
+    rows = {r["method"]: r for r in __import__("csv").DictReader(open(folder / "results.csv"))}
+    assert {"LinearMPC (true lin.)", "NMPC (true)", "LinearMPC (LS id.)", "LearnedMPC (DQN-MPC N=2)",
+            "model-free (DQN)"} <= set(rows)
+    # the true-model LinearMPC regulates the cart better than a DQN trained for 150 steps
+    assert float(rows["LinearMPC (true lin.)"]["return"]) > float(rows["model-free (DQN)"]["return"])
+    assert main(["compare", "--env", "test/Cart-v0", "--mismatch", "mass=2", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "unknown --mismatch parameter 'mass' of test/Cart-v0; declared: none" in err and err.count("\n") == 1

@@ -642,6 +642,7 @@ def register_env_spec(
     entry_point: str | Callable[..., gym.Env] | None = None,
     max_episode_steps: int | None = None,
     replace: bool = False,
+    check_plant: bool = True,
     **kwargs: Any,
 ) -> EnvSpec:
     """Register ``spec`` (and, with ``entry_point``, the env with gymnasium).
@@ -658,6 +659,9 @@ def register_env_spec(
     replace : bool, default False
         Replace an existing, different spec of the same id (otherwise that raises ``ValueError``;
         registering an equal spec again is a no-op).
+    check_plant : bool, default True
+        Make the env once to check a :class:`~mpc_bridge.plant.Plant` given directly against its spaces (off for
+        an env that needs constructor arguments, such as a mismatch setting of an env checked already).
     **kwargs
         None accepted: unknown keywords raise ``TypeError``.
 
@@ -675,7 +679,7 @@ def register_env_spec(
         raise ValueError(f"{spec.id} is registered already with another spec; pass replace=True to replace it")
     if entry_point is not None and spec.id not in gym.registry:
         gym.register(id=spec.id, entry_point=entry_point, max_episode_steps=max_episode_steps)
-    if spec.plant is not None and not isinstance(spec.plant, str) and spec.id in gym.registry:
+    if check_plant and spec.plant is not None and not isinstance(spec.plant, str) and spec.id in gym.registry:
         env = gym.make(spec.id)  # a declaration whose dimensions disagree with the env's spaces is refused now
         try:
             spec.plant.check_spaces(env.observation_space, env.action_space, spec.id)
