@@ -12,15 +12,23 @@ THREADS := OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
 
 .PHONY: demo test lint bench clean install
 
+# Install steps say what they do and pip shows its progress (a first install downloads ~1 GB and takes minutes);
+# PIP_PROGRESS=-q makes them quiet again.
+PIP_PROGRESS ?= --progress-bar on
+
 $(BIN)/python:
+	@echo "[install 1/3] virtual environment in $(VENV) (then pip upgraded)"
 	$(PY) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install $(PIP_PROGRESS) --upgrade pip
 
 # torch goes in first, pinned, so that nothing pulls a multi-GB CUDA build.
 $(STAMP): $(BIN)/python pyproject.toml
-	$(BIN)/python -m pip install -q "$(TORCH)"
-	$(BIN)/python -m pip install -q -e ".[rl,dev,cluster,mujoco,bench]"
+	@echo "[install 2/3] $(TORCH) (the largest download: a few minutes on a first install)"
+	$(BIN)/python -m pip install $(PIP_PROGRESS) "$(TORCH)"
+	@echo "[install 3/3] mpc-bridge and its extras rl, dev, cluster, mujoco, bench"
+	$(BIN)/python -m pip install $(PIP_PROGRESS) -e ".[rl,dev,cluster,mujoco,bench]"
 	touch $(STAMP)
+	@echo "[install] done: $(VENV) is ready"
 
 install: $(STAMP)
 

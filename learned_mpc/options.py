@@ -171,9 +171,10 @@ def check_precision(precision: str, *, flags: frozenset[str] | None = None, forc
     """Refuse ``precision="bf16-mixed"`` on a CPU that has no native bf16, unless forced.
 
     Without AVX512-BF16 / AMX-BF16 (x86) or the ``bf16`` feature (arm64), bf16 autocast is emulated: a DDPG update
-    measured ~9x slower than fp32 on an AVX2-only AMD EPYC, where an EPYC with ``avx512_bf16`` ran it ~1.8x
-    faster. The capability is read from the CPU's flags (:func:`mpc_bridge.machine.native_bf16`), not from
-    ``torch.backends.cpu.get_cpu_capability()``, which says ``"AVX512"`` with or without them.
+    measured 4.96x slower than fp32 on an AVX2-only AMD EPYC (``benchmarks/bf16_ratio.py``; issue 27 reports
+    ~9x), where an EPYC with ``avx512_bf16`` ran it ~1.8x faster (issue 27). The capability is read from the CPU's
+    flags (:func:`mpc_bridge.machine.native_bf16`), not from ``torch.backends.cpu.get_cpu_capability()``, which
+    says ``"AVX512"`` with or without them.
 
     Parameters
     ----------
@@ -203,4 +204,4 @@ def check_precision(precision: str, *, flags: frozenset[str] | None = None, forc
     isa = "avx512f" if "avx512f" in flags else "avx2" if "avx2" in flags else "no AVX2"
     raise ValueError(f"precision 'bf16-mixed' refused: this CPU has no native bf16 (none of the flags "
                      f"{', '.join(BF16_FLAGS)}; it has {isa}), where bf16 autocast is emulated and a DDPG update ran "
-                     f"~9x slower than fp32; use precision=fp32, or set {FORCE_BF16_ENV}=1 to run it anyway")
+                     f"5-9x slower than fp32; use precision=fp32, or set {FORCE_BF16_ENV}=1 to run it anyway")

@@ -6,8 +6,9 @@ Three small experiments that show the toolkit's one interface:
    sampling planner ``LearnedMPC`` over the true model with the LQR terminal value act in the same env
    through the same harness: same first actions, same returns, different compute.
 2. **Classical MPC on a nonlinear plant.** LinearMPC on CartPole-v1's upright linearisation, bang-bang.
-3. **MPC-RL on Cliff Walking and CartPole.** Dyna-MPC (N = 2) against Q-learning, and DQN-MPC (N = 2)
-   against DQN at the ``--quick`` budget, through ``learned_mpc.run.train`` (the same call as
+3. **MPC-RL on Cliff Walking and CartPole.** Dyna-MPC (N = 2) against Q-learning over :data:`CLIFF_EPISODES`
+   episodes, and DQN-MPC (N = 2) against DQN at the ``--quick`` budget (budgets where every curve learns; the
+   summary says so, or names a curve that did not), through ``learned_mpc.run.train`` (the same call as
    ``mpc-bridge train``), each writing its CSVs.
 
 Everything lands in ``OUT``: ``summary.md``, ``classical.csv``, one run folder per learner and
@@ -24,7 +25,10 @@ import numpy as np
 
 from mpc_bridge.io import atomic_write, atomic_write_text, read_csv, write_csv
 
-__all__ = ["run_demo"]
+__all__ = ["run_demo", "CLIFF_EPISODES"]
+
+CLIFF_EPISODES = 500
+"""Episodes of the demo's Cliff Walking runs: enough for Q-learning's greedy curve to learn (see _learning_runs)."""
 
 
 def _lq_comparison(seed: int) -> tuple[list[Any], float]:
@@ -68,9 +72,12 @@ def _learning_runs(out: Path, seed: int) -> list[dict[str, Any]]:
     from learned_mpc.run import TrainOptions, train
     from mpc_bridge.envs import env_spec
 
+    # Budgets where every curve drawn learns (measured, seeds 0-2): at 150 episodes Q-learning's greedy return was
+    # flat at -100 (it first beats -100 at episode 115-152); at 500 it holds the optimal -13 from episode 337-342,
+    # Dyna-MPC N = 2 from episode 9; the quick DQN / DQN-MPC go from 10 to 236 / 271 in 4000 steps (seed 0).
     grid = [
-        ("CliffWalking-v1", "q-learning", None, {"episodes": 150, "preset": "paper"}),
-        ("CliffWalking-v1", "dyna-mpc", 2, {"episodes": 150, "preset": "paper"}),
+        ("CliffWalking-v1", "q-learning", None, {"episodes": CLIFF_EPISODES, "preset": "paper"}),
+        ("CliffWalking-v1", "dyna-mpc", 2, {"episodes": CLIFF_EPISODES, "preset": "paper"}),
         ("CartPole-v1", "dqn", None, {"quick": True}),
         ("CartPole-v1", "dqn-mpc", 2, {"quick": True}),
     ]
@@ -87,10 +94,21 @@ def _learning_runs(out: Path, seed: int) -> list[dict[str, Any]]:
             "steps": int(evals[-1]["step"]) if evals else 0, "episodes": int(evals[-1]["episode"]) if evals else 0,
             "final_eval_return": rets[-1] if rets else float("nan"),
             "mean_eval_return": float(np.mean(rets)) if rets else float("nan"),
+            "learned": _learned(rets),
             "wall_s": round(time.perf_counter() - t0, 1), "_curve": evals,
             "_summary": summary,
         })
     return rows
+
+
+def _learned(returns: list[float]) -> str:
+    """``"yes"`` when the curve's last evaluation beats its first, else why the curve is flat (said, not hidden)."""
+    if len(returns) < 2:
+        return "no: fewer than two evaluations"
+    if returns[-1] > returns[0]:
+        return "yes"
+    return (f"no: flat at {returns[0]:.4g} (this budget is too small for this seed; give more episodes or steps)"
+            if max(returns) == min(returns) else f"no: ends at {returns[-1]:.4g} from {returns[0]:.4g}")
 
 
 def _plot(rows: list[dict[str, Any]], path: Path) -> None:
@@ -153,6 +171,7 @@ def run_demo(out: str | Path = "runs/demo", seed: int = 0) -> Path:
     _plot(runs, out / "learning_curves.png")
     public = [{k: v for k, v in r.items() if not k.startswith("_")} for r in runs]
     write_csv(out / "learning.csv", public)
+    flat = [f"{r['env']} {r['method']} ({r['learned']})" for r in public if r["learned"] != "yes"]
     cols = list(public[0])
     learn_md = "\n".join(["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
                          + ["| " + " | ".join(f"{r[c]:.4g}" if isinstance(r[c], float) else str(r[c]) for c in cols)
@@ -165,7 +184,10 @@ def run_demo(out: str | Path = "runs/demo", seed: int = 0) -> Path:
         f"First action from x0 = (1, -0.5): |LearnedMPC - LinearMPC| = {gap:.2e} "
         "(equ8 with the true model and the LQR terminal value is equ6).\n\n"
         "## MPC-RL next to its baselines (small budgets: a smoke view, not a study)\n\n"
-        f"{learn_md}\n\n![learning curves](learning_curves.png)\n"
+        f"{learn_md}\n\n"
+        + (f"Curves that did not learn at this budget: {', '.join(flat)}.\n\n" if flat else
+           "Every curve drawn learns at this budget (its last evaluation beats its first).\n\n")
+        + "![learning curves](learning_curves.png)\n"
     )
     atomic_write_text(out / "summary.md", text)
     print(text)

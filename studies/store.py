@@ -19,7 +19,7 @@ right after ``summary.json``). Every study call verifies each run it reports or 
 a missing file, or one whose bytes differ from the manifest, damages the run. A run done before manifests existed
 (a legacy run) has its files checked by their form instead (:func:`mpc_bridge.runs.check_run_file`: CSV rows as
 long as the header, numbers in ``eval.csv``, JSON that parses, whole zip archives, ``.pt`` that loads as data;
-``eval.csv`` and the files its summary lists must be there) and, if they pass, its manifest is recorded then.
+``eval.csv`` must be there) and, if they pass, its manifest is recorded then.
 :meth:`RunStore.repair` sets the damaged files aside under ``root/.damaged/`` (nothing is deleted): a damaged CSV
 or JSON file makes the whole run new again (the runner recomputes it in the same call); any other file (weights)
 is only set aside, and recomputed when a run reads it, checked against the run's CSVs
@@ -349,28 +349,27 @@ class RunStore:
         """The damage of a run without a (readable) manifest, judged by each file's form."""
         folder = run.folder
         bad = [(name, why) for name in _manifest_names(folder) if (why := check_run_file(folder / name)) is not None]
-        expected = {"eval.csv"}  # every tabulating kind writes it, and a report reads it
         try:
             summary = read_json(folder / SUMMARY_FILE)
         except (OSError, ValueError):
             summary = None
-        if not isinstance(summary, dict):
-            if not any(name == SUMMARY_FILE for name, _ in bad):
-                bad.insert(0, (SUMMARY_FILE, "is not a JSON object"))
-        elif isinstance(summary.get("files"), dict):
-            expected |= {os.path.basename(str(v)) for v in summary["files"].values() if isinstance(v, str)}
-        bad += [(name, "is missing") for name in sorted(expected)
-                if name.endswith(DATA_SUFFIXES) and not (folder / name).is_file()]
+        if not isinstance(summary, dict) and not any(name == SUMMARY_FILE for name, _ in bad):
+            bad.insert(0, (SUMMARY_FILE, "is not a JSON object"))
+        # Every kind of the committed store writes eval.csv, and a report drops a run without one from its tables
+        # ("no curve"). The summary's own file list is no guide: some committed summaries list files the run
+        # never had (2 of 46 uav-flights runs list config.json).
+        if not (folder / "eval.csv").is_file():
+            bad.append(("eval.csv", "is missing"))
         return bad
 
     def verify(self, run: StoredRun) -> Damage | None:
         """Check a done run's files against its manifest (a legacy run: by their form, then record its manifest).
 
         A file the manifest lists that is missing, or whose size or sha256 differs, is damage; so is, for a run
-        without a manifest, a malformed file (:func:`mpc_bridge.runs.check_run_file`) or a missing ``eval.csv``
-        or file its summary lists. Missing weights (a file other than CSV or JSON) are no damage: a committed
-        store never holds them, and :meth:`restore_output` recomputes them when a run reads them. Cheap to call
-        again: a run found whole is not checked twice by one store object.
+        without a manifest, a malformed file (:func:`mpc_bridge.runs.check_run_file`) or a missing ``eval.csv``.
+        Missing weights (a file other than CSV or JSON) are no damage: a committed store never holds them, and
+        :meth:`restore_output` recomputes them when a run reads them. Cheap to call again: a run found whole is not
+        checked twice by one store object.
 
         Parameters
         ----------
