@@ -191,4 +191,5 @@ def run_demo(out: str | Path = "runs/demo", seed: int = 0) -> Path:
     )
     atomic_write_text(out / "summary.md", text)
     print(text)
+    print(f"report written to {out / 'summary.md'}")
     return out / "summary.md"
