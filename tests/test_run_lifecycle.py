@@ -372,3 +372,29 @@ def test_finish_records_the_machine_speed_unit(tmp_path):
     summary = run.finish({"x": 1})
     assert summary["reference_ms"] > 0 and summary["x"] == 1
     assert read_summary(tmp_path / "run")["reference_ms"] == summary["reference_ms"]
+
+
+def test_a_checkpoint_is_also_taken_by_wall_time(tmp_path, monkeypatch):
+    folder = RunFolder(tmp_path / "w", {"x": 1}, checkpoint_seconds=0.05)
+    assert not folder.checkpoint_due()
+    import time
+
+    time.sleep(0.06)
+    assert folder.checkpoint_due()
+    folder.save_checkpoint({"n": 1})
+    assert not folder.checkpoint_due()  # counted from the last checkpoint
+    with pytest.raises(ValueError, match="checkpoint_seconds must be > 0"):
+        RunFolder(tmp_path / "v", {"x": 1}, checkpoint_seconds=0)
+    # the loops ask at each episode end: with a minute gone at every episode, a run whose step count would
+    # checkpoint only every 1000 episodes checkpoints after episode 1, and resumes to the same files
+    monkeypatch.setattr(RunFolder, "checkpoint_due", lambda self: True)
+    slow = {"checkpoint_every": 1000, "n_planning": 5}
+    with pytest.raises(RunKilled):
+        train(tab(tmp_path / "k", overrides=slow), stop_after_checkpoints=1)
+    assert runs.read_checkpoint(tmp_path / "k" / "checkpoint.npz", NPZ)["state"]["episode"] == 1
+    train(tab(tmp_path / "k", overrides=slow))
+    train(tab(tmp_path / "ref", overrides=slow))
+    assert outputs(tmp_path / "k") == outputs(tmp_path / "ref")
+    with pytest.raises(RunKilled):
+        train(deep(tmp_path / "d", overrides={**TINY, "checkpoint_every": 10**6}), stop_after_checkpoints=1)
+    assert runs.read_checkpoint(tmp_path / "d" / "checkpoint.pt", TORCH)["state"]["state"]["episode"] >= 1

@@ -156,8 +156,9 @@ register_job("test-agent-reader", _reader, needs=lambda o: [(RunSpec("train", o[
              tags=lambda o: {"method": "reader", "seed": 100})
 
 
+@pytest.mark.parametrize("damage", ["crafted", "truncated"])
 @pytest.mark.parametrize("legacy", [False, True], ids=["manifest", "legacy"])
-def test_a_crafted_agent_pt_in_a_study_store_is_set_aside_and_recomputed(tmp_path, legacy):
+def test_a_crafted_or_cut_agent_pt_in_a_study_store_is_set_aside_and_recomputed(tmp_path, legacy, damage):
     train_spec = RunSpec("train", {k: v for k, v in deep(tmp_path).to_dict().items()
                                    if k not in ("out", "progress", "resume")})
     reader = RunSpec("test-agent-reader", {"train": dict(train_spec.options)})
@@ -169,14 +170,18 @@ def test_a_crafted_agent_pt_in_a_study_store_is_set_aside_and_recomputed(tmp_pat
     if legacy:
         (run.folder / MANIFEST_FILE).unlink()
     marker = tmp_path / "marker"
-    crafted(run.folder / "agent.pt", marker, "torch")
+    if damage == "crafted":
+        crafted(run.folder / "agent.pt", marker, "torch")
+    else:  # a torn write: the file cut at a byte in its middle
+        data = (run.folder / "agent.pt").read_bytes()
+        (run.folder / "agent.pt").write_bytes(data[: len(data) * 3 // 5])
     lines = []
     fresh = RunStore(tmp_path / "runs")
     assert execute_runs([reader], fresh, log=lines.append) == {}
     assert not marker.exists()
     named = [line for line in lines if line.startswith("damaged run")]
     assert len(named) == 1 and ": agent.pt " in named[0] and run.folder.name in named[0]
-    assert ("was refused" if legacy else "manifest") in named[0]
+    assert ("manifest" if not legacy else "was refused" if damage == "crafted" else "cannot be read") in named[0]
     assert any(line.startswith("recomputed agent.pt of") and "its CSVs checked" in line for line in lines)
     assert (fresh.entry(reader).folder / "eval.csv").read_bytes() == first  # the same weights again
     assert list((tmp_path / "runs" / ".damaged" / run.folder.name).glob("*/agent.pt"))  # kept aside
