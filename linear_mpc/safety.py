@@ -10,9 +10,10 @@ applies ``u_0`` and keeps ``u_1 .. u_{N-1}`` as the backup plan. The constraint 
 (the same :class:`linear_mpc.qp.QPData` and backend, built by a ``LinearMPC`` with the design weights ``(G, E)``
 so that ``terminal_set="invariant"`` is the maximal positively invariant set of the LQR of ``(G, E)``); only the
 cost differs. The second term, with a tiny weight ``w`` (``plan_weight``, default 1e-8), pulls the inputs that the
-proposal does not fix toward the shifted stored plan ``ubar = (u_1 .. u_{N-1}, -K x_N)``: the plan becomes unique
-(a positive definite Hessian, which DAQP's condensed form needs) and continuous from step to step, and the first
-input moves by O(w) at most. On OSQP the solver starts from that shifted plan (and its predicted states).
+proposal does not fix toward the stored plan shifted by one step (stage k of the new plan toward stage k+1 of the
+last one, the last stage toward ``-K x_N``, the terminal LQR input): the plan becomes unique (a positive definite
+Hessian, which DAQP's condensed form needs) and continuous from step to step, and the first input moves by O(w) at
+most. On OSQP the solver starts from that shifted plan (and its predicted states).
 """
 
 from __future__ import annotations
@@ -159,13 +160,15 @@ class SafetyFilter:
         ``warm_start`` : ``"plan"`` (default: OSQP starts from the shifted stored plan) or ``"solver"`` (from the
         backend's own last iterate; DAQP and CasADi always use their own warm start).
         ``retry`` : ``"daqp"`` (default) or None. A filter that lets a policy push against the constraints rides
-        the boundary of its feasible set, where the safe plans have no interior and first-order solvers stall: on
-        a double integrator driven into its position bound (300 steps, N = 10) OSQP stopped early on 188 steps and
-        CasADi's proxqp plugin on 30, while DAQP and qpOASES (active-set) solved all. With ``"daqp"`` a solve that
-        stops early (or a marginal infeasibility, whose relaxed problem meets every bound) on ``"osqp"`` or
-        ``"casadi"`` is solved once more by DAQP's condensed active-set method on the same QP
+        the boundary of its feasible set, where the safe plans have (almost) no interior and first-order solvers
+        slow down or stall (a double integrator driven into its position bound, 300 steps, N = 10: OSQP with the
+        plan warm start misaligned by one stage stopped early on 188 steps; CasADi's proxqp plugin on 30; DAQP and
+        qpOASES, active-set, on none). With ``"daqp"`` a solve that stops early or reports an infeasibility on
+        ``"osqp"`` or ``"casadi"`` is solved once more by DAQP's condensed active-set method on the same QP
         (``FilterResult.retried``, counter ``retries``), and so are the next N solves before the backend is tried
-        again; OSQP then runs with ``max_iter`` 500 unless ``solver_options`` sets it.
+        again; OSQP (direct or CasADi's osqp plugin) then stops at ``max_iter`` 500 unless ``solver_options``
+        sets it. A backend's own active-set fallback counts as a retry too. How often DAQP answers, per problem
+        and backend: ``benchmarks/RESULTS.md``, section ``safety_filter``.
 
     Attributes
     ----------
@@ -438,7 +441,8 @@ class SafetyFilter:
                 res = self.mpc.solve(x, dynamics=dynamics, constraints=constraints)
         except MPCError as exc:
             return self._use_backup(exc, x, u_L, t0)
-        retried = isinstance(backend, _RetryBackend) and backend.retried
+        retried = (isinstance(backend, _RetryBackend) and backend.retried) or \
+            getattr(res, "path", "") == "active-set fallback"
         self.retries += retried
         plan = self.mpc.last_plan.copy()  # the plan without the MPC's cost read-out
         u0 = plan[0]
@@ -460,7 +464,8 @@ class SafetyFilter:
         self.steps += 1
         self.interventions += intervened
         out = FilterResult(applied, intervened, corr, plan, xs, "optimal", time.perf_counter() - t0, u_L, self.N - 1,
-                           error=backend.first_status if retried else None, iterations=res.iterations,
+                           error=getattr(backend, "first_status", "solved by daqp (active-set fallback)")
+                           if retried else None, iterations=res.iterations,
                            retried=retried)
         self.last = out
         return out
