@@ -4,11 +4,14 @@ deleted) and recomputed by the same call; a report never aborts on a bad file no
 
 import json
 import random
+import shutil
+from pathlib import Path
 
 import pytest
 
 from mpc_bridge.io import check_file, read_csv
-from studies.runner import RunsFailed, run_study
+from studies.jobs import register_job
+from studies.runner import RunsFailed, execute_runs, run_study
 from studies.spec import RunSpec, Study, register_study
 from studies.store import MANIFEST_FILE, RunStore
 
@@ -37,8 +40,6 @@ def made(tmp_path_factory):
 
 
 def _fresh(made, tmp_path):
-    import shutil
-
     root, results = made
     shutil.copytree(root / "runs", tmp_path / "runs")
     store = RunStore(tmp_path / "runs")
@@ -162,3 +163,37 @@ def test_check_file_by_form(tmp_path):
     (tmp_path / "x.json").write_text('{"a": ')
     assert "cannot be read" in check_file(tmp_path / "x.json")
     assert check_file(tmp_path / "absent.csv") == "is missing"
+
+
+# --- a damaged run that another run reads -------------------------------------------------------------------------
+def _make(options, folder):
+    (Path(folder) / "out.txt").write_text(options["name"])
+    n = len(options["name"])
+    (Path(folder) / "eval.csv").write_text(f"step,episode,eval_return_mean,eval_return_std\n0,0,{n},0\n")
+    return {"name": options["name"]}
+
+
+def _use(options, folder):
+    run = RunStore(Path(folder).parent).needed(RunSpec("test-int-make", options["need"]), "out.txt")
+    (Path(folder) / "eval.csv").write_text("step,episode,eval_return_mean,eval_return_std\n"
+                                           f"0,0,{len((run.folder / 'out.txt').read_text())},0\n")
+    return {}
+
+
+register_job("test-int-make", _make, tags=lambda o: {"method": o["name"], "seed": 100})
+register_job("test-int-use", _use, needs=lambda o: [(RunSpec("test-int-make", o["need"]), ("out.txt",))],
+             tags=lambda o: {"method": "use", "seed": 100})
+
+
+def test_a_damaged_run_that_another_reads_is_recomputed_before_it(tmp_path):
+    make = RunSpec("test-int-make", {"name": "abc"})
+    use = RunSpec("test-int-use", {"need": {"name": "abc"}})
+    store = RunStore(tmp_path)
+    assert execute_runs([make, use], store, log=lambda s: None) == {}
+    (store.entry(make).folder / "eval.csv").write_text("step,episode\n0\n")  # cut, and a short row
+    shutil.rmtree(store.entry(use).folder)
+    lines = []
+    assert execute_runs([use], RunStore(tmp_path), log=lines.append) == {}  # only the user is asked for
+    assert any(line.startswith("damaged run abc") and ": eval.csv " in line for line in lines)
+    assert "and 1 run(s) that those need, not done in the store: run first" in lines
+    assert check_file(store.entry(make).folder / "eval.csv") is None and store.state(store.entry(use)) == "done"
