@@ -643,8 +643,9 @@ def study_status(
     list of dict
         One row per distinct run, in the study's order: its tags (``env``, ``method``, ``seed``, ...),
         ``folder`` (the run folder's name), ``state`` (one of :data:`studies.store.STATES`, or ``"running"``
-        while a process holds the run's lock) and ``error`` (the first line of a failed or foreign run's
-        error, else empty).
+        while a process holds the run's lock; a done run is verified, without writing, and ``"damaged"`` when a
+        file of it is missing, cut or malformed) and ``error`` (the first line of a failed, foreign or damaged
+        run's error, else empty).
     """
     _, specs = _checked_study(name, quick, seeds, first_seed)
     root = Path(out)
@@ -658,7 +659,9 @@ def study_status(
             continue
         seen.add(run.identity)
         state = store.state(run)
-        error = store.failure(run) if state in ("failed", "foreign") else None
+        if state == "done" and store.verify(run, record=False) is not None:  # writes nothing
+            state = "damaged"
+        error = store.failure(run) if state in ("failed", "foreign", "damaged") else None
         if state in ("new", "partial") and _locked(run.folder):
             state = "running"
         rows.append({**run.tags, "method": run.tags.get("method", run.kind), "folder": run.folder.name,

@@ -362,7 +362,7 @@ class RunStore:
             bad.append(("eval.csv", "is missing"))
         return bad
 
-    def verify(self, run: StoredRun) -> Damage | None:
+    def verify(self, run: StoredRun, *, record: bool = True) -> Damage | None:
         """Check a done run's files against its manifest (a legacy run: by their form, then record its manifest).
 
         A file the manifest lists that is missing, or whose size or sha256 differs, is damage; so is, for a run
@@ -375,6 +375,8 @@ class RunStore:
         ----------
         run : StoredRun
             The run (anything but a done run is left alone: ``None``).
+        record : bool, default True
+            Record a whole legacy run's manifest; ``False`` writes nothing (``study --status``).
 
         Returns
         -------
@@ -390,7 +392,10 @@ class RunStore:
         if files is None:
             bad = self._legacy_damage(run)
             if not bad:
-                self.write_manifest(run)  # legacy and whole: its manifest from now on
+                if record:
+                    self.write_manifest(run)  # legacy and whole: its manifest from now on
+                else:
+                    self._verified.add(run.identity)
                 return None
         else:
             for name, rec in files.items():

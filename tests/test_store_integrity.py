@@ -11,7 +11,7 @@ import pytest
 
 from mpc_bridge.io import check_file, read_csv
 from studies.jobs import register_job
-from studies.runner import RunsFailed, execute_runs, run_study
+from studies.runner import RunsFailed, execute_runs, run_study, study_status
 from studies.spec import RunSpec, Study, register_study
 from studies.store import MANIFEST_FILE, RunStore
 
@@ -122,6 +122,10 @@ def test_report_only_names_a_damaged_run_as_failed_and_never_aborts(made, tmp_pa
     assert run.folder.name in failed and "damaged: eval.csv has " in failed and "manifest records" in failed
     assert [r["status"] for r in read_csv(tmp_path / "test-integrity" / "runs.csv")] == ["done", "failed"]
     assert (run.folder / "summary.json").is_file()  # report-only moves nothing
+    before = sorted(p.name for p in run.folder.iterdir())
+    rows = study_status("test-integrity", out=tmp_path)  # --status: verified, nothing written
+    assert [r["state"] for r in rows] == ["done", "damaged"] and rows[1]["error"].startswith("damaged: eval.csv")
+    assert sorted(p.name for p in run.folder.iterdir()) == before
     _, lines = _rerun(tmp_path)  # the same command without --report-only repairs it
     assert (tmp_path / "test-integrity" / "results.csv").read_bytes() == results
 
