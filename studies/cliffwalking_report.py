@@ -174,10 +174,7 @@ def _compute_lines(runs: Sequence[dict[str, Any]]) -> list[str]:
 
 
 def _plot_curves(rows: Sequence[dict[str, Any]], folder: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # the caller\'s backend stays (a notebook keeps its inline figures)
 
     runs = _runs(rows)
     holds = hold_by_run(rows)

@@ -348,10 +348,7 @@ def _num(v: Any, digits: int = 3) -> str:
 
 
 def _plot(env: str, d: dict[str, Any], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # the caller\'s backend stays (a notebook keeps its inline figures)
 
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     ns = np.asarray(HORIZONS)

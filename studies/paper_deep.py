@@ -559,10 +559,7 @@ def _plot_model_loss(runs: Sequence[Mapping[str, Any]], env: str, path: Path, x:
                      eps_m: Sequence[float], baselines: Mapping[str, str] | None = None) -> bool:
     """Model training loss and held-out error per MPC method (Fig. 4c, 4e, 6b): median and IQR over seeds, a row
     of panels per baseline (the methods compared against it, at most :data:`MAX_CURVES` a row), then the rest."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # the caller\'s backend stays (a notebook keeps its inline figures)
 
     xcol = "step" if x == "step" else "episode"
     groups = {m: rs for m, rs in _groups(runs, env).items() if any(_is_mpc(r) for r in rs)}
@@ -949,10 +946,7 @@ def _uav_threshold(result_rows: Sequence[Mapping[str, Any]], bar: float) -> str:
 
 def _plot_uav_returns(result_rows: Sequence[Mapping[str, Any]], refs: Mapping[str, float], path: Path) -> bool:
     """Training-evaluation return per learned row (median, IQR over seeds), the reference rows as lines."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # the caller\'s backend stays (a notebook keeps its inline figures)
 
     curves = _uav_curves(result_rows)
     if not curves:
@@ -1051,10 +1045,7 @@ def _uav_section(result_rows: Sequence[Mapping[str, Any]], runs: Sequence[Mappin
 
 def _plot_paths(runs: Sequence[Mapping[str, Any]], path: Path) -> bool:
     """Top view of the test-obstacle flights: one panel per training stage, at most five methods a panel."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # the caller\'s backend stays (a notebook keeps its inline figures)
 
     from mpc_bridge.envs.uav import UAVConfig, obstacle_state
     from mpc_bridge.envs.uav_scenarios import resolve_scenario

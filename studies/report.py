@@ -428,10 +428,7 @@ def _plot(runs: list[dict], env: str, path: Path, x: str, baselines: dict[str, s
     evaluated only once (a reference controller) is a dotted horizontal line at its median; one whose every seed's
     curve equals that of a configuration drawn before it in the panel is dashed and its legend names the twin.
     Seeds evaluated at different steps (episode budgets) are aligned first (:func:`aligned_curves`)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # the caller\'s backend stays (a notebook keeps its inline figures)
 
     groups = _groups(runs, env)
     keys = list(groups)
@@ -498,10 +495,7 @@ def _budget(run: dict) -> str:
 def _plot_hold(runs: list[dict], env: str, path: Path, x: str) -> None:
     """First hold per configuration: the median as a point, the range over the seeds that held as a bar, never as
     a red arrow at the end of the configuration's budget (named in its label when the budgets differ)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # the caller\'s backend stays (a notebook keeps its inline figures)
 
     groups = _groups(runs, env)
     keys = list(groups)
