@@ -40,6 +40,7 @@ import json
 import math
 import os
 import shutil
+import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -710,6 +711,10 @@ class RunFolder:
                              f"{field}={_show(asked)}: {_WAY_OUT}")
         if has_summary:
             return "done"
+        legacy = [n for n in LEGACY_CHECKPOINTS if (self.path / n).is_file()]
+        if legacy and not has_checkpoint:
+            print(f"run folder {self.path} holds {legacy[0]} of an earlier version, which is never read (a pickle can "
+                  "run code when read): the run starts afresh", file=sys.stderr)
         return "partial" if has_checkpoint else "new"
 
     def state(self) -> str:

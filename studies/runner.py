@@ -379,14 +379,16 @@ def _verified_state(store: RunStore, run: StoredRun, log: Callable[[str], None])
 
 
 def _check_checkpoints(store: RunStore, run: StoredRun, log: Callable[[str], None]) -> None:
-    """Set aside a checkpoint of a run to do that is cut short, corrupt or would run code when read (one line):
-    the run then starts afresh in this call instead of failing on it at every call."""
+    """Set aside a checkpoint of a run to do that is cut short, corrupt or would run code when read, or a pickle
+    checkpoint of an earlier version (one line each): the run then starts afresh in this call instead of failing
+    on it at every call."""
     from mpc_bridge.runs import check_run_file
 
     for ckpt in sorted(run.folder.glob("checkpoint.*")):
-        if not ckpt.is_file() or ckpt.suffix not in (".pt", ".npz"):
+        if not ckpt.is_file() or ckpt.suffix not in (".pt", ".npz", ".pkl"):
             continue
-        reason = check_run_file(ckpt)
+        reason = ("is of an earlier version and never read (a pickle can run code when read)" if ckpt.suffix == ".pkl"
+                  else check_run_file(ckpt))
         if reason is None:
             continue
         aside = store.aside(run)

@@ -117,7 +117,7 @@ def tabular(out):
                         progress=False, overrides={"checkpoint_every": 10, "n_planning": 5})
 
 
-def test_a_crafted_tabular_checkpoint_is_refused_and_a_legacy_pickle_is_never_read(tmp_path):
+def test_a_crafted_tabular_checkpoint_is_refused_and_a_legacy_pickle_is_never_read(tmp_path, capsys):
     out = tmp_path / "t"
     with pytest.raises(RunKilled):
         train(tabular(out), stop_after_checkpoints=1)
@@ -134,8 +134,11 @@ def test_a_crafted_tabular_checkpoint_is_refused_and_a_legacy_pickle_is_never_re
     # a checkpoint.pkl of an earlier version is never read: the run starts afresh and removes it
     (out / "checkpoint.npz").unlink()
     crafted(out / "checkpoint.pkl", marker, "pickle")
+    capsys.readouterr()
     summary = train(tabular(out))
     assert summary["episodes"] == 30 and not marker.exists() and not (out / "checkpoint.pkl").exists()
+    said = capsys.readouterr().err.strip().splitlines()
+    assert len(said) == 1 and "checkpoint.pkl of an earlier version, which is never read" in said[0]
     ref = train(tabular(tmp_path / "ref"))
     assert (out / "eval.csv").read_bytes() == (tmp_path / "ref" / "eval.csv").read_bytes()
     assert ref["final_eval_return"] == summary["final_eval_return"]

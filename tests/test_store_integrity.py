@@ -201,3 +201,18 @@ def test_a_damaged_run_that_another_reads_is_recomputed_before_it(tmp_path):
     assert any(line.startswith("damaged run abc") and ": eval.csv " in line for line in lines)
     assert "and 1 run(s) that those need, not done in the store: run first" in lines
     assert check_file(store.entry(make).folder / "eval.csv") is None and store.state(store.entry(use)) == "done"
+
+
+def test_a_pickle_checkpoint_of_an_earlier_version_in_a_store_is_set_aside_unread(made, tmp_path):
+    from test_safe_loading import crafted
+
+    store, run, results = _fresh(made, tmp_path)
+    (run.folder / "summary.json").unlink()  # an unfinished run of an earlier version, with its pickle checkpoint
+    (run.folder / MANIFEST_FILE).unlink()
+    marker = tmp_path / "marker"
+    crafted(run.folder / "checkpoint.pkl", marker, "pickle")
+    folder, lines = _rerun(tmp_path)
+    named = [line for line in lines if "checkpoint.pkl" in line]
+    assert len(named) == 1 and "is of an earlier version and never read" in named[0] and "starts afresh" in named[0]
+    assert not marker.exists() and (folder / "results.csv").read_bytes() == results
+    assert list((tmp_path / "runs" / ".damaged" / run.folder.name).glob("*/checkpoint.pkl"))
