@@ -204,4 +204,5 @@ def check_precision(precision: str, *, flags: frozenset[str] | None = None, forc
     isa = "avx512f" if "avx512f" in flags else "avx2" if "avx2" in flags else "no AVX2"
     raise ValueError(f"precision 'bf16-mixed' refused: this CPU has no native bf16 (none of the flags "
                      f"{', '.join(BF16_FLAGS)}; it has {isa}), where bf16 autocast is emulated and a DDPG update ran "
-                     f"5-9x slower than fp32; use precision=fp32, or set {FORCE_BF16_ENV}=1 to run it anyway")
+                     f"5-9x slower than fp32; use precision=fp32, or --force-bf16 ({FORCE_BF16_ENV}=1) to run it "
+                     "anyway")

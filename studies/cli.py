@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 from collections.abc import Sequence
@@ -132,6 +133,7 @@ def build_parser(*, list_studies: bool = True) -> argparse.ArgumentParser:
                     metavar="KEY=VALUE", help="override a config field (repeatable; VALUE is JSON or text)")
     tr.add_argument("--no-progress", action="store_true")
     tr.add_argument("--no-resume", action="store_true", help="start afresh even if a checkpoint exists")
+    tr.add_argument("--force-bf16", action="store_true", help="run precision=bf16-mixed on a CPU without native bf16")
     tr.add_argument("--out", required=True, help="run folder")
 
     st = sub.add_parser("study", help="run a study (grid of runs) and write results.csv, summary.md, PNGs",
@@ -152,6 +154,7 @@ def build_parser(*, list_studies: bool = True) -> argparse.ArgumentParser:
     st.add_argument("--address", default=None, help="Ray cluster address (with --backend ray)")
     st.add_argument("--envs", nargs="+", default=None, metavar="ENV",
                     help="run only the runs on these envs (the report covers the whole grid, the rest as unfinished)")
+    st.add_argument("--force-bf16", action="store_true", help="run bf16-mixed runs on a CPU without native bf16")
     st.add_argument("--report-only", action="store_true",
                     help="run nothing: write the report from the runs done in the store (the rest as unfinished)")
     st.add_argument("--replace-unreproducible", action="store_true",
@@ -190,6 +193,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``mpc-bridge`` console script."""
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser(list_studies="study" in argv).parse_args(argv)
+    if getattr(args, "force_bf16", False):  # an environment variable: study workers and Ray tasks see it too
+        from learned_mpc.options import FORCE_BF16_ENV
+
+        os.environ[FORCE_BF16_ENV] = "1"
     try:
         if args.command == "train":
             from learned_mpc.run import TrainOptions, train
@@ -219,8 +226,6 @@ def main(argv: Sequence[str] | None = None) -> int:
               file=sys.stderr)
         return 130
     except BrokenPipeError:  # the reader of stdout left (``| head``): no traceback, and none at exit either
-        import os
-
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
     return 0

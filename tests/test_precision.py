@@ -1,5 +1,7 @@
 """``precision="bf16-mixed"``: what runs in bf16 and what stays fp32, determinism per seed, and the setting."""
 
+import os
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -168,7 +170,8 @@ def test_bf16_is_refused_on_a_cpu_without_native_bf16_unless_forced(tmp_path, ca
     monkeypatch.delenv(FORCE_BF16_ENV, raising=False)
     avx2 = frozenset({"sse4_2", "avx", "avx2", "fma"})
     with pytest.raises(ValueError, match=r"precision 'bf16-mixed' refused: this CPU has no native bf16 \(none of the "
-                                         r"flags avx512_bf16, amx_bf16, bf16; it has avx2\).*MPC_BRIDGE_FORCE_BF16=1"):
+                                         r"flags avx512_bf16, amx_bf16, bf16; it has avx2\)"
+                                         r".*--force-bf16 \(MPC_BRIDGE_FORCE_BF16=1\)"):
         check_precision("bf16-mixed", flags=avx2)
     check_precision("fp32", flags=avx2)
     check_precision("bf16-mixed", flags=avx2 | {"avx512f", "avx512_bf16"})  # Zen 4 / Sapphire Rapids
@@ -187,7 +190,7 @@ def test_bf16_is_refused_on_a_cpu_without_native_bf16_unless_forced(tmp_path, ca
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "no native bf16" in err and "avx512_bf16" in err
     assert not (tmp_path / "r" / "eval.csv").exists()
-    monkeypatch.setenv(FORCE_BF16_ENV, "1")
-    assert main(args) == 0
+    assert main([*args, "--force-bf16"]) == 0  # the flag sets the environment variable (workers see it)
+    assert os.environ.get(FORCE_BF16_ENV) == "1"
     monkeypatch.delenv(FORCE_BF16_ENV)
     assert main(args) == 0  # a done run reads back on any CPU: nothing is run
