@@ -15,7 +15,7 @@ import scipy.linalg as sla
 from linear_mpc.qp import QPData
 
 __all__ = ["Outcome", "OSQPBackend", "DAQPBackend", "CasadiBackend", "make_backend", "resolve_options", "SOLVERS",
-           "OSQP_DEFAULTS", "PRESETS", "STATUSES"]
+           "OSQP_DEFAULTS", "PRESETS", "STATUSES", "RECOVERIES"]
 
 SOLVERS = ("osqp", "daqp", "casadi")
 
@@ -58,6 +58,13 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
 #: Status vocabulary of :class:`Outcome` / :class:`linear_mpc.MPCResult` on every backend (the solver's own text
 #: is kept in ``solver_status``).
 STATUSES = ("optimal", "infeasible", "iteration limit", "failed")
+
+#: Recovery paths (:attr:`Outcome.path`, ``MPCResult.path``) after a solve that stopped without a solution on a
+#: problem not found infeasible ("solved inaccurate", an iteration limit, numerical trouble): first the same solve
+#: from a fresh set-up ("cold retry", when the failed one was warm-started), then the QP solved exactly by the
+#: dense active-set solver DAQP on the same data, cold ("active-set fallback"; OSQP and CasADi). The normal paths
+#: are "warm" and "cold".
+RECOVERIES = ("cold retry", "active-set fallback")
 
 
 def resolve_options(backend: str, options: Any) -> dict[str, Any]:
@@ -165,6 +172,73 @@ class Outcome:
         return f"Outcome(kind={self.kind!r}, status={self.status!r}, iterations={self.iterations}, path={self.path!r})"
 
 
+class ActiveSetFallback:
+    """The stated recovery of the sparse backends: the same QP solved exactly by DAQP's dense active set, cold.
+
+    Used after a solve (and its cold retry) stopped without a solution on a problem not found infeasible; DAQP
+    condenses the problem when first needed (and again after a change of the matrices).
+
+    Parameters
+    ----------
+    qp : QPData
+        The problem data (shared with the backend that failed).
+    """
+
+    #: The largest dense problem the fallback condenses (entries of its dense matrices, about 8 bytes each):
+    #: beyond it the failure is reported as it is.
+    MAX_ENTRIES = 4_000_000
+
+    def __init__(self, qp: QPData) -> None:
+        self.qp = qp
+        self._daqp: DAQPBackend | None = None
+        self._structure = -1
+
+    def fits(self) -> bool:
+        """Whether the condensed dense problem is small enough for the fallback (:attr:`MAX_ENTRIES`).
+
+        Returns
+        -------
+        bool
+        """
+        qp = self.qp
+        nW = qp.nz - qp.nX
+        return nW * (nW + qp.n_con - qp.n_eq) + qp.nX * (qp.nX + qp.nz) <= self.MAX_ENTRIES
+
+    def solve(self, failed: Outcome) -> Outcome:
+        """Solve the current QP with DAQP; ``failed`` is the first solver's outcome.
+
+        Parameters
+        ----------
+        failed : Outcome
+            The failed outcome (its status and iterations are kept in the answer's status text).
+
+        Returns
+        -------
+        Outcome
+            DAQP's optimal answer with ``path="active-set fallback"``; DAQP's infeasible verdict; or ``failed``
+            when DAQP does not solve it either.
+        """
+        qp = self.qp
+        if not self.fits():
+            return failed
+        try:
+            if self._daqp is None or self._structure != qp.structure_version:
+                self._daqp = DAQPBackend(qp, {"warm_start": False})
+                self._structure = qp.structure_version
+            out = self._daqp.solve()
+        except (ValueError, np.linalg.LinAlgError):  # e.g. a singular condensed Hessian: no second opinion
+            return failed
+        if out.kind == "optimal":
+            out.status = f"{failed.status} ({failed.iterations} iterations), then DAQP: {out.status}"
+            out.path = "active-set fallback"
+            return out
+        if out.kind == "infeasible":  # the diagnosis names the bound; the status stays the first solver's
+            failed.kind = "infeasible"
+            failed.path = "active-set fallback"
+            return failed
+        return failed
+
+
 class OSQPBackend:
     """Sparse QP on OSQP: set up once; per solve update ``q, l, u`` (and ``Ax`` after an LTV change); warm start.
 
@@ -193,6 +267,8 @@ class OSQPBackend:
             osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE,
         )
         self._max_iter = osqp.SolverStatus.OSQP_MAX_ITER_REACHED
+        self._exact = ActiveSetFallback(qp)
+        self._slow = int(self.settings.get("max_iter", 4000)) // 4
 
     def _setup(self) -> None:
         qp = self.qp
@@ -259,11 +335,13 @@ class OSQPBackend:
         warm = not self._pristine
         res, iters = self._run()
         path = "warm" if warm else "cold"
-        if res.info.status_val == self._max_iter and warm:
+        sv = res.info.status_val
+        if sv != self._solved and sv not in self._infeasible and warm:
             # A warm start (iterates and rho adapted on earlier data) can stall ADMM where a fresh set-up on the
             # same data converges (OSQP 1.1.3, the soft-bounded double integrator of
             # tests/test_linear_mpc_errors.py at x0 = [0.726, 1.166] after 8 other solves: max_iter warm,
-            # optimal cold): one cold retry, so the answer does not depend on what was solved before.
+            # optimal cold; the cart-pole with the invariant terminal set of tests/test_solver_edges.py: "solved
+            # inaccurate" warm): one cold retry, so the answer does not depend on what was solved before.
             self._setup()
             res, more = self._run()
             iters += more
@@ -271,10 +349,25 @@ class OSQPBackend:
         info = res.info
         if info.status_val == self._solved:
             x = res.x
-            return Outcome(x, "optimal", info.status, iters, x[self._iu0 : self._iu0 + qp.m], path=path)
+            out = Outcome(x, "optimal", info.status, iters, x[self._iu0 : self._iu0 + qp.m], path=path)
+            if iters > self._slow and self._exact.fits():
+                # ADMM that needs more than a quarter of its iteration limit is crawling on an ill-conditioned
+                # problem, where residuals at eps do not bound the error of the plan (the cart-pole with the
+                # invariant terminal set of tests/test_solver_edges.py: 4.5e-5 off in u_0 after 24000+
+                # iterations): the active set answers instead (a few dense solves, far cheaper than the ADMM)
+                out.status = f"solved after {iters} iterations (slow convergence)"
+                checked = self._exact.solve(out)
+                if checked.kind == "optimal":
+                    return checked
+                out.status = info.status
+            return out
         kind = ("infeasible" if info.status_val in self._infeasible else
                 "iteration limit" if info.status_val == self._max_iter else "failed")
-        return Outcome(None, kind, info.status, iters, path=path)
+        out = Outcome(None, kind, info.status, iters, path=path)
+        if kind != "infeasible":
+            self._stale = True  # the workspace holds the stalled iterate: the next solve starts afresh
+            return self._exact.solve(out)
+        return out
 
     def reset(self) -> None:
         """Forget what earlier solves left (warm start, adapted rho, scaling): the next solve starts afresh."""
@@ -494,6 +587,10 @@ class DAQPBackend:
                            (self._expand_z, self.T0, self.Tc, self.M, K, x0.copy(), c, w), path)
         self._model = None  # start cold after a failure
         kind = "infeasible" if flag == -1 else "iteration limit" if flag == -4 else "failed"
+        if kind != "infeasible" and path == "warm" and self.warm:
+            out = self.solve()  # the same problem from a fresh workspace (cycling can depend on the start)
+            out.path = "cold retry"
+            return out
         return Outcome(None, kind, _DAQP_FLAGS.get(int(flag), f"exitflag {flag}"), int(info.get("iterations", 0)),
                        path=path)
 
@@ -556,6 +653,9 @@ class CasadiBackend:
 
     name = "casadi"
 
+    #: A plugin's "success" counts when its point meets every row of the QP to this (absolute) tolerance.
+    FEAS_TOL = 1e-6
+
     def __init__(self, qp: QPData, plugin: str = "osqp", options: Any = None) -> None:
         import casadi as ca
 
@@ -599,6 +699,7 @@ class CasadiBackend:
         self.H_dm = ca.DM(self.H_sp, qp.H.data)
         self._build()
         self._z = None
+        self._exact = ActiveSetFallback(qp)
 
     def _build(self) -> None:
         self.A_sp = _casadi_sparsity(self.qp.A)
@@ -626,21 +727,40 @@ class CasadiBackend:
         args = {"h": self.H_dm, "a": self.A_dm, "g": qp.q, "lba": qp.l, "uba": qp.u}
         if self._z is not None and self.plugin != "osqp":
             args["x0"] = self._z
+        warm = self._used or self._z is not None
         sol = self.solver(**args)
         self._used = True
         st = self.solver.stats()
         status = str(st.get("return_status", "unknown"))
         it = st.get("iter_count", st.get("n_iter"))
         it = int(it) if it is not None and int(it) >= 0 else None
-        if st.get("success", False):
+        path = "warm" if warm else "cold"
+        success = bool(st.get("success", False))
+        if success:
             z = np.asarray(sol["x"]).ravel()
-            self._z = z
-            return Outcome(z, "optimal", status, it, z[qp.nX : qp.nX + qp.m])
+            Az = qp.A @ z
+            viol = max(float(np.max(qp.l - Az, initial=0.0)), float(np.max(Az - qp.u, initial=0.0)))
+            if viol <= self.FEAS_TOL:
+                self._z = z
+                return Outcome(z, "optimal", status, it, z[qp.nX : qp.nX + qp.m], path=path)
+            # a plugin that reports success on a point outside the constraints (qrqp on the cart-pole of
+            # tests/test_solver_edges.py: 1.1e-5 outside, u_0 3e-3 off) has not solved it
+            status = f"{status}, but a constraint is violated by {viol:.1e}"
         low = status.lower()
         dual = "dual" in low
-        kind = ("infeasible" if ("infeas" in low and not dual) else
+        kind = ("failed" if success else "infeasible" if ("infeas" in low and not dual) else
                 "iteration limit" if ("iter" in low and ("max" in low or "limit" in low)) else "failed")
-        return Outcome(None, kind, status, it)
+        out = Outcome(None, kind, status, it, path=path)
+        if kind == "infeasible":
+            return out
+        self._z = None
+        self._build()  # the plugin's workspace holds the stalled iterate: the retry (and the next solve) start afresh
+        if warm:
+            retry = self.solve()  # cold; it falls back on the active set itself when it fails too
+            if retry.path == "cold":
+                retry.path = "cold retry"
+            return retry
+        return self._exact.solve(out)
 
     def reset(self) -> None:
         """Forget the warm start, and the plugin's own solver state (the osqp plugin keeps its workspace, scaling

@@ -9,7 +9,7 @@ import numpy as np
 
 from linear_mpc.backends import SOLVERS, make_backend
 from linear_mpc.diagnose import diagnose_infeasibility
-from linear_mpc.errors import MPCError, SolverError
+from linear_mpc.errors import InfeasibleError, MPCError, SolverError
 from linear_mpc.models import as_discrete_model, discretize
 from linear_mpc.qp import QPData
 from mpc_bridge.checks import (
@@ -873,7 +873,10 @@ class LinearMPC:
         cost = qp.objective(z)
         self._plan = u
         self._u_last = u[0]
-        return MPCResult(u, x, cost, out.kind, time.perf_counter() - t0, out.iterations, None, None, self.solver,
+        # the status names the failure the error names (a solver stopping early on a problem the diagnosis proves
+        # infeasible is "infeasible", as the InfeasibleError raised without a fallback)
+        kind = "infeasible" if isinstance(exc, InfeasibleError) else out.kind
+        return MPCResult(u, x, cost, kind, time.perf_counter() - t0, out.iterations, None, None, self.solver,
                          fallback=self.fallback, error=str(exc), solver_status=out.status, path=out.path)
 
     def control(self, x0: Any, **kwargs: Any) -> np.ndarray:

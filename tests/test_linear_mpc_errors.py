@@ -50,7 +50,16 @@ def test_infeasible_polytopic_row_named():
     assert (info.value.bound, info.value.step, info.value.component) == ("ub", 1, 1)
 
 
-def test_solver_stopping_early_raises_with_status():
+def test_solver_stopping_early_raises_with_status(monkeypatch):
+    # a feasible problem OSQP stops early on is answered by the stated recovery (issue 27: DAQP's active set)
+    mpc = di("osqp", solver_options={"max_iter": 1, "polishing": False})
+    r = mpc.solve([0.0, 0.5])
+    assert r.status == "optimal" and r.path == "active-set fallback" and "maximum iterations" in r.solver_status
+    np.testing.assert_allclose(r.u, di("daqp").solve([0.0, 0.5]).u, atol=1e-9)
+    # where no recovery answers (here: the dense fallback refused as too large), it raises with the status
+    from linear_mpc.backends import ActiveSetFallback
+
+    monkeypatch.setattr(ActiveSetFallback, "MAX_ENTRIES", 0)
     mpc = di("osqp", solver_options={"max_iter": 1, "polishing": False})
     with pytest.raises(L.SolverError) as info:
         mpc.solve([0.0, 0.5])

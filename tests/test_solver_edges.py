@@ -1,0 +1,207 @@
+"""Solvers at their edges (issue 27, part 2): a feasible problem is solved on every backend, or fails with a typed
+error naming the cause; the recovery that answered is named in ``MPCResult.path``.
+
+The edge problem: the gym cart-pole linearised upright (ZOH 0.02 s, ``|x| <= 2.4``, ``|theta| <= 0.21``,
+``|F| <= 10``, ``P = "dare"``, N = 10, ``terminal_set="invariant"``: 98 rows at stage N), in closed loop from
+recursively feasible starts near the angle bound (each start's 25 closed-loop states are all feasible: an exact
+DAQP loop from it never fails). Before the recovery, warm-started OSQP stopped there with "solved inaccurate"
+after 40000 iterations (and so did ``solver_options="strict"`` and the CasADi backends); DAQP and Clarabel solve
+every step. Each backend's first input is checked against Clarabel's interior-point solution of the same QP
+(``QPData``), to 1e-5.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+import linear_mpc as L
+from linear_mpc.backends import RECOVERIES
+from linear_mpc.examples import cartpole
+
+STEPS = 25
+CONFIGS = [("osqp", {}), ("osqp", {"solver_options": "strict"}), ("daqp", {}), ("casadi", {}),
+           ("casadi", {"plugin": "qrqp"})]
+
+
+def cartpole_invariant(solver: str = "daqp", **kw) -> L.LinearMPC:
+    """The edge problem on ``solver``.
+
+    Parameters
+    ----------
+    solver : str
+        Backend.
+    **kw
+        More LinearMPC keywords.
+
+    Returns
+    -------
+    linear_mpc.LinearMPC
+    """
+    d = cartpole()
+    return L.LinearMPC((d["A"], d["B"]), d["G"], d["E"], 10, "dare", x_min=d["x_min"], x_max=d["x_max"],
+                       u_min=d["u_min"], u_max=d["u_max"], terminal_set="invariant", solver=solver, **kw)
+
+
+def feasible_starts(count: int, seed: int = 0) -> np.ndarray:
+    """``count`` closed-loop runs of 25 states from random starts near the angle bound, all of them feasible.
+
+    Parameters
+    ----------
+    count : int
+        Number of starts.
+    seed : int, default 0
+        Seed of the starts.
+
+    Returns
+    -------
+    numpy.ndarray, shape (count, 25, 4)
+    """
+    d = cartpole()
+    rng = np.random.default_rng(seed)
+    exact = cartpole_invariant("daqp")
+    runs = []
+    while len(runs) < count:
+        x = np.array([rng.uniform(-2.2, 2.2), rng.uniform(-1.0, 1.0),
+                      rng.choice([-1.0, 1.0]) * rng.uniform(0.17, 0.209),
+                      rng.uniform(-0.6, 0.6)])
+        exact.reset()
+        xs = []
+        try:
+            for _ in range(STEPS):
+                xs.append(x.copy())
+                x = d["A"] @ x + d["B"] @ exact.control(x)
+        except L.MPCError:
+            continue
+        runs.append(np.array(xs))
+    return np.array(runs)
+
+
+def clarabel_u0(qp) -> np.ndarray:
+    """The first input of the QP ``qp`` solved by Clarabel (interior point, tolerances 1e-10).
+
+    Parameters
+    ----------
+    qp : linear_mpc.qp.QPData
+        The stacked QP (``1/2 z'Hz + q'z``, ``l <= Az <= u``).
+
+    Returns
+    -------
+    numpy.ndarray, shape (m,)
+    """
+    clarabel = pytest.importorskip("clarabel")
+    A = qp.A.tocsr()
+    eq = qp.l == qp.u
+    up = ~eq & np.isfinite(qp.u)
+    lo = ~eq & np.isfinite(qp.l)
+    M = sp.vstack([A[eq], A[up], -A[lo]]).tocsc()
+    b = np.r_[qp.u[eq], qp.u[up], -qp.l[lo]]
+    cones = [clarabel.ZeroConeT(int(eq.sum())), clarabel.NonnegativeConeT(int(up.sum() + lo.sum()))]
+    st = clarabel.DefaultSettings()
+    st.verbose = False
+    st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = 1e-10
+    sol = clarabel.DefaultSolver(sp.triu(qp.H, format="csc"), qp.q, M, b, cones, st).solve()
+    assert str(sol.status) == "Solved", sol.status
+    return np.array(sol.x)[qp.nX : qp.nX + qp.m]
+
+
+def clarabel_reference(runs: np.ndarray) -> np.ndarray:
+    """Clarabel's first input at every state of ``runs``.
+
+    Parameters
+    ----------
+    runs : numpy.ndarray, shape (starts, 25, 4)
+        Closed-loop states.
+
+    Returns
+    -------
+    numpy.ndarray, shape (starts, 25, 1)
+    """
+    ref = cartpole_invariant("daqp")
+    out = np.zeros((*runs.shape[:2], 1))
+    for i, run in enumerate(runs):
+        for k, x in enumerate(run):
+            ref.solve(x)  # writes this state's QP (x0 rows) into ref.qp
+            out[i, k] = clarabel_u0(ref.qp)
+    return out
+
+
+@pytest.fixture(scope="module")
+def runs():
+    return feasible_starts(12)
+
+
+@pytest.fixture(scope="module")
+def reference(runs):
+    return clarabel_reference(runs)
+
+
+IDS = [f"{s}-{'-'.join(map(str, k.values())) or 'default'}" for s, k in CONFIGS]
+
+
+@pytest.mark.parametrize(("solver", "kw"), CONFIGS, ids=IDS)
+def test_cartpole_invariant_set_near_the_angle_bound_every_backend(runs, reference, solver, kw):
+    check_every_step(runs, reference, solver, kw)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("solver", "kw"), CONFIGS, ids=IDS)
+def test_cartpole_invariant_set_200_starts(solver, kw):
+    """The issue's target: 0 failures over 200 starts x 25 steps (about 10 minutes a backend on 2 loaded cores)."""
+    runs = feasible_starts(200)
+    check_every_step(runs, clarabel_reference(runs), solver, kw)
+
+
+def check_every_step(runs: np.ndarray, reference: np.ndarray, solver: str, kw: dict) -> None:
+    """Every state of ``runs`` solved by ``solver`` (warm along each run), first input within 1e-5 of Clarabel's.
+
+    Parameters
+    ----------
+    runs : numpy.ndarray, shape (starts, 25, 4)
+        Closed-loop states.
+    reference : numpy.ndarray, shape (starts, 25, 1)
+        Clarabel's first inputs.
+    solver : str
+        Backend.
+    kw : dict
+        More LinearMPC keywords.
+    """
+    paths: dict[str, int] = {}
+    worst = 0.0
+    for i, run in enumerate(runs):
+        mpc = cartpole_invariant(solver, **kw)  # warm along each closed loop, as a controller runs
+        for k, x in enumerate(run):
+            r = mpc.solve(x)  # never a SolverError: a feasible problem is solved
+            assert r.status == "optimal"
+            assert r.path in ("warm", "cold", *RECOVERIES)
+            paths[r.path] = paths.get(r.path, 0) + 1
+            worst = max(worst, float(np.abs(r.u[0] - reference[i, k]).max()))
+    assert worst <= 1e-5, f"{solver} {kw}: first input {worst:.1e} from Clarabel's (paths {paths})"
+
+
+def test_recoveries_are_named_and_the_next_solve_starts_afresh():
+    from linear_mpc.backends import Outcome
+
+    mpc = cartpole_invariant("osqp", solver_options={"max_iter": 5})  # too few iterations: every solve stops early
+    r = mpc.solve(np.array([-1.1449, -0.2434, 0.2090, 0.0366]))
+    assert r.status == "optimal" and r.path == "active-set fallback"
+    assert "DAQP" in r.solver_status and "40000" not in r.solver_status
+    exact = cartpole_invariant("daqp").solve(np.array([-1.1449, -0.2434, 0.2090, 0.0366]))
+    np.testing.assert_allclose(r.u, exact.u, atol=1e-9)
+    assert mpc.backend._stale  # the stalled workspace is not warm-started from
+    assert isinstance(mpc.backend._exact.solve(Outcome(None, "failed", "x", 0)), Outcome)
+
+
+def test_casadi_qrqp_fallback_hold_reports_infeasible_as_the_error_does():
+    d = cartpole()
+    kw = dict(x_min=d["x_min"], x_max=d["x_max"], u_min=d["u_min"], u_max=d["u_max"], solver="casadi",
+              plugin="qrqp")
+    far = np.array([0.0, 0.0, 0.5, 3.0])  # the pole falls past the angle bound whatever the force
+    plain = L.LinearMPC((d["A"], d["B"]), d["G"], d["E"], 10, "dare", **kw)
+    with pytest.raises(L.InfeasibleError):
+        plain.solve(far)
+    held = L.LinearMPC((d["A"], d["B"]), d["G"], d["E"], 10, "dare", fallback="hold", **kw)
+    held.solve(np.array([0.0, 0.0, 0.05, 0.0]))
+    r = held.solve(far)
+    assert r.fallback == "hold" and r.status == "infeasible", (r.status, r.error)
