@@ -605,16 +605,23 @@ def _group(episodes: list[dict]) -> dict[tuple, list[dict]]:
 
 
 def _stats(eps: list[dict]) -> dict[str, float]:
-    ret = [e["return"] for e in eps]
-    succ = [1.0 if str(e["success"]) in ("True", "1", "1.0") else 0.0 for e in eps if str(e["success"]) != ""]
-    iqm, lo, hi = _interval(ret)
+    """Return, success and compute of one configuration: the unit is the seed (SPEC 8), each seed's value the mean
+    over its evaluation episodes; IQM and its 95% interval over those per-seed values (rliable), never over the
+    episodes pooled across seeds (a point, not an interval, with one seed)."""
+    by_seed: dict[Any, list[dict]] = {}
+    for e in eps:
+        by_seed.setdefault(e["seed"], []).append(e)
+    per_seed = [float(np.mean([e["return"] for e in v])) for v in by_seed.values()]
+    iqm, lo, hi = _interval(per_seed)
+    succ = [np.mean([str(e["success"]) in ("True", "1", "1.0") for e in v if str(e["success"]) != ""])
+            for v in by_seed.values() if any(str(e["success"]) != "" for e in v)]
     comp = [float(e["compute_ms_median"]) for e in eps]
     # in the machine's speed unit only when every episode's run timed it (runs of different sessions ran on
     # machines up to 5x apart in speed)
     ref = [float(e["compute_ms_median"]) / float(e["reference_ms"]) for e in eps
            if e.get("reference_ms") not in ("", None)]
-    return {"mean": float(np.mean(ret)), "iqm": iqm, "lo": lo, "hi": hi, "n": len(ret),
-            "success": float(np.mean(succ)) if succ else float("nan"),
+    return {"mean": float(np.mean(per_seed)), "iqm": iqm, "lo": lo, "hi": hi, "n": len(per_seed),
+            "episodes": len(eps), "success": float(np.mean(succ)) if succ else float("nan"),
             "compute": float(np.median(comp)) if comp else float("nan"),
             "compute_ref": float(np.median(ref)) if ref and len(ref) == len(eps) else float("nan")}
 
@@ -644,10 +651,7 @@ def _colors(names: Sequence[str]) -> dict[str, Any]:
 
 def _plot_panels(path: Path, panels: list[tuple[str, list[tuple[str, Any, Any, str]], list[tuple[str, float]]]],
                  xlabel: str, xlog: bool = False, xticks: list[str] | None = None, plain_ticks: bool = False) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # the caller\'s backend stays (a notebook keeps its inline figures)
 
     cols = 2
     rows = math.ceil(len(panels) / cols)
@@ -671,7 +675,7 @@ def _plot_panels(path: Path, panels: list[tuple[str, list[tuple[str, Any, Any, s
             ax.axhline(y, color=color[label], ls=(0, (4, 2 + k)), lw=1.2, label=f"{label} (0 samples)")
         ax.set_title(title, fontsize=9)
         ax.set_xlabel(xlabel)
-        ax.set_ylabel("return (IQM, 95% CI)")
+        ax.set_ylabel("return (IQM over seeds, 95% CI)")
         if xlog:
             ax.set_xscale("log")
             if plain_ticks and ticks:
@@ -780,10 +784,7 @@ def _figures(folder: Path, groups: dict[tuple, list[dict]]) -> list[str]:
 
 
 def _plot_mismatch(path: Path, panels: list, levels: dict[str, list[str]]) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # the caller\'s backend stays (a notebook keeps its inline figures)
 
     cols = 2
     rows = math.ceil(len(panels) / cols)
@@ -801,7 +802,7 @@ def _plot_mismatch(path: Path, panels: list, levels: dict[str, list[str]]) -> No
         ax.set_xticklabels(levels[env], fontsize=7, rotation=15)
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("mismatch setting of the true env")
-        ax.set_ylabel("return (IQM, 95% CI)")
+        ax.set_ylabel("return (IQM over seeds, 95% CI)")
         ax.legend(fontsize=6.5)
     for ax in axes.ravel()[len(panels):]:
         ax.set_visible(False)
@@ -912,12 +913,14 @@ def report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder: Path,
     quick = bool(read_json(study_json).get("quick")) if study_json.is_file() else False
     out = [f"## {name}: the answer", ""]
     if quick:
-        out += ["**QUICK PRESET: a smoke test of the pipeline (tiny budgets, quick networks, 2 episodes, one seed). "
-                "These are not the study's results.**", ""]
+        out += ["**QUICK PRESET: a smoke test of the pipeline (tiny budgets, quick networks, a few episodes, one "
+                "seed). These are not the study's results.**", ""]
     out += ["Which controller to deploy, per env, mismatch level and sample budget: the highest interquartile-mean "
             "return among the true-model controllers (0 samples) and the identified / learned ones that used at most "
-            "that budget; brackets are 95% stratified-bootstrap intervals (rliable via `mpc_bridge.metrics`) over the "
-            "evaluation episodes of all seeds; 'tie with' when the runner-up's interval reaches the winner's.", "",
+            "that budget. The unit is the seed: each seed's value is its mean return over its evaluation episodes, and "
+            "the IQM and its 95% stratified-bootstrap interval (rliable via `mpc_bridge.metrics`) are over those "
+            "per-seed values, never over episodes pooled across seeds (one seed: a point, no interval); 'tie with' "
+            "when the runner-up's interval reaches the winner's.", "",
             _answer(groups), "",
             "Notes: the `results.csv` of this study is one row per run with the SPEC 11 columns (the runner's generic "
             "table above reads `model` as the mismatch level and `buffer` as the samples used). Identifiers use the "
@@ -927,8 +930,12 @@ def report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder: Path,
             f"Full preset: `{command or main_command(False)}` (one worker; {cost or FULL_CPU_HOURS})." + (
                 " **The full run is pending: only this quick preset has been run.**" if quick else ""), ""]
     if any(left_out.values()):
-        out += ["### Controllers left out", "", "| env | controller | why |", "|---|---|---|"]
-        out += [f"| {env} | {label} | {why} |" for env, items in left_out.items() for label, why in items.items()]
+        out += ["### Controllers left out", "", "| env | controllers | why |", "|---|---|---|"]
+        for env, items in left_out.items():
+            by_reason: dict[str, list[str]] = {}
+            for label, why in items.items():
+                by_reason.setdefault(why, []).append(label)
+            out += [f"| {env} | {', '.join(labels)} | {why} |" for why, labels in by_reason.items()]
         out += [""]
     text = "\n".join(out)
     atomic_write_text(folder / "answer.md", text)
