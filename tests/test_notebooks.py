@@ -14,8 +14,8 @@ Two kinds of test per notebook in ``notebooks/``:
   own ``assert`` cells and its hidden solutions. The run must store at least one figure, and every figure drawn
   is inspected as it is rendered: each visible axes has labelled axes (on itself or on a panel sharing its row
   or column, a twin counting as the same panel; 3-D axes their z label too), and an axes with more than one line
-  has a legend (on itself, a twin, the figure, or another panel of the figure: small multiples share one). A few printed numbers are checked here too, as a second
-  guard beside the notebooks' own asserts.
+  has a legend (on itself, a twin, the figure, or another panel of the figure: small multiples share one).
+  A few printed numbers are checked here too, as a second guard beside the notebooks' own asserts.
 """
 
 from __future__ import annotations
@@ -60,7 +60,7 @@ def _same(a, b, i, j):
 def _check_figure(fig):
     axes = [ax for ax in fig.axes if ax.get_visible() and getattr(ax, "_axis3don", ax.axison)
             and ax.get_label() != "<colorbar>"]  # 3-D axes keep their own switch, the 2-D frame is off
-    title = next((ax.get_title() for ax in axes if ax.get_title()), fig.get_suptitle() if hasattr(fig, "get_suptitle") else "")
+    title = next((ax.get_title() for ax in axes if ax.get_title()), "")
     for n, ax in enumerate(axes):
         where = f"figure {_FIGURES_SEEN[0]} ({title!r}) axes {n}"
         twins = [b for b in axes if _same(ax, b, 0, 1) and _same(ax, b, 2, 3)]
@@ -225,7 +225,7 @@ def test_notebook_as_committed(name):
                 and re.match(r"##\s+Exercises", c.source)), None)
     assert idx is not None, f"{name}: an '## Exercises' section"
     tail = nb.cells[idx:]
-    exercises = [c for c in tail if c.cell_type == "markdown" and re.match(r"\*\*Exercise \d", c.source)]
+    exercises = [m for c in tail if c.cell_type == "markdown" for m in re.findall(r"^\*\*Exercise \d", c.source, re.M)]
     solutions = [c for c in tail if c.cell_type == "code" and c.metadata.get("jupyter", {}).get("source_hidden")]
     assert 2 <= len(exercises) <= 3 and len(solutions) >= len(exercises), f"{name}: 2-3 exercises, hidden solutions"
     assert any(re.search(r"^\s*assert\b", c.source, re.M) for c in _code(nb)[: len(_code(nb)) - len(solutions)]), \
