@@ -355,22 +355,23 @@ def table(now: dict, before: dict | None, rev: str | None) -> list[str]:
     -------
     list of str
     """
-    head = "| problem | backend | control() µs | solver call µs | control / solver | solve() + read µs |"
-    rule = "|---|---|---:|---:|---:|---:|"
+    head = ("| problem | backend | control() µs | solver call µs | control / solver | overhead µs (control - solver) "
+            "| solve() + read µs |")
+    rule = "|---|---|---:|---:|---:|---:|---:|"
     if before is not None:
-        head += f" control() at {rev} µs | solver call at {rev} µs | control / solver at {rev} | control now / then |" \
-                f" solve() now / then | max abs(u0 now - u0 then) |"
+        head += (f" control() at {rev} µs | solver call at {rev} µs | control / solver at {rev} |"
+                 f" overhead at {rev} µs | solve() + read at {rev} µs | max abs(u0 now - u0 then) |")
         rule += "---:|---:|---:|---:|---:|---:|"
     lines = [head, rule]
     for name, per in now.items():
         for solver, r in per.items():
             c, s, v = (float(np.median(r[k])) * 1e6 for k in ("control", "solver", "solve"))
-            row = f"| {name} | {solver} | {c:.1f} | {s:.1f} | {c / s:.2f} | {v:.1f} |"
+            row = f"| {name} | {solver} | {c:.1f} | {s:.1f} | {c / s:.2f} | {c - s:.1f} | {v:.1f} |"
             if before is not None:
                 b = before[name][solver]
                 cb, sb, vb = (float(np.median(b[k])) * 1e6 for k in ("control", "solver", "solve"))
                 du = float(np.abs(np.array(r["u0"]) - np.array(b["u0"])).max())
-                row += f" {cb:.1f} | {sb:.1f} | {cb / sb:.2f} | {c / cb:.2f} | {v / vb:.2f} | {du:.1e} |"
+                row += f" {cb:.1f} | {sb:.1f} | {cb / sb:.2f} | {cb - sb:.1f} | {vb:.1f} | {du:.1e} |"
             lines.append(row)
     return lines
 

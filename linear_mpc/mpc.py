@@ -821,7 +821,7 @@ class LinearMPC:
         q, const, H = qp.q.copy(), qp.const, qp.H
 
         def read():
-            z = out.z.copy()
+            z = out.z  # the backend's own array, as before (OSQP's and DAQP's are fresh per solve)
             z[: qp.n] = x0  # x_0 is the measurement (the solver meets it to its tolerance)
             x, u, sx, sc = qp.split(z)
             cost = float(0.5 * z @ (H @ z) + q @ z + const)  # the cost of the returned plan, project's convention
