@@ -96,6 +96,33 @@ class FilterResult:
         return f"FilterResult({fields})"
 
 
+def _tighten(lo: Any, hi: Any, margin: float) -> tuple[Any, Any]:
+    """Bounds moved inward by ``margin * max(1, |bound|)`` (finite entries whose interval is wider than twice
+    that; None stays None; values numpy cannot read are passed on as given, for LinearMPC's own message)."""
+    try:
+        lo_a = None if lo is None else np.array(lo, dtype=float)
+        hi_a = None if hi is None else np.array(hi, dtype=float)
+    except (TypeError, ValueError):
+        return lo, hi
+    if margin == 0.0:
+        return lo, hi
+    d_lo = None if lo_a is None else margin * np.maximum(1.0, np.abs(lo_a))
+    d_hi = None if hi_a is None else margin * np.maximum(1.0, np.abs(hi_a))
+    if lo_a is not None and hi_a is not None:
+        try:
+            wide = (hi_a - lo_a) > 2.0 * (d_lo + d_hi)
+        except ValueError:  # shapes that do not broadcast: LinearMPC names them
+            return lo, hi
+    else:
+        wide = True
+    with np.errstate(invalid="ignore"):
+        if lo_a is not None:
+            lo_a = np.where(np.isfinite(lo_a) & wide, lo_a + d_lo, lo_a)
+        if hi_a is not None:
+            hi_a = np.where(np.isfinite(hi_a) & wide, hi_a - d_hi, hi_a)
+    return lo_a, hi_a
+
+
 def _real_vector(name: str, value: Any, size: int) -> np.ndarray:
     """A finite real vector of ``size`` entries (any shape with that many entries, or a scalar when size is 1)."""
     if value.__class__ is np.ndarray and value.dtype == np.float64 and value.shape == (size,):
@@ -159,6 +186,11 @@ class SafetyFilter:
         the shifted stored plan.
         ``warm_start`` : ``"plan"`` (default: OSQP starts from the shifted stored plan) or ``"solver"`` (from the
         backend's own last iterate; DAQP and CasADi always use their own warm start).
+        ``margin`` : float >= 0, default 1e-6; the state, output, polytopic and given terminal bounds the QP imposes
+        are moved inward by ``margin * max(1, |bound|)``, so that a solution met to the solver's tolerance keeps
+        the plant inside the stated bounds (a filter rides its bounds: without a margin the closed loop sat 1e-12
+        outside ``x_max`` and an env that terminates on any excess ended the episode). ``x_min``/``x_max`` of
+        the filter are the tightened bounds; input bounds are met exactly (the applied input is clipped).
         ``retry`` : ``"daqp"`` (default) or None. A filter that lets a policy push against the constraints rides
         the boundary of its feasible set, where the safe plans have (almost) no interior and first-order solvers
         slow down or stall (a double integrator driven into its position bound, 300 steps, N = 10: OSQP with the
@@ -204,7 +236,7 @@ class SafetyFilter:
 
     _MPC_OPTIONS = ("dt", "continuous", "soft_x", "slack_weights", "x_ref", "constraints", "n_constraints",
                     "soft_constraints", "C", "D", "y_min", "y_max", "solver_options", "plugin", "dynamics_sparsity")
-    _OWN_OPTIONS = ("fallback", "tol", "plan_weight", "warm_start", "retry")
+    _OWN_OPTIONS = ("fallback", "tol", "plan_weight", "warm_start", "retry", "margin")
 
     def __init__(
         self,
@@ -233,6 +265,16 @@ class SafetyFilter:
         check_choice("warm_start", warm, WARM_STARTS)
         retry = options.pop("retry", "daqp")
         check_choice("retry", retry, RETRIES)
+        margin = options.pop("margin", 1e-6)
+        check_positive("margin", margin, strict=False)
+        self.margin = float(margin)
+        x_min, x_max = _tighten(x_min, x_max, self.margin)
+        if options.get("y_min") is not None or options.get("y_max") is not None:
+            options["y_min"], options["y_max"] = _tighten(options.get("y_min"), options.get("y_max"), self.margin)
+        if options.get("constraints") is not None:
+            options["constraints"] = self._tighten_rows(options["constraints"])
+        if isinstance(terminal_set, tuple | list) and len(terminal_set) == 2:
+            terminal_set = (terminal_set[0], _tighten(None, terminal_set[1], self.margin)[1])
         self.retry = None if solver == "daqp" else retry
         if self.retry is not None:
             options["solver_options"] = self._retry_settings(solver, options.get("solver_options"),
@@ -273,6 +315,13 @@ class SafetyFilter:
         else:
             _, B, _ = as_discrete_model(model, options.get("dt"))
         return B.shape
+
+    def _tighten_rows(self, constraints: Any) -> Any:
+        """Polytopic rows ``(C, D, lb, ub)`` with ``lb``/``ub`` moved inward by the margin (as given otherwise)."""
+        if not isinstance(constraints, tuple | list) or len(constraints) != 4:
+            return constraints  # LinearMPC names what is wrong
+        lb, ub = _tighten(constraints[2], constraints[3], self.margin)
+        return (constraints[0], constraints[1], lb, ub)
 
     @staticmethod
     def _retry_settings(solver: str, so: Any, plugin: Any) -> Any:
@@ -430,6 +479,8 @@ class SafetyFilter:
         ubar = self._reference()
         self._set_cost(u_L, ubar)
         self._custom_dynamics = dynamics is not None
+        if constraints is not None:
+            constraints = self._tighten_rows(constraints)
         self._warm_start(x, ubar, u_L)
         backend = self.mpc.backend
         if isinstance(backend, _RetryBackend):

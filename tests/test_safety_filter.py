@@ -356,6 +356,38 @@ def test_wrap_returns_a_controller_that_filters_each_act():
     assert ctrl.episode_steps == 0 and sf.steps == 200  # the filter's counters are cumulative
 
 
+class _RandomPolicy:
+    """Uniform inputs in the bounds, seeded by reset (a stand-in for an exploring learner)."""
+
+    def reset(self, seed=None):
+        self.rng = np.random.default_rng(seed)
+
+    def act(self, obs):
+        return self.rng.uniform(-1.0, 1.0, 1)
+
+
+def test_wrapped_policies_in_the_evaluation_harness_never_violate():
+    # any Controller, wrapped in one line, in the toolkit's own LinearQuadratic env and evaluation harness
+    import gymnasium as gym
+
+    import mpc_bridge  # noqa: F401 (registers the envs)
+    from mpc_bridge.evaluation import evaluate
+
+    def env():
+        return gym.make("mpc_bridge/LinearQuadratic-v0", A=A2, B=B2, G=np.eye(2), E=np.eye(1), x_min=-1.0,
+                        x_max=1.0, u_min=-1.0, u_max=1.0, init_low=-0.3, init_high=0.3, max_steps=150)
+
+    def outside(obs, info):
+        return bool(np.any(np.abs(obs) > 1.0 + 1e-6))
+
+    for policy in (_Greedy(), _RandomPolicy()):
+        raw = evaluate(policy, env(), episodes=3, seed=1, violation_fn=outside)
+        safe = evaluate(_double_integrator().wrap(policy), env(), episodes=3, seed=1, violation_fn=outside)
+        assert safe.violations.sum() == 0 and np.all(safe.lengths == 150)
+        if isinstance(policy, _Greedy):
+            assert raw.violations.sum() > 0 and np.all(raw.lengths < 150)
+
+
 def test_wrap_rejects_a_discrete_action_and_a_non_controller():
     sf = _double_integrator()
 
@@ -399,6 +431,15 @@ def test_soft_state_bounds_polytopic_rows_and_given_terminal_set():
         assert np.all(H @ r.x[-1] <= 0.5 + 1e-6) and np.all(np.abs(r.x[1:].sum(axis=1)) <= 1.5 + 1e-6)
     assert sf.interventions >= 1
     assert sf.terminal_set == "(H, h)" and sf.terminal_gain is None
+
+
+def test_margin_tightens_the_imposed_bounds():
+    sf = _double_integrator()
+    assert np.allclose(sf.x_max, 1.0 - 1e-6) and np.allclose(sf.x_min, -1.0 + 1e-6)
+    assert np.array_equal(sf.u_max, [1.0])  # inputs exactly (the applied input is clipped)
+    assert np.array_equal(_double_integrator(margin=0.0).x_max, [1.0, 1.0])
+    eq = SafetyFilter((A2, B2), 5, x_min=[0.0, -1.0], x_max=[0.0, 1.0], u_min=-1, u_max=1, terminal_set=None)
+    assert eq.x_min[0] == eq.x_max[0] == 0.0  # an equality bound is not tightened
 
 
 def test_invariant_set_uses_the_given_lqr_weights():
@@ -451,6 +492,7 @@ def test_bad_filter_input_gets_one_line(call, words):
         ({"fallback": "hold"}, ValueError, "fallback must be one of [None, 'backup']"),
         ({"warm_start": "cold"}, ValueError, "warm_start must be one of ['plan', 'solver']"),
         ({"tol": 0.0}, ValueError, "tol must be > 0"),
+        ({"margin": -1.0}, ValueError, "margin must be >= 0"),
         ({"plan_weight": -1}, ValueError, "plan_weight must be > 0"),
         ({"terminal_set": "box"}, ValueError, "terminal_set must be one of"),
         ({"terminal_set": 3}, ValueError, "terminal_set must be one of"),
