@@ -289,7 +289,8 @@ class RunStore:
         return run.folder
 
     def finish(self, run: StoredRun, summary: Mapping[str, Any] | None) -> None:
-        """Write ``summary.json`` (the done marker, last) from the job's return value unless the job wrote it.
+        """Write ``summary.json`` (the done marker) from the job's return value unless the job wrote it, then the
+        run's ``manifest.json`` (:meth:`write_manifest`).
 
         Parameters
         ----------
