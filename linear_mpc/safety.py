@@ -288,13 +288,21 @@ class SafetyFilter:
         Ed = np.eye(m) if E is None else E
         self.mpc = LinearMPC(model, Gd, Ed, horizon, None, x_min=x_min, x_max=x_max, u_min=u_min, u_max=u_max,
                              solver=solver, terminal_set=terminal_set, **options)
+        if terminal_set == "invariant" and self.mpc.p and options.get("constraints") is not None \
+                and not options.get("soft_constraints", False):
+            # LinearMPC's invariant set knows the box and output bounds; add the polytopic rows under u = -K x
+            K = self.mpc.terminal_gain
+            rows = self._invariant_with_rows(options["constraints"])
+            self.mpc = LinearMPC(model, Gd, Ed, horizon, None, x_min=x_min, x_max=x_max, u_min=u_min, u_max=u_max,
+                                 solver=solver, terminal_set=rows, **options)
+            self.mpc.terminal_gain = K
         mpc = self.mpc
         self.n, self.m, self.N = mpc.n, mpc.m, mpc.N
         self.R = self._weight(R, self.m)
         self.solver, self.fallback, self.tol, self.plan_weight, self.warm_start = solver, fallback, float(tol), \
             float(w), warm
         self.u_min, self.u_max, self.x_min, self.x_max = mpc.u_min, mpc.u_max, mpc.x_min, mpc.x_max
-        self.terminal_set = mpc.terminal_set
+        self.terminal_set = "invariant" if terminal_set == "invariant" else mpc.terminal_set
         self.terminal_rows = mpc.terminal_rows
         self.terminal_gain: np.ndarray | None = getattr(mpc, "terminal_gain", None) if terminal_set == "invariant" \
             else None
@@ -315,6 +323,22 @@ class SafetyFilter:
         else:
             _, B, _ = as_discrete_model(model, options.get("dt"))
         return B.shape
+
+    def _invariant_with_rows(self, constraints: Any) -> tuple[np.ndarray, np.ndarray]:
+        """The maximal invariant set of ``x+ = (A - B K) x`` under LinearMPC's terminal rows and the polytopic rows
+        ``lb <= (C - D K) x <= ub`` (their values at the last stages, C_N and D_{N-1})."""
+        from linear_mpc.mpc import parse_constraints
+        from linear_mpc.sets import max_invariant_set
+
+        mpc = self.mpc
+        K = mpc.terminal_gain
+        C, D, lb, ub = parse_constraints(constraints, mpc.N, mpc.n, mpc.m, mpc.p)
+        Ccl = C[mpc.N] - D[mpc.N - 1] @ K
+        H0, _, h0 = mpc.terminal_rows
+        F = np.vstack([H0, Ccl, -Ccl])
+        f = np.concatenate([h0, ub[mpc.N], -lb[mpc.N]])
+        keep = np.isfinite(f)
+        return max_invariant_set(mpc.A - mpc.B @ K, F[keep], f[keep])
 
     def _tighten_rows(self, constraints: Any) -> Any:
         """Polytopic rows ``(C, D, lb, ub)`` with ``lb``/``ub`` moved inward by the margin (as given otherwise)."""

@@ -433,6 +433,25 @@ def test_soft_state_bounds_polytopic_rows_and_given_terminal_set():
     assert sf.terminal_set == "(H, h)" and sf.terminal_gain is None
 
 
+def test_invariant_terminal_set_includes_the_polytopic_rows():
+    # |x1 + x2| <= 0.3: LinearMPC's invariant set alone (box and inputs) reaches |x1 + x2| = 1.05
+    cons = (np.array([[1.0, 1.0]]), np.zeros((1, 1)), [-0.3], [0.3])
+    sf = SafetyFilter((A2, B2), 10, **BOX2, constraints=cons, solver="daqp")
+    H, _, h = sf.terminal_rows
+    AK = A2 - B2 @ sf.terminal_gain
+    X = np.random.default_rng(0).uniform(-1, 1, (20000, 2))
+    inside = X[np.all(X @ H.T <= h, axis=1)]
+    assert len(inside) > 1000 and np.abs(inside.sum(axis=1)).max() <= 0.3
+    assert np.all(inside @ AK.T @ H.T <= h + 1e-9)  # invariant under the LQR loop
+    rng = np.random.default_rng(1)
+    x, worst = np.zeros(2), -np.inf
+    for t in range(600):
+        r = sf.filter(x, [3.0 if (t // 30) % 2 == 0 else -3.0] + rng.normal(0, 1, 1))
+        x = A2 @ x + B2 @ r.u
+        worst = max(worst, abs(x.sum()) - 0.3)
+    assert worst <= 0.0 and sf.terminal_set == "invariant"
+
+
 def test_margin_tightens_the_imposed_bounds():
     sf = _double_integrator()
     assert np.allclose(sf.x_max, 1.0 - 1e-6) and np.allclose(sf.x_min, -1.0 + 1e-6)
