@@ -213,8 +213,8 @@ def evaluate_in_setting(env_id: str, build: Callable[[gym.Env], Any], setting: M
     """
     from mpc_bridge.evaluation import evaluate
 
-    plant = plant_of(env_id)
-    kwargs = dict(plant.env_kwargs) if classical else {}
+    plant = env_spec(env_id).get_plant()
+    kwargs = dict(plant.env_kwargs) if classical and plant is not None else {}
     env = make_env(env_id, **kwargs)
     ctrl = HoldOnFailure(build(env), env.action_space) if classical else build(env)
     if setting["factors"]:
@@ -223,7 +223,7 @@ def evaluate_in_setting(env_id: str, build: Callable[[gym.Env], Any], setting: M
         env = ProcessNoise(env, setting["noise"])
     spec = env_spec(env_id)
     try:
-        options = plant.episode_options(episodes) if plant.episode_options is not None else None
+        options = plant.episode_options(episodes) if plant is not None and plant.episode_options else None
         res = evaluate(ctrl, env, episodes=episodes, seed=seed, success_fn=spec.success, violation_fn=spec.constraints,
                        options=options, label=label)
     finally:
@@ -260,7 +260,7 @@ def _common(kind: str, options: Mapping[str, Any], allowed: set[str], required: 
     if missing:
         raise ValueError(f"options of job kind {kind!r} miss required field(s) {missing}")
     env_id = str(options["env_id"])
-    plant_of(env_id)  # an env without a plant declaration is refused here, with the way to declare one
+    env_spec(env_id)  # an unknown id is refused here (an env without a plant has learners only: see methods)
     out = {"env_id": env_id, **_setting_fields(options),
            "episodes": int(check_positive("episodes", options.get("episodes", 10), integer=True)),
            "seed": int(check_positive("seed", options.get("seed", REPORT_SEED_MIN), strict=False, integer=True))}

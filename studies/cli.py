@@ -97,7 +97,7 @@ def _run_compare_command(args: argparse.Namespace) -> int:
 
 
 def build_parser(*, list_studies: bool = True) -> argparse.ArgumentParser:
-    """The argument parser of ``mpc-bridge`` (sub-commands ``train``, ``study``, ``demo``).
+    """The argument parser of ``mpc-bridge`` (sub-commands ``train``, ``study``, ``compare``, ``demo``).
 
     Parameters
     ----------

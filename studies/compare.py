@@ -20,7 +20,7 @@ from typing import Any
 from mpc_bridge.checks import check_positive
 from mpc_bridge.envs import env_spec
 from studies import classical_vs_learned as cvl
-from studies.plant_controllers import methods, plant_of
+from studies.plant_controllers import methods
 from studies.spec import Study, register_study
 
 __all__ = ["compare", "compare_study", "parse_mismatch", "DEFAULT_BUDGETS", "QUICK_BUDGETS"]
@@ -60,7 +60,7 @@ def _slug(env_id: str) -> str:
 
 def _settings(env_id: str, mismatch: Sequence[tuple[str, float] | str], noise: Sequence[float]) -> tuple[Any, ...]:
     spec = env_spec(env_id)
-    plant = plant_of(env_id)
+    plant = spec.get_plant()
     out = [cvl.Setting("nominal")]
     for item in mismatch:
         name, factor = parse_mismatch(item) if isinstance(item, str) else (str(item[0]), float(item[1]))
@@ -71,7 +71,7 @@ def _settings(env_id: str, mismatch: Sequence[tuple[str, float] | str], noise: S
         out.append(cvl.Setting(f"{name} x{factor:g}", {name: factor}))
     for sigma in noise:
         sigma = float(check_positive("--noise", sigma))
-        if not plant.noise_index:
+        if plant is None or not plant.noise_index:
             raise ValueError(f"--noise needs the plant of {env_id} to declare noise_index (the states it perturbs)")
         out.append(cvl.Setting(f"noise {sigma:g}", noise=sigma))
     names = [s.name for s in out]
@@ -119,7 +119,7 @@ def compare_study(env_id: str, *, budgets: Sequence[int] | None = None,
     -------
     Study
     """
-    plant_of(env_id)  # no declaration: one line saying how to declare one
+    env_spec(env_id)  # an unknown id: one line listing the registered ones (no plant: the learners only)
     budgets = tuple(int(check_positive("budget", b, integer=True)) for b in (budgets or (
         QUICK_BUDGETS if quick else DEFAULT_BUDGETS)))
     settings = _settings(env_id, mismatch, noise)

@@ -106,12 +106,16 @@ def methods(env_id: str) -> tuple[list[str], list[str], dict[str, str]]:
     Returns
     -------
     true : list of str
-        True-model controller labels.
+        True-model controller labels (none for an env without a plant declaration: the learners only).
     identified : list of str
         Identified-model controller labels.
     left_out : dict
         Label -> why the declaration cannot support it.
     """
+    if env_spec(env_id).get_plant() is None:  # no known model: the learners only
+        why = ("no plant declaration (no known model, cost or bounds): declare plant= in the env's EnvSpec "
+               "(README 'Your own plant')")
+        return [], [], {label: why for label in (TRUE_LINEAR, TRUE_SL, TRUE_NMPC, LS_ID, SINDY_ID)}
     plant = plant_of(env_id)
     support = plant.support(is_discrete(env_id))
     true, identified, left = [], [], {}
@@ -139,7 +143,8 @@ def learners(env_id: str) -> tuple[str, str, int, str]:
     -------
     tuple
     """
-    preset = plant_of(env_id).learner_preset
+    plant = env_spec(env_id).get_plant()
+    preset = "tuned" if plant is None else plant.learner_preset
     if is_discrete(env_id):
         return "dqn-mpc", "dqn", LEARNER_HORIZON, preset
     return "ddpg-mpc", "ddpg", LEARNER_HORIZON, preset

@@ -298,3 +298,15 @@ def test_compare_on_a_hand_written_env_and_its_bad_input(tmp_path, capsys):
     assert main(["compare", "--env", "test/Cart-v0", "--mismatch", "mass=2", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "unknown --mismatch parameter 'mass' of test/Cart-v0; declared: none" in err and err.count("\n") == 1
+
+
+def test_an_env_without_a_plant_gets_the_learners_only_and_says_why():
+    from studies.compare import compare_study
+    from studies.plant_controllers import methods
+
+    register_env_spec(EnvSpec(id="test/CartNoPlant-v0"), entry_point=_Cart, replace=True)
+    true, identified, left = methods("test/CartNoPlant-v0")
+    assert true == [] and identified == [] and len(left) == 5
+    assert all("no plant declaration" in why for why in left.values())
+    specs = compare_study("test/CartNoPlant-v0", quick=True, budgets=[150]).build(True, None, None)
+    assert {s.kind for s in specs} == {"train", "evaluate-learned"} and len(specs) == 5  # 2 trainings, 3 evaluations
