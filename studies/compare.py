@@ -184,17 +184,12 @@ def compare(env_id: str, *, out: str | os.PathLike, budgets: Sequence[int] | Non
     pathlib.Path
         The report folder (``summary.md``, ``results.csv``, ``answer.md``, the figures).
     """
-    from studies.runner import RunsFailed, run_study
+    from studies.runner import run_study
 
     study = compare_study(env_id, budgets=budgets, mismatch=mismatch, noise=noise, quick=quick, episodes=episodes,
                           seeds=seeds)
     n_workers = workers or os.cpu_count() or 1
     _check_visible(env_id, n_workers, backend)
-    try:
-        folder = run_study(study.name, out=out, quick=quick, seeds=seeds, first_seed=first_seed, workers=n_workers,
-                           backend=backend, address=address, log=log)
-    except RunsFailed as exc:
-        log(f"report (with failed runs): {Path(exc.folder) / 'summary.md'}")
-        raise
-    log(f"report: {folder / 'summary.md'}")
-    return folder
+    # the runner's last line says where the report is ("report written to ..."), failed runs or not
+    return run_study(study.name, out=out, quick=quick, seeds=seeds, first_seed=first_seed, workers=n_workers,
+                     backend=backend, address=address, log=log)

@@ -514,9 +514,19 @@ def _env_text(env: str, d: dict[str, Any]) -> str:
             text += f"; P(auto > best fixed N={d['best_auc']}) = {p:.2f} [{plo:.2f}, {phi:.2f}]"
         fixed_walls = [w for k, w in d["wall"].items() if k != "auto" and math.isfinite(w)]
         if fixed_walls and math.isfinite(d["wall"].get("auto", math.nan)):
-            text += (f"; median wall time {d['wall']['auto']:.0f} s against {np.median(fixed_walls):.0f} s for a "
-                     "fixed N (medians over seeds, each run on the machine it ran on: runs made in different sessions "
-                     "may have run at different speeds)")
+            # the like-for-like cost: auto against the fixed N it chose most often (a median over every fixed N
+            # mixes the cheap short horizons in)
+            modal = str(int(np.argmax(used)) + 1) if used is not None else str(d.get("best_auc", ""))
+            ref = d["wall"].get(modal, math.nan)
+            if math.isfinite(ref):
+                text += (f"; median wall time {d['wall']['auto']:.0f} s against {ref:.0f} s for the fixed N={modal} "
+                         f"it chose most ({d['wall']['auto'] / ref:.2f}x; {np.median(fixed_walls):.0f} s the median "
+                         "over every fixed N)")
+            else:
+                text += (f"; median wall time {d['wall']['auto']:.0f} s against {np.median(fixed_walls):.0f} s over "
+                         "every fixed N")
+            text += (" (medians over seeds, each run on the machine it ran on: runs made in different sessions may "
+                     "have run at different speeds)")
         lines.append(text)
     lines += _verdicts(env, d)
     return "\n".join(lines) + "\n"
