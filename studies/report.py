@@ -525,6 +525,27 @@ def _plot_hold(runs: list[dict], env: str, path: Path, x: str) -> None:
     plt.close(fig)
 
 
+def _machines(runs: Sequence[Mapping[str, Any]]) -> str:
+    """The machines the done runs ran on (SPEC 8, provenance), with how many runs each: deep runs are not
+    bit-reproducible across CPUs, so a report says where its numbers came from."""
+    from collections import Counter
+
+    from mpc_bridge.machine import machine_label
+    from mpc_bridge.runs import read_summary
+
+    counts: Counter[str] = Counter()
+    for r in runs:
+        if r["status"] in ("done", "no curve"):
+            try:
+                info = read_summary(r["_run"].folder).get("machine")
+            except (OSError, ValueError):
+                info = None
+            counts[machine_label(info)] += 1
+    if not counts:
+        return "Machines: no run done yet."
+    return "Machines (runs): " + "; ".join(f"{label} ({n})" for label, n in counts.most_common()) + "."
+
+
 def write_report(study: Study, entries: Sequence[StoredRun], store: RunStore, folder: Path, *,
                  development: bool = False) -> dict[str, str]:
     """Write ``results.csv``, ``runs.csv``, ``summary.md`` and one PNG per env into ``folder``.
@@ -567,6 +588,7 @@ def write_report(study: Study, entries: Sequence[StoredRun], store: RunStore, fo
     done = sum(r["status"] in ("done", "no curve") for r in runs)
     head += [f"Runs: {done} of {len(runs)} done; seeds {', '.join(map(str, seeds))}."
              + (f" Full preset: {study.cpu_hours}." if study.cpu_hours else ""), "",
+             _machines(runs), "",
              "First hold (headline): the first evaluation after which every later one stays at or above the env's "
              "threshold (`mpc_bridge.envs.registry`); never = not within the run, and a median is never when at "
              "least half never hold (with an even count the median then lies between a step and never); no "

@@ -403,3 +403,22 @@ def test_aligned_curves_keep_shared_grids_and_refuse_empty_runs():
     np.testing.assert_array_equal(curves[1], [np.nan, np.nan, np.nan, 7.0])
     with pytest.raises(ValueError, match="points"):
         aligned_curves([a, []])
+
+
+def test_a_report_names_the_machines_of_its_runs(tmp_path):
+    """SPEC 8 provenance: the summary lists each machine its done runs ran on, with the count."""
+    import json
+    from types import SimpleNamespace
+
+    from mpc_bridge.machine import machine_info, machine_label
+    from studies.report import _machines
+
+    runs = []
+    for k, info in enumerate((machine_info(), machine_info(), None)):
+        folder = tmp_path / f"run{k}"
+        folder.mkdir()
+        (folder / "summary.json").write_text(json.dumps({"wall_time_s": 1.0, **({"machine": info} if info else {})}))
+        runs.append({"status": "done", "_run": SimpleNamespace(folder=folder)})
+    runs.append({"status": "failed", "_run": SimpleNamespace(folder=tmp_path / "missing")})
+    text = _machines(runs)
+    assert f"{machine_label(machine_info())} (2)" in text and "not recorded" in text and text.endswith("(1).")
