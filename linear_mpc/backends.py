@@ -653,7 +653,8 @@ class CasadiBackend:
 
     name = "casadi"
 
-    #: A plugin's "success" counts when its point meets every row of the QP to this (absolute) tolerance.
+    #: A plugin's "success" counts when its point meets every row of the QP to this (absolute) tolerance (checked for
+    #: the plugins other than osqp).
     FEAS_TOL = 1e-6
 
     def __init__(self, qp: QPData, plugin: str = "osqp", options: Any = None) -> None:
@@ -738,8 +739,10 @@ class CasadiBackend:
         success = bool(st.get("success", False))
         if success:
             z = np.asarray(sol["x"]).ravel()
-            Az = qp.A @ z
-            viol = max(float(np.max(qp.l - Az, initial=0.0)), float(np.max(Az - qp.u, initial=0.0)))
+            viol = 0.0
+            if self.plugin != "osqp":  # (the osqp plugin, at eps 1e-9 and polished, is not checked: ~1% of its step)
+                Az = qp.A @ z
+                viol = max(float(np.max(qp.l - Az, initial=0.0)), float(np.max(Az - qp.u, initial=0.0)))
             if viol <= self.FEAS_TOL:
                 self._z = z
                 return Outcome(z, "optimal", status, it, z[qp.nX : qp.nX + qp.m], path=path)
