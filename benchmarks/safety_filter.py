@@ -71,9 +71,12 @@ def _box(d: dict) -> dict:
 def trajectory(d: dict, scenario: str, steps: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray,
                                                                              tuple]:
     """States, proposals and DAQP-filtered inputs of one closed loop, and the terminal set ``(H, h)`` used."""
-    ref = SafetyFilter((d["A"], d["B"]), d["N"], **_box(d), G=d["G"], E=d["E"], solver="daqp")
-    H, _, h = ref.terminal_rows
-    K = ref.terminal_gain
+    # the invariant set of the stated bounds (margin 0), given as (H, h) to every filter (which all tighten it
+    # by the same margin) and to LinearMPC
+    design = SafetyFilter((d["A"], d["B"]), d["N"], **_box(d), G=d["G"], E=d["E"], solver="daqp", margin=0.0)
+    H, _, h = design.terminal_rows
+    K = design.terminal_gain
+    ref = SafetyFilter((d["A"], d["B"]), d["N"], **_box(d), terminal_set=(H, h), solver="daqp")
     rng = np.random.default_rng(seed)
     half = 0.5 * (d["u_max"] - d["u_min"])
     xs, uLs, us = [], [], []

@@ -284,6 +284,7 @@ class SafetyFilter:
                              f"{terminal_set!r}")
         # the design weights (G, E) only shape the invariant terminal set; the cost is replaced below
         n, m = self._dims(model, options)
+        self.R = self._weight(R, m)  # checked before the (slower) invariant-set computation
         Gd = np.eye(n) if G is None else G
         Ed = np.eye(m) if E is None else E
         self.mpc = LinearMPC(model, Gd, Ed, horizon, None, x_min=x_min, x_max=x_max, u_min=u_min, u_max=u_max,
@@ -298,7 +299,6 @@ class SafetyFilter:
             self.mpc.terminal_gain = K
         mpc = self.mpc
         self.n, self.m, self.N = mpc.n, mpc.m, mpc.N
-        self.R = self._weight(R, self.m)
         self.solver, self.fallback, self.tol, self.plan_weight, self.warm_start = solver, fallback, float(tol), \
             float(w), warm
         self.u_min, self.u_max, self.x_min, self.x_max = mpc.u_min, mpc.u_max, mpc.x_min, mpc.x_max
