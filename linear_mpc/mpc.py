@@ -116,6 +116,14 @@ class MPCResult:
     slack_c = _get("_slack_c")
     del _get
 
+    def __getstate__(self) -> dict:
+        self._read()  # a pickled (or copied) result carries its plan, not the read-out function
+        return {k: getattr(self, k) for k in self.__slots__}
+
+    def __setstate__(self, state: dict) -> None:
+        for k, v in state.items():
+            setattr(self, k, v)
+
     def __repr__(self) -> str:
         self._read()
         fields = ", ".join(f"{k}={getattr(self, k)!r}" for k in ("u", "x", "cost", "status", "solve_time",
