@@ -313,6 +313,39 @@ class SafetyFilter:
         self.last: FilterResult | None = None
 
     # -- construction ------------------------------------------------------------------------------
+
+    @classmethod
+    def from_plant(cls, plant: Any, horizon: int | None = None, **options: Any) -> SafetyFilter:
+        """The filter of a plant declaration (:class:`mpc_bridge.plant.Plant`): its linearisation at the
+        equilibrium, its bounds and polytope, its ``G`` and ``E`` as the design weights of the invariant set.
+
+        Parameters
+        ----------
+        plant : mpc_bridge.plant.Plant
+            The declaration (``env_spec(id).get_plant()``); its equilibrium must be the origin (the filter works
+            on the state and input themselves, not on deviations from an equilibrium).
+        horizon : int, optional
+            Default the plant's ``horizon``.
+        **options
+            Any other :class:`SafetyFilter` keyword (``solver``, ``R``, ``fallback``, ``terminal_set``, ...); given
+            bounds replace the plant's.
+
+        Returns
+        -------
+        SafetyFilter
+            Wrap a controller of the plant's env with ``.wrap(controller, obs_to_state=plant.to_state)``.
+        """
+        if np.any(plant.x_eq != 0) or np.any(plant.u_eq != 0):
+            raise ValueError(f"SafetyFilter.from_plant needs the plant's equilibrium at the origin, got x_eq="
+                             f"{plant.x_eq}, u_eq={plant.u_eq}; declare the plant in deviation coordinates")
+        A, B = plant.linearize()
+        declared = {"x_min": plant.x_min, "x_max": plant.x_max, "u_min": plant.u_min, "u_max": plant.u_max,
+                    "G": plant.G, "E": plant.E}
+        if plant.polytope is not None:
+            declared["constraints"] = plant.polytope
+        kwargs = {**{k: v for k, v in declared.items() if v is not None}, **options}
+        return cls((A, B), plant.horizon if horizon is None else horizon, **kwargs)
+
     @staticmethod
     def _dims(model: Any, options: dict) -> tuple[int, int]:
         """``(n, m)`` of ``model`` (validated again by :class:`LinearMPC`; only the sizes are needed here)."""

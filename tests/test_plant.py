@@ -310,3 +310,24 @@ def test_an_env_without_a_plant_gets_the_learners_only_and_says_why():
     assert all("no plant declaration" in why for why in left.values())
     specs = compare_study("test/CartNoPlant-v0", quick=True, budgets=[150]).build(True, None, None)
     assert {s.kind for s in specs} == {"train", "evaluate-learned"} and len(specs) == 5  # 2 trainings, 3 evaluations
+
+
+def test_the_safety_filter_of_a_declaration_is_the_filter_of_its_matrices_and_bounds():
+    from linear_mpc import SafetyFilter
+
+    di = control.ss([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]], np.eye(2), 0)
+    env_id = from_control(di, id="test/DoubleIntegrator-v0", G=np.eye(2), E=[[0.1]], u_min=-1, u_max=1,
+                          x0_low=-0.5, x0_high=0.5, max_steps=50, dt=0.1, x_min=[-1, -1], x_max=[1, 1], horizon=10,
+                          replace=True)
+    plant = env_spec(env_id).get_plant()
+    ours = SafetyFilter.from_plant(plant, solver="daqp")
+    A, B = (np.asarray(m) for m in (control.c2d(di, 0.1).A, control.c2d(di, 0.1).B))
+    ref = SafetyFilter((A, B), 10, x_min=[-1, -1], x_max=[1, 1], u_min=-1, u_max=1, G=np.eye(2), E=[[0.1]],
+                       solver="daqp")
+    rng = np.random.default_rng(3)
+    for x, u in zip(rng.uniform(-0.6, 0.6, (30, 2)), rng.uniform(-1, 1, (30, 1))):
+        a, r = ours.filter(x, u), ref.filter(x, u)
+        assert np.array_equal(a.u, r.u) and a.intervened == r.intervened
+    with pytest.raises(ValueError, match="equilibrium at the origin"):
+        SafetyFilter.from_plant(Plant(n=1, m=1, step=lambda x, u, p: [0.5 * x[0] + u[0] + 0.5], G=[[1.0]], E=[[1.0]],
+                                      x_eq=[1.0], u_eq=[0.0]))
