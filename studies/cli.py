@@ -138,7 +138,8 @@ def build_parser(*, list_studies: bool = True) -> argparse.ArgumentParser:
 
     st = sub.add_parser("study", help="run a study (grid of runs) and write results.csv, summary.md, PNGs",
                         description="Run (or resume) a registered study: its runs live in the run store OUT/runs "
-                                    "(keyed by identity, shared between studies), its report in OUT/NAME.",
+                                    "(keyed by identity, shared between studies), its report in OUT/NAME "
+                                    "(OUT/NAME-quick with --quick).",
                         epilog=_study_list() if list_studies else None,
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     st.add_argument("name", nargs="?", help="the study (see --list)")

@@ -96,7 +96,7 @@ def _check_visible(env_id: str, workers: int, backend: str) -> None:
 def compare_study(env_id: str, *, budgets: Sequence[int] | None = None,
                   mismatch: Sequence[tuple[str, float] | str] = (), noise: Sequence[float] = (),
                   quick: bool = False, episodes: int | None = None, seeds: int | None = None) -> Study:
-    """Register (and return) the study ``compare-<env>`` (``compare-<env>-quick`` for the quick preset).
+    """Register (and return) the study ``compare-<env>`` (its quick report goes to ``compare-<env>-quick``).
 
     Parameters
     ----------
@@ -129,7 +129,7 @@ def compare_study(env_id: str, *, budgets: Sequence[int] | None = None,
         "mismatch_budgets": (max(budgets),), "quick": quick}
     if quick:
         preset.update(id_budgets=(max(budgets),), planner={"iterations": 2, "grad_steps": 0})
-    name = f"compare-{_slug(env_id)}" + ("-quick" if quick else "")
+    name = f"compare-{_slug(env_id)}"  # the runner writes a quick report to compare-<env>-quick
     _, _, left = methods(env_id)
     argv = " ".join([f"--env {env_id}", "--budgets " + " ".join(map(str, budgets)),
                      *(f"--mismatch {s.name.split(' x')[0]}={list(s.factors.values())[0]:g}"

@@ -547,7 +547,7 @@ def _machines(runs: Sequence[Mapping[str, Any]]) -> str:
 
 
 def write_report(study: Study, entries: Sequence[StoredRun], store: RunStore, folder: Path, *,
-                 development: bool = False) -> dict[str, str]:
+                 development: bool = False, quick: bool = False) -> dict[str, str]:
     """Write ``results.csv``, ``runs.csv``, ``summary.md`` and one PNG per env into ``folder``.
 
     Parameters
@@ -563,6 +563,8 @@ def write_report(study: Study, entries: Sequence[StoredRun], store: RunStore, fo
     development : bool, default False
         Some seeds are below 100: the summary says it is a development table, not results. The report also
         says so by itself whenever a run of ``entries`` has a seed below 100, whatever this flag is.
+    quick : bool, default False
+        The study's quick preset: the first line says so (the runner writes it to ``OUT/NAME-quick``).
 
     Returns
     -------
@@ -581,7 +583,8 @@ def write_report(study: Study, entries: Sequence[StoredRun], store: RunStore, fo
     table = summary_rows(runs, x=x, baselines=dict(study.baselines))
     seeds = sorted({r["seed"] for r in runs if isinstance(r["seed"], int)})
     development = bool(development) or any(s < REPORT_SEED_MIN for s in seeds)
-    head = [f"# {study.name}", "", study.description, ""]
+    head = [f"# {study.name}" + (" (QUICK PRESET: a smoke test of the pipeline, not results)" if quick else ""), "",
+            study.description, ""]
     if development:
         head += [f"**DEVELOPMENT: seeds below {REPORT_SEED_MIN} ({format_number(seeds[0])}..); this is no results "
                  f"table (SPEC 8: results use seeds {REPORT_SEED_MIN} and up).**", ""]

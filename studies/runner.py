@@ -717,7 +717,8 @@ def run_study(
     log: Callable[[str], None] = print,
     replace_unreproducible: bool = False,
 ) -> Path:
-    """Run (or resume) a registered study and write ``OUT/NAME/results.csv``, ``summary.md`` and PNGs.
+    """Run (or resume) a registered study and write ``OUT/NAME/results.csv``, ``summary.md`` and PNGs
+    (``OUT/NAME-quick/`` for the quick preset, whose first line says so: quick and full never share a folder).
 
     Parameters
     ----------
@@ -769,7 +770,7 @@ def run_study(
     entries = [store.entry(s) for s in specs]
     envs = [envs] if isinstance(envs, str) else envs
     chosen = _env_filter(name, entries, envs)
-    folder = root / name
+    folder = root / (f"{name}-quick" if quick else name)  # a quick report never shares a folder with a full one
     grid_seeds = sorted({e.tags["seed"] for e in entries if isinstance(e.tags.get("seed"), int)})
     development = any(seed < REPORT_SEED_MIN for seed in grid_seeds)
     # The grid as resolved (the seeds it holds, not the arguments that chose them), so that a later --report-only
@@ -788,7 +789,7 @@ def run_study(
         execute_runs([s for s, e in zip(specs, entries) if chosen(e)], store, workers=workers or os.cpu_count() or 1,
                      backend=backend, address=address, log=log, replace_unreproducible=replace_unreproducible)
         _verify_all(store, entries, log, "not run in this call (--envs): left out of this report")
-    failed = write_report(study, entries, store, folder, development=development)
+    failed = write_report(study, entries, store, folder, development=development, quick=quick)
     log(f"report written to {folder / 'summary.md'}")
     if failed:
         raise RunsFailed(folder, failed)

@@ -204,7 +204,7 @@ def test_quick_then_full_reports_the_full_runs(tmp_path, capsys):
 
     register_study(Study("test-cli-presets", "quick then full", build, x_axis="episode"))
     assert main(["study", "test-cli-presets", "--quick", "--out", str(tmp_path)]) == 0
-    quick = read_csv(tmp_path / "test-cli-presets" / "results.csv")
+    quick = read_csv(tmp_path / "test-cli-presets-quick" / "results.csv")
     assert {r["episode"] for r in quick} == {str(e) for e in range(1, 11)}
     capsys.readouterr()
     assert main(["study", "test-cli-presets", "--seeds", "1", "--out", str(tmp_path)]) == 0
@@ -223,11 +223,11 @@ def test_quick_then_full_reports_the_full_runs(tmp_path, capsys):
 
 def test_sample_efficiency_quick(tmp_path, capsys):
     assert main(["study", "sample-efficiency", "--quick", "--workers", "2", "--out", str(tmp_path)]) == 0
-    rows = read_csv(tmp_path / "sample-efficiency" / "results.csv")
+    rows = read_csv(tmp_path / "sample-efficiency-quick" / "results.csv")
     assert {(r["env"], r["method"]) for r in rows} == {("Pendulum-v1", "DDPG"), ("Pendulum-v1", "DDPG-MPC N=2"),
                                                        ("CartPole-v1", "DQN"), ("CartPole-v1", "DQN-MPC N=2")}
     assert {r["step"] for r in rows} == {"0", "200", "400", "600"} and {r["seed"] for r in rows} == {"100"}
-    summary = (tmp_path / "sample-efficiency" / "summary.md").read_text()
+    summary = (tmp_path / "sample-efficiency-quick" / "summary.md").read_text()
     assert "first hold (steps)" in summary and "P(AUC > baseline)" in summary
     # in 600 steps the quick MPC variants' model gate never opens: the report says so (and of no baseline)
     gate = summary.split("## Model gate never opened")[1]

@@ -62,7 +62,7 @@ def test_tabular_proxy_job_resumes_to_the_same_rows(tmp_path, monkeypatch):
 
 def test_quick_study_writes_bound_csv_summary_and_figures(tmp_path, capsys):
     assert main(["study", "horizon-bound", "--quick", "--workers", "1", "--out", str(tmp_path)]) == 0
-    folder = tmp_path / "horizon-bound"
+    folder = tmp_path / "horizon-bound-quick"
     rows = read_csv(folder / "bound.csv")
     assert tuple(rows[0]) == BOUND_COLUMNS
     text = (folder / "summary.md").read_text()

@@ -156,9 +156,9 @@ def test_parity_study_shares_the_fp32_runs_and_reports_parity_quick(tmp_path, ca
     assert all(identity(s.kind, s.options) in shared for s in fp32)  # computed once for both studies
     assert all(s.options["overrides"]["precision"] == "bf16-mixed" for s in bf16)
     assert main(["study", "precision-parity", "--quick", "--workers", "1", "--out", str(tmp_path)]) == 0
-    runs = read_csv(tmp_path / "precision-parity" / "runs.csv")
+    runs = read_csv(tmp_path / "precision-parity-quick" / "runs.csv")
     assert len(runs) == 8 and all(r["status"] == "done" for r in runs)
-    summary = (tmp_path / "precision-parity" / "summary.md").read_text()
+    summary = (tmp_path / "precision-parity-quick" / "summary.md").read_text()
     table = summary[summary.index("## Parity of bf16-mixed"):]
     for method in ("| DDPG |", "| DDPG-MPC N=2 |", "| DQN |", "| DQN-MPC N=2 |"):
         assert method in table

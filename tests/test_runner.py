@@ -68,7 +68,9 @@ def test_quick_then_full_reports_the_full_runs(tmp_path, capsys):
     # The reported bug: a quick study, then the full one into the same --out, reported the quick runs.
     _study("test-presets", episodes=30, quick_episodes=10, seeds=1)
     run_study("test-presets", out=tmp_path, quick=True, workers=1)
-    assert {r["episode"] for r in read_csv(tmp_path / "test-presets" / "results.csv")} == {str(e) for e in range(1, 11)}
+    quick = tmp_path / "test-presets-quick"  # a quick report has its own folder, and says so in its first line
+    assert {r["episode"] for r in read_csv(quick / "results.csv")} == {str(e) for e in range(1, 11)}
+    assert "QUICK PRESET" in (quick / "summary.md").read_text().splitlines()[0]
     capsys.readouterr()
     folder = run_study("test-presets", out=tmp_path, workers=1)
     assert "0 of 2 runs already done; 2 to run" in capsys.readouterr().out
