@@ -47,7 +47,7 @@ def _interrupt(signum: int, frame: Any) -> None:
 
 
 def _run_study_command(args: argparse.Namespace) -> int:
-    from studies.runner import RunsFailed, run_study
+    from studies.runner import run_study
 
     if args.list:
         print(_study_list())
@@ -62,13 +62,21 @@ def _run_study_command(args: argparse.Namespace) -> int:
         rows = study_status(args.name, out=args.out, quick=args.quick, seeds=args.seeds, first_seed=args.first_seed)
         print(format_status(args.name, rows))
         return 0
-    previous = signal.signal(signal.SIGTERM, _interrupt)  # a killed study ends its workers like Ctrl-C does
+    return _run_grid("study", lambda: run_study(
+        args.name, out=args.out, quick=args.quick, seeds=args.seeds, first_seed=args.first_seed, workers=args.workers,
+        backend=args.backend, address=args.address, envs=args.envs, report_only=args.report_only,
+        replace_unreproducible=args.replace_unreproducible))
+
+
+def _run_grid(command: str, call: Any) -> int:
+    """Run a study-like call: SIGTERM ends its workers as Ctrl-C does; failed runs give exit status 1."""
+    from studies.runner import RunsFailed
+
+    previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
-        run_study(args.name, out=args.out, quick=args.quick, seeds=args.seeds, first_seed=args.first_seed,
-                  workers=args.workers, backend=args.backend, address=args.address, envs=args.envs,
-                  report_only=args.report_only, replace_unreproducible=args.replace_unreproducible)
+        call()
     except RunsFailed as exc:
-        print(f"mpc-bridge study: {exc}", file=sys.stderr)
+        print(f"mpc-bridge {command}: {exc}", file=sys.stderr)
         return 1
     finally:
         signal.signal(signal.SIGTERM, previous)
@@ -79,21 +87,13 @@ def _run_compare_command(args: argparse.Namespace) -> int:
     import os
 
     from studies.compare import compare
-    from studies.runner import RunsFailed
 
     if os.getcwd() not in sys.path:  # --env my_plant:Id finds my_plant.py here, as `python -m` would (workers too)
         sys.path.insert(0, os.getcwd())
-    previous = signal.signal(signal.SIGTERM, _interrupt)
-    try:
-        compare(args.env, out=args.out, budgets=args.budgets, mismatch=args.mismatch, noise=args.noise,
-                seeds=args.seeds, first_seed=args.first_seed, quick=args.quick, episodes=args.episodes,
-                workers=args.workers, backend=args.backend, address=args.address)
-    except RunsFailed as exc:
-        print(f"mpc-bridge compare: {exc}", file=sys.stderr)
-        return 1
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-    return 0
+    return _run_grid("compare", lambda: compare(
+        args.env, out=args.out, budgets=args.budgets, mismatch=args.mismatch, noise=args.noise, seeds=args.seeds,
+        first_seed=args.first_seed, quick=args.quick, episodes=args.episodes, workers=args.workers,
+        backend=args.backend, address=args.address))
 
 
 def build_parser(*, list_studies: bool = True) -> argparse.ArgumentParser:
