@@ -223,7 +223,9 @@ class ActiveSetFallback:
             return failed
         try:
             if self._daqp is None or self._structure != qp.structure_version:
-                self._daqp = DAQPBackend(qp, {"warm_start": False})
+                # primal tolerance 1e-9 (DAQP's default 1e-6 let a row of the cart-pole's invariant set be violated
+                # by 6e-7, which moved u_0 by 2e-3 from Clarabel's point on tests/test_solver_edges.py's problem)
+                self._daqp = DAQPBackend(qp, {"warm_start": False, "primal_tol": 1e-9})
                 self._structure = qp.structure_version
             out = self._daqp.solve()
         except (ValueError, np.linalg.LinAlgError):  # e.g. a singular condensed Hessian: no second opinion
