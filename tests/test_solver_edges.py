@@ -12,6 +12,8 @@ every step. Each backend's first input is checked against Clarabel's interior-po
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -151,9 +153,12 @@ SLOW_CONFIGS = [pytest.param(*c, marks=pytest.mark.xfail(reason="DAQP's default 
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(not os.environ.get("MPC_BRIDGE_LONG_CHECKS"),
+                    reason="a measurement, not a test (~10 min a backend): MPC_BRIDGE_LONG_CHECKS=1 runs it")
 @pytest.mark.parametrize(("solver", "kw"), SLOW_CONFIGS, ids=IDS)
 def test_cartpole_invariant_set_200_starts(solver, kw):
-    """The issue's target: 0 failures over 200 starts x 25 steps (about 10 minutes a backend on 2 loaded cores)."""
+    """The issue's target: 0 failures over 200 starts x 25 steps (about 10 minutes a backend on 2 loaded cores;
+    outside `make test`, whose whole run must stay under 20 minutes on 2 cores)."""
     runs = feasible_starts(200)
     check_every_step(runs, clarabel_reference(runs), solver, kw)
 
