@@ -610,7 +610,7 @@ def _stats(eps: list[dict]) -> dict[str, float]:
     episodes pooled across seeds (a point, not an interval, with one seed)."""
     by_seed: dict[Any, list[dict]] = {}
     for e in eps:
-        by_seed.setdefault(e["seed"], []).append(e)
+        by_seed.setdefault(e.get("seed"), []).append(e)
     per_seed = [float(np.mean([e["return"] for e in v])) for v in by_seed.values()]
     iqm, lo, hi = _interval(per_seed)
     succ = [np.mean([str(e["success"]) in ("True", "1", "1.0") for e in v if str(e["success"]) != ""])

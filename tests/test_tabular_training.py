@@ -64,7 +64,7 @@ def test_killed_run_resumes_with_identical_results(tmp_path):
     with pytest.raises(Kill):
         train_tabular(options(tmp_path / "killed"), callback=kill_at_37)
     killed = tmp_path / "killed"
-    assert (killed / "checkpoint.pkl").exists() and not (killed / "summary.json").exists()
+    assert (killed / "checkpoint.npz").exists() and not (killed / "summary.json").exists()
     assert len(read_csv(killed / "episodes.csv")) == 30  # the last checkpoint, episode 30
     seen = []
     resumed = train_tabular(options(killed), callback=lambda run, row: seen.append(row["episode"]))
@@ -72,7 +72,7 @@ def test_killed_run_resumes_with_identical_results(tmp_path):
     for name in ("eval.csv", "episodes.csv"):
         assert (killed / name).read_bytes() == (tmp_path / "full" / name).read_bytes()
     assert resumed["final_eval_return"] == full["final_eval_return"]
-    assert not (killed / "checkpoint.pkl").exists()
+    assert not (killed / "checkpoint.npz").exists()
 
 
 def test_finished_folder_is_not_rerun_and_other_config_is_refused(tmp_path):
