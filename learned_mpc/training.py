@@ -15,6 +15,14 @@ The folder's lifecycle (record, checkpoints, resume, the done marker, wall time)
   evaluation point (:class:`learned_mpc.proxies.DeepProxyLog`: ``eps_m``, ``eps_pi``, the slope's bucket data,
   both argmins and the ``horizon`` in use); with ``horizon="auto"`` the log sets N at every evaluation point to
   the argmin of the Thm 4.3 form (``K`` = the updates of one evaluation interval, N in 1..6);
+- with a :class:`mpc_bridge.action_filter.SafetyMonitor` (``train_deep(..., safety=)``, ``mpc-bridge train
+  --safety-filter``): every action, in training and in evaluation, passes through the monitor's action filter
+  before the env applies it and the buffer stores the *applied* action; ``episodes.csv`` gains
+  :data:`SAFETY_EPISODE_COLUMNS` (``violations``: steps that broke the env's stated constraints, counted by the
+  monitor's ``violation_fn``; ``interventions``: steps whose action the filter changed; ``uncertified``: steps
+  where it could certify no action), ``eval.csv`` gains :data:`SAFETY_EVAL_COLUMNS` (totals over the
+  evaluation's episodes), ``timing.csv`` gains ``filter_s`` (seconds spent in the training filter so far) and
+  ``config.json`` records the monitor (``"safety"``). A run without a monitor writes exactly what it wrote before;
 - ``timing.csv``: ``episode, step, wall_time`` (seconds of the run so far, over every session). Kept apart
   because it is the only output that differs between two runs with the same seed: ``eval.csv`` and
   ``episodes.csv`` are bit-for-bit identical on the same machine, and a resumed run writes the same bytes as
@@ -41,6 +49,7 @@ so the env needs no state of its own in the checkpoint.
 from __future__ import annotations
 
 import dataclasses
+import time
 from pathlib import Path
 from typing import Any
 
@@ -53,6 +62,7 @@ from learned_mpc.options import TrainOptions, check_precision
 from learned_mpc.presets import RunSettings, build_settings
 from learned_mpc.proxies import BUCKET_COLUMNS, PROXY_COLUMNS, DeepProxyLog
 from learned_mpc.termination import termination_for
+from mpc_bridge.action_filter import FilteredController, SafetyMonitor
 from mpc_bridge.adapters import PolicyController
 from mpc_bridge.envs.registry import find_env_spec
 from mpc_bridge.envs.registry import make_env as _registry_make_env
@@ -62,12 +72,17 @@ from mpc_bridge.io import UnsafeFileError, atomic_write, read_json, write_csv
 from mpc_bridge.runs import TORCH, RunFolder, eval_summary, load_torch, read_checkpoint
 
 __all__ = ["train_deep", "load_agent", "make_env", "make_agent", "evaluate", "greedy_controller",
-           "EPISODE_COLUMNS", "EVAL_COLUMNS", "TIMING_COLUMNS", "OUTPUTS"]
+           "EPISODE_COLUMNS", "EVAL_COLUMNS", "TIMING_COLUMNS", "OUTPUTS", "SAFETY_EPISODE_COLUMNS",
+           "SAFETY_EVAL_COLUMNS"]
 
 EVAL_COLUMNS = ("step", "episode", "eval_return_mean", "eval_return_std")
 EPISODE_COLUMNS = ("episode", "step", "return", "length", "q_loss", "actor_loss", "model_loss", "model_val_error",
                    "gate", "weight", "updates")
 TIMING_COLUMNS = ("episode", "step", "wall_time")
+SAFETY_EPISODE_COLUMNS = ("violations", "interventions", "uncertified")
+"""Columns ``episodes.csv`` gains in a run with a :class:`~mpc_bridge.action_filter.SafetyMonitor`."""
+SAFETY_EVAL_COLUMNS = ("eval_violations", "eval_interventions", "eval_uncertified", "eval_steps")
+"""Columns ``eval.csv`` gains in a run with a monitor (totals over the evaluation's episodes)."""
 OUTPUTS = ("eval.csv", "episodes.csv", "timing.csv", "agent.pt", "proxies.csv", "proxy_buckets.csv")
 """Files a deep run writes besides ``config.json``, its checkpoint and ``summary.json``."""
 _FORMAT = 1
@@ -196,10 +211,14 @@ def evaluate(agent: Any, env: gym.Env, episodes: int, seed: int, *, max_steps: i
     return float(np.mean(returns)), float(np.std(returns))
 
 
-def _config_record(options: TrainOptions, config: Any, run: RunSettings) -> dict[str, Any]:
+def _config_record(options: TrainOptions, config: Any, run: RunSettings,
+                   safety: SafetyMonitor | None = None) -> dict[str, Any]:
     # resolved settings first: a difference is reported by its resolved value (steps=4000, not steps=null)
-    return {"run": dataclasses.asdict(run), "agent_class": type(config).__name__, "agent": config.to_dict(),
-            "options": options.identity()}
+    record = {"run": dataclasses.asdict(run), "agent_class": type(config).__name__, "agent": config.to_dict(),
+              "options": options.identity()}
+    if safety is not None:  # only then: the record (and so the identity) of every other run is unchanged
+        record["safety"] = safety.record()
+    return record
 
 
 def _check_eval_interval(run: RunSettings) -> None:
@@ -208,7 +227,8 @@ def _check_eval_interval(run: RunSettings) -> None:
                          f"--eval-every {run.steps} or less, or more --steps")
 
 
-def train_deep(options: TrainOptions, *, stop_after_checkpoints: int | None = None) -> dict[str, Any]:
+def train_deep(options: TrainOptions, *, stop_after_checkpoints: int | None = None,
+               safety: SafetyMonitor | None = None) -> dict[str, Any]:
     """Run (or resume, or return) a deep-agent training run in the folder ``options.out``.
 
     Parameters
@@ -218,6 +238,10 @@ def train_deep(options: TrainOptions, *, stop_after_checkpoints: int | None = No
     stop_after_checkpoints : int, optional
         Testing hook: raise :class:`mpc_bridge.runs.RunKilled` right after this many checkpoints of this call,
         as if the process had been killed there.
+    safety : mpc_bridge.action_filter.SafetyMonitor, optional
+        Filter every action (training and evaluation) through the monitor's action filter, store the applied
+        action, and count violations and interventions (see the module's description of the outputs). The
+        monitor's record enters ``config.json``: resuming a folder with another monitor is refused.
 
     Returns
     -------
@@ -228,12 +252,16 @@ def train_deep(options: TrainOptions, *, stop_after_checkpoints: int | None = No
     """
     if not isinstance(options, TrainOptions):
         raise ValueError(f"options must be a TrainOptions, got {type(options).__name__}")
+    if safety is not None and not isinstance(safety, SafetyMonitor):
+        raise ValueError(f"safety must be a mpc_bridge.action_filter.SafetyMonitor or None, got "
+                         f"{type(safety).__name__}")
     algo, env_id = options.algo, options.env_id
     config, run = build_settings(
         algo, env_id, preset=options.preset, quick=options.quick, horizon=options.horizon, model=options.model,
         buffer_size=options.buffer_size, steps=options.steps, episodes=options.episodes,
         eval_every=options.eval_every, eval_episodes=options.eval_episodes, overrides=options.overrides)
-    folder = RunFolder(options.out, _config_record(options, config, run), resume=options.resume, serializer=TORCH,
+    folder = RunFolder(options.out, _config_record(options, config, run, safety), resume=options.resume,
+                       serializer=TORCH,
                        outputs=OUTPUTS, stop_after_checkpoints=stop_after_checkpoints)
     if folder.state() == "done":
         return folder.summary()
@@ -248,7 +276,7 @@ def train_deep(options: TrainOptions, *, stop_after_checkpoints: int | None = No
         agent = make_agent(algo, env_id, env, config, seed=_seed(seed, 2))
         _check_eval_interval(run)
         with folder:
-            return _train(folder, options, config, run, env, eval_env, agent)
+            return _train(folder, options, config, run, env, eval_env, agent, safety)
     finally:
         env.close()
         if eval_env is not None:
@@ -256,8 +284,14 @@ def train_deep(options: TrainOptions, *, stop_after_checkpoints: int | None = No
 
 
 def _train(folder: RunFolder, options: TrainOptions, config: Any, run: RunSettings, env: gym.Env,
-           eval_env: gym.Env, agent: Any) -> dict[str, Any]:
+           eval_env: gym.Env, agent: Any, safety: SafetyMonitor | None = None) -> dict[str, Any]:
     algo, env_id, seed = options.algo, options.env_id, int(options.seed)
+    train_filter = eval_filter = None
+    if safety is not None:  # two filters: an evaluation runs in the middle of a training episode
+        train_filter, eval_filter = safety.new_filter(), safety.new_filter()
+    episode_columns = EPISODE_COLUMNS + (SAFETY_EPISODE_COLUMNS if safety is not None else ())
+    eval_columns = EVAL_COLUMNS + (SAFETY_EVAL_COLUMNS if safety is not None else ())
+    timing_columns = TIMING_COLUMNS + (("filter_s",) if safety is not None else ())
     obs_dim = int(env.observation_space.shape[0])
     discrete = agent.discrete
     act_dim = 1 if discrete else int(env.action_space.shape[0])
@@ -267,6 +301,8 @@ def _train(folder: RunFolder, options: TrainOptions, config: Any, run: RunSettin
     proxies = _proxy_log(agent, buffer, env, options, seed)
     state: dict[str, Any] = {"step": 0, "episode": 0, "next_eval": 0, "last_checkpoint": 0, "evals": 0,
                              "eval_rows": [], "episode_rows": [], "timing_rows": []}
+    if safety is not None:
+        state["filter_s"] = 0.0
     if folder.state() == "partial":
         def restore(ckpt: dict[str, Any]) -> None:
             agent.load_state_dict(ckpt["agent"])
@@ -289,9 +325,13 @@ def _train(folder: RunFolder, options: TrainOptions, config: Any, run: RunSettin
         return state["step"] >= run.steps if run.steps is not None else state["episode"] >= run.episodes
 
     def do_eval() -> None:
-        mean, std = evaluate(agent, eval_env, run.eval_episodes, seed)
+        if safety is None:
+            mean, std = evaluate(agent, eval_env, run.eval_episodes, seed)
+            extra: dict[str, Any] = {}
+        else:
+            mean, std, extra = _evaluate_monitored(agent, eval_env, run.eval_episodes, seed, safety, eval_filter)
         state["eval_rows"].append({"step": state["step"], "episode": state["episode"], "eval_return_mean": mean,
-                                   "eval_return_std": std})
+                                   "eval_return_std": std, **extra})
         state["evals"] += 1
         if proxies is not None:
             learner = agent.learner
@@ -299,9 +339,9 @@ def _train(folder: RunFolder, options: TrainOptions, config: Any, run: RunSettin
                             gate=int(learner.gate_open))
 
     def write_csvs() -> None:
-        write_csv(folder.output("eval.csv"), state["eval_rows"], EVAL_COLUMNS)
-        write_csv(folder.output("episodes.csv"), state["episode_rows"], EPISODE_COLUMNS)
-        write_csv(folder.output("timing.csv"), state["timing_rows"], TIMING_COLUMNS)
+        write_csv(folder.output("eval.csv"), state["eval_rows"], eval_columns)
+        write_csv(folder.output("episodes.csv"), state["episode_rows"], episode_columns)
+        write_csv(folder.output("timing.csv"), state["timing_rows"], timing_columns)
         if proxies is not None:
             write_csv(folder.output("proxies.csv"), proxies.rows, PROXY_COLUMNS)
             write_csv(folder.output("proxy_buckets.csv"), proxies.bucket_rows, BUCKET_COLUMNS)
@@ -324,8 +364,12 @@ def _train(folder: RunFolder, options: TrainOptions, config: Any, run: RunSettin
             if state["step"] == 0 and state["evals"] == 0:
                 do_eval()
                 state["next_eval"] = run.eval_every
-            obs, _ = env.reset(seed=_seed(seed, 0, state["episode"]))
+            reset_seed = _seed(seed, 0, state["episode"])
+            obs, _ = env.reset(seed=reset_seed)
+            if train_filter is not None:
+                train_filter.reset(reset_seed)
             ep_return, ep_len, done = 0.0, 0, False
+            ep_safety = {"violations": 0, "interventions": 0, "uncertified": 0}
             sums = {"q_loss": 0.0, "actor_loss": 0.0, "model_loss": 0.0}
             counts = {"q_loss": 0, "actor_loss": 0, "model_loss": 0}
             ep_updates = 0
@@ -335,7 +379,16 @@ def _train(folder: RunFolder, options: TrainOptions, config: Any, run: RunSettin
                     action = int(rng.integers(n_actions)) if discrete else rng.uniform(low, high)
                 else:
                     action = agent.explore(obs, step, rng)
-                next_obs, reward, terminated, truncated, _ = env.step(action)
+                if train_filter is not None:  # the agent learns from the action the env applies
+                    t0 = time.perf_counter()
+                    out = train_filter.filter_action(obs, action)
+                    state["filter_s"] += time.perf_counter() - t0
+                    action = out.action
+                    ep_safety["interventions"] += int(bool(out.intervened))
+                    ep_safety["uncertified"] += int(bool(out.uncertified))
+                next_obs, reward, terminated, truncated, info = env.step(action)
+                if safety is not None:
+                    ep_safety["violations"] += safety.violations(next_obs, info)
                 buffer.add(obs, action, reward, next_obs, terminated, truncated)
                 obs = next_obs
                 ep_return += float(reward)
@@ -368,9 +421,11 @@ def _train(folder: RunFolder, options: TrainOptions, config: Any, run: RunSettin
                 "gate": int(learner.gate_open) if learner else 0,
                 "weight": learner.weight() if learner else 0.0,
                 "updates": ep_updates,
+                **(ep_safety if safety is not None else {}),
             })
             state["timing_rows"].append({"episode": state["episode"], "step": state["step"],
-                                         "wall_time": folder.wall_time()})
+                                         "wall_time": folder.wall_time(),
+                                         **({"filter_s": state["filter_s"]} if safety is not None else {})})
             if run.episodes is not None:
                 bar.update(1)
             due = state["step"] - state["last_checkpoint"] >= run.checkpoint_every or folder.checkpoint_due()
@@ -391,7 +446,26 @@ def _train(folder: RunFolder, options: TrainOptions, config: Any, run: RunSettin
                **eval_summary(state["eval_rows"], None if spec is None else spec.threshold),
                "eval_csv": str(folder.path / "eval.csv"), "episodes_csv": str(folder.path / "episodes.csv"),
                "config_json": str(folder.config_path), "agent": str(agent_path)}
+    if safety is not None:
+        rows = state["episode_rows"]
+        summary.update({f"train_{k}": int(sum(r[k] for r in rows)) for k in SAFETY_EPISODE_COLUMNS})
+        summary["filter_ms_per_step"] = 1e3 * state["filter_s"] / max(1, state["step"])
     return folder.finish(summary)
+
+
+def _evaluate_monitored(agent: Any, env: gym.Env, episodes: int, seed: int, safety: SafetyMonitor,
+                        action_filter: Any) -> tuple[float, float, dict[str, int]]:
+    """:func:`evaluate` with the greedy actions filtered (when the monitor filters) and the violations counted."""
+    ctrl: Any = greedy_controller(agent)
+    if action_filter is not None:
+        ctrl = FilteredController(ctrl, action_filter)
+    result = harness_evaluate(ctrl, env, episodes, episode_seed(seed, 1), violation_fn=safety.violation_fn)
+    filtered = action_filter is not None
+    extra = {"eval_violations": int(result.violations.sum()),
+             "eval_interventions": ctrl.interventions if filtered else 0,
+             "eval_uncertified": ctrl.uncertified if filtered else 0,
+             "eval_steps": int(sum(e.length for e in result.episodes))}
+    return float(np.mean(result.returns)), float(np.std(result.returns)), extra
 
 
 def _proxy_log(agent: Any, buffer: ReplayBuffer, env: gym.Env, options: TrainOptions, seed: int

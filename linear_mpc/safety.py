@@ -30,7 +30,7 @@ from linear_mpc.errors import InfeasibleError, MPCError
 from linear_mpc.mpc import LinearMPC
 from mpc_bridge.checks import check_choice, check_positive, check_positive_definite, reject_unknown
 
-__all__ = ["SafetyFilter", "FilterResult", "SafeController"]
+__all__ = ["SafetyFilter", "FilterResult", "SafeController", "select_discrete", "DiscreteChoice"]
 
 FALLBACKS = (None, "backup")
 WARM_STARTS = ("plan", "solver")
@@ -793,3 +793,135 @@ class SafeController:
         self.episode_steps += 1
         self.episode_interventions += int(res.intervened)
         return res.u
+
+# -- discrete actions (issue 28, learning under the filter) -------------------------------------------------------
+class DiscreteChoice:
+    """The outcome of :func:`select_discrete`: which of a discrete set of inputs to apply.
+
+    Attributes
+    ----------
+    index : int
+        The chosen input's row in ``inputs`` (the discrete action).
+    u : numpy.ndarray, shape (m,)
+        Its input.
+    intervened : bool
+        Whether ``index`` differs from the proposed one.
+    safe : bool
+        Whether the chosen input is one the filter lets through unchanged (a safe plan starts with it); ``False``
+        when no input of the set is safe and the one nearest the filter's continuous input was taken.
+    result : FilterResult
+        The filter's answer for the chosen input (its plan is the stored backup plan).
+    filtered_u : numpy.ndarray, shape (m,)
+        The filter's continuous input for the proposal (the proposal itself when it was safe).
+    tried : tuple of int
+        The rows whose inputs were filtered, in order.
+    """
+
+    __slots__ = ("index", "u", "intervened", "safe", "result", "filtered_u", "tried")
+
+    def __init__(self, index: int, u: np.ndarray, intervened: bool, safe: bool, result: FilterResult,
+                 filtered_u: np.ndarray, tried: tuple[int, ...]) -> None:
+        self.index, self.u, self.intervened, self.safe, self.result = index, u, intervened, safe, result
+        self.filtered_u, self.tried = filtered_u, tried
+
+    def __repr__(self) -> str:
+        return (f"DiscreteChoice(index={self.index}, u={self.u!r}, intervened={self.intervened}, safe={self.safe}, "
+                f"tried={self.tried})")
+
+
+_FILTER_STATE = ("_backup", "_xN", "last")
+_FILTER_COUNTERS = ("steps", "interventions", "backups", "retries")
+
+
+def select_discrete(safety_filter: SafetyFilter, x: Any, inputs: Any, proposal: Any) -> DiscreteChoice:
+    """The safe discrete input closest to a proposed one (a discrete-action policy under a :class:`SafetyFilter`).
+
+    An input ``v`` of the set is safe at ``x`` when the filter lets it through unchanged: a plan that starts with
+    ``u_0 = v`` meets the constraints and ends in the terminal set (the filter problem with ``u_0`` fixed to ``v``
+    is feasible). The rule:
+
+    1. the proposed input, if it is safe;
+    2. else the safe input nearest the proposed one (in the filter's ``R`` norm; a tie goes to the lower row);
+    3. else (no input of the set starts a safe plan) the input nearest the filter's continuous input for the
+       proposal, with ``safe=False``: nothing then certifies the next state, and the caller must say so (the
+       filter's guarantee needs a safe input; a set without one at ``x`` has none to give).
+
+    The filter's stored plan and counters end as if only the chosen input had been filtered (``steps`` + 1,
+    ``interventions`` + 1 when the choice differs from the proposal); ``retries`` counts every solve.
+
+    Parameters
+    ----------
+    safety_filter : SafetyFilter
+        The filter.
+    x : array_like, shape (n,)
+        Current state.
+    inputs : array_like, shape (k, m)
+        The input each discrete action applies (a plant declaration's ``action_inputs``); ``(k,)`` when m is 1.
+    proposal : int
+        The proposed action (a row of ``inputs``).
+
+    Returns
+    -------
+    DiscreteChoice
+
+    Raises
+    ------
+    InfeasibleError
+        No plan from ``x`` meets the constraints for any input (and no backup is left, or ``fallback`` is None).
+    ValueError
+        Bad shapes or an action outside ``0 .. k-1`` (one line).
+    """
+    if not isinstance(safety_filter, SafetyFilter):
+        raise ValueError(f"safety_filter must be a SafetyFilter, got {type(safety_filter).__name__}")
+    m = safety_filter.m
+    U = np.asarray(inputs, dtype=float)
+    if U.ndim == 1 and m == 1:
+        U = U.reshape(-1, 1)
+    if U.ndim != 2 or U.shape[1] != m or U.shape[0] < 1 or not np.all(np.isfinite(U)):
+        raise ValueError(f"inputs must be (k, m={m}) finite inputs, one row per discrete action, got shape "
+                         f"{np.shape(inputs)}")
+    k = U.shape[0]
+    if isinstance(proposal, bool) or not isinstance(proposal, int | np.integer) or not 0 <= int(proposal) < k:
+        raise ValueError(f"proposal must be an action in 0 .. {k - 1} (a row of inputs), got {proposal!r}")
+    p = int(proposal)
+    state = {a: getattr(safety_filter, a) for a in _FILTER_STATE}
+    counts = {a: getattr(safety_filter, a) for a in _FILTER_COUNTERS}
+    R = safety_filter.R
+    tried: list[int] = []
+    outcomes: dict[int, tuple[FilterResult, dict[str, Any]]] = {}
+
+    def attempt(j: int) -> FilterResult:
+        for a, v in state.items():  # every candidate starts from the same stored plan
+            setattr(safety_filter, a, v)
+        res = safety_filter.filter(x, U[j])
+        tried.append(j)
+        outcomes[j] = (res, {a: getattr(safety_filter, a) for a in _FILTER_STATE})
+        return res
+
+    def finish(j: int, safe: bool, filtered_u: np.ndarray) -> DiscreteChoice:
+        res, after = outcomes[j]
+        for a, v in after.items():
+            setattr(safety_filter, a, v)
+        retries = safety_filter.retries - counts["retries"]
+        safety_filter.steps = counts["steps"] + 1
+        safety_filter.interventions = counts["interventions"] + int(j != p)
+        safety_filter.backups = counts["backups"] + int(res.status == "backup")
+        safety_filter.retries = counts["retries"] + retries
+        return DiscreteChoice(j, U[j].copy(), j != p, safe, res, filtered_u, tuple(tried))
+
+    first = attempt(p)
+    if not first.intervened:
+        return finish(p, True, first.u.copy())
+    filtered_u = first.u.copy()
+
+    def dist(a: np.ndarray, b: np.ndarray) -> float:
+        d = a - b
+        return float(d @ R @ d)
+
+    for j in sorted((j for j in range(k) if j != p), key=lambda j: (dist(U[j], U[p]), j)):
+        if not attempt(j).intervened:
+            return finish(j, True, filtered_u)
+    nearest = min(range(k), key=lambda j: (dist(U[j], filtered_u), j))
+    if nearest not in outcomes:
+        attempt(nearest)
+    return finish(nearest, False, filtered_u)

@@ -134,6 +134,10 @@ def build_parser(*, list_studies: bool = True) -> argparse.ArgumentParser:
     tr.add_argument("--no-progress", action="store_true")
     tr.add_argument("--no-resume", action="store_true", help="start afresh even if a checkpoint exists")
     tr.add_argument("--force-bf16", action="store_true", help="run precision=bf16-mixed on a CPU without native bf16")
+    tr.add_argument("--safety-filter", action="store_true",
+                    help="filter every action (training and evaluation) with the SafetyFilter of the env's plant "
+                         "declaration; the agent learns from the applied action; episodes.csv gains violations and "
+                         "interventions (dqn, dqn-mpc, ddpg, ddpg-mpc)")
     tr.add_argument("--out", required=True, help="run folder")
 
     st = sub.add_parser("study", help="run a study (grid of runs) and write results.csv, summary.md, PNGs",
@@ -209,7 +213,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                 eval_episodes=args.eval_episodes, overrides=dict(args.overrides),
                 progress=not args.no_progress, resume=not args.no_resume,
             )
-            summary = train(options)
+            if args.safety_filter:
+                from studies.safety import train_with_safety_filter
+
+                summary = train_with_safety_filter(options)
+            else:
+                summary = train(options)
             print(json.dumps(summary, indent=2, sort_keys=True, default=str))
         elif args.command == "study":
             return _run_study_command(args)
