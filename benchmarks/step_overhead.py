@@ -17,13 +17,16 @@ from (5, 0); a chain of 10 masses (20 states, 3 tension inputs between neighbour
 ``|p| <= 4``, ``|u| <= 0.5``) at N = 20 from a seeded random start. The double integrator and the chain get a
 seeded input disturbance in their closed loop so that the bounds stay active.
 
-``--against REV`` also runs the code of git revision ``REV`` (``linear_mpc`` and ``mpc_bridge`` exported with
-``git archive`` into a temporary folder, no change to the checkout), rounds alternating between the two in child
-processes, so the before/after ratios come from one run on the same machine state.
+``--against REV`` also runs the code of git revision ``REV`` (checked out with ``git worktree add --detach`` into a
+temporary folder, removed afterwards; no change to the checkout), rounds alternating between the two in child
+processes (ABBA order: old-new, new-old, ...), so the before/after ratios come from one run on the same machine
+state. Per round, each pass's median now / then is a paired ratio; the table gives the median of those ratios
+over the rounds and their range (min-max), and the number of rounds in which the new code was slower.
 
 Run by hand (never in tests)::
 
-    .venv/bin/python benchmarks/step_overhead.py [--steps 200] [--rounds 3] [--against REV] [--no-write]
+    .venv/bin/python benchmarks/step_overhead.py [--steps 200] [--rounds 3] [--against REV] [--backends osqp,casadi]
+        [--no-write]
 
 The table goes to ``benchmarks/RESULTS.md`` (section ``step_overhead``) with the command.
 """
@@ -53,6 +56,12 @@ if str(ROOT) not in sys.path:
     sys.path.append(str(ROOT))
 
 BACKENDS = ("osqp", "daqp", "casadi")
+
+#: The clock of every timing: wall time (``--clock wall``, default: what a closed loop pays) or this process's CPU
+#: time (``--clock cpu``, ``time.process_time``: on a machine shared with other work, the time the code itself
+#: ran, not the time it waited for a core).
+CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+_clock = [time.perf_counter]
 PROBLEMS = ("quadcopter N=10", "quadcopter N=30", "double integrator N=20", "chain of masses N=20")
 
 
@@ -180,28 +189,34 @@ class _Timed:
     def wrap(self, fn: Callable) -> Callable:
         times = self.times
 
+        clock = _clock[0]
+
         def timed(*args, **kwargs):
-            t0 = time.perf_counter()
+            t0 = clock()
             out = fn(*args, **kwargs)
-            times.append(time.perf_counter() - t0)
+            times.append(clock() - t0)
             return out
 
         return timed
 
 
 class _DaqpShim:
-    """Stands in for the ``daqp`` module inside a DAQP backend: its ``Model``s time their ``solve``."""
+    """Stands in for the ``daqp`` module inside a DAQP backend: its ``Model``s time their ``solve`` (and their
+    ``update`` when ``update_timer`` is given); ``raw`` is the last model itself."""
 
-    def __init__(self, daqp: Any, timer: _Timed) -> None:
-        self._daqp, self._timer = daqp, timer
+    def __init__(self, daqp: Any, timer: _Timed, update_timer: _Timed | None = None) -> None:
+        self._daqp, self._timer, self._update_timer = daqp, timer, update_timer
+        self.raw: Any = None
 
     def Model(self):  # noqa: N802 (daqp's name)
         timer, inner = self._timer, self._daqp.Model()
+        self.raw = inner
+        up = inner.update if self._update_timer is None else self._update_timer.wrap(inner.update)
 
         class TimedModel:
             settings = property(lambda _s: inner.settings, lambda _s, v: setattr(inner, "settings", v))
             setup = staticmethod(inner.setup)
-            update = staticmethod(inner.update)
+            update = staticmethod(up)
             solve = staticmethod(timer.wrap(inner.solve))
 
         return TimedModel()
@@ -253,7 +268,7 @@ def one_round(name: str, solver: str, xs: np.ndarray) -> dict[str, list[float]]:
     dict
         ``{"control": [...], "solver": [...], "solve": [...]}`` per-step seconds, and ``"u0"`` (the first inputs).
     """
-    perf = time.perf_counter
+    perf = _clock[0]
     mpc = make_mpc(name, solver)
     control = mpc.control
     t_ctrl, us = [], []
@@ -281,7 +296,72 @@ def one_round(name: str, solver: str, xs: np.ndarray) -> dict[str, list[float]]:
     return {"control": t_ctrl, "solver": timer.times, "solve": t_solve, "u0": np.array(us).tolist()}
 
 
-def run(steps: int, rounds: int, only: str | None = None) -> dict:
+def breakdown(name: str, steps: int, rounds: int) -> list[str]:
+    """Where a DAQP and an OSQP ``control()`` step goes on problem ``name``: markdown rows (medians, µs).
+
+    Timed inside the closed-loop step (the binding calls wrapped, as for the solver-call pass): DAQP's
+    ``Model.update`` and ``Model.solve``, OSQP's vector update (the extension's ``update_data_vec``) and
+    ``OSQP.solve()``; the rest of the step is this package's Python. The floor of each binding: the same call with
+    nothing to do (``Model.update()`` without arrays; ``update_data_vec`` without vectors), in a loop of its own.
+
+    Parameters
+    ----------
+    name : str
+        Problem.
+    steps, rounds : int
+        Closed-loop steps and rounds (a fresh controller each).
+
+    Returns
+    -------
+    list of str
+    """
+    perf = _clock[0]
+    xs = closed_loop_states(name, steps)
+    rows = ["| backend | piece | median µs |", "|---|---|---:|"]
+    for solver in ("daqp", "osqp"):
+        step, calls = [], {"update": _Timed(), "solve": _Timed()}
+        floor, rest, upd, sol = [], [], [], []
+        for _ in range(rounds):
+            mpc = make_mpc(name, solver)
+            be = mpc.backend
+            if solver == "daqp":
+                shim = be._daqp = _DaqpShim(be._daqp, calls["solve"], calls["update"])
+            else:
+                mpc.control(xs[0])  # set up (the first solve sets OSQP up on its data)
+                be._update_vec = calls["update"].wrap(be._update_vec)
+                be.prob.solve = calls["solve"].wrap(be.prob.solve)
+            tu, ts = calls["update"].times, calls["solve"].times
+            for x in xs:
+                iu, js = len(tu), len(ts)
+                t0 = perf()
+                mpc.control(x)
+                step.append(perf() - t0)
+                upd.append(sum(tu[iu:]))  # this step's calls (a cold step sets up instead of updating)
+                sol.append(sum(ts[js:]))
+                rest.append(step[-1] - upd[-1] - sol[-1])
+            if solver == "daqp":
+                empty = shim.raw.update
+            else:
+                raw_update = be.prob._solver.update_data_vec
+
+                def empty(f=raw_update):
+                    return f(q=None, l=None, u=None)
+            for _ in xs:
+                t0 = perf()
+                empty()
+                floor.append(perf() - t0)
+        c, u, v, r = (float(np.median(a)) * 1e6 for a in (step, upd, sol, rest))
+        names = (("`Model.update`", "`Model.solve`", "`Model.update()` with nothing to update") if solver == "daqp"
+                 else ("`update_data_vec(l, u)`", "`OSQP.solve()`", "`update_data_vec()` with nothing to update"))
+        rows += [f"| {solver} | `control()` (whole step) | {c:.1f} |", f"| {solver} | {names[0]} | {u:.1f} |",
+                 f"| {solver} | {names[1]} | {v:.1f} |",
+                 f"| {solver} | rest: this package's Python (step - update - solve, per step) | {r:.1f} |",
+                 f"| {solver} | binding floor: {names[2]} | {float(np.median(floor)) * 1e6:.2f} |",
+                 f"| {solver} | step / solve; step / (update + solve) | {c / v:.2f}; {c / (u + v):.2f} |"]
+    return rows
+
+
+def run(steps: int, rounds: int, only: str | None = None, backends: tuple[str, ...] = BACKENDS) -> dict:
     """All problems and backends for ``rounds`` rounds in this process.
 
     Parameters
@@ -292,6 +372,8 @@ def run(steps: int, rounds: int, only: str | None = None) -> dict:
         Rounds (each a fresh controller per pass).
     only : str, optional
         Run only the problems whose label contains this.
+    backends : tuple of str, default all
+        The backends to time.
 
     Returns
     -------
@@ -304,7 +386,7 @@ def run(steps: int, rounds: int, only: str | None = None) -> dict:
             continue
         xs = closed_loop_states(name, steps)
         out[name] = {}
-        for solver in BACKENDS:
+        for solver in backends:
             acc: dict[str, list] = {"control": [], "solver": [], "solve": []}
             for _ in range(rounds):
                 r = one_round(name, solver, xs)
@@ -315,12 +397,13 @@ def run(steps: int, rounds: int, only: str | None = None) -> dict:
     return out
 
 
-def _child(code: str, steps: int, only: str | None) -> dict:
+def _child(code: str, steps: int, only: str | None, backends: str, clock: str = "wall") -> dict:
     """One round of :func:`run` in a child process on the code at ``code`` (a folder on ``sys.path``)."""
     with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as fh:
         path = fh.name
     env = {**os.environ, "STEP_OVERHEAD_CODE": code, "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, __file__, "--child", path, "--steps", str(steps), "--rounds", "1"]
+    cmd = [sys.executable, __file__, "--child", path, "--steps", str(steps), "--rounds", "1", "--backends", backends,
+           "--clock", clock]
     if only:
         cmd += ["--only", only]
     subprocess.run(cmd, check=True, env=env)
@@ -328,6 +411,12 @@ def _child(code: str, steps: int, only: str | None) -> dict:
         data = json.load(fh)
     os.unlink(path)
     return data
+
+
+def _medians(data: dict) -> dict:
+    """``{problem: {backend: {pass: median seconds}}}`` of one round."""
+    return {name: {solver: {k: float(np.median(r[k])) for k in ("control", "solver", "solve")}
+                   for solver, r in per.items()} for name, per in data.items()}
 
 
 def _merge(into: dict, new: dict) -> None:
@@ -339,7 +428,34 @@ def _merge(into: dict, new: dict) -> None:
             slot["u0"] = r["u0"]
 
 
-def table(now: dict, before: dict | None, rev: str | None) -> list[str]:
+def paired_ratios(now_rounds: list[dict], then_rounds: list[dict]) -> dict:
+    """Per problem, backend and pass: the per-round ratios now / then of the medians (:func:`_medians` layout).
+
+    Parameters
+    ----------
+    now_rounds, then_rounds : list of dict
+        One :func:`_medians` dict per round, in the same order.
+
+    Returns
+    -------
+    dict
+        ``{problem: {backend: {pass: numpy.ndarray of ratios}}}``.
+    """
+    out: dict = {}
+    for name, per in now_rounds[0].items():
+        for solver in per:
+            out.setdefault(name, {})[solver] = {
+                k: np.array([a[name][solver][k] / b[name][solver][k] for a, b in zip(now_rounds, then_rounds,
+                                                                                      strict=True)])
+                for k in ("control", "solver", "solve")}
+    return out
+
+
+def _ratio_cell(r: np.ndarray) -> str:
+    return f"{np.median(r):.2f} [{r.min():.2f}, {r.max():.2f}] ({int((r > 1).sum())}/{len(r)})"
+
+
+def table(now: dict, before: dict | None, rev: str | None, ratios: dict | None = None) -> list[str]:
     """The markdown rows of the results (medians in microseconds).
 
     Parameters
@@ -350,6 +466,8 @@ def table(now: dict, before: dict | None, rev: str | None) -> list[str]:
         Results of the revision ``rev``, or None.
     rev : str or None
         The revision's name.
+    ratios : dict, optional
+        :func:`paired_ratios` (the before/after columns per round) when ``before`` is given.
 
     Returns
     -------
@@ -362,6 +480,10 @@ def table(now: dict, before: dict | None, rev: str | None) -> list[str]:
         head += (f" control() at {rev} µs | solver call at {rev} µs | control / solver at {rev} |"
                  f" overhead at {rev} µs | solve() + read at {rev} µs | max abs(u0 now - u0 then) |")
         rule += "---:|---:|---:|---:|---:|---:|"
+        if ratios is not None:
+            head += (" control() now / then, per round: median [min, max] (rounds slower) |"
+                     " solver call now / then | solve() + read now / then |")
+            rule += "---:|---:|---:|"
     lines = [head, rule]
     for name, per in now.items():
         for solver, r in per.items():
@@ -372,6 +494,9 @@ def table(now: dict, before: dict | None, rev: str | None) -> list[str]:
                 cb, sb, vb = (float(np.median(b[k])) * 1e6 for k in ("control", "solver", "solve"))
                 du = float(np.abs(np.array(r["u0"]) - np.array(b["u0"])).max())
                 row += f" {cb:.1f} | {sb:.1f} | {cb / sb:.2f} | {cb - sb:.1f} | {vb:.1f} | {du:.1e} |"
+                if ratios is not None:
+                    rr = ratios[name][solver]
+                    row += f" {_ratio_cell(rr['control'])} | {_ratio_cell(rr['solver'])} | {_ratio_cell(rr['solve'])} |"
             lines.append(row)
     return lines
 
@@ -395,30 +520,50 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--against", default=None, help="also time the code of this git revision, rounds alternating")
     ap.add_argument("--only", default=None, help="only the problems whose label contains this (implies --no-write)")
     ap.add_argument("--no-write", action="store_true", help="print only; do not update RESULTS.md")
+    ap.add_argument("--backends", default=",".join(BACKENDS), help="comma-separated backends (default all)")
+    ap.add_argument("--clock", choices=sorted(CLOCKS), default="wall", help="wall time or this process's CPU time")
+    ap.add_argument("--breakdown", default=None, help="print where a DAQP and an OSQP step go on this problem")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     warnings.filterwarnings("ignore")
+    _clock[0] = CLOCKS[args.clock]
+    backends = tuple(b for b in args.backends.split(",") if b)
+    bad = sorted(set(backends) - set(BACKENDS))
+    if bad or not backends:
+        ap.error(f"--backends takes a comma-separated subset of {list(BACKENDS)}, got {args.backends!r}")
+    if args.breakdown:
+        print("\n".join(breakdown(args.breakdown, args.steps, args.rounds)))
+        return 0
     if args.child:
         with open(args.child, "w") as fh:
-            json.dump(run(args.steps, args.rounds, args.only), fh)
+            json.dump(run(args.steps, args.rounds, args.only, backends), fh)
         return 0
-    before = None
+    before = ratios = None
     if args.against:
         rev = subprocess.run(["git", "rev-parse", "--short", args.against], cwd=ROOT, check=True,
                              capture_output=True, text=True).stdout.strip()
-        with tempfile.TemporaryDirectory() as old:
-            archive = subprocess.run(["git", "archive", rev, "linear_mpc", "mpc_bridge"], cwd=ROOT, check=True,
-                                     capture_output=True).stdout
-            subprocess.run(["tar", "-x", "-C", old], input=archive, check=True)
-            now: dict = {}
-            before = {}
-            for _ in range(args.rounds):
-                _merge(before, _child(old, args.steps, args.only))
-                _merge(now, _child(str(ROOT), args.steps, args.only))
-                print(f"round done ({time.strftime('%H:%M:%S')})", flush=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            old = os.path.join(tmp, "old")
+            subprocess.run(["git", "worktree", "add", "--detach", old, rev], cwd=ROOT, check=True,
+                           capture_output=True)
+            try:
+                now: dict = {}
+                before = {}
+                now_rounds: list[dict] = []
+                then_rounds: list[dict] = []
+                for i in range(args.rounds):
+                    order = [(old, before, then_rounds), (str(ROOT), now, now_rounds)]
+                    for code, acc, meds in order if i % 2 == 0 else order[::-1]:  # ABBA: drift cancels
+                        data = _child(code, args.steps, args.only, ",".join(backends), args.clock)
+                        _merge(acc, data)
+                        meds.append(_medians(data))
+                    print(f"round {i + 1}/{args.rounds} done ({time.strftime('%H:%M:%S')})", flush=True)
+            finally:
+                subprocess.run(["git", "worktree", "remove", "--force", old], cwd=ROOT, capture_output=True)
+            ratios = paired_ratios(now_rounds, then_rounds)
     else:
         rev = None
-        now = run(args.steps, args.rounds, args.only)
+        now = run(args.steps, args.rounds, args.only, backends)
     head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
                           text=True).stdout.strip()
     from benchmarks._results import machine_line, update_section
@@ -428,13 +573,13 @@ def main(argv: list[str] | None = None) -> int:
         "## step_overhead: the MPC step against the solver call inside it",
         "",
         f"Command: `{cmd}` (HEAD {head}{', working tree' if _dirty() else ''})",
-        f"Machine: {machine_line()}, one thread. Medians over {args.rounds} rounds x {args.steps} closed-loop "
-        "steps, each pass on a fresh controller. `control()`: `mpc.control(x)`; solver call: the backend's own call "
+        f"Machine: {machine_line()}, one thread; clock: {args.clock} time. Medians over {args.rounds} rounds x "
+        f"{args.steps} closed-loop steps, each pass on a fresh controller. `control()`: `mpc.control(x)`; solver call: the backend's own call "
         "inside that step (`OSQP.solve()`, `daqp.Model.solve()`, the CasADi conic function), timed in a separate "
         "pass; `solve() + read`: `mpc.solve(x)` and reading `res.x`, `res.cost`. Targets (issue 29): DAQP "
         "control / solver <= 3, OSQP <= 1.1 on the quadcopter N = 10.",
         "",
-        *table(now, before, rev),
+        *table(now, before, rev, ratios),
     ]
     md = "\n".join(lines)
     print(md)

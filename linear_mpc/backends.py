@@ -1,8 +1,8 @@
 """QP backends: OSQP (sparse, set up once), DAQP (condensed dense) and CasADi's conic interface.
 
-Each backend takes a :class:`linear_mpc.qp.QPData` at construction and exposes ``solve() -> Outcome`` and
-``reset()``. They read the current vectors (and, when ``QPData.matrix_version`` moved, the matrix values)
-from the ``QPData`` on every call.
+Each backend takes a :class:`linear_mpc.qp.QPData` at construction and exposes ``solve() -> Outcome``,
+``reset()`` and ``warm_start(z)``. They read the current vectors (and, when ``QPData.matrix_version`` moved, the
+matrix values) from the ``QPData`` on every call.
 """
 
 from __future__ import annotations
@@ -292,6 +292,7 @@ class OSQPBackend:
         # its per-call copies; None on an osqp without it (the public update is used then)
         self._update_vec = getattr(getattr(self.prob, "_solver", None), "update_data_vec", None)
         self._iu0 = qp.nX
+        self._x0_rows = (qp.l0, qp.u0, self._lc[: qp.n], self._uc[: qp.n])  # views: the rows a step rewrites
 
     def _push_vectors(self, with_q: bool) -> None:
         """Hand OSQP the current ``l, u`` (and ``q``): the x0 rows only, unless the bounds or ``c`` changed."""
@@ -302,9 +303,9 @@ class OSQPBackend:
             np.minimum(qp.u, self._inf, out=self._uc)
             self._vec_key = key
         else:
-            n = qp.n
-            self._lc[:n] = qp.l[:n]
-            self._uc[:n] = qp.u[:n]
+            l0, u0, lc0, uc0 = self._x0_rows
+            np.copyto(lc0, l0)
+            np.copyto(uc0, u0)
         if self._update_vec is not None:
             self._update_vec(q=qp.q if with_q else None, l=self._lc, u=self._uc)
         elif with_q:
@@ -375,6 +376,27 @@ class OSQPBackend:
         """Forget what earlier solves left (warm start, adapted rho, scaling): the next solve starts afresh."""
         self._stale = not self._pristine
 
+    def warm_start(self, z: np.ndarray) -> bool:
+        """Start the next solve from the primal point ``z`` (OSQP's ``warm_start(x=z)``).
+
+        Ignored when the next solve starts afresh anyway (after a set-up, :meth:`reset` or a stall): a fresh
+        set-up repeats a fresh controller bit for bit.
+
+        Parameters
+        ----------
+        z : numpy.ndarray, shape (nz,)
+            The stacked point ``[x, u, slacks]``.
+
+        Returns
+        -------
+        bool
+            Whether the point was handed to OSQP.
+        """
+        if self._pristine or self._stale:
+            return False
+        self.prob.warm_start(x=z)
+        return True
+
 
 _DAQP_FLAGS = {
     1: "optimal",
@@ -386,6 +408,28 @@ _DAQP_FLAGS = {
     -5: "nonconvex",
     -6: "overdetermined initial active set",
 }
+
+
+def _daqp_updates_in_place() -> bool:
+    """Whether a ``daqp.Model`` set up with contiguous float64 arrays reads them in place (daqp 0.11's binding
+    keeps views of them): then ``update(f=, bupper=)`` after writing ``blower`` in place uses the new ``blower``.
+    Checked once on a two-variable problem."""
+    import daqp
+
+    buf = np.array([1.0, 1.0, 1.0, 1.0, -1.0, -1.0])  # f | bupper | blower
+    model = daqp.Model()
+    model.setup(np.eye(2), buf[:2], np.zeros((0, 2)), buf[2:4], buf[4:], np.zeros(2, dtype=np.int32))
+    model.solve()  # x = -f = (-1, -1), at the lower bounds
+    buf[4:] = -0.5
+    model.update(f=buf[:2], bupper=buf[2:4])
+    x = model.solve()[0]
+    return bool(np.allclose(x, -0.5))
+
+
+#: Whether the daqp binding updates in place (:func:`_daqp_updates_in_place`), and whether that was checked yet
+#: (at the first DAQP backend).
+_DAQP_IN_PLACE = [False]
+_DAQP_CHECKED = [False]
 
 
 class DAQPBackend:
@@ -427,6 +471,9 @@ class DAQPBackend:
 
         self._daqp = daqp
         self.qp = qp
+        if not _DAQP_CHECKED[0]:
+            _DAQP_IN_PLACE[0] = _daqp_updates_in_place()
+            _DAQP_CHECKED[0] = True
         self.options = resolve_options("daqp", options)
         _check_names("daqp", self.options, list(daqp.Model().settings) + ["prestabilize", "warm_start"])
         pre = self.options.pop("prestabilize", "auto")
@@ -521,8 +568,10 @@ class DAQPBackend:
             dq[nX : nX + qp.m] = -2.0 * qp.rate
             Fp = np.column_stack([self._f_of_q(dq[:, j]) for j in range(qp.m)])
             self.Wp = np.ascontiguousarray(np.vstack([Fp, np.zeros((2 * nb, qp.m))]))
+        self._Fl = None  # f's part of the per-solve linear term on the inputs (formed when first used)
         self._buf = np.zeros(nW + 2 * nb)
         self._f, self._bu, self._bl = self._buf[self._sl_f], self._buf[self._sl_u], self._buf[self._sl_l]
+        self._fU = self._f[: qp.nU]
         self._version = qp.matrix_version
         self._model = None  # a daqp.Model is set up at the next solve
         self._cache_key = None
@@ -543,27 +592,47 @@ class DAQPBackend:
         f_const = self._f_of_q(qp.q)
         if self.Wp is not None:
             f_const = f_const - self.Wp[self._sl_f] @ qp.u_prev  # q holds the current u_prev term: kept apart
+        if qp.ulin_on:
+            f_const = f_const - self._f_of_ulin(qp.u_lin)  # and the per-solve linear term
         g = self.g_rows
         self._const = np.concatenate((f_const, self.uw, qp.u[g], self.lw, qp.l[g]))
-        self._cache_key = (qp.q_version - qp.uprev_version, qp.bounds_version, self._version)
+        self._cache_key = (qp.q_version - qp.uprev_version - qp.ulin_version, qp.bounds_version, self._version)
+
+    def _f_of_ulin(self, l: np.ndarray) -> np.ndarray:
+        """The condensed linear term's part from the per-solve linear term ``l`` on the inputs."""
+        if self.K is None:  # f's input part is q's input part itself
+            out = np.zeros(self.nW)
+            out[: self.qp.nU] = l
+            return out
+        if self._Fl is None:
+            qp = self.qp
+            dq = np.zeros((qp.nz, qp.nU))
+            dq[qp.nX : qp.nX + qp.nU] = np.eye(qp.nU)
+            self._Fl = np.ascontiguousarray(np.column_stack([self._f_of_q(dq[:, j]) for j in range(qp.nU)]))
+        return self._Fl @ l
 
     def solve(self) -> Outcome:
         """Form the condensed linear term and bounds, solve with DAQP; the states are expanded when read."""
         qp = self.qp
         if qp.matrix_version != self._version:
             self._condense()
-        if (qp.q_version - qp.uprev_version, qp.bounds_version, self._version) != self._cache_key:
+        if (qp.q_version - qp.uprev_version - qp.ulin_version, qp.bounds_version, self._version) != self._cache_key:
             self._refresh_constants()
-        n = qp.n
-        x0 = qp.l[:n]
+        x0 = qp.l0
         buf = self._buf
         np.dot(self.W0, x0, out=buf)
         c = None
         if qp.c_nonzero:
-            c = qp.l[n : qp.n_eq].copy()
+            c = qp.l[qp.n : qp.n_eq].copy()
             buf += self.Wc @ c
         if self.Wp is not None:
             buf += self.Wp @ qp.u_prev
+        if qp.ulin_on:
+            if self.K is None:
+                self._fU += qp.u_lin
+            else:
+                self._f_of_ulin(qp.u_lin)  # forms F once
+                self._f += self._Fl @ qp.u_lin
         buf += self._const
         if self._model is None or not self.warm:
             self._model = self._daqp.Model()
@@ -572,8 +641,13 @@ class DAQPBackend:
             pre = self._model.setup(self.Hc, self._f, self.Ac, self._bu, self._bl, self.sense)
             pre = pre[0] if isinstance(pre, tuple) else pre
             path = "cold"
+        elif _DAQP_IN_PLACE[0]:
+            # the workspace reads f and the bounds from this backend's buffers (set up with them, no copy): f and
+            # bupper name what changed (blower shares bupper's flag); keeps the last active set
+            pre = self._model.update(f=self._f, bupper=self._bu)
+            path = "warm"
         else:
-            pre = self._model.update(f=self._f, bupper=self._bu, blower=self._bl)  # keeps the last active set
+            pre = self._model.update(f=self._f, bupper=self._bu, blower=self._bl)
             path = "warm"
         if pre is not None and pre < 0:
             # infeasibility (or bad data) detected while setting up / updating: solve() would return the last
@@ -611,6 +685,21 @@ class DAQPBackend:
     def reset(self) -> None:
         """Forget the warm start (the next solve sets the DAQP workspace up again)."""
         self._model = None
+
+    def warm_start(self, z: np.ndarray) -> bool:
+        """DAQP starts from its last active set, not from a point: ``z`` is not used.
+
+        Parameters
+        ----------
+        z : numpy.ndarray, shape (nz,)
+            The stacked point (ignored).
+
+        Returns
+        -------
+        bool
+            False.
+        """
+        return False
 
 
 _UNSUPPORTED_PLUGINS = {
@@ -766,6 +855,25 @@ class CasadiBackend:
                 retry.path = "cold retry"
             return retry
         return self._exact.solve(out)
+
+    def warm_start(self, z: np.ndarray) -> bool:
+        """Start the next solve from the primal point ``z`` (plugins other than osqp, which CasADi's osqp plugin
+        runs without a primal warm start, see the class notes).
+
+        Parameters
+        ----------
+        z : numpy.ndarray, shape (nz,)
+            The stacked point.
+
+        Returns
+        -------
+        bool
+            Whether the point will be used.
+        """
+        if self.plugin == "osqp":
+            return False
+        self._z = np.array(z, dtype=float)
+        return True
 
     def reset(self) -> None:
         """Forget the warm start, and the plugin's own solver state (the osqp plugin keeps its workspace, scaling

@@ -23,7 +23,7 @@ from mpc_bridge.checks import (
 __all__ = ["LinearMPC", "MPCResult", "dare_terminal", "is_stabilizable"]
 
 FALLBACKS = (None, "hold", "shift")
-_STEP_KEYWORDS = ("x_ref", "u_ref", "y_ref", "u_prev", "dynamics", "constraints")
+_STEP_KEYWORDS = ("x_ref", "u_ref", "y_ref", "u_prev", "dynamics", "constraints", "u_linear")
 _F64 = np.dtype(np.float64)
 TERMINAL_SETS = (None, "equality", "invariant", "(H, h)")
 
@@ -343,6 +343,11 @@ class LinearMPC:
         ``x_ref`` : (n,) or (N+1, n) default state reference; ``u_ref`` : (m,) or (N, m) input reference.
         ``rate_weight`` : (m, m) PSD, or a scalar/(m,) diagonal; adds ``sum_k du_k' R_d du_k`` with
         ``du_0 = u_0 - u_prev``.
+        ``stage_weights`` : ``(G_k, E_k)``, the cost's weights per stage k < N, ``G_k`` (n, n) or (N, n, n) PSD and
+        ``E_k`` (m, m) or (N, m, m) (each PD, or PSD with a PD ``rate_weight``), in place of ``G`` and ``E`` in the
+        cost (Hessian and reference terms); ``G`` and ``E`` stay the design weights of ``P="dare"`` and
+        ``terminal_set="invariant"``. E.g. a safety filter's ``||u_0 - u_L||^2_R + w sum_k ||u_k - ..||^2_R`` is
+        ``stage_weights=(0, [R, wR, .., wR])`` with its linear part per solve as ``u_linear``.
         ``constraints`` : ``(C, D, lb, ub)`` polytopic rows ``lb_k <= C_k x_k + D_k u_k <= ub_k``, k = 0..N
         (``D`` for k < N), with ``C`` (p, n) or (N+1, p, n), ``D`` (p, m) or (N, p, m), ``lb``/``ub`` (p,)
         or (N+1, p). ``p`` is fixed here; values may change per :meth:`solve`. The QP stores only the nonzeros.
@@ -400,6 +405,7 @@ class LinearMPC:
         "y_ref",
         "y_min",
         "y_max",
+        "stage_weights",
     )
 
     def __init__(
@@ -471,6 +477,7 @@ class LinearMPC:
             Pm = check_symmetric_psd("P", as_array("P", P, shape=(n, n)))
         self.G, self.E, self.P = G, E, Pm
         self.terminal = "none" if P is None else ("dare" if isinstance(P, str) else "given")
+        stage = self._stage_weights(options.get("stage_weights"), rate_pd)
 
         self.x_min = _bound("x_min", x_min, n, -np.inf)
         self.x_max = _bound("x_max", x_max, n, np.inf)
@@ -519,7 +526,7 @@ class LinearMPC:
         check_choice("dynamics_sparsity", sparsity, ("model", "dense"))
         self.qp = QPData(A, B, G, E, Pm, N, self.x_min, self.x_max, self.u_min, self.u_max, soft_mask, p, soft_c,
                          sw[0], sw[1], rate, dense=sparsity == "dense", output=qp_output, terminal=term,
-                         terminal_equality=term_eq)
+                         terminal_equality=term_eq, stage_weights=stage)
         self.rate = rate
         self._A_seq = np.broadcast_to(A, (N, n, n))
         self._B_seq = np.broadcast_to(B, (N, n, m))
@@ -547,8 +554,29 @@ class LinearMPC:
         self._plan_src: Any = None  # the last plan: an array, or the backend's Outcome (read out when needed)
         self._zero_m = np.zeros(m)
         self._n_shape = (n,)
+        self._ulin_buf = np.zeros(N * m)  # u_linear on u_0 alone, padded with zeros
 
     # -- construction helpers ----------------------------------------------------------------------
+    def _stage_weights(self, value: Any, rate_pd: bool) -> tuple[np.ndarray, np.ndarray] | None:
+        """``stage_weights=(G_k, E_k)`` as ``(N, n, n)`` and ``(N, m, m)`` stacks, validated per stage (or None)."""
+        if value is None:
+            return None
+        if not isinstance(value, tuple | list) or len(value) != 2:
+            raise ValueError(f"stage_weights must be a pair (G_k, E_k) with G_k of shape ({self.n}, {self.n}) or "
+                             f"({self.N}, {self.n}, {self.n}) and E_k of shape ({self.m}, {self.m}) or "
+                             f"({self.N}, {self.m}, {self.m}), got {type(value).__name__}")
+        G = np.asarray(value[0], dtype=float)
+        G = G * np.eye(self.n) if G.ndim == 0 else G
+        Gs = np.array(_seq("stage_weights G_k", G, self.N, (self.n, self.n)))
+        Es = np.array(_seq("stage_weights E_k", value[1], self.N, (self.m, self.m)))
+        for k in range(self.N):
+            Gs[k] = check_symmetric_psd(f"stage_weights G_k (stage {k})", Gs[k])
+            try:
+                Es[k] = self._check_E(Es[k], rate_pd)
+            except ValueError as exc:
+                raise ValueError(f"stage_weights E_k (stage {k}): {exc}") from None
+        return Gs, Es
+
     @staticmethod
     def _check_E(E: np.ndarray, rate_pd: bool) -> np.ndarray:
         """E symmetric PD, or PSD when the rate weight is PD (then the input Hessian is PD)."""
@@ -699,6 +727,7 @@ class LinearMPC:
         u_prev: Any = None,
         dynamics: Any = None,
         constraints: Any = None,
+        u_linear: Any = None,
     ) -> MPCResult:
         """Solve the MPC problem from ``x0``.
 
@@ -723,6 +752,10 @@ class LinearMPC:
         constraints : tuple, optional
             ``(C, D, lb, ub)`` values for the ``p`` polytopic rows declared at construction, for this solve
             (omitted: the values given at construction; rows declared by ``n_constraints`` alone are inactive).
+        u_linear : array_like (m,) or (N, m), optional
+            A linear term ``sum_k l_k' u_k`` added to the cost of this solve only ((m,): on ``u_0`` alone); the
+            reported cost includes it. The DAQP backend adds it to its condensed linear term with a precomputed
+            product (its other constants are not formed again).
 
         Returns
         -------
@@ -740,6 +773,8 @@ class LinearMPC:
             Bad input.
         """
         t0 = time.perf_counter()
+        if u_linear is not None or self.qp.ulin_on:
+            self._set_u_linear(u_linear)
         x0 = self._prepare(x0, x_ref, u_ref, y_ref, u_prev, dynamics, constraints)
         out = self.backend.solve()
         if out.kind != "optimal":
@@ -803,6 +838,29 @@ class LinearMPC:
             qp.set_u_prev(up)
         return x0
 
+    def _set_u_linear(self, value: Any) -> None:
+        """Write the per-solve linear term on the inputs (None: clear the last one)."""
+        if value is None:
+            self.qp.set_u_linear(None)
+            return
+        N, m = self.N, self.m
+        arr = value
+        if not (arr.__class__ is np.ndarray and arr.dtype is _F64 and arr.shape in ((m,), (N, m))):
+            arr = np.asarray(value)
+            if arr.dtype == object or np.iscomplexobj(arr) or not np.issubdtype(arr.dtype, np.number):
+                raise ValueError(f"u_linear must be a real array of shape ({m},) or ({N}, {m}), got {value!r}")
+            arr = arr.astype(float)
+            if arr.shape not in ((m,), (N, m)):
+                raise ValueError(f"u_linear must have shape ({m},) (u_0 only) or ({N}, {m}), got {arr.shape}")
+        s = arr.ravel().dot(arr.ravel())
+        if s - s != 0.0 and not np.isfinite(arr).all():
+            raise ValueError("u_linear must have finite entries (no NaN or inf)")
+        if arr.shape == (m,):
+            full = self._ulin_buf
+            full[:m] = arr
+            arr = full
+        self.qp.set_u_linear(arr.ravel())
+
     def _prepare_plain(self, x0: Any) -> np.ndarray:
         """:meth:`_prepare` for a step that gives only the state (the model's dynamics, the default references)."""
         if x0.__class__ is np.ndarray and x0.dtype is _F64 and x0.shape == self._n_shape:
@@ -812,9 +870,8 @@ class LinearMPC:
         else:
             x0 = self._vector("x0", x0, self.n)
         qp = self.qp
-        n = self.n
-        qp.l[:n] = x0
-        qp.u[:n] = x0
+        qp.l0[...] = x0
+        qp.u0[...] = x0
         if self.rate is not None:
             qp.set_u_prev(self._u_last if self._u_last is not None else self._zero_m)
         return x0
@@ -898,7 +955,8 @@ class LinearMPC:
         x0 : array_like, shape (n,)
             Current state.
         **kwargs
-            ``x_ref``, ``u_ref``, ``y_ref``, ``u_prev``, ``dynamics``, ``constraints`` as in :meth:`solve`.
+            ``x_ref``, ``u_ref``, ``y_ref``, ``u_prev``, ``dynamics``, ``constraints``, ``u_linear`` as in
+            :meth:`solve`.
 
         Returns
         -------
@@ -906,12 +964,17 @@ class LinearMPC:
         """
         if kwargs:
             reject_unknown("control", kwargs, _STEP_KEYWORDS)
+            if kwargs.get("u_linear") is not None or self.qp.ulin_on:
+                self._set_u_linear(kwargs.get("u_linear"))
             x0 = self._prepare(x0, kwargs.get("x_ref"), kwargs.get("u_ref"), kwargs.get("y_ref"),
                                kwargs.get("u_prev"), kwargs.get("dynamics"), kwargs.get("constraints"))
-        elif self._refs_default and not self._custom_dynamics and not self._custom_constraints:
-            x0 = self._prepare_plain(x0)
         else:
-            x0 = self._prepare(x0, None, None, None, None, None, None)
+            if self.qp.ulin_on:
+                self.qp.set_u_linear(None)
+            if self._refs_default and not self._custom_dynamics and not self._custom_constraints:
+                x0 = self._prepare_plain(x0)
+            else:
+                x0 = self._prepare(x0, None, None, None, None, None, None)
         out = self.backend.solve()
         if out.kind != "optimal":
             return self._fail(out, x0, 0.0).u[0].copy()

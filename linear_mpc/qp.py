@@ -77,6 +77,9 @@ class QPData:
         ``(H, lo, hi)``: terminal rows ``lo <= H x_N <= hi``, ``H`` (nT, n).
     terminal_equality : bool, default False
         The terminal rows are ``x_N = x_ref[N]`` (``H = I``; ``lo = hi`` follow the state reference).
+    stage_weights : tuple or None, optional
+        ``(G_seq, E_seq)``, stage-dependent weights of the cost ((N, n, n), (N, m, m)) in place of ``G`` and
+        ``E`` at each stage k < N (Hessian and reference terms).
     """
 
     def __init__(
@@ -102,6 +105,7 @@ class QPData:
         output: tuple | None = None,
         terminal: tuple | None = None,
         terminal_equality: bool = False,
+        stage_weights: tuple | None = None,
     ) -> None:
         n, m = B.shape
         # sparsity pattern of the dynamics blocks: the model's nonzeros (grown on demand), or dense
@@ -113,6 +117,10 @@ class QPData:
         self.structure_version = 0
         self.n, self.m, self.N, self.p = n, m, N, p
         self.G, self.E, self.P, self.rate = G, E, P, rate
+        # the cost's weights per stage k < N ((N, n, n), (N, m, m)): G and E at every stage unless given
+        self.G_seq, self.E_seq = ((np.broadcast_to(G, (N, n, n)), np.broadcast_to(E, (N, m, m)))
+                                  if stage_weights is None else stage_weights)
+        self.staged = stage_weights is not None
         self.slack_l1, self.slack_l2 = float(slack_l1), float(slack_l2)
         fin_x = np.isfinite(x_min) | np.isfinite(x_max)
         self.soft_comp = np.flatnonzero(fin_x & soft_x)
@@ -153,16 +161,16 @@ class QPData:
         self._assemble(self.A_seq, self.B_seq)
 
         # Hessian (1/2 z'Hz) and the constant parts of q
-        Gt, Et = G, E
+        Gt, Et = self.G_seq, self.E_seq
         S = None
         if self.Qy is not None:
-            Gt = G + self.Cy.T @ self.Qy @ self.Cy
-            Et = E + self.Dy.T @ self.Qy @ self.Dy
+            Gt = Gt + self.Cy.T @ self.Qy @ self.Cy
+            Et = Et + self.Dy.T @ self.Qy @ self.Dy
             S = self.Cy.T @ self.Qy @ self.Dy
             if not np.any(S):
                 S = None
-        Hx = sp.block_diag([2 * Gt] * N + [2 * P])
-        Hu = sp.block_diag([2 * Et] * N)
+        Hx = sp.block_diag([2 * Gt[k] for k in range(N)] + [2 * P])
+        Hu = sp.block_diag([2 * Et[k] for k in range(N)])
         if rate is not None:
             Dm = sp.eye(N) - sp.eye(N, k=-1)
             Hu = Hu + 2 * sp.kron(Dm.T @ Dm, sp.csr_matrix(rate))
@@ -192,6 +200,12 @@ class QPData:
         self.u_ref = np.zeros((N, m))
         self.y_ref = np.zeros((N, self.py))
         self.u_prev = np.zeros(m)
+        # a per-solve linear term l'U on the inputs (set_u_linear): kept apart from the references' part of q so
+        # that the condensed backend folds it in with a precomputed product (as the rate term's u_prev)
+        self.u_lin = np.zeros(nU)
+        self.ulin_version = 0  # bumped (with q_version) when only u_lin changed
+        self.ulin_on = False
+        self._qu_refs = np.zeros(nU)  # q's input part from the references alone
         self._qu0_base = np.zeros(m)  # q at u_0 without the rate term of u_prev
         self._const_base = 0.0
         self.refs_zero = True
@@ -368,6 +382,7 @@ class QPData:
         self.A = Acsc
         self.l = np.concatenate([np.asarray(v, float) for v in lo])
         self.u = np.concatenate([np.asarray(v, float) for v in hi])
+        self.l0, self.u0 = self.l[:n], self.u[:n]  # the x0 rows (views: a step writes the state into them)
         self.row_kind = np.concatenate(kinds).astype(np.int8)
         self.row_step = np.concatenate(steps).astype(np.int64)
         self.row_comp = np.concatenate(comps).astype(np.int64)
@@ -382,9 +397,8 @@ class QPData:
         x0 : numpy.ndarray, shape (n,)
             Initial state.
         """
-        n = self.n
-        self.l[:n] = x0
-        self.u[:n] = x0
+        self.l0[...] = x0
+        self.u0[...] = x0
 
     def _grow(self) -> None:
         """Rebuild the matrix structure after the pattern grew, keeping the current vectors."""
@@ -512,11 +526,18 @@ class QPData:
         """
         self.x_ref, self.u_ref, self.u_prev = x_ref, u_ref, u_prev
         N, nX, nU = self.N, self.nX, self.nU
-        qx = -2.0 * (x_ref[:N] @ self.G)
+        if self.staged:
+            qx = -2.0 * np.einsum("ki,kij->kj", x_ref[:N], self.G_seq)
+            qu = -2.0 * np.einsum("ki,kij->kj", u_ref, self.E_seq)
+            const = float(np.einsum("ki,kij,kj->", x_ref[:N], self.G_seq, x_ref[:N])
+                          + np.einsum("ki,kij,kj->", u_ref, self.E_seq, u_ref))
+        else:
+            qx = -2.0 * (x_ref[:N] @ self.G)
+            qu = -2.0 * (u_ref @ self.E)
+            const = float(np.einsum("ki,ij,kj->", x_ref[:N], self.G, x_ref[:N])
+                          + np.einsum("ki,ij,kj->", u_ref, self.E, u_ref))
         qN = -2.0 * (self.P @ x_ref[N])
-        qu = -2.0 * (u_ref @ self.E)
-        const = float(np.einsum("ki,ij,kj->", x_ref[:N], self.G, x_ref[:N]) + x_ref[N] @ self.P @ x_ref[N])
-        const += float(np.einsum("ki,ij,kj->", u_ref, self.E, u_ref))
+        const += float(x_ref[N] @ self.P @ x_ref[N])
         if y_ref is not None and self.Qy is not None:
             self.y_ref = y_ref
             wy = y_ref @ self.Qy  # (N, py)
@@ -525,12 +546,13 @@ class QPData:
             const += float(np.einsum("ki,ki->", wy, y_ref))
         self.q[: N * self.n] = qx.ravel()
         self.q[N * self.n : nX] = qN
-        self.q[nX : nX + nU] = qu.ravel()
+        self._qu_refs = qu.ravel()
+        self.q[nX : nX + nU] = self._qu_refs + self.u_lin if self.ulin_on else self._qu_refs
         self.const = const
         self.refs_zero = False
         self.q_version += 1
         if self.rate is not None:
-            self._qu0_base = qu[0].copy()
+            self._qu0_base = self.q[nX : nX + self.m].copy()
             self._const_base = const
             self._apply_u_prev(u_prev)
         if self.terminal_equality:
@@ -550,6 +572,34 @@ class QPData:
         self._apply_u_prev(u_prev)
         self.q_version += 1
         self.uprev_version += 1
+
+    def set_u_linear(self, l: np.ndarray | None) -> None:
+        """Set the per-solve linear term ``l'U`` on the inputs (``U = [u_0 .. u_{N-1}]``); None clears it.
+
+        Only ``q``'s input part changes; the condensed backend adds ``F l`` to its linear term with a product
+        precomputed once (as for the rate term's ``u_prev``), instead of forming its constants again.
+
+        Parameters
+        ----------
+        l : numpy.ndarray, shape (N * m,), or None
+            Coefficients of ``u_0 .. u_{N-1}`` (stacked).
+        """
+        if l is None:
+            if not self.ulin_on:
+                return
+            self.u_lin[:] = 0.0
+            self.ulin_on = False
+        else:
+            self.u_lin[:] = l
+            self.ulin_on = True
+        nX, nU, m = self.nX, self.nU, self.m
+        q = self.q
+        np.add(self._qu_refs, self.u_lin, out=q[nX : nX + nU])
+        if self.rate is not None:
+            self._qu0_base = q[nX : nX + m].copy()
+            q[nX : nX + m] -= 2.0 * (self.rate @ self.u_prev)
+        self.q_version += 1
+        self.ulin_version += 1
 
     def _apply_u_prev(self, u_prev: np.ndarray) -> None:
         """``q_u0 = q_u0(refs) - 2 R_d u_prev`` and ``const = const(refs) + u_prev' R_d u_prev``."""

@@ -23,7 +23,6 @@ import time
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 
 from linear_mpc.backends import make_backend
 from linear_mpc.errors import InfeasibleError, MPCError
@@ -287,6 +286,10 @@ class SafetyFilter:
         self.R = self._weight(R, m)  # checked before the (slower) invariant-set computation
         Gd = np.eye(n) if G is None else G
         Ed = np.eye(m) if E is None else E
+        # the filter's cost through LinearMPC's own hooks: the stage weights (0, [R, wR, .., wR]) give the Hessian
+        # (the slack penalty stays LinearMPC's), u_linear the linear term of each filter call
+        check_positive("horizon", horizon, integer=True)
+        options["stage_weights"] = (0.0, [self.R] + [float(w) * self.R] * (int(horizon) - 1))
         self.mpc = LinearMPC(model, Gd, Ed, horizon, None, x_min=x_min, x_max=x_max, u_min=u_min, u_max=u_max,
                              solver=solver, terminal_set=terminal_set, **options)
         if terminal_set == "invariant" and self.mpc.p and options.get("constraints") is not None \
@@ -306,7 +309,7 @@ class SafetyFilter:
         self.terminal_rows = mpc.terminal_rows
         self.terminal_gain: np.ndarray | None = getattr(mpc, "terminal_gain", None) if terminal_set == "invariant" \
             else None
-        self._install_cost(options.get("solver_options"), options.get("plugin"))
+        self._install_cost()
         self.steps = self.interventions = self.backups = self.retries = 0
         self._backup: np.ndarray | None = None  # the stored plan's remaining inputs (k, m)
         self._xN: np.ndarray | None = None  # the terminal state x_N of the last solved plan
@@ -409,26 +412,15 @@ class SafetyFilter:
             raise ValueError(f"R must have shape ({m}, {m}), ({m},) or be a float, got {arr.shape}")
         return check_positive_definite("R", arr)
 
-    def _install_cost(self, solver_options: Any, plugin: Any) -> None:
-        """Replace the MPC cost of the shared QP by the filter's and set the backend up on it."""
+    def _install_cost(self) -> None:
+        """The filter's per-call buffers and predictions (its cost is LinearMPC's, through ``stage_weights``), and
+        the DAQP retry around the backend."""
         qp = self.mpc.qp
-        N, nX, nU = self.N, qp.nX, qp.nU
-        wR = [2.0 * self.R] + [2.0 * self.plan_weight * self.R] * (N - 1)
-        blocks = [sp.csc_matrix((nX, nX)), sp.block_diag(wR, format="csc")]
-        if qp.nz > nX + nU:
-            blocks.append(qp.H[nX + nU :, nX + nU :])  # the slack penalty stays as LinearMPC built it
-        H = sp.block_diag(blocks, format="csc")
-        H.eliminate_zeros()
-        H.sort_indices()
-        qp.H = H
-        qp.H_triu = sp.triu(H, format="csc")
-        qp.q[: nX + nU] = 0.0
-        qp.const = 0.0
-        qp.q_version += 1
-        t0 = time.perf_counter()
-        backend = make_backend(self.solver, qp, solver_options, plugin)
-        self.mpc.backend = _RetryBackend(backend, qp, N) if self.retry == "daqp" else backend
-        self.setup_time = self.mpc.setup_time + time.perf_counter() - t0
+        N = self.N
+        if self.retry == "daqp":
+            self.mpc.backend = _RetryBackend(self.mpc.backend, qp, N)
+        self.setup_time = self.mpc.setup_time
+        self._lin = np.zeros((N, self.m))  # the linear term of the cost, -2 R u_L and -2 w R ubar_k
         self._m2R = -2.0 * self.R
         self._m2wR = -2.0 * self.plan_weight * self.R  # symmetric: ubar @ R == (R ubar')'
         self._zero_ref = np.zeros((N - 1, self.m))
@@ -471,26 +463,20 @@ class SafetyFilter:
         """``x_N`` of ``plan`` from ``x`` on the model (``A^N x + sum_k A^(N-1-k) B u_k``)."""
         return self._Phi @ x + self._Gam @ plan.ravel()
 
-    def _set_cost(self, u_L: np.ndarray, ubar: np.ndarray) -> None:
-        """The linear term of the cost: ``-2 R u_L`` at stage 0, ``-2 w R ubar_k`` at stages 1..N-1 (the constant
-        of the cost is left out: the filter reports the correction, not the cost)."""
-        qp = self.mpc.qp
-        nX, m = qp.nX, self.m
-        q = qp.q
-        q[nX : nX + m] = self._m2R @ u_L
+    def _set_cost(self, u_L: np.ndarray, ubar: np.ndarray) -> np.ndarray:
+        """The linear term of the cost, LinearMPC's ``u_linear``: ``-2 R u_L`` at stage 0, ``-2 w R ubar_k`` at
+        stages 1..N-1 (the constant of the cost is left out: the filter reports the correction, not the cost)."""
+        lin = self._lin
+        np.dot(self._m2R, u_L, out=lin[0])
         if self.N > 1:
-            q[nX + m : nX + self.N * m] = (ubar @ self._m2wR).ravel()
-        qp.q_version += 1
+            np.dot(ubar, self._m2wR, out=lin[1:])
+        return lin
 
     def _warm_start(self, x: np.ndarray, ubar: np.ndarray, u_L: np.ndarray) -> None:
-        """OSQP only: start from the shifted plan (u_L first) and its predicted states on the nominal model."""
+        """OSQP only: start from the shifted plan (u_L first) and its predicted states on the nominal model (the
+        backend ignores it where its next solve starts afresh anyway)."""
         if self.warm_start != "plan" or self.solver != "osqp" or self._backup is None:
             return
-        backend = self.mpc.backend
-        backend = getattr(backend, "primary", backend)  # the OSQP backend inside the retrying one
-        prob = getattr(backend, "prob", None)
-        if prob is None or getattr(backend, "_pristine", True) or getattr(backend, "_stale", False):
-            return  # a fresh set-up starts cold anyway
         qp = self.mpc.qp
         if qp.c_seq.any() or self._custom_dynamics:
             return  # the predictions of the model's own (A, B) would be no better than the solver's iterate
@@ -499,7 +485,7 @@ class SafetyFilter:
         U = u.ravel()
         z[: qp.nX] = self._Sx @ x + self._Su @ U
         z[qp.nX : qp.nX + qp.nU] = U
-        prob.warm_start(x=z)
+        self.mpc.backend.warm_start(z)
 
     def filter(self, x: Any, u: Any, *, dynamics: Any = None, constraints: Any = None) -> FilterResult:
         """Filter the proposal ``u`` at state ``x``: the closest input (in ``R``) that keeps a safe plan.
@@ -534,7 +520,7 @@ class SafetyFilter:
         x = _real_vector("x", x, self.n)
         u_L = _real_vector("u", u, self.m)
         ubar = self._reference()
-        self._set_cost(u_L, ubar)
+        lin = self._set_cost(u_L, ubar)
         self._custom_dynamics = dynamics is not None
         if constraints is not None:
             constraints = self._tighten_rows(constraints)
@@ -544,9 +530,9 @@ class SafetyFilter:
             backend.retried = False
         try:
             if dynamics is None and constraints is None:
-                res = self.mpc.solve(x)  # LinearMPC's plain step (no keyword checks)
+                res = self.mpc.solve(x, u_linear=lin)  # LinearMPC's plain step (no keyword checks)
             else:
-                res = self.mpc.solve(x, dynamics=dynamics, constraints=constraints)
+                res = self.mpc.solve(x, dynamics=dynamics, constraints=constraints, u_linear=lin)
         except MPCError as exc:
             return self._use_backup(exc, x, u_L, t0)
         retried = (isinstance(backend, _RetryBackend) and backend.retried) or \
@@ -715,6 +701,21 @@ class _RetryBackend:
             return second
         return out if out.kind == "infeasible" else second
 
+    def warm_start(self, z: np.ndarray) -> bool:
+        """The primary backend's :meth:`warm_start` (DAQP starts from its active set).
+
+        Parameters
+        ----------
+        z : numpy.ndarray, shape (nz,)
+            The stacked point.
+
+        Returns
+        -------
+        bool
+            Whether the primary backend uses it.
+        """
+        return self.primary.warm_start(z)
+
     def reset(self) -> None:
         """Reset both backends and go back to the primary one."""
         self._skip = 0
@@ -793,6 +794,7 @@ class SafeController:
         self.episode_steps += 1
         self.episode_interventions += int(res.intervened)
         return res.u
+
 
 # -- discrete actions (issue 28, learning under the filter) -------------------------------------------------------
 class DiscreteChoice:

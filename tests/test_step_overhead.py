@@ -154,3 +154,73 @@ if __name__ == "__main__":
     sys.path.insert(0, str(ROOT))
     np.savez_compressed(REFERENCE, **reference())
     print(f"wrote {REFERENCE}")
+
+
+# -- the step's hooks (issue 28's safety filter uses them): stage weights, a per-solve linear term, warm_start --
+def _riccati_u0(A, B, Gs, Es, P, x0):
+    """u_0 of the unconstrained finite-horizon LQ problem with stage weights, by the backward Riccati recursion."""
+    X = P
+    K = None
+    for G, E in zip(reversed(Gs), reversed(Es), strict=True):
+        K = np.linalg.solve(E + B.T @ X @ B, B.T @ X @ A)
+        X = G + A.T @ X @ (A - B @ K)
+    return -K @ x0
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_stage_weights_give_the_riccati_recursions_input(solver):
+    import linear_mpc as L
+
+    A = np.array([[1.0, 0.1], [0.0, 1.0]])
+    B = np.array([[0.005], [0.1]])
+    N = 6
+    Gs = np.array([np.diag([1.0 + k, 0.1 * k]) for k in range(N)])
+    Es = np.array([[[0.5 + 0.3 * k]] for k in range(N)])
+    P = np.diag([3.0, 1.0])
+    x0 = np.array([1.0, -0.5])
+    mpc = L.LinearMPC((A, B), np.eye(2), np.eye(1), N, P, solver=solver, stage_weights=(Gs, Es))
+    np.testing.assert_allclose(mpc.solve(x0).u[0], _riccati_u0(A, B, Gs, Es, P, x0), atol=1e-6)
+    with pytest.raises(ValueError, match="stage_weights E_k"):
+        L.LinearMPC((A, B), np.eye(2), np.eye(1), N, P, stage_weights=(Gs, np.zeros((N, 1, 1))))
+
+
+@pytest.mark.parametrize("unstable", [False, True], ids=["plain", "prestabilised"])
+def test_u_linear_is_the_input_reference_it_stands_for(unstable):
+    """``u_linear = -2 E r`` on u_0 gives the plan of ``u_ref = r`` at stage 0 (cost lower by r'E r), on DAQP
+    (condensed, also pre-stabilised: an unstable model) to 1e-10; the next solve without it is a plain one."""
+    import linear_mpc as L
+
+    A = np.array([[1.0, 0.1], [0.0, 1.0 + (0.2 if unstable else 0.0)]])
+    B = np.array([[0.005], [0.1]])
+    N, E = 8, np.array([[0.4]])
+    kw = dict(x_min=[-1.0, -1.5], x_max=[1.0, 1.5], u_min=-1.0, u_max=1.0, solver="daqp")
+    r = np.array([0.7])
+    u_ref = np.zeros((N, 1))
+    u_ref[0] = r
+    xs = [np.array([0.5, 0.3]), np.array([0.3, -0.4]), np.array([-0.2, 0.5])]
+    lin, ref, plain = (L.LinearMPC((A, B), np.eye(2), E, N, "dare", **kw) for _ in range(3))
+    for x in xs:  # warm along the sequence
+        a, b = lin.solve(x, u_linear=-2.0 * E @ r), ref.solve(x, u_ref=u_ref)
+        np.testing.assert_allclose(a.u, b.u, atol=1e-10)
+        np.testing.assert_allclose(a.cost + float(r @ E @ r), b.cost, atol=1e-9)
+        np.testing.assert_allclose(lin.control(x), plain.control(x), atol=1e-12)  # cleared again
+    full = np.zeros((N, 1))
+    full[0] = -2.0 * E @ r
+    np.testing.assert_allclose(lin.solve(xs[0], u_linear=full).u, ref.solve(xs[0], u_ref=u_ref).u, atol=1e-10)
+    with pytest.raises(ValueError, match=r"u_linear must have shape \(1,\)"):
+        lin.solve(xs[0], u_linear=np.zeros(3))
+
+
+def test_backend_warm_start_is_used_only_where_the_next_solve_is_warm():
+    import linear_mpc as L
+
+    A = np.array([[1.0, 0.1], [0.0, 1.0]])
+    B = np.array([[0.005], [0.1]])
+    for solver, after_solve in (("osqp", True), ("daqp", False), ("casadi", False)):
+        mpc = L.LinearMPC((A, B), np.eye(2), np.eye(1), 5, "dare", u_min=-1, u_max=1, solver=solver)
+        z = np.zeros(mpc.qp.nz)
+        assert mpc.backend.warm_start(z) is False  # set up, not solved: it starts afresh anyway
+        mpc.solve(np.array([1.0, 0.0]))
+        assert mpc.backend.warm_start(z) is after_solve
+        mpc.reset()
+        assert mpc.backend.warm_start(z) is False
