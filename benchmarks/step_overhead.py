@@ -576,8 +576,8 @@ def main(argv: list[str] | None = None) -> int:
         f"Machine: {machine_line()}, one thread; clock: {args.clock} time. Medians over {args.rounds} rounds x "
         f"{args.steps} closed-loop steps, each pass on a fresh controller. `control()`: `mpc.control(x)`; solver "
         "call: the backend's own call inside that step (`OSQP.solve()`, `daqp.Model.solve()`, the CasADi conic "
-        "function), timed in a separate pass; `solve() + read`: `mpc.solve(x)` and reading `res.x`, `res.cost`. Targets (issue 29): DAQP "
-        "control / solver <= 3, OSQP <= 1.1 on the quadcopter N = 10.",
+        "function), timed in a separate pass; `solve() + read`: `mpc.solve(x)` and reading `res.x`, `res.cost`. "
+        "Targets (issue 29): DAQP control / solver <= 3, OSQP <= 1.1 on the quadcopter N = 10.",
         "",
         *table(now, before, rev, ratios),
     ]
