@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from math import isfinite as _isfinite
 from typing import Any
 
 import numpy as np
@@ -864,8 +865,9 @@ class LinearMPC:
     def _prepare_plain(self, x0: Any) -> np.ndarray:
         """:meth:`_prepare` for a step that gives only the state (the model's dynamics, the default references)."""
         if x0.__class__ is np.ndarray and x0.dtype is _F64 and x0.shape == self._n_shape:
-            s = x0.dot(x0)
-            if s - s != 0.0:  # NaN or inf somewhere (or an overflow of the square: validated in full)
+            # NaN or inf somewhere (or an overflowing sum: validated in full); a Python sum of the entries is
+            # cheaper than any numpy reduction at these sizes (one call's overhead)
+            if not _isfinite(sum(x0.tolist())):
                 x0 = self._vector("x0", x0, self.n)
         else:
             x0 = self._vector("x0", x0, self.n)
