@@ -29,16 +29,25 @@ it the learner acts with its own policy, which cannot be replayed without retrai
 drawing uniform actions (each summary records ``exact_prefix``). The UAV identifiers fly velocity mode, which
 the learners (IFDS mode) never see: their data is the same protocol in the classical action space.
 
-Job kinds registered here: ``"evaluate-controller-mismatch"``, ``"identify-and-evaluate"``, ``"evaluate-learned"``
-and ``"train-in-setting"``. Results: ``results.csv`` with one row per run (``study, env, method, mismatch,
-samples_used, seed, return, success, violations, compute_ms_median, compute_ms_p95`` and more; SPEC 11),
-``episodes.csv`` with one row per episode, three figures and an answer table in ``summary.md``.
+**"+ safety filter" rows** (SPEC 13, issue 28): each learned controller again, the same stored agent behind
+the :class:`linear_mpc.SafetyFilter` of the env's declaration (:func:`studies.safety.safety_monitor`:
+``SafetyFilter.from_plant`` on the nominal model, DAQP, the stored plan as backup; for a discrete env the closest
+safe action): an evaluation-time filter, no retraining. They report return, violations and the filter's
+intervention rate beside the unfiltered row; an env whose declaration cannot support the filter (no plant, no
+state bounds, learners in another action space) has none, with the reason in the report (:func:`filter_reason`).
+
+Job kinds registered here: ``"evaluate-controller-mismatch"``, ``"identify-and-evaluate"``, ``"evaluate-learned"``,
+``"evaluate-learned-filtered"`` and ``"train-in-setting"``. Results: ``results.csv`` with one row per run
+(``study, env, method, mismatch, samples_used, seed, return, success, violations, compute_ms_median,
+compute_ms_p95`` and more; SPEC 11), ``episodes.csv`` with one row per episode, three figures, an answer table
+and the safety-filter table in ``summary.md``.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -46,6 +55,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from mpc_bridge.action_filter import FilteredController
 from mpc_bridge.checks import check_choice, check_positive
 from mpc_bridge.envs import env_spec, make_env
 from mpc_bridge.envs.registry import register_env_spec
@@ -56,6 +66,7 @@ from studies.plant_controllers import (
     HoldOnFailure,
     ProcessNoise,
     identified_controller,
+    is_discrete,
     learned_controller,
     learner_transitions,
     learners,
@@ -79,14 +90,17 @@ PENDULUM, CARTPOLE, CARTPOLE_C, UAV = ("Pendulum-v1", "CartPole-v1", "mpc_bridge
 ENVS = (PENDULUM, CARTPOLE, CARTPOLE_C, UAV)
 RESULT_COLUMNS = ("study", "env", "method", "kind", "mismatch", "samples_used", "seed", "episodes", "return",
                   "return_std", "success", "violations", "compute_ms_median", "compute_ms_p95", "reference_ms",
-                  "compute_ref_median", "notes")
+                  "compute_ref_median", "intervention_rate", "uncertified", "notes")
 """Columns of ``results.csv`` (one row per done run; ``return`` and ``success`` are means over its episodes,
 ``violations`` the total; ``reference_ms`` the machine's speed unit timed right after the run's episodes
 (:func:`mpc_bridge.runs.reference_workload_ms`, timed as the run finished; empty for runs made before it was
 recorded) and
-``compute_ref_median`` = ``compute_ms_median / reference_ms``, compute per step in that unit)."""
+``compute_ref_median`` = ``compute_ms_median / reference_ms``, compute per step in that unit; ``intervention_rate``
+(the share of steps the filter changed) and ``uncertified`` (steps it could not certify) only in the
+"+ safety filter" rows)."""
 EPISODE_COLUMNS = ("env", "method", "kind", "mismatch", "samples_used", "seed", "episode", "return", "success",
-                   "violations", "compute_ms_median", "compute_ms_p95", "reference_ms")
+                   "violations", "compute_ms_median", "compute_ms_p95", "reference_ms", "intervention_rate",
+                   "uncertified")
 """Columns of ``episodes.csv``: one row per evaluation episode; ``reference_ms`` is its run's speed unit."""
 LEARNING_STARTS = 1000
 """The tuned and paper presets' ``learning_starts`` for every env here: the learner's first 1000 actions are uniform."""
@@ -231,8 +245,13 @@ def evaluate_in_setting(env_id: str, build: Callable[[gym.Env], Any], setting: M
     return res, ctrl
 
 
-def _write_eval(folder: Path, res: Any, meta: Mapping[str, Any]) -> dict[str, Any]:
+def _write_eval(folder: Path, res: Any, meta: Mapping[str, Any],
+                per_episode: Sequence[Mapping[str, Any]] | None = None) -> dict[str, Any]:
     rows = [{**meta, **r} for r in res.to_rows()]
+    if per_episode is not None:  # the filter's counts, one per episode in the harness's order
+        if len(per_episode) != len(rows):
+            raise RuntimeError(f"{len(per_episode)} filter episode counts for {len(rows)} episodes")
+        rows = [{**r, **c} for r, c in zip(rows, per_episode)]
     write_csv(Path(folder) / "episodes.csv", rows)
     s = res.summary()  # the run's lifecycle adds reference_ms, the machine's speed unit, right after the episodes
     write_csv(Path(folder) / "eval.csv", [{"step": int(meta.get("samples_used", 0)), "episode": 0,
@@ -417,10 +436,11 @@ def train_options(env_id: str, algo: str, steps: int, seed: int, setting: Settin
     return "train-in-setting", opts
 
 
-def _learned_normalise(options: Mapping[str, Any]) -> dict[str, Any]:
+def _learned_normalise(options: Mapping[str, Any], kind: str = "evaluate-learned",
+                       extra: frozenset[str] = frozenset()) -> dict[str, Any]:
     from studies.jobs import canonical_options
 
-    out = _common("evaluate-learned", options, _SETTING_KEYS | {"train_kind", "train", "role", "method", "planner"},
+    out = _common(kind, options, _SETTING_KEYS | {"train_kind", "train", "role", "method", "planner"} | extra,
                   {"env_id", "train", "role", "method"})
     planner = dict(options.get("planner", {}) or {})
     from learned_mpc.planner import PlannerConfig
@@ -434,8 +454,10 @@ def _learned_normalise(options: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _run_learned(options: dict[str, Any], folder: Path) -> dict[str, Any]:
-    """Job ``"evaluate-learned"``: load the training run from the same run store and evaluate a controller of it."""
+def _run_learned(options: dict[str, Any], folder: Path, safety: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Job ``"evaluate-learned"``: load the training run from the same run store and evaluate a controller of it
+    (with ``safety``, the filter options of ``"evaluate-learned-filtered"``: the controller behind the env's safety
+    filter, :func:`studies.safety.safety_monitor`)."""
     import torch
 
     from learned_mpc.training import load_agent
@@ -446,14 +468,209 @@ def _run_learned(options: dict[str, Any], folder: Path) -> dict[str, Any]:
     run = store.needed(RunSpec(options["train_kind"], options["train"]), "agent.pt")  # declared in register_job
     agent = load_agent(run.folder)
     env_id, method = options["env_id"], options["method"]
-    res, _ = evaluate_in_setting(env_id, lambda env: learned_controller(agent, options["role"], seed=options["seed"],
-                                                              **options["planner"]),
-                       options, options["episodes"], options["seed"], classical=False, label=method)
+    guards: list[EpisodeCounts] = []
+
+    def build(env: gym.Env) -> Any:
+        ctrl = learned_controller(agent, options["role"], seed=options["seed"], **options["planner"])
+        if safety is None:
+            return ctrl
+        guards.append(guarded(env_id, ctrl, **safety))
+        return guards[-1]
+
+    res, _ = evaluate_in_setting(env_id, build, options, options["episodes"], options["seed"], classical=False,
+                                 label=method)
     summary = read_json(run.folder / "summary.json")
-    meta = {"env": env_id, "method": method, "kind": "learned", "mismatch": options["mismatch"],
-            "samples_used": int(summary.get("steps", options["train"]["steps"])), "seed_run": options["seed"],
-            "train_run": run.folder.name, "notes": f"agent of {run.folder.name}"}
-    return _write_eval(folder, res, meta)
+    meta = {"env": env_id, "method": method, "kind": "learned" if safety is None else FILTER_KIND,
+            "mismatch": options["mismatch"], "samples_used": int(summary.get("steps", options["train"]["steps"])),
+            "seed_run": options["seed"], "train_run": run.folder.name, "notes": f"agent of {run.folder.name}"}
+    if safety is None:
+        return _write_eval(folder, res, meta)
+    counts = guards[0].episode_counts()
+    steps = sum(c["steps"] for c in counts)
+    meta.update(interventions=sum(c["interventions"] for c in counts),
+                uncertified=sum(c["uncertified"] for c in counts), filter=guards[0].identity)
+    meta["intervention_rate"] = meta["interventions"] / steps if steps else 0.0
+    f = guards[0].identity["filter"]
+    meta["notes"] += (f"; behind SafetyFilter.from_plant (N={f['horizon']}, {f['solver']}, bounds x{f['tighten']:g}): "
+                      f"changed {meta['interventions']} of {steps} actions"
+                      + (f", {meta['uncertified']} uncertified (no safe plan: its backup controller acted)"
+                         if meta["uncertified"] else ""))
+    return _write_eval(folder, res, meta, counts)
+
+
+# evaluate-learned-filtered
+FILTER_KIND = "learned + safety filter"
+"""``kind`` of the "+ safety filter" rows: a learned controller guarded at evaluation time (no retraining)."""
+FILTERED = " + safety filter"
+"""Suffix of a learned controller's label (``method``) in its "+ safety filter" row."""
+FILTER_DEFAULTS: dict[str, Any] = {"solver": "daqp", "horizon": None, "fallback": "backup", "tighten": None}
+"""The "+ safety filter" rows' :func:`studies.safety.safety_monitor` options (``None``: the plant's horizon, the
+env's tightening): DAQP, the fastest backend on the filter's QP (benchmarks/RESULTS.md, section safety_filter), and
+the stored plan as backup."""
+_REASONS: dict[str, str | None] = {}
+
+
+def filter_reason(env_id: str) -> str | None:
+    """Why an env's learned controllers get no "+ safety filter" row (``None``: they get one).
+
+    The filter is :func:`studies.safety.safety_monitor`'s (``SafetyFilter.from_plant`` of the declaration and its
+    stated bounds, :func:`studies.safety.stated_bounds`); it needs the equilibrium at the origin, a discrete env's
+    ``action_inputs``, and learners that act in the declaration's own action space (not the case where the classical
+    side runs the env with other arguments, ``plant.env_kwargs``). Checked without building the filter (its invariant
+    set takes seconds on the cart-pole).
+
+    Parameters
+    ----------
+    env_id : str
+        Env id.
+
+    Returns
+    -------
+    str or None
+    """
+    if env_id not in _REASONS:
+        from studies.safety import stated_bounds
+
+        why: str | None = None
+        try:
+            stated_bounds(env_id)  # a plant with state bounds, generic controllers allowed
+        except ValueError as exc:
+            why = re.sub(r"[;,] (or )?train (it )?without --safety-filter$", "", str(exc)).replace(
+                "--safety-filter", "the safety filter")
+        plant = env_spec(env_id).get_plant()
+        if why is not None or plant is None:
+            pass
+        elif plant.env_kwargs:
+            why = (f"the learners act in another action space than the declaration's inputs (the classical side "
+                   f"runs the env with {dict(plant.env_kwargs)})")
+        elif np.any(plant.x_eq != 0) or np.any(plant.u_eq != 0):
+            why = "the declared equilibrium is not the origin (SafetyFilter.from_plant filters x and u themselves)"
+        elif is_discrete(env_id) and plant.action_inputs is None:
+            why = "discrete actions without their inputs (declare action_inputs=)"
+        _REASONS[env_id] = why
+    return _REASONS[env_id]
+
+
+def left_out_controllers(env_id: str) -> dict[str, str]:
+    """The controllers of ``env_id`` that its grid leaves out, with the reason: the classical ones of
+    :func:`studies.plant_controllers.methods` and the "+ safety filter" rows (:func:`filter_reason`).
+
+    Parameters
+    ----------
+    env_id : str
+        Env id.
+
+    Returns
+    -------
+    dict
+        Label -> reason.
+    """
+    out = dict(methods(env_id)[2])
+    why = filter_reason(env_id)
+    if why is not None:
+        out[f"learned controllers{FILTERED}"] = why
+    return out
+
+
+class EpisodeCounts(FilteredController):
+    """:class:`mpc_bridge.action_filter.FilteredController` that keeps each finished episode's counts.
+
+    Parameters
+    ----------
+    controller : Controller
+        The proposing controller.
+    action_filter : ActionFilter
+        The filter.
+    identity : mapping
+        The filter's description (:attr:`mpc_bridge.action_filter.SafetyMonitor.identity`).
+    """
+
+    def __init__(self, controller: Any, action_filter: Any, identity: Mapping[str, Any]) -> None:
+        super().__init__(controller, action_filter)
+        self.identity = dict(identity)
+        self._episodes: list[dict[str, int]] = []
+
+    def _close(self) -> None:
+        if self.episode_steps:
+            self._episodes.append({"steps": self.episode_steps, "interventions": self.episode_interventions,
+                                   "uncertified": self.episode_uncertified})
+            self.episode_steps = 0
+
+    def reset(self, seed: int | None = None) -> None:
+        """Close the last episode's counts, then reset the controller, the filter and the episode counts.
+
+        Parameters
+        ----------
+        seed : int, optional
+            Passed to both.
+        """
+        self._close()
+        super().reset(seed)
+
+    def episode_counts(self) -> list[dict[str, Any]]:
+        """Per episode so far: ``steps``, ``interventions``, ``intervention_rate``, ``uncertified``.
+
+        Returns
+        -------
+        list of dict
+        """
+        self._close()
+        return [{**c, "intervention_rate": c["interventions"] / c["steps"]} for c in self._episodes]
+
+
+def guarded(env_id: str, controller: Any, **options: Any) -> EpisodeCounts:
+    """``controller`` behind the safety filter of ``env_id`` (:func:`studies.safety.safety_monitor` with
+    ``options``), counting per episode: what a "+ safety filter" row evaluates.
+
+    Parameters
+    ----------
+    env_id : str
+        An env whose :func:`filter_reason` is None.
+    controller : Controller
+        The proposing controller (env actions).
+    **options
+        ``horizon``, ``solver``, ``fallback``, ``tighten`` (:data:`FILTER_DEFAULTS`).
+
+    Returns
+    -------
+    EpisodeCounts
+    """
+    from studies.safety import safety_monitor
+
+    why = filter_reason(env_id)
+    if why is not None:
+        raise ValueError(f"no safety filter for {env_id}: {why}")
+    monitor = safety_monitor(env_id, **options)
+    return EpisodeCounts(controller, monitor.new_filter(), monitor.identity)
+
+
+def _filtered_normalise(options: Mapping[str, Any]) -> dict[str, Any]:
+    from studies.safety import SOLVERS
+
+    out = _learned_normalise(options, "evaluate-learned-filtered", frozenset({"filter"}))
+    why = filter_reason(out["env_id"])
+    if why is not None:
+        raise ValueError(f"no '{FILTERED.strip()}' row for {out['env_id']}: {why}")
+    given = dict(options.get("filter", {}) or {})
+    unknown = sorted(set(given) - set(FILTER_DEFAULTS))
+    if unknown:
+        raise ValueError(f"filter options {unknown} unknown; valid: {sorted(FILTER_DEFAULTS)}")
+    spec = {**FILTER_DEFAULTS, **given}
+    spec["solver"] = check_choice("filter solver", spec["solver"], SOLVERS)
+    spec["fallback"] = check_choice("filter fallback", spec["fallback"], ("backup", None))
+    if spec["horizon"] is not None:
+        spec["horizon"] = int(check_positive("filter horizon", spec["horizon"], integer=True))
+    if spec["tighten"] is not None:
+        spec["tighten"] = float(check_positive("filter tighten", spec["tighten"]))
+    out["filter"] = spec
+    return out
+
+
+def _run_filtered(options: dict[str, Any], folder: Path) -> dict[str, Any]:
+    """Job ``"evaluate-learned-filtered"``: ``"evaluate-learned"`` with the controller behind the safety filter of the
+    env's declaration (an evaluation-time filter: the stored agent, no retraining); ``episodes.csv`` gains
+    ``interventions``, ``intervention_rate`` and ``uncertified``."""
+    return _run_learned(options, folder, safety=options["filter"])
 
 
 register_job("evaluate-controller-mismatch", _run_ctrl, normalise=_ctrl_normalise,
@@ -463,22 +680,27 @@ register_job("identify-and-evaluate", _run_id, normalise=_id_normalise,
 register_job("evaluate-learned", _run_learned, normalise=_learned_normalise,
              tags=lambda o: _tags(o, o["method"], o["train"]["steps"]),
              needs=lambda o: [(RunSpec(o["train_kind"], o["train"]), ("agent.pt",))])
+register_job("evaluate-learned-filtered", _run_filtered, normalise=_filtered_normalise,
+             tags=lambda o: _tags(o, o["method"], o["train"]["steps"]),
+             needs=lambda o: [(RunSpec(o["train_kind"], o["train"]), ("agent.pt",))])
 register_job("train-in-setting", _run_train_in_setting, normalise=_train_in_setting_normalise,
              tags=_train_in_setting_tags)
 
 
 # ------------------------------------------------------------------------------------------------ the grid
 FULL = {"envs": ENVS, "seeds": 3, "budgets": (1000, 5000, 20_000), "episodes": 10, "settings": SETTINGS,
-        "mismatch_budgets": (20_000,), "quick": False}
+        "mismatch_budgets": (20_000,), "quick": False, "safety_filter": True}
 """The full preset: every env and level, 3 seeds from 100, budgets 1k / 5k / 20k (learners at mismatched levels at
-20k only), 10 evaluation episodes per run."""
+20k only), 10 evaluation episodes per run, and every learned controller also behind the safety filter where the
+env's declaration supports it (CartPole-v1 and the continuous CartPole; 126 "+ safety filter" evaluations)."""
 QUICK = {"envs": (CARTPOLE, PENDULUM), "seeds": 1, "budgets": (300, 600), "episodes": 2, "settings": QUICK_SETTINGS,
          "mismatch_budgets": (600,), "id_budgets": (600,), "quick": True,
          "skip": {(PENDULUM, "NMPC (true)"), (PENDULUM, "NMPC (SINDy id.)"), (CARTPOLE, "NMPC (true)")},
-         "planner": {"iterations": 2, "grad_steps": 0}}
+         "planner": {"iterations": 2, "grad_steps": 0}, "safety_filter": False}
 """The ``--quick`` preset (minutes): CartPole-v1 and Pendulum-v1, nominal and the strongest level, budgets of 300 and
 600 steps with the quick networks (the identifiers at 600 only), 2 episodes, one seed; the slow NMPCs on the true
-model and Pendulum's SINDy NMPC are left out, and the planner runs 2 CEM iterations without the gradient refinement."""
+model and Pendulum's SINDy NMPC are left out, the planner runs 2 CEM iterations without the gradient refinement, and
+no "+ safety filter" row is run (``tests/test_safety_rows.py`` runs them on a 2-state plant)."""
 
 
 def _learned_methods(env_id: str) -> list[tuple[str, str, str]]:
@@ -514,8 +736,10 @@ def grid(preset: Mapping[str, Any], seeds: int | None = None, first_seed: int | 
     ----------
     preset : mapping
         ``envs``, ``seeds``, ``budgets``, ``episodes``, ``settings`` (env -> tuple of :class:`Setting`, the first
-        nominal), ``mismatch_budgets``, ``quick``; optional ``id_budgets``, ``skip`` (a set of ``(env, label)``) and
-        ``planner`` (:class:`learned_mpc.planner.PlannerConfig` fields), as :data:`FULL` and :data:`QUICK`.
+        nominal), ``mismatch_budgets``, ``quick``; optional ``id_budgets``, ``skip`` (a set of ``(env, label)``, any
+        controller's), ``planner`` (:class:`learned_mpc.planner.PlannerConfig` fields), as :data:`FULL` and
+        :data:`QUICK`, and ``safety_filter`` (default True: a "+ safety filter" evaluation of every learned
+        controller, job kind ``"evaluate-learned-filtered"``, where :func:`filter_reason` allows it).
     seeds : int, optional
         Number of seeds (default the preset's).
     first_seed : int, optional
@@ -524,7 +748,8 @@ def grid(preset: Mapping[str, Any], seeds: int | None = None, first_seed: int | 
     Returns
     -------
     list of RunSpec
-        Training runs first, then the evaluations; every controller the plants' declarations support.
+        Training runs first, then the evaluations; every controller the plants' declarations support, each learned
+        one also behind the plant's safety filter where the declaration allows it.
     """
     start = REPORT_SEED_MIN if first_seed is None else first_seed
     skip = preset.get("skip", set())
@@ -536,6 +761,7 @@ def grid(preset: Mapping[str, Any], seeds: int | None = None, first_seed: int | 
                 s = setting.options()
                 base = {"env_id": env_id, **s, "episodes": preset["episodes"], "seed": seed}
                 true, identified, _ = methods(env_id)
+                guarded = preset.get("safety_filter", True) and filter_reason(env_id) is None
                 for name in true:
                     if (env_id, name) not in skip:
                         rest.append(RunSpec("evaluate-controller-mismatch", {**base, "controller": name}))
@@ -547,6 +773,8 @@ def grid(preset: Mapping[str, Any], seeds: int | None = None, first_seed: int | 
                                                                           "data_seed": seed}))
                 for budget in budgets:
                     for algo, role, label in _learned_methods(env_id):
+                        if (env_id, label) in skip:
+                            continue
                         kind, opts = train_options(env_id, algo, budget, seed, setting, quick=preset["quick"])
                         spec = RunSpec(kind, opts)
                         if spec not in train:
@@ -554,6 +782,10 @@ def grid(preset: Mapping[str, Any], seeds: int | None = None, first_seed: int | 
                         extra = {"planner": preset["planner"]} if role == "planner" and preset.get("planner") else {}
                         rest.append(RunSpec("evaluate-learned", {**base, "train_kind": kind, "train": opts,
                                                                  "role": role, "method": label, **extra}))
+                        if guarded:  # the same stored agent, filtered at evaluation time
+                            rest.append(RunSpec("evaluate-learned-filtered", {
+                                **base, "train_kind": kind, "train": opts, "role": role, "method": label + FILTERED,
+                                **extra}))
     return train + rest
 
 
@@ -584,7 +816,9 @@ def _rows(runs: list[dict[str, Any]]) -> tuple[list[dict], list[dict]]:
                              "seed": summ["seed_run"], "episode": e["episode"], "return": float(e["return"]),
                              "success": e["success"], "violations": e["violations"],
                              "compute_ms_median": e["compute_ms_median"], "compute_ms_p95": e["compute_ms_p95"],
-                             "reference_ms": summ.get("reference_ms", "")})
+                             "reference_ms": summ.get("reference_ms", ""),
+                             "intervention_rate": e.get("intervention_rate", ""),
+                             "uncertified": e.get("uncertified", "")})
         table.append({"study": STUDY_NAME, "env": summ["env"], "method": summ["method"], "kind": summ["kind"],
                       "mismatch": summ["mismatch"], "samples_used": summ["samples_used"], "seed": summ["seed_run"],
                       "episodes": summ["episodes"], "return": summ["return_mean"], "return_std": summ["return_std"],
@@ -593,7 +827,8 @@ def _rows(runs: list[dict[str, Any]]) -> tuple[list[dict], list[dict]]:
                       "reference_ms": summ.get("reference_ms", ""),
                       "compute_ref_median": (summ["compute_ms_median"] / summ["reference_ms"]
                                              if summ.get("reference_ms") else ""),
-                      "notes": summ.get("notes", "")})
+                      "intervention_rate": summ.get("intervention_rate", ""),
+                      "uncertified": summ.get("uncertified", ""), "notes": summ.get("notes", "")})
     return table, episodes
 
 
@@ -604,14 +839,24 @@ def _group(episodes: list[dict]) -> dict[tuple, list[dict]]:
     return out
 
 
+def _by_seed(eps: Sequence[Mapping[str, Any]]) -> dict[Any, list[Mapping[str, Any]]]:
+    out: dict[Any, list[Mapping[str, Any]]] = {}
+    for e in eps:
+        out.setdefault(e.get("seed"), []).append(e)
+    return out
+
+
+def _per_seed(eps: Sequence[Mapping[str, Any]], key: str) -> list[float]:
+    """Each seed's mean of ``key`` over its evaluation episodes (the unit every interval is taken over)."""
+    return [float(np.mean([float(e[key]) for e in v])) for v in _by_seed(eps).values()]
+
+
 def _stats(eps: list[dict]) -> dict[str, float]:
     """Return, success and compute of one configuration: the unit is the seed (SPEC 8), each seed's value the mean
     over its evaluation episodes; IQM and its 95% interval over those per-seed values (rliable), never over the
     episodes pooled across seeds (a point, not an interval, with one seed)."""
-    by_seed: dict[Any, list[dict]] = {}
-    for e in eps:
-        by_seed.setdefault(e.get("seed"), []).append(e)
-    per_seed = [float(np.mean([e["return"] for e in v])) for v in by_seed.values()]
+    by_seed = _by_seed(eps)
+    per_seed = _per_seed(eps, "return")
     iqm, lo, hi = _interval(per_seed)
     succ = [np.mean([str(e["success"]) in ("True", "1", "1.0") for e in v if str(e["success"]) != ""])
             for v in by_seed.values() if any(str(e["success"]) != "" for e in v)]
@@ -726,7 +971,7 @@ def _figures(folder: Path, groups: dict[tuple, list[dict]]) -> list[str]:
     for env in envs:
         refs = [(k[2], s["iqm"]) for k, s in stats.items()
                 if k[0] == env and k[1] == "true model" and k[3] == "nominal"]
-        for kind in ("identified", "learned"):
+        for kind in ("identified", "learned", FILTER_KIND):
             methods = sorted({k[2] for k in stats if k[0] == env and k[1] == kind and k[3] == "nominal"})
             curves = []
             for m in methods:
@@ -744,7 +989,7 @@ def _figures(folder: Path, groups: dict[tuple, list[dict]]) -> list[str]:
     unit = "compute_ref" if nominal and all(np.isfinite(s["compute_ref"]) for s in nominal) else "compute"
     panels = []
     for env in envs:
-        for kinds in (("true model", "identified"), ("learned",)):
+        for kinds in (("true model", "identified"), ("learned",), (FILTER_KIND,)):
             curves = []
             for m in sorted({k[2] for k in stats if k[0] == env and k[1] in kinds and k[3] == "nominal"}):
                 keys = sorted((k for k in stats if k[0] == env and k[2] == m and k[3] == "nominal"), key=lambda k: k[4])
@@ -761,7 +1006,7 @@ def _figures(folder: Path, groups: dict[tuple, list[dict]]) -> list[str]:
     panels = []
     for env in envs:
         levels = [lv for lv in _level_order(env) if any(k[0] == env and k[3] == lv for k in stats)]
-        for kinds in (("true model", "identified"), ("learned",)):
+        for kinds in (("true model", "identified"), ("learned",), (FILTER_KIND,)):
             curves = []
             for m in sorted({k[2] for k in stats if k[0] == env and k[1] in kinds}):
                 xs, ys = [], []
@@ -837,7 +1082,7 @@ def _answer(groups: dict[tuple, list[dict]]) -> str:
                 for k, s in stats.items():
                     if k[0] != env or k[3] != lv or k[4] > b:
                         continue
-                    if k[4] == 0 or k[4] == b or (k[1] == "learned" and k[4] <= b):
+                    if k[4] == 0 or k[4] == b or (k[1] in ("learned", FILTER_KIND) and k[4] <= b):
                         prev = cands.get(k[2])
                         if prev is None or k[4] > prev[0]:
                             cands[k[2]] = (k[4], s)
@@ -898,7 +1143,7 @@ def report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder: Path,
         if e["mismatch"] not in _LEVELS.setdefault(e["env"], []):
             _LEVELS[e["env"]].append(e["mismatch"])
     if left_out is None:
-        left_out = {env: methods(env)[2] for env in _LEVELS}
+        left_out = {env: left_out_controllers(env) for env in _LEVELS}
     for row in table:
         row["study"] = name
     write_csv(folder / "results.csv", table, RESULT_COLUMNS)
@@ -921,7 +1166,7 @@ def report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder: Path,
             "the IQM and its 95% stratified-bootstrap interval (rliable via `mpc_bridge.metrics`) are over those "
             "per-seed values, never over episodes pooled across seeds (one seed: a point, no interval); 'tie with' "
             "when the runner-up's interval reaches the winner's.", "",
-            _answer(groups), "",
+            _answer(groups), "", *_filter_table(groups),
             "Notes: the `results.csv` of this study is one row per run with the SPEC 11 columns (the runner's generic "
             "table above reads `model` as the mismatch level and `buffer` as the samples used). Identifiers use the "
             "learner's first-step protocol (exact up to 1000 steps, uniform actions after; see the study module's "
@@ -940,6 +1185,43 @@ def report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder: Path,
     text = "\n".join(out)
     atomic_write_text(folder / "answer.md", text)
     return text
+
+
+def _cell(eps: Sequence[Mapping[str, Any]], key: str, fmt: str = ".1f") -> str:
+    """``IQM [lo, hi]`` over seeds of each seed's mean ``key`` (a point with one seed)."""
+    iqm, lo, hi = _interval(_per_seed(eps, key))
+    return f"{iqm:{fmt}} [{lo:{fmt}}, {hi:{fmt}}]" if len(_by_seed(eps)) > 1 else f"{iqm:{fmt}}"
+
+
+def _filter_table(groups: Mapping[tuple, list[dict]]) -> list[str]:
+    """The "+ safety filter" rows beside their unfiltered rows: return, violations per episode, the filter's
+    intervention rate and the uncertified steps (intervals over seeds, as the answer table)."""
+    keys = sorted((k for k in groups if k[1] == FILTER_KIND), key=lambda k: (
+        k[0], _level_order(k[0]).index(k[3]) if k[3] in _level_order(k[0]) else 0, k[4], k[2]))
+    if not keys:
+        return []
+    out = ["### The safety filter rows", "",
+           "Each learned controller again, the same stored agent with every action passed through the "
+           "`SafetyFilter.from_plant` of the env's declaration (nominal model; an evaluation-time filter, no "
+           "retraining). Violations are the env's stated constraints counted by the harness, per episode; the "
+           "intervention rate is the share of steps whose action the filter changed; 'uncertified' counts the steps "
+           "where it could not certify the action (no plan from the state met the constraints once its stored plan "
+           "was used up, so its backup controller acted; or no safe discrete action). Under mismatch the filter "
+           "keeps the nominal model, so it is only as safe as that model (SPEC 13). The CartPoles' filter keeps 0.9 "
+           "of the track and angle limits (`studies.safety`). IQM over seeds [95% interval] of each seed's mean over "
+           "its episodes.", "",
+           "| env | mismatch | samples | controller | return | return + filter | violations / episode | "
+           "+ filter | intervention rate | uncertified |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for k in keys:
+        env, _, label, level, samples = k
+        plain = groups.get((env, "learned", label[: -len(FILTERED)], level, samples), [])
+        eps = groups[k]
+        outside = sum(int(float(e["uncertified"] or 0)) for e in eps)
+        out.append(f"| {env} | {level} | {samples} | {label[: -len(FILTERED)]} | "
+                   f"{_cell(plain, 'return') if plain else '—'} | {_cell(eps, 'return')} | "
+                   f"{_cell(plain, 'violations', '.2f') if plain else '—'} | {_cell(eps, 'violations', '.2f')} | "
+                   f"{_cell(eps, 'intervention_rate', '.2f')} | {outside} steps |")
+    return out + [""]
 
 
 def _compute_note(table: Sequence[Mapping[str, Any]]) -> str:

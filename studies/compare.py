@@ -6,8 +6,10 @@ The env is a registered id with a :class:`mpc_bridge.plant.Plant` (a built-in, o
 (importing ``module`` registers it). The grid: every true-model and identified controller the declaration supports
 (:func:`studies.plant_controllers.methods`; the rest are listed with the reason in ``summary.md``), DQN or DDPG, its
 MPC variant (N = 2) and ``LearnedMPC`` at each budget, at the nominal setting and at each ``--mismatch NAME=FACTOR``
-and ``--noise SIGMA`` setting. The runs are the jobs of ``classical-vs-learned``, so a compare on a built-in env
-shares its runs with that study, and a stopped compare resumes where it stopped.
+and ``--noise SIGMA`` setting, and each learned controller again behind the plant's safety filter ("+ safety filter"
+rows: the same stored agent wrapped by ``SafetyFilter.from_plant(plant).wrap``, no retraining; left out with the
+reason where the declaration cannot support the filter). The runs are the jobs of ``classical-vs-learned``, so a
+compare on a built-in env shares its runs with that study, and a stopped compare resumes where it stopped.
 """
 
 from __future__ import annotations
@@ -20,7 +22,6 @@ from typing import Any
 from mpc_bridge.checks import check_positive
 from mpc_bridge.envs import env_spec
 from studies import classical_vs_learned as cvl
-from studies.plant_controllers import methods
 from studies.spec import Study, register_study
 
 __all__ = ["compare", "compare_study", "parse_mismatch", "DEFAULT_BUDGETS", "QUICK_BUDGETS"]
@@ -130,7 +131,7 @@ def compare_study(env_id: str, *, budgets: Sequence[int] | None = None,
     if quick:
         preset.update(id_budgets=(max(budgets),), planner={"iterations": 2, "grad_steps": 0})
     name = f"compare-{_slug(env_id)}"  # the runner writes a quick report to compare-<env>-quick
-    _, _, left = methods(env_id)
+    left = cvl.left_out_controllers(env_id)  # with the "+ safety filter" rows' reason where the filter cannot run
     argv = " ".join([f"--env {env_id}", "--budgets " + " ".join(map(str, budgets)),
                      *(f"--mismatch {s.name.split(' x')[0]}={list(s.factors.values())[0]:g}"
                        for s in settings if s.factors),
