@@ -193,8 +193,16 @@ def _check_10(text: str) -> None:
     assert text.count("(floor/ceil of N_c: True)") == 4
 
 
+def _check_12(text: str) -> None:
+    # the filter's first input is SLSQP's on the condensed problem; under the filter DDPG trains without a violation
+    assert _floats(r"max \|u0_filter - u0_slsqp\| = (\S+)", text)[0] < 1e-5
+    assert re.search(r"DDPG \+ filter +\d+ steps in .*: training violations +0,", text), text
+    assert text.count("with    the filter: return") == 2 and all(
+        v == 0 for v in _floats(r"with    the filter: return +\S+, violations +(\d+)", text))
+
+
 CHECKS = {"01": _check_01, "02": _check_02, "03": _check_03, "04": _check_04, "05": _check_05, "06": _check_06,
-          "07": _check_07, "08": _check_08, "09": _check_09, "10": _check_10}
+          "07": _check_07, "08": _check_08, "09": _check_09, "10": _check_10, "12": _check_12}
 
 
 def test_there_are_notebooks_and_a_notation_table():
