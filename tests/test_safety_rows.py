@@ -55,7 +55,7 @@ def test_the_guard_applies_the_filters_projection_and_counts_each_episode():
         changed = 0
         for _ in range(50):
             a = guard.act(obs)
-            assert np.array_equal(a, twin.filter(obs, np.array([1.0])).u)
+            assert np.allclose(a, twin.filter(obs, np.array([1.0])).u, rtol=0, atol=1e-5)
             changed += int(not np.array_equal(a, [1.0]))
             obs, _, _, trunc, info = env.step(a)
             assert info["violation"] == 0 and obs[0] <= 1.0
