@@ -13,7 +13,7 @@ __all__ = ["STUDY_MODULES"]
 STUDY_MODULES: tuple[str, ...] = ("studies.paper_cliffwalking", "studies.sample_efficiency",
                                   "studies.classical_vs_learned", "studies.horizon_bound",
                                   "studies.paper_deep", "studies.precision_parity",
-                                  "studies.more_seeds")
+                                  "studies.more_seeds", "studies.safety_filter")
 
 for _name in STUDY_MODULES:
     importlib.import_module(_name)

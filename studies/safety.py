@@ -216,7 +216,8 @@ def _tighten(env_id: str, tighten: float | None) -> float:
 
 
 def safety_filter_for(env_id: str, *, horizon: int | None = None, solver: str = "daqp", fallback: str | None = "backup",
-                      terminal_set: Any = "invariant", tighten: float | None = None, **options: Any) -> Any:
+                      terminal_set: Any = "invariant", tighten: float | None = None, e_scale: float = 1.0,
+                      **options: Any) -> Any:
     """The :class:`linear_mpc.SafetyFilter` of an env's plant declaration and its :func:`stated_bounds`.
 
     Parameters
@@ -235,6 +236,12 @@ def safety_filter_for(env_id: str, *, horizon: int | None = None, solver: str = 
         The filter keeps ``tighten * [x_min, x_max]`` (the bounds scaled toward the origin, the equilibrium), a
         margin for the linearisation's error on a nonlinear plant; default :data:`CARTPOLE_TIGHTEN` for the
         CartPoles, 1 otherwise.
+    e_scale : float, default 1
+        The invariant terminal set is that of the LQR of ``(G, e_scale * E)`` (the plant's weights): a larger
+        ``e_scale`` is a gentler backup controller, whose set under the input bounds is larger, so that the
+        filter problem is feasible farther from the equilibrium within its horizon. On ``safety/BoundedMass-v0``
+        (E = 0.01, starts at |position| <= 2, N = 10): ``e_scale`` 1 left starts infeasible (65 violations in 10
+        episodes of 100 steps), 1000 none.
     **options
         Other :class:`linear_mpc.SafetyFilter` keywords (``R``, ``margin``, ...).
 
@@ -248,6 +255,11 @@ def safety_filter_for(env_id: str, *, horizon: int | None = None, solver: str = 
     plant = _plant(env_id)
     lo, hi = stated_bounds(env_id)
     t = _tighten(env_id, tighten)
+    if isinstance(e_scale, bool) or not isinstance(e_scale, int | float) or not 0 < float(e_scale) < math.inf:
+        raise ValueError(f"e_scale must be a positive finite number (the terminal LQR's input weight is e_scale * E), "
+                         f"got {e_scale!r}")
+    if float(e_scale) != 1.0:
+        options.setdefault("E", float(e_scale) * plant.E)
     return SafetyFilter.from_plant(plant, horizon, x_min=t * lo, x_max=t * hi, solver=solver, fallback=fallback,
                                    terminal_set=terminal_set, **options)
 
@@ -278,7 +290,8 @@ class _FilterFactory:
 
 
 def safety_monitor(env_id: str, *, filtered: bool = True, horizon: int | None = None, solver: str = "daqp",
-                   fallback: str | None = "backup", tighten: float | None = None, **kwargs: Any) -> SafetyMonitor:
+                   fallback: str | None = "backup", tighten: float | None = None, e_scale: float = 1.0,
+                   **kwargs: Any) -> SafetyMonitor:
     """What ``train_deep(..., safety=)`` takes for ``env_id``: its safety filter (or none) and the violation count.
 
     Parameters
@@ -297,6 +310,8 @@ def safety_monitor(env_id: str, *, filtered: bool = True, horizon: int | None = 
     tighten : float, optional
         Fraction of the stated bounds the filter keeps (see :func:`safety_filter_for`); violations are always
         counted on the stated bounds.
+    e_scale : float, default 1
+        Input-weight scale of the terminal LQR (see :func:`safety_filter_for`).
     **kwargs
         None accepted: unknown keywords raise ``TypeError``.
 
@@ -325,8 +340,10 @@ def safety_monitor(env_id: str, *, filtered: bool = True, horizon: int | None = 
         N = int(plant.horizon if horizon is None else horizon)
         t = _tighten(env_id, tighten)
         identity["filter"] = {"kind": "SafetyFilter.from_plant", "horizon": N, "solver": solver,
-                              "fallback": fallback, "terminal_set": "invariant", "tighten": t}
-        make = _FilterFactory(env_id, {"horizon": N, "solver": solver, "fallback": fallback, "tighten": t})
+                              "fallback": fallback, "terminal_set": "invariant", "tighten": t,
+                              "e_scale": float(e_scale)}
+        make = _FilterFactory(env_id, {"horizon": N, "solver": solver, "fallback": fallback, "tighten": t,
+                                       "e_scale": float(e_scale)})
         make.check()  # a declaration the filter cannot take fails here, in one line, not in the first episode
     return SafetyMonitor(make_filter=make, violation_fn=_BoundViolations(plant, lo, hi), identity=identity)
 
