@@ -865,7 +865,7 @@ def _stats(eps: list[dict]) -> dict[str, float]:
     # machines up to 5x apart in speed)
     ref = [float(e["compute_ms_median"]) / float(e["reference_ms"]) for e in eps
            if e.get("reference_ms") not in ("", None)]
-    return {"mean": float(np.mean(per_seed)), "iqm": iqm, "lo": lo, "hi": hi, "n": len(per_seed),
+    return {"mean": float(np.mean(per_seed)), "iqm": iqm, "lo": lo, "hi": hi, "n": len(per_seed), "values": per_seed,
             "episodes": len(eps), "success": float(np.mean(succ)) if succ else float("nan"),
             "compute": float(np.median(comp)) if comp else float("nan"),
             "compute_ref": float(np.median(ref)) if ref and len(ref) == len(eps) else float("nan")}
@@ -895,7 +895,8 @@ def _colors(names: Sequence[str]) -> dict[str, Any]:
 
 
 def _plot_panels(path: Path, panels: list[tuple[str, list[tuple[str, Any, Any, str]], list[tuple[str, float]]]],
-                 xlabel: str, xlog: bool = False, xticks: list[str] | None = None, plain_ticks: bool = False) -> None:
+                 xlabel: str, xlog: bool = False, xticks: list[str] | None = None, plain_ticks: bool = False,
+                 caption: str = "") -> None:
     import matplotlib.pyplot as plt  # the caller\'s backend stays (a notebook keeps its inline figures)
 
     cols = 2
@@ -940,7 +941,9 @@ def _plot_panels(path: Path, panels: list[tuple[str, list[tuple[str, Any, Any, s
         for ax in axes.ravel()[: len(panels)]:
             ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
             ax.xaxis.set_minor_formatter(NullFormatter())
-    fig.tight_layout()
+    if caption:
+        fig.text(0.5, 0.005, caption, ha="center", va="bottom", fontsize=7.5, wrap=True)
+    fig.tight_layout(rect=(0, 0.035 if caption else 0, 1, 1))
     atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=100))
     plt.close(fig)
 
@@ -983,10 +986,15 @@ def _figures(folder: Path, groups: dict[tuple, list[dict]]) -> list[str]:
         _plot_panels(folder / "return_vs_samples.png", panels, "samples used (env steps)", xlog=True,
                      plain_ticks=True)
         made.append("return_vs_samples.png")
-    # 2. return vs compute per step (nominal, largest budget of each method), in the machine's speed unit when
-    # every run timed it, else in ms
-    nominal = [s for k, s in stats.items() if k[3] == "nominal"]
-    unit = "compute_ref" if nominal and all(np.isfinite(s["compute_ref"]) for s in nominal) else "compute"
+    # 2. return vs compute per step (nominal, largest budget of each method), in ms; the machines' speed unit (the
+    # reference workload each run timed) in the caption, so a reader can tell a slow machine from a slow method
+    speed = [float(e["reference_ms"]) for k, v in groups.items() if k[3] == "nominal" for e in v
+             if e.get("reference_ms") not in ("", None)]
+    caption = ("Compute in ms on the machine each run ran on (loaded shared 2-core x86 machines); their speed "
+               f"unit, the reference workload timed right after each run: median {np.median(speed):.3g} ms, range "
+               f"{min(speed):.3g}-{max(speed):.3g} ms over the nominal episodes (`reference_ms` in episodes.csv; "
+               "results.csv's compute_ref_median is compute in that unit)." if speed else
+               "Compute in ms on the machine each run ran on (no run timed the reference workload).")
     panels = []
     for env in envs:
         for kinds in (("true model", "identified"), ("learned",), (FILTER_KIND,)):
@@ -994,13 +1002,12 @@ def _figures(folder: Path, groups: dict[tuple, list[dict]]) -> list[str]:
             for m in sorted({k[2] for k in stats if k[0] == env and k[1] in kinds and k[3] == "nominal"}):
                 keys = sorted((k for k in stats if k[0] == env and k[2] == m and k[3] == "nominal"), key=lambda k: k[4])
                 s = stats[keys[-1]]
-                curves.append((f"{m} @ {keys[-1][4]}", [max(s[unit], 1e-5)], [(s["iqm"], s["lo"], s["hi"])], "s"))
+                curves.append((f"{m} @ {keys[-1][4]}", [max(s["compute"], 1e-5)], [(s["iqm"], s["lo"], s["hi"])], "s"))
             if curves:
                 panels.append((f"{env}, nominal: {' + '.join(kinds)}", curves[:5], []))
     if panels:
-        xlabel = ("compute per step, median, in reference_ms" if unit == "compute_ref"
-                  else "compute per control step, median (ms)")
-        _plot_panels(folder / "return_vs_compute.png", panels, xlabel, xlog=True)
+        _plot_panels(folder / "return_vs_compute.png", panels, "compute per control step, median (ms)", xlog=True,
+                     caption=caption)
         made.append("return_vs_compute.png")
     # 3. return vs mismatch (largest budget available at every level)
     panels = []
@@ -1040,9 +1047,12 @@ def _plot_mismatch(path: Path, panels: list, levels: dict[str, list[str]]) -> No
         for j, (label, xs, ys, _marker) in enumerate(curves):
             ys = np.asarray(ys, dtype=float)
             mk = _style(label)[1]
-            ax.errorbar(np.asarray(xs) + 0.04 * (j - 2), ys[:, 0], yerr=[ys[:, 0] - ys[:, 1], ys[:, 2] - ys[:, 0]],
-                        color=color[label], marker=mk, ms=7 if mk == "s" else 5,
-                        mfc="none" if mk == "s" else color[label], lw=1.2, capsize=3, label=label)
+            # each setting its own point and interval: no line joins settings that are not a scale (nominal, noise,
+            # mass x1.5 ...); the methods side by side within a setting
+            ax.errorbar(np.asarray(xs) + 0.09 * (j - (len(curves) - 1) / 2), ys[:, 0],
+                        yerr=[ys[:, 0] - ys[:, 1], ys[:, 2] - ys[:, 0]], color=color[label], marker=mk,
+                        ms=7 if mk == "s" else 5, mfc="none" if mk == "s" else color[label], ls="none", elinewidth=1.2,
+                        capsize=3, label=label)
         ax.set_xticks(range(len(levels[env])))
         ax.set_xticklabels(levels[env], fontsize=7, rotation=15)
         ax.set_title(title, fontsize=9)
@@ -1070,6 +1080,7 @@ def _answer(groups: dict[tuple, list[dict]]) -> str:
     true-model controllers and those that used at most that many samples), with its interval and the runner-up."""
     stats = {k: _stats(v) for k, v in groups.items()}
     lines = []
+    read: list[tuple[list[float], list[float], bool]] = []  # per cell with a runner-up: both arms, "ahead of"?
     for env in sorted({k[0] for k in stats}):
         budgets = sorted({k[4] for k in stats if k[0] == env and k[4] > 0})
         levels = [lv for lv in _level_order(env) if any(k[0] == env and k[3] == lv for k in stats)]
@@ -1096,11 +1107,28 @@ def _answer(groups: dict[tuple, list[dict]]) -> str:
                 if len(ranked) > 1:
                     m2, (n2, s2) = ranked[1]
                     tie = s2["hi"] >= s1["lo"]
+                    if s1["n"] > 1 and s2["n"] > 1:
+                        read.append((s1["values"], s2["values"], not tie))
                     text += (f"; {'tie with' if tie else 'ahead of'} {m2} {s2['iqm']:.1f} "
                              f"[{s2['lo']:.1f}, {s2['hi']:.1f}]")
                 cells.append(text)
             lines.append(f"| {lv} | " + " | ".join(cells) + " |")
         lines.append("")
+    if read:
+        from mpc_bridge.metrics import overlap_false_positive_rate
+
+        rates: dict[tuple[int, int], list[float]] = {}
+        for x, y, _ in read:
+            rates.setdefault((len(x), len(y)), []).append(overlap_false_positive_rate(x, y))
+        parts = [f"{100 * float(np.mean(v)):.1f}% at {a}/{b} seeds ({len(v)} cells)"
+                 for (a, b), v in sorted(rates.items())]
+        lines += [f"Chance: with no difference at all, 'ahead of' (the two 95% intervals disjoint) reads in "
+                  f"{'; '.join(parts)}, simulated on each cell's two per-seed value sets permuted between them (1000 "
+                  "draws, `mpc_bridge.metrics.overlap_false_positive_rate`; with 3 seeds an interval is the seeds' "
+                  "range, so by hand 2 of the 20 orderings, 10%). Among these "
+                  f"{len(read)} cells that predicts {sum(sum(v) for v in rates.values()):.1f} chance 'ahead of' "
+                  f"readings (more: the winner of a cell is the best of several); {sum(r[2] for r in read)} read "
+                  "'ahead of'.", ""]
     return "\n".join(lines)
 
 

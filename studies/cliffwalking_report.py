@@ -8,6 +8,9 @@ Figures (tidy CSV ``fig4a_curves.csv`` / ``first_hold.csv`` behind each):
 - ``first_hold.csv``: first hold (headline) per method, median and the seeds' range (the runner draws it as
   points with ranges in ``CliffWalking-v1_first_hold.png``).
 
+``fig4a.png`` replaces the runner's generic curve figure (``CliffWalking-v1.png``, removed): a reader needs the
+paper's questions one per panel, not 17 methods grouped by baseline.
+
 Claims (the paper's text on Fig. 4a), each read on first hold with :func:`mpc_bridge.metrics.probability_of_improvement`
 (rliable, 95% stratified bootstrap) of the score ``-first_hold`` (a run that never holds scores ``-(episodes + 1)``,
 later than any run that holds; ties count one half) and :func:`mpc_bridge.metrics.verdict` against 0.5.
@@ -116,8 +119,8 @@ def claim_rows(rows: Sequence[dict[str, Any]], claims: Sequence[tuple[str, str, 
     -------
     list of dict
         ``claim``, ``method``, ``baseline``, ``method_hold`` / ``baseline_hold`` (:func:`seed_summary`), ``p``,
-        ``low``, ``high``, ``verdict``; a claim whose method or baseline has no done run gets verdict
-        ``"not run"``.
+        ``low``, ``high``, ``verdict``, ``scores`` (the two arms' per-seed scores); a claim whose method or
+        baseline has no done run gets verdict ``"not run"``.
     """
     holds = hold_by_run(rows)
     never = 1.0 + max((int(r["episode"]) for r in rows), default=0)
@@ -127,10 +130,11 @@ def claim_rows(rows: Sequence[dict[str, Any]], claims: Sequence[tuple[str, str, 
         if method not in holds or base not in holds:
             out.append({**row, "verdict": "not run"})
             continue
-        p, lo, hi = probability_of_improvement(_scores(holds[method], never), _scores(holds[base], never), reps=reps)
+        x, y = _scores(holds[method], never), _scores(holds[base], never)
+        p, lo, hi = probability_of_improvement(x, y, reps=reps)
         out.append({**row, "method_hold": seed_summary(list(holds[method].values())),
                     "baseline_hold": seed_summary(list(holds[base].values())), "p": p, "low": lo, "high": hi,
-                    "verdict": verdict(lo, hi, 0.5)})
+                    "verdict": verdict(lo, hi, 0.5), "scores": (x, y)})
     return out
 
 
@@ -141,15 +145,21 @@ def _fmt_hold(s: dict[str, Any]) -> str:
 
 
 def _claims_markdown(title: str, table: list[dict[str, Any]]) -> list[str]:
+    from studies.report import chance_note, seeds_cell
+
     lines = [f"## {title}", "", "| claim | method: first hold median [range] | baseline | baseline: first hold "
-             "| P(method holds earlier) [95% CI] | verdict |", "|---|---|---|---|---|---|"]
+             "| P(method holds earlier) [95% CI] | verdict | seeds to settle |", "|---|---|---|---|---|---|---|"]
     for c in table:
         if c["verdict"] == "not run":
-            lines.append(f"| {c['claim']} | {c['method']}: not run | {c['baseline']} | — | — | not run |")
+            lines.append(f"| {c['claim']} | {c['method']}: not run | {c['baseline']} | — | — | not run | — |")
             continue
+        need = seeds_cell(*c["scores"], c["verdict"] != "inconclusive") or "—"
         lines.append(f"| {c['claim']} | {c['method']}: {_fmt_hold(c['method_hold'])} | {c['baseline']} "
                      f"| {_fmt_hold(c['baseline_hold'])} | {c['p']:.2f} [{c['low']:.2f}, {c['high']:.2f}] "
-                     f"| **{c['verdict']}** |")
+                     f"| **{c['verdict']}** | {need} |")
+    tested = [(*c["scores"], (c["p"], c["low"], c["high"])) for c in table if c["verdict"] != "not run"]
+    if tested:
+        lines += ["", chance_note(tested, "claims")]
     return lines
 
 
@@ -266,6 +276,9 @@ def report(rows: list[dict[str, Any]], *rest: Any) -> str:
     if not rows:
         return ""
     _plot_curves(rows, folder)
+    # fig4a.png is this study's learning-curve figure (6 questions, at most 5 curves each): the runner's generic
+    # one (17 methods grouped by baseline, n-step TD lumped "for reference" against Dyna-Q) would repeat it worse
+    (folder / "CliffWalking-v1.png").unlink(missing_ok=True)
     _hold_table(rows, folder)
     lines = ["## Verdicts per paper claim (first hold, the headline)", "",
              "P = P(method's first hold is earlier than the baseline's) over seeds, from rliable with a 95% "

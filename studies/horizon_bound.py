@@ -32,9 +32,10 @@ from typing import Any
 
 import numpy as np
 
+from mpc_bridge.metrics import verdict
 from studies.jobs import job_kind, register_job
 from studies.paper_deep import UAV_GATE_FIX
-from studies.report import run_gate_never_opened
+from studies.report import chance_note, run_gate_never_opened, seeds_cell
 from studies.spec import REPORT_SEED_MIN, RunSpec, Study, register_study
 
 __all__ = ["STUDY", "build", "FULL", "QUICK", "HORIZONS", "BOUND_COLUMNS", "TABULAR_KIND", "bound_table",
@@ -282,6 +283,8 @@ def bound_table(runs: list[dict[str, Any]], points: list[dict[str, Any]]) -> tup
             share_cp = np.bincount([int(np.argmin(b)) for _, b in per], minlength=len(HORIZONS)) / len(per)
             d.update(gamma=gamma, median=med, quartiles=q, C=c, C_prime=cp, C_norm=_norm(c), C_prime_norm=_norm(cp),
                      C_band=np.percentile(nc, [25, 75], axis=0), C_prime_band=np.percentile(ncp, [25, 75], axis=0),
+                     C_raw_band=np.percentile([a for a, _ in per], [25, 75], axis=0),
+                     C_prime_raw_band=np.percentile([b for _, b in per], [25, 75], axis=0),
                      argmin_C=HORIZONS[int(np.argmin(c))], argmin_C_prime=HORIZONS[int(np.argmin(cp))],
                      share_C=share_c, share_C_prime=share_cp)
         labels = [n for n in (*HORIZONS, "auto") if any(r["horizon"] == n for r in done)]
@@ -303,6 +306,7 @@ def bound_table(runs: list[dict[str, Any]], points: list[dict[str, Any]]) -> tup
             star = str(PAPER_N_STAR.get(env, ""))
             if star in auc and star != order[0]:
                 d["p_best_vs_star"] = probability_of_improvement(auc[order[0]], auc[star])
+                d["star"] = star
         fh = {k: v for k, v in holds.items() if k != "auto" and np.isfinite(v["median"])}
         d["best_hold"] = min(fh, key=lambda k: fh[k]["median"]) if fh else None
         walls = {str(n): float(np.median([_wall(r["folder"]) for r in done if r["horizon"] == n])) for n in labels}
@@ -353,17 +357,22 @@ def _plot(env: str, d: dict[str, Any], path: Path) -> None:
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     ns = np.asarray(HORIZONS)
     ax = axes[0]
-    if "C" in d:
-        for key, band, label, colour in (("C_norm", "C_band", "equ15 as printed C(N)", "C0"),
-                                         ("C_prime_norm", "C_prime_band", "Thm 4.3 form C'(N)", "C3")):
-            ax.plot(ns, d[key], "o-", color=colour, label=label)
+    if "C" in d:  # magnitudes on a log axis (scaled to [0, 1] each, unlike bounds had looked alike)
+        for key, band, label, colour in (("C", "C_raw_band", "equ15 as printed C(N)", "C0"),
+                                         ("C_prime", "C_prime_raw_band", "Thm 4.3 form C'(N)", "C3")):
+            values = np.asarray(d[key], dtype=float)
+            best = int(np.argmin(values))
+            ax.plot(ns, values, "o-", color=colour, label=f"{label}: argmin N = {ns[best]}")
             ax.fill_between(ns, d[band][0], d[band][1], color=colour, alpha=0.2)
-        ax.set_title(f"bounds at the median proxies\n(band: IQR over {d['points']} proxy points)", fontsize=9)
+            ax.plot([ns[best]], [values[best]], marker="*", ms=14, color=colour, mec="k", ls="")
+        ax.set_yscale("log")
+        ax.set_title(f"bounds at the median proxies (star: argmin)\n(band: IQR over {d['points']} proxy points)",
+                     fontsize=9)
     else:
         ax.set_title("no proxy points", fontsize=9)
     ax.set_xlabel("N")
-    ax.set_ylabel("bound, normalised to [0, 1] over N")
-    ax.legend(fontsize=8)
+    ax.set_ylabel("bound on the return gap (r_max = 1, log scale)")
+    ax.legend(fontsize=7)
     labels = [k for k in [*(str(n) for n in HORIZONS), "auto"] if k in d["auc"]]
     xs = [max(HORIZONS) + 1.5 if k == "auto" else float(k) for k in labels]
     ax = axes[1]
@@ -413,14 +422,34 @@ def _plot(env: str, d: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def _settle(x: np.ndarray, y: np.ndarray, v: str) -> str:
+    """``", seeds to settle: ..."`` for an inconclusive comparison (:func:`studies.report.seeds_cell`), else ``""``."""
+    cell = seeds_cell(x, y, v != "inconclusive")
+    return f", seeds to settle: {cell}" if cell else ""
+
+
+def _comparisons(digest: Mapping[str, Mapping[str, Any]]) -> list[tuple[np.ndarray, np.ndarray, Any]]:
+    """Every P(improvement) the summary reads a verdict on: best vs runner-up, auto vs best, best vs the paper's N*."""
+    out = []
+    for d in digest.values():
+        if _all_shut(d) or d.get("best_auc") is None:
+            continue
+        best = d["best_auc"]
+        if "p_best_vs_next" in d:
+            out.append((d["auc"][best], d["auc"][d["p_best_vs_next"][0]], d["p_best_vs_next"][1]))
+        if "p_auto_vs_best" in d:
+            out.append((d["auc"]["auto"], d["auc"][best], d["p_auto_vs_best"]))
+        if "p_best_vs_star" in d:
+            out.append((d["auc"][best], d["auc"][d["star"]], d["p_best_vs_star"]))
+    return out
+
+
 def _all_shut(d: Mapping[str, Any]) -> bool:
     """Whether every done run of an env kept its model gate shut (N then changes nothing)."""
     return bool(d.get("runs")) and d.get("gate_shut", 0) == d["runs"]
 
 
 def _verdicts(env: str, d: dict[str, Any]) -> list[str]:
-    from mpc_bridge.metrics import verdict
-
     star = PAPER_N_STAR.get(env)
     if star is None:
         return ["- paper claim: none (the paper states no N* for this env)"]
@@ -443,7 +472,7 @@ def _verdicts(env: str, d: dict[str, Any]) -> list[str]:
             v = verdict(lo, hi, 0.5)
             word = {"agrees": "disagrees", "disagrees": "agrees", "inconclusive": "inconclusive"}[v]
             out.append(f"- paper claim 'N* = {star} learns best' (AUC): **{word}** (P(N={best} > N={star}) = {p:.2f} "
-                       f"[{lo:.2f}, {hi:.2f}])")
+                       f"[{lo:.2f}, {hi:.2f}]{_settle(d['auc'][best], d['auc'][str(star)], v)})")
     return out
 
 
@@ -478,11 +507,11 @@ def _env_text(env: str, d: dict[str, Any]) -> str:
         text = f"- measured best N by AUC (IQM): **N = {d['best_auc']}**, {_num(m, 4)} [{_num(lo, 4)}, {_num(hi, 4)}]"
         if "p_best_vs_next" in d:
             nxt, (p, plo, phi) = d["p_best_vs_next"]
-            from mpc_bridge.metrics import verdict
-
+            v = verdict(plo, phi, 0.5)
             beats = {"agrees": "beats the runner-up", "inconclusive": "inconclusive against the runner-up",
-                     "disagrees": "does not beat the runner-up"}[verdict(plo, phi, 0.5)]
-            text += f"; P(N={d['best_auc']} > N={nxt}) = {p:.2f} [{plo:.2f}, {phi:.2f}] ({beats})"
+                     "disagrees": "does not beat the runner-up"}[v]
+            text += f"; P(N={d['best_auc']} > N={nxt}) = {p:.2f} [{plo:.2f}, {phi:.2f}] ({beats}"
+            text += _settle(d["auc"][d["best_auc"]], d["auc"][nxt], v) + ")"
         lines.append(text)
     bh = d.get("best_hold")
     if _all_shut(d):
@@ -512,6 +541,8 @@ def _env_text(env: str, d: dict[str, Any]) -> str:
         if "p_auto_vs_best" in d and not _all_shut(d):
             p, plo, phi = d["p_auto_vs_best"]
             text += f"; P(auto > best fixed N={d['best_auc']}) = {p:.2f} [{plo:.2f}, {phi:.2f}]"
+            v = verdict(plo, phi, 0.5)
+            text += f" ({v}{_settle(d['auc']['auto'], d['auc'][d['best_auc']], v)})"
         fixed_walls = [w for k, w in d["wall"].items() if k != "auto" and math.isfinite(w)]
         if fixed_walls and math.isfinite(d["wall"].get("auto", math.nan)):
             # the like-for-like cost: auto against the fixed N it chose most often (a median over every fixed N
@@ -567,6 +598,9 @@ def report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder: Path)
     for env, d in digest.items():
         _plot(env, d, folder / f"bound_{env.replace('/', '_')}.png")
         parts.append(_env_text(env, d))
+    note = chance_note(_comparisons(digest), "comparisons")
+    if note:
+        parts += ["### Chance and power", "", note, ""]
     pending = sorted({r["env"] for r in runs if r.get("status") != "done"})
     if pending:
         n = sum(r.get("status") != "done" for r in runs)

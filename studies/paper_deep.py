@@ -662,7 +662,8 @@ def _threshold_table(runs: Sequence[Mapping[str, Any]], x: str) -> str:
 
     unit = "steps" if x == "step" else "episodes"
     lines = [f"| env | method | buffer | runs | first hold ({unit}): median [min, max] | never held | "
-             "first reach: median [min, max] | never reached |", "|---|---|---|---|---|---|---|---|"]
+             "reached at the end (not held) | first reach: median [min, max] | never reached |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for (env, method), rs in _by_env_method(runs).items():
         h = seed_summary([_f(r.get("first_hold")) for r in rs])
         q = seed_summary([_f(r.get("first_reach")) for r in rs])
@@ -673,8 +674,9 @@ def _threshold_table(runs: Sequence[Mapping[str, Any]], x: str) -> str:
             rng = "" if math.isnan(s["min"]) else f" [{_fmt(s['min'], 4)}, {_fmt(s['max'], 4)}]"
             return _fmt(s["median"], 4) + rng
 
+        at_end = sum(_f(r.get("reached_end")) == 1.0 for r in rs)
         lines.append(f"| {env} | {method} | {_fmt(rs[0].get('buffer_size'))} | {len(rs)} | {cell(h)} | "
-                     f"{h['n_never']}/{h['n']} | {cell(q)} | {q['n_never']}/{q['n']} |")
+                     f"{h['n_never']}/{h['n']} | {at_end}/{h['n']} | {cell(q)} | {q['n_never']}/{q['n']} |")
     return "\n".join(lines) + "\n"
 
 
@@ -772,28 +774,30 @@ def _auc_by_method(runs: Sequence[Mapping[str, Any]], env: str | None = None) ->
 def _verdicts(runs: Sequence[Mapping[str, Any]], claims: Sequence[Claim], score: dict[str, np.ndarray],
               what: str) -> str:
     from mpc_bridge.metrics import probability_of_improvement, verdict
+    from studies.report import chance_note, seeds_cell
 
-    lines = [f"| claim | P({what} of x > y) [95% CI] | runs x / y | verdict |", "|---|---|---|---|"]
-    n = tested = 0
+    lines = [f"| claim | P({what} of x > y) [95% CI] | runs x / y | verdict | seeds to settle |",
+             "|---|---|---|---|---|"]
+    n = 0
+    tested: list[tuple[np.ndarray, np.ndarray, tuple[float, float, float]]] = []
     for c in claims:
         if c.x not in score or c.y not in score:
             continue
         n += 1
         if min(score[c.x].size, score[c.y].size) < MIN_VERDICT_RUNS:
             lines.append(f"| {c.text} | — | {score[c.x].size} / {score[c.y].size} | too few runs for a verdict "
-                         f"(needs {MIN_VERDICT_RUNS} a side) |")
+                         f"(needs {MIN_VERDICT_RUNS} a side) | — |")
             continue
-        tested += 1
         p = probability_of_improvement(score[c.x], score[c.y])
+        tested.append((score[c.x], score[c.y], p))
         v = verdict(p[1], p[2], 0.5, greater=c.greater)
+        need = seeds_cell(score[c.x], score[c.y], v != "inconclusive") or "—"
         lines.append(f"| {c.text} | {p[0]:.2f} [{p[1]:.2f}, {p[2]:.2f}] | {score[c.x].size} / {score[c.y].size} | "
-                     f"{v} |")
+                     f"{v} | {need} |")
     if not n:
         return "_no claim has finished runs on both sides yet_\n"
-    if tested > 1:  # many intervals at 95%: some land off 0.5 by chance alone
-        lines += ["", f"{tested} claims tested, each at 95%: if none held, about {0.05 * tested:.1f} of them would "
-                  "still read agrees or disagrees by chance (more: bootstrap intervals on a few seeds run narrow), "
-                  "so a lone agreement is a lead, not a confirmation."]
+    if tested:  # many intervals at 95%: some land off 0.5 by chance alone, and more on few seeds
+        lines += ["", chance_note(tested, "claims") + " A lone agreement is a lead, not a confirmation."]
     return "\n".join(lines) + "\n"
 
 
@@ -925,9 +929,10 @@ def _uav_threshold(result_rows: Sequence[Mapping[str, Any]], bar: float) -> str:
 
     lines = [f"Steps to the bar's return on the training evaluation (10 training resets, against {bar:.4g}); the "
              "episode counts of the same points in the last column:", "",
-             "| method | runs | first hold (env steps): median [min, max] | never held | first reach (env steps): "
-             "median [min, max] | never reached | first hold (episodes): median [min, max] |",
-             "|---|---|---|---|---|---|---|"]
+             "| method | runs | first hold (env steps): median [min, max] | never held | reached at the end (not held) "
+             "| first reach (env steps): median [min, max] | never reached "
+             "| first hold (episodes): median [min, max] |",
+             "|---|---|---|---|---|---|---|---|"]
     for method, by_seed in _uav_curves(result_rows).items():
         ms = [curve_metrics(c[:, 0], c[:, 2], bar) for c in by_seed.values()]
         me = [curve_metrics(c[:, 1], c[:, 2], bar) for c in by_seed.values()]
@@ -939,7 +944,8 @@ def _uav_threshold(result_rows: Sequence[Mapping[str, Any]], bar: float) -> str:
             return _fmt(d["median"], 4) + ("" if math.isnan(d["min"]) else f" [{_fmt(d['min'], 4)}, "
                                                                           f"{_fmt(d['max'], 4)}]")
 
-        lines.append(f"| {method} | {len(ms)} | {cell(h)} | {h['n_never']}/{h['n']} | {cell(q)} | "
+        at_end = sum(m["reached_end"] == 1.0 for m in ms)
+        lines.append(f"| {method} | {len(ms)} | {cell(h)} | {h['n_never']}/{h['n']} | {at_end}/{h['n']} | {cell(q)} | "
                      f"{q['n_never']}/{q['n']} | {cell(he)} |")
     return "\n".join(lines) + "\n"
 

@@ -100,6 +100,7 @@ def parity_report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder
     import numpy as np
 
     from mpc_bridge.metrics import iqm_interval, probability_of_improvement
+    from studies.report import chance_note, seeds_cell
 
     auc: dict[tuple[str, str], list[float]] = {}
     for r in runs:
@@ -109,6 +110,7 @@ def parity_report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder
              "| env | method | seeds | IQM AUC fp32 [95% CI] | IQM AUC bf16 [95% CI] | P(bf16 > fp32) [95% CI] "
              "| verdict |", "|---|---|---|---|---|---|---|"]
     found = False
+    tested = []
     for (env, method), values in auc.items():
         if not method.endswith(" bf16") or (env, method[:-5] + " fp32") not in auc:
             continue
@@ -117,6 +119,7 @@ def parity_report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder
         iqm = iqm_interval({"bf16": x, "fp32": y})
         p, lo, hi = probability_of_improvement(x, y)
         verdict = "parity" if lo <= 0.5 <= hi else ("bf16 better" if lo > 0.5 else "bf16 worse")
+        tested.append((x, y, (p, lo, hi)))
         cell = "{:.4g} [{:.4g}, {:.4g}]"
         lines.append(f"| {env} | {method[:-5]} | {len(x)} / {len(y)} | {cell.format(*iqm['fp32'])} | "
                      f"{cell.format(*iqm['bf16'])} | {p:.2f} [{lo:.2f}, {hi:.2f}] | {verdict} |")
@@ -124,7 +127,10 @@ def parity_report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder
     if not found:
         return None
     lines += ["", "'parity': the interval of P(bf16 > fp32) contains 0.5. bf16-mixed may become the default only "
-              "where every row says parity."]
+              "where every row says parity. Parity is no proof of equality: the seeds a side at which each row's "
+              "observed difference would separate with 80% power, " + "; ".join(
+                  f"{seeds_cell(x, y, False)}" for x, y, _ in tested) + " (row order).", "",
+              chance_note(tested, "rows")]
     return "\n".join(lines)
 
 

@@ -18,17 +18,29 @@ from typing import Any
 import numpy as np
 
 from mpc_bridge.io import atomic_write, atomic_write_text, read_csv, write_csv
-from mpc_bridge.metrics import curve_metrics, iqm_interval, probability_of_improvement, seed_summary, verdict
+from mpc_bridge.metrics import (
+    common_grid_aucs,
+    curve_metrics,
+    excludes_half,
+    false_positive_rate,
+    iqm_interval,
+    probability_of_improvement,
+    seed_summary,
+    seeds_needed,
+    verdict,
+)
 from studies.spec import REPORT_SEED_MIN, Study
 from studies.store import RunStore, StoredRun
 
 __all__ = ["gather", "write_report", "gate_never_opened", "run_gate_never_opened", "summary_rows", "run_metrics",
-           "RESULT_COLUMNS", "RUN_COLUMNS", "GROUP", "panels", "baseline_of", "format_number", "aligned_curves"]
+           "RESULT_COLUMNS", "RUN_COLUMNS", "GROUP", "panels", "baseline_of", "format_number", "aligned_curves",
+           "common_grid_auc", "chance_note", "seeds_cell", "HOLD_RULE"]
 
 TAGS = ("env", "method", "horizon", "model", "buffer_size", "seed")
 RESULT_COLUMNS = ("study", *TAGS, "step", "episode", "eval_return", "eval_return_std")
 """Columns of ``results.csv``: one row per (done run, evaluation point)."""
-RUN_COLUMNS = ("study", *TAGS, "status", "threshold", "first_hold", "first_reach", "auc", "final", "folder", "error")
+RUN_COLUMNS = ("study", *TAGS, "status", "threshold", "first_hold", "reached_end", "first_reach", "auc", "final",
+               "folder", "error")
 """Columns of ``runs.csv``: one row per run of the study, done or not (the metrics of done runs only)."""
 GROUP = ("env", "method", "horizon", "model", "buffer_size")
 """The tags that make a configuration; its seeds are its runs."""
@@ -158,6 +170,112 @@ def run_metrics(points: Sequence[dict], threshold: float | None, x: str) -> dict
     return curve_metrics([p[x] for p in points], [p["eval_return"] for p in points], threshold)
 
 
+HOLD_RULE = ("First hold (headline): the first evaluation after which every later one stays at or above the env's "
+             "threshold (`mpc_bridge.envs.registry`), over at least the run's last 3 evaluations or 10% of them, "
+             "whichever is more (`mpc_bridge.metrics.hold_span`); a run above the threshold for a shorter final "
+             "stretch (e.g. at its last evaluation alone) is 'reached at the end', counted apart and never a hold; "
+             "never = no hold within the run")
+"""The first-hold rule in words, as every summary states it (one place)."""
+
+
+def common_grid_auc(runs: list[dict]) -> dict[str, str]:
+    """Replace each done run's ``auc`` by its area on the common env-step grid of its env's runs (SPEC 8).
+
+    The done runs of one env budgeted in episodes (they end at different env steps) are compared with one another
+    (the table's rows, the claims), so they share one grid (:func:`mpc_bridge.metrics.common_grid`): their own
+    when they all evaluated at the same steps (the AUC is then unchanged), else from the latest first evaluation
+    to the shortest run's end. Runs budgeted in steps evaluate at the same steps at one budget and keep their
+    area (different step budgets are different experiments), as do runs evaluated once (reference controllers).
+    The runs need their metrics under ``"_m"`` (:func:`run_metrics`).
+
+    Parameters
+    ----------
+    runs : list of dict
+        Status rows from :func:`gather`, modified in place.
+
+    Returns
+    -------
+    dict
+        ``env -> a line naming its grid`` for the envs whose runs evaluated at different steps.
+    """
+    notes = {}
+    for env in sorted({str(r["env"]) for r in runs if r["status"] == "done"}):
+        done = [r for r in runs if r["status"] == "done" and str(r["env"]) == env and len(r["_points"]) > 1
+                and _budget(r).endswith("episodes")]
+        if not done:
+            continue
+        curves = [([p["step"] for p in r["_points"]], [p["eval_return"] for p in r["_points"]]) for r in done]
+        try:
+            aucs, grid = common_grid_aucs(curves)
+        except ValueError as exc:  # no step range shared: each run keeps its own area, and the summary says so
+            notes[env] = f"{env}: the episode-budgeted runs share no step range ({exc}): each AUC over its own run."
+            continue
+        for r, a in zip(done, aucs):
+            r["_m"]["auc"] = a
+        ends = [max(s) for s, _ in curves]
+        if min(ends) != max(ends) or any(len(s) != len(grid) for s, _ in curves):
+            notes[env] = (f"{env}: runs end at {format_number(float(min(ends)))} to {format_number(float(max(ends)))} "
+                          f"env steps; every AUC is on the common grid {format_number(float(grid[0]))} to "
+                          f"{format_number(float(grid[-1]))} steps ({len(grid)} evenly spaced points, each run's "
+                          "curve linearly interpolated).")
+    return notes
+
+
+def seeds_cell(x: Any, y: Any, settled: bool) -> str:
+    """The seeds a side an inconclusive comparison would need (:func:`mpc_bridge.metrics.seeds_needed`, 80%
+    power), as a table cell: ``""`` when settled, ``"null at any budget"`` when the observed effect is nil or
+    needs more than the largest count tried.
+
+    Parameters
+    ----------
+    x, y : array_like
+        The two arms' per-seed values.
+    settled : bool
+        Whether the verdict is settled (agrees or disagrees).
+    """
+    if settled:
+        return ""
+    n = seeds_needed(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+    return "null at any budget" if math.isinf(n) else f"{format_number(n)} a side"
+
+
+def chance_note(comparisons: Sequence[tuple[Any, Any, Sequence[float]]], what: str = "claims") -> str:
+    """What chance alone reads in a table's verdicts (SPEC 8): the false-positive rate of the interval rule at
+    each comparison's seed counts (:func:`mpc_bridge.metrics.false_positive_rate`), the number of chance verdicts
+    that predicts among them, and how many verdicts the table reads.
+
+    Parameters
+    ----------
+    comparisons : sequence of (x, y, (p, low, high))
+        Per comparison the table gives a verdict on: the two arms' per-seed values and the P(X > Y) interval read.
+    what : str, default "claims"
+        What the table calls them.
+
+    Returns
+    -------
+    str
+        One paragraph (empty when there is no comparison).
+    """
+    if not comparisons:
+        return ""
+    rates: dict[tuple[int, int], list[float]] = {}
+    found = 0
+    for x, y, p in comparisons:
+        a, b = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+        rates.setdefault((a.size, b.size), []).append(false_positive_rate(a, b))
+        found += excludes_half(p[1], p[2])
+    expected = sum(sum(v) for v in rates.values())
+    parts = [f"{100 * float(np.mean(v)):.1f}% at {nx}/{ny} seeds ({len(v)} {what})" for (nx, ny), v in
+             sorted(rates.items())]
+    return (f"Chance: with no difference at all, the rule (95% interval of P off 0.5) reads agrees or disagrees in "
+            f"{'; '.join(parts)}, simulated on each comparison's own per-seed values permuted between its arms "
+            f"(1000 draws, the rule's 2000-replicate bootstrap; `mpc_bridge.metrics.false_positive_rate`). Among "
+            f"these {len(comparisons)} {what} that predicts {expected:.1f} chance verdicts; {found} read a "
+            "difference. 'Seeds to settle' (inconclusive ones): the seeds a side at which the observed per-seed "
+            "values, resampled, would separate with 80% power (`mpc_bridge.metrics.seeds_needed`); 'null at any "
+            "budget': the observed effect is nil or needs more than 1000.")
+
+
 def _key(r: dict) -> tuple:
     return tuple(r[k] for k in GROUP)
 
@@ -192,6 +310,7 @@ def summary_rows(runs: list[dict], x: str = "step", baselines: dict[str, str] | 
         row: dict[str, Any] = dict(zip(GROUP, key))
         row.update(seeds=len(rs), threshold=rs[0]["threshold"],
                    hold=seed_summary([r["_m"]["first_hold"] for r in rs]),
+                   at_end=int(sum(r["_m"].get("reached_end") == 1.0 for r in rs)),
                    reach=seed_summary([r["_m"]["first_reach"] for r in rs]),
                    auc_iqm=iqm[str(key)], final_median=float(np.median([r["_m"]["final"] for r in rs])))
         bkey = baseline_of(key, list(groups), baselines)
@@ -201,6 +320,9 @@ def summary_rows(runs: list[dict], x: str = "step", baselines: dict[str, str] | 
             row["baseline"] = bkey[1] + (f" buffer {bkey[4]}" if several and bkey[4] != "" else "")
             row["hold_ratio"] = row["hold"]["median"] / bhold if bhold and not math.isnan(bhold) else math.nan
             row["p_better"] = probability_of_improvement(aucs[key], aucs[bkey])
+            row["_pair"] = (aucs[key], aucs[bkey], row["p_better"])
+            settled = verdict(row["p_better"][1], row["p_better"][2], 0.5) != "inconclusive"
+            row["seeds_needed"] = seeds_cell(aucs[key], aucs[bkey], settled)
         table.append(row)
     return table
 
@@ -231,9 +353,10 @@ def _markdown(table: list[dict[str, Any]], x: str) -> str:
     unit = "steps" if x == "step" else "episodes"
     with_base = any("baseline" in r for r in table)
     cols = ["env", "method", "horizon", "model", "buffer", "seeds", f"first hold ({unit}): median [min, max]",
-            "never held", "first reach: median", "AUC: IQM [95% CI]", "final: median"]
+            "never held", "reached at the end", "first reach: median", "AUC: IQM [95% CI]", "final: median"]
     if with_base:
-        cols += ["baseline", "first hold / baseline's", "P(AUC > baseline) [95% CI]", "AUC better?"]
+        cols += ["baseline", "first hold / baseline's", "P(AUC > baseline) [95% CI]", "AUC better?",
+                 "seeds to settle"]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in table:
         h, q = r["hold"], r["reach"]
@@ -242,17 +365,19 @@ def _markdown(table: list[dict[str, Any]], x: str) -> str:
         cells = [r["env"], r["method"], format_number(r["horizon"]), format_number(r["model"]),
                  format_number(r["buffer_size"]) or "preset",
                  str(r["seeds"]), ("no threshold" if none else format_number(h["median"]) + rng),
-                 "" if none else f"{h['n_never']}/{h['n']}", "" if none else format_number(q["median"]),
+                 "" if none else f"{h['n_never']}/{h['n']}", "" if none else f"{r['at_end']}/{h['n']}",
+                 "" if none else format_number(q["median"]),
                  "{:.4g} [{:.4g}, {:.4g}]".format(*r["auc_iqm"]), format_number(r["final_median"])]
         if with_base:
             if "baseline" in r:
                 p = r["p_better"]
                 cells += [r["baseline"], "—" if math.isnan(r["hold_ratio"]) else f"{r['hold_ratio']:.2f}x",
-                          "{:.2f} [{:.2f}, {:.2f}]".format(*p), verdict(p[1], p[2], 0.5)]
+                          "{:.2f} [{:.2f}, {:.2f}]".format(*p), verdict(p[1], p[2], 0.5), r["seeds_needed"]]
             else:
-                cells += ["", "", "", ""]
+                cells += ["", "", "", "", ""]
         lines.append("| " + " | ".join(c if c != "" else "—" for c in cells) + " |")
-    return "\n".join(lines) + "\n"
+    pairs = [r["_pair"] for r in table if "_pair" in r]
+    return "\n".join(lines) + "\n" + (f"\n{chance_note(pairs, 'comparisons with a baseline')}\n" if pairs else "")
 
 
 def _labels(keys: list[tuple]) -> dict[tuple, str]:
@@ -577,8 +702,10 @@ def write_report(study: Study, entries: Sequence[StoredRun], store: RunStore, fo
     for r in runs:
         r["threshold"] = _threshold(r["env"])
         r["_m"] = run_metrics(r["_points"], r["threshold"], x) if r["status"] == "done" else {}
+    grids = common_grid_auc(runs)
     write_csv(folder / "results.csv", rows, RESULT_COLUMNS)
-    write_csv(folder / "runs.csv", [{k: (r["_m"].get(k, "") if k in ("first_hold", "first_reach", "auc", "final")
+    metric_cols = ("first_hold", "reached_end", "first_reach", "auc", "final")
+    write_csv(folder / "runs.csv", [{k: (r["_m"].get(k, "") if k in metric_cols
                                          else r.get(k, "")) for k in RUN_COLUMNS} for r in runs], RUN_COLUMNS)
     table = summary_rows(runs, x=x, baselines=dict(study.baselines))
     seeds = sorted({r["seed"] for r in runs if isinstance(r["seed"], int)})
@@ -592,12 +719,14 @@ def write_report(study: Study, entries: Sequence[StoredRun], store: RunStore, fo
     head += [f"Runs: {done} of {len(runs)} done; seeds {', '.join(map(str, seeds))}."
              + (f" Full preset: {study.cpu_hours}." if study.cpu_hours else ""), "",
              _machines(runs), "",
-             "First hold (headline): the first evaluation after which every later one stays at or above the env's "
-             "threshold (`mpc_bridge.envs.registry`); never = not within the run, and a median is never when at "
-             "least half never hold (with an even count the median then lies between a step and never); no "
-             "threshold: no hold or reach (—). AUC = mean evaluation return over the run; IQM and P(improvement) "
-             "with 95% stratified bootstrap intervals from rliable (`mpc_bridge.metrics`). 'AUC better?' reads P "
-             "against 0.5: agrees / disagrees / inconclusive.", ""]
+             HOLD_RULE + "; a median is never when at least half never hold (with an even count the median then "
+             "lies between a step and never); no threshold: no hold or reach (—). AUC = mean evaluation return over "
+             "the run, on one env-step grid for all runs of an env (runs budgeted in episodes end at different "
+             "steps: the grid then ends at the shortest run's end, see below); IQM and P(improvement) over seeds "
+             "(each run one value) with 95% stratified bootstrap intervals from rliable (`mpc_bridge.metrics`). "
+             "'AUC better?' reads P against 0.5: agrees / disagrees / inconclusive.", ""]
+    if grids:
+        head += ["AUC grids: " + " ".join(grids.values()), ""]
     text = "\n".join(head) + "\n" + _markdown(table, x)
     failed = {r["_run"].name: r["error"] for r in runs if r["status"] == "failed"}
     gate_closed = [r["_run"].name for r in runs if r["status"] == "done" and r["_run"].kind == "train"
@@ -614,8 +743,12 @@ def write_report(study: Study, entries: Sequence[StoredRun], store: RunStore, fo
                  + "".join(f"- {n}\n" for n in gate_closed))
     for env in sorted({r["env"] for r in runs if r["status"] == "done"}):
         _plot(runs, env, folder / f"{env.replace('/', '_')}.png", x, dict(study.baselines))
-        if _threshold(env) is not None:
-            _plot_hold(runs, env, folder / f"{env.replace('/', '_')}_first_hold.png", x)
+        hold_png = folder / f"{env.replace('/', '_')}_first_hold.png"
+        held = any(r["status"] == "done" and r["env"] == env and not math.isnan(r["_m"]["first_hold"]) for r in runs)
+        if _threshold(env) is not None and held:
+            _plot_hold(runs, env, hold_png, x)
+        elif hold_png.is_file():  # no run holds: a figure of "never" rows carries nothing (the table says it)
+            hold_png.unlink()
     if study.report is not None:
         public = [{**{k: v for k, v in r.items() if not k.startswith("_")}, **r["_m"]} for r in runs]
         extra = study.report(rows, public, folder)

@@ -31,22 +31,23 @@ def test_spike_is_not_convergence():
     steps = [1, 2, 3, 4, 5, 6]
     returns = [10, 500, 120, 480, 490, 500]
     assert first_reach(steps, returns, 475) == 2
-    assert first_hold(steps, returns, 475) == 4
+    assert first_hold(steps, returns, 475) == 4  # the last 3 evaluations hold (SPEC 8's least span)
     m = curve_metrics(steps, returns, 475)
-    assert m == {"first_reach": 2.0, "first_hold": 4.0, "auc": pytest.approx(2100 / 6), "final": 500.0}
+    assert m == {"first_reach": 2.0, "first_hold": 4.0, "reached_end": 0.0, "auc": pytest.approx(2100 / 6),
+                 "final": 500.0}
 
 
 def test_never_is_nan_and_curves_are_sorted_first():
     assert math.isnan(NEVER)
     assert math.isnan(first_reach([1, 2], [0, 1], 5))
     assert math.isnan(first_hold([1, 2, 3], [9, 9, 1], 5))  # ends below: does not hold
-    assert math.isnan(first_hold([1, 2, 3], [9, math.nan, 9], 5)) is False
-    assert first_hold([1, 2, 3], [9, math.nan, 9], 5) == 3  # a failed (nan) evaluation counts as below
-    assert first_hold([3, 1, 2], [9, 0, 9], 5) == 2
-    assert first_hold([0, 10], [5, 5], 5) == 0  # at the threshold counts, from the first evaluation
+    assert first_hold([1, 2, 3], [9, math.nan, 9], 5, span=1) == 3  # a failed (nan) evaluation counts as below
+    assert math.isnan(first_hold([1, 2, 3], [9, math.nan, 9], 5))  # ... and one evaluation after it is no hold
+    assert first_hold([3, 1, 2, 4], [9, 0, 9, 9], 5) == 2
+    assert first_hold([0, 10, 20], [5, 5, 5], 5) == 0  # at the threshold counts, from the first evaluation
     assert math.isnan(area_under_curve([])) and math.isnan(final_return([]))
     m = curve_metrics([0, 1], [1.0, 3.0], None)
-    assert math.isnan(m["first_hold"]) and m["auc"] == 2.0 and m["final"] == 3.0
+    assert math.isnan(m["first_hold"]) and math.isnan(m["reached_end"]) and m["auc"] == 2.0 and m["final"] == 3.0
 
 
 def test_bad_input_names_the_argument():
@@ -163,24 +164,28 @@ def test_intervals_leave_the_global_numpy_generator_alone():
 
 
 def test_threshold_edge_cases_by_hand():
-    # reached only at the last evaluation: reach and hold are that step (SPEC 8: every later one, none, holds)
-    assert first_reach([0, 1, 2], [0, 0, 9], 5) == 2 and first_hold([0, 1, 2], [0, 0, 9], 5) == 2
-    # a single point, above / below / exactly at the threshold
-    assert first_hold([7], [5], 5) == 7 and first_reach([7], [5], 5) == 7
+    # reached only at the last evaluation: a reach, and "reached at the end", never a hold (SPEC 8)
+    assert first_reach([0, 1, 2], [0, 0, 9], 5) == 2 and math.isnan(first_hold([0, 1, 2], [0, 0, 9], 5))
+    assert first_hold([0, 1, 2], [0, 0, 9], 5, span=1) == 2  # the bare rule, without the least span
+    # a single point, above / below / exactly at the threshold: too short to hold
+    assert math.isnan(first_hold([7], [5], 5)) and first_reach([7], [5], 5) == 7
+    assert first_hold([7], [5], 5, span=1) == 7
     assert math.isnan(first_hold([7], [4.999], 5)) and math.isnan(first_reach([7], [4.999], 5))
     # an empty curve never gets there
     assert math.isnan(first_hold([], [], 5)) and math.isnan(first_reach([], [], 5))
     # unsorted x: the curve is read in x order (reach 1 then a dip at 2, held from 3)
-    assert first_reach([3, 1, 2, 4], [9, 9, 0, 9], 5) == 1 and first_hold([3, 1, 2, 4], [9, 9, 0, 9], 5) == 3
+    x, y = [3, 1, 2, 4, 5], [9, 9, 0, 9, 9]
+    assert first_reach(x, y, 5) == 1 and first_hold(x, y, 5) == 3
     # a nan return never reaches and breaks a hold; a nan step is refused
     assert math.isnan(first_reach([0, 1], [math.nan, math.nan], 5))
     with pytest.raises(ValueError, match="steps must be finite"):
         first_hold([0, math.nan], [9, 9], 5)
     # equal x (two evaluations within one episode on the episode axis): read in the order given, which is the
     # order of evaluation, so the hold starts at the later evaluation's episode count
-    assert first_hold([0, 3, 3, 5], [0, 0, 9, 9], 5) == 3
+    assert first_hold([0, 3, 3, 5, 6], [0, 0, 9, 9, 9], 5) == 3
     m = curve_metrics([4, 0, 2], [30.0, 10.0, 20.0], 25)
-    assert m == {"first_reach": 4.0, "first_hold": 4.0, "auc": 20.0, "final": 30.0}  # final is the last in x
+    # final is the last in x; above at that one alone: reached at the end
+    assert math.isnan(m.pop("first_hold")) and m == {"first_reach": 4.0, "reached_end": 1.0, "auc": 20.0, "final": 30.0}
 
 
 def test_seed_summary_median_is_never_from_half_never_with_an_even_count():

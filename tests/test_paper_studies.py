@@ -226,5 +226,9 @@ def test_verdicts_count_the_claims_tested_and_say_what_chance_gives():
     text = pd._verdicts([], claims, score, "AUC")
     assert "| a beats b | 1.00 [1.00, 1.00] | 3 / 3 | agrees |" in text
     assert "| b beats a | 0.00 [0.00, 0.00] | 3 / 3 | disagrees |" in text
-    assert "too few runs" in text and "2 claims tested" in text and "about 0.1 of them" in text
-    assert "claims tested" not in pd._verdicts([], claims[:1], score, "AUC")  # one claim: no chance line
+    from mpc_bridge.metrics import false_positive_rate
+
+    rate = false_positive_rate(score["a"], score["b"])  # 3 against 3, no ties: the rule's chance rate there
+    assert "too few runs" in text and f"{100 * rate:.1f}% at 3/3 seeds (2 claims)" in text
+    assert f"Among these 2 claims that predicts {2 * rate:.1f} chance verdicts; 2 read a difference" in text
+    assert "Chance" not in pd._verdicts([], claims[2:], score, "AUC")  # no claim tested: no chance line

@@ -24,14 +24,15 @@ ENV, NO_THRESHOLD = "CartPole-v1", "mpc_bridge/UAVObstacle-v0"
 STEPS = [0, 1000, 2000, 3000, 4000]
 EPISODES = [0, 40, 70, 90, 100]
 
-# (method, buffer, seed) -> (returns at STEPS, first reach, first hold, auc, final), by hand (threshold 475)
+# (method, buffer, seed) -> (returns at STEPS, first reach, first hold, auc, final), by hand (threshold 475; five
+# evaluations, so a hold spans at least the last 3 of them, SPEC 8)
 CURVES = {
-    ("base", "", 100): ([10, 200, 480, 300, 490], 2000, 4000, 1480 / 5, 490),  # holds at the last evaluation only
+    ("base", "", 100): ([10, 200, 480, 300, 490], 2000, None, 1480 / 5, 490),  # above at the last one only: at the end
     ("base", "", 101): ([10, 100, 200, 300, 400], None, None, 1010 / 5, 400),  # never
     ("base", "", 102): ([20, 480, 490, 500, 500], 1000, 1000, 1990 / 5, 500),
     ("mpc", "", 100): ([500, 500, 500, 500, 500], 0, 0, 500, 500),  # holds from the first evaluation
     ("mpc", "", 101): ([100, 475, 475, 476, 500], 1000, 1000, 2026 / 5, 500),  # ties at the threshold hold
-    ("mpc", "", 102): ([100, 480, 470, 480, 480], 1000, 3000, 2010 / 5, 480),  # a dip: reach before hold
+    ("mpc", "", 102): ([100, 480, 470, 480, 480], 1000, None, 2010 / 5, 480),  # a dip, then 2 above: at the end
     ("base", 5000, 100): ([400] * 5, None, None, 400, 400),
     ("base", 5000, 101): ([300] * 5, None, None, 300, 300),
     ("base", 5000, 102): ([450] * 5, None, None, 450, 450),
@@ -39,6 +40,8 @@ CURVES = {
     ("mpc", 5000, 101): ([420] * 5, None, None, 420, 420),
     ("mpc", 5000, 102): ([480] * 5, 0, 0, 480, 480),
 }
+AT_END = {("base", "", 100), ("mpc", "", 102)}
+"""The runs above the threshold at their end for fewer than 3 evaluations: reached at the end, not held."""
 
 
 def _tags(options):
@@ -165,6 +168,7 @@ def test_runs_csv_metrics_match_hand_computation(step_report):
         r = runs[(method, str(buffer), seed)]
         for col, want in (("first_reach", reach), ("first_hold", hold)):
             assert (math.isnan(float(r[col])) if want is None else float(r[col]) == want), (method, buffer, seed, col)
+        assert float(r["reached_end"]) == float((method, buffer, seed) in AT_END)
         assert float(r["auc"]) == pytest.approx(auc) == pytest.approx(np.mean(returns))
         assert float(r["final"]) == final and float(r["threshold"]) == 475.0
 
@@ -182,6 +186,7 @@ def test_summary_table_matches_hand_computation(step_report):
         rng = f" [{_g(min(got))}, {_g(max(got))}]" if got else ""
         assert row["first hold (steps): median [min, max]"] == _g(_median_never_last(holds)) + rng
         assert row["never held"] == f"{holds.count(None)}/3"
+        assert row["reached at the end"] == f"{sum(k[:2] == (method, buffer) for k in AT_END)}/3"
         assert row["first reach: median"] == _g(_median_never_last([c[1] for c in runs]))
         # IQM of three runs is their mean (scipy's 25% trimmed mean cuts none of three); its percentile
         # bootstrap interval on three runs is [min, max]: the all-lowest resample has probability 1/27 > 2.5%
@@ -193,7 +198,7 @@ def test_summary_table_matches_hand_computation(step_report):
     # mpc at the preset buffer against base at the preset buffer: every mpc AUC above every base one
     row = _row(table, ENV, "mpc", "preset")
     assert row["baseline"] == "base"
-    assert row["first hold / baseline's"] == f"{1000 / 4000:.2f}x"  # medians 1000 (0, 1000, 3000) / 4000
+    assert row["first hold / baseline's"] == "—"  # medians 1000 (0, 1000, never) / never (never, never, 1000)
     assert row["P(AUC > baseline) [95% CI]"] == "1.00 [1.00, 1.00]" and row["AUC better?"] == "agrees"
     # mpc at 5000 against base at 5000 (same buffer first), not base at the preset buffer (which gives 8/9)
     row = _row(table, ENV, "mpc", "5000")
@@ -206,6 +211,14 @@ def test_summary_table_matches_hand_computation(step_report):
                  .replace(",", "").split())
     assert p == pytest.approx(wins, abs=0.005) and 0.0 <= lo <= 0.23 and hi == 1.0  # see the exact law below
     assert row["AUC better?"] == "inconclusive"
+    from mpc_bridge.metrics import false_positive_rate, seeds_needed
+
+    assert row["seeds to settle"] == f"{seeds_needed(x, y):.0f} a side"  # 80% power at P 0.67: tens of seeds
+    assert _row(table, ENV, "mpc", "preset")["seeds to settle"] == "—"  # settled
+    summary = (folder / "summary.md").read_text()
+    rate = false_positive_rate(x, y)  # 3 against 3 without ties: every 3/3 comparison's rate
+    assert f"{100 * rate:.1f}% at 3/3 seeds (2 comparisons with a baseline)" in summary
+    assert f"predicts {2 * rate:.1f} chance verdicts; 1 read a difference" in summary
     # the exact bootstrap law of P over the 27 x 27 resamples: below 0.5 with probability 0.22, 1 with 0.14
     law = [np.mean([(a > b) + 0.5 * (a == b) for a, b in itertools.product(x[list(i)], y[list(j)])])
            for i in itertools.product(range(3), repeat=3) for j in itertools.product(range(3), repeat=3)]
@@ -227,9 +240,10 @@ def test_episode_axis_counts_episodes(tmp_path):
     folder, _, _ = _report(tmp_path, x_axis="episode", extra=False)
     table = _table((folder / "summary.md").read_text())
     ep = dict(zip(STEPS, EPISODES))
-    row = _row(table, ENV, "mpc", "preset")  # holds at steps 0, 1000, 3000 -> episodes 0, 40, 90
-    assert row["first hold (episodes): median [min, max]"] == f"{ep[1000]} [{ep[0]}, {ep[3000]}]"
-    assert row["first hold / baseline's"] == f"{ep[1000] / ep[4000]:.2f}x"
+    row = _row(table, ENV, "mpc", "preset")  # holds at steps 0, 1000, never -> episodes 0, 40, never
+    assert row["first hold (episodes): median [min, max]"] == f"{ep[1000]} [{ep[0]}, {ep[1000]}]"
+    row = _row(table, ENV, "mpc", "5000")  # holds at step 0 on one seed of three, its baseline's never
+    assert row["first hold (episodes): median [min, max]"] == f"never [{ep[0]}, {ep[0]}]"
 
 
 def test_development_seeds_are_marked_whatever_the_caller_says(tmp_path):
@@ -369,10 +383,16 @@ def test_first_hold_figure_puts_never_at_each_configurations_own_budget(tmp_path
     figs = _capture_figures(monkeypatch)
     write_report(Study("budgets", "two budgets", lambda q, n, f: specs), [store.entry(s) for s in specs], store,
                  tmp_path / "study")
+    assert len(figs) == 1 and not (tmp_path / "study" / f"{ENV}_first_hold.png").exists()  # all never: no figure
+    specs.append(RunSpec("fake-curve", {**_spec("ref", "", 100).options, "steps": 4000}))
+    _write(store, specs[-1], [500] * 5)  # holds from step 0: now the figure says something
+    figs.clear()
+    write_report(Study("budgets", "two budgets", lambda q, n, f: specs), [store.entry(s) for s in specs], store,
+                 tmp_path / "study")
     ax = figs[1].axes[0]  # the first-hold figure follows the curves
     never = [ln for ln in ax.get_lines() if ln.get_marker() == ">"]
     assert sorted(float(ln.get_xdata()[0]) for ln in never) == [2000.0, 4000.0]
-    assert [t.get_text() for t in ax.get_yticklabels()] == ["base [4000 steps]", "mpc [2000 steps]"]
+    assert [t.get_text() for t in ax.get_yticklabels()] == ["base [4000 steps]", "mpc [2000 steps]", "ref [4000 steps]"]
 
 
 def test_aligned_curves_hold_each_run_on_the_common_range():

@@ -18,8 +18,8 @@ def _line(label, seed, returns):
 
 
 def test_first_hold_and_reach_as_hand_computed():
-    lines = [_line("a", 100 + k, [10, 500, 100, 480, 490]) for k in range(3)]  # reach 1000, hold 3000
-    lines += [_line("b", 100 + k, [10, 20, 30, 40, 50]) for k in range(3)]  # never
+    lines = [_line("a", 100 + k, [10, 500, 100, 480, 490, 495]) for k in range(3)]  # reach 1000, hold 3000 (3 evals)
+    lines += [_line("b", 100 + k, [10, 20, 30, 40, 50, 60]) for k in range(3)]  # never
     text = rescore_curves.rescore(lines, {"CartPole-v1": "a"})
     row_a = next(r for r in text.splitlines() if r.startswith("| a |"))
     row_b = next(r for r in text.splitlines() if r.startswith("| b |"))

@@ -205,12 +205,14 @@ def test_a_relative_and_an_absolute_spelling_resume_the_same_run(tmp_path, monke
 
 
 def test_tabular_summary_uses_the_registry_threshold_and_the_metrics_module(tmp_path):
-    s = train(tab(tmp_path / "s", algo="dyna-q", horizon=None, episodes=80, overrides={"n_planning": 10}))
+    s = train(tab(tmp_path / "s", algo="dyna-q", horizon=None, episodes=120, overrides={"n_planning": 10}))
     evals = read_csv(tmp_path / "s" / "eval.csv")
     assert s["threshold"] == -13.0 and s["final_eval_return"] == -13.0
     hold = s["episodes_to_threshold"]
-    # independent truth: the episode from which every later greedy return is -13
-    later = [e for e in range(1, 81) if all(float(r["eval_return_mean"]) >= -13 for r in evals[e - 1:])]
+    # independent truth: the episode from which every later greedy return is -13, over at least the last 12
+    # evaluations (SPEC 8: a hold spans the last 3 evaluations or 10% of them, whichever is more)
+    later = [e for e in range(1, 121) if all(float(r["eval_return_mean"]) >= -13 for r in evals[e - 1:])
+             and 121 - e >= 12]
     assert hold == later[0]
     assert s["first_hold"] == float(evals[hold - 1]["step"])
     assert s["first_reach"] == float(next(r["step"] for r in evals if float(r["eval_return_mean"]) >= -13))

@@ -413,8 +413,9 @@ def test_greedy_evaluation_is_capped():
 
 
 def test_episodes_to_threshold_needs_the_threshold_to_hold():
-    assert episodes_to_threshold([-20, -13, -15, -13, -13]) == 4
-    assert episodes_to_threshold([-13, -13]) == 1
+    assert episodes_to_threshold([-20, -13, -15, -13, -13, -13]) == 4  # the last 3 hold (SPEC 8's least span)
+    assert episodes_to_threshold([-13, -13, -13]) == 1
+    assert episodes_to_threshold([-20, -13, -15, -13, -13]) is None  # 2 at the end: reached at the end, no hold
     assert episodes_to_threshold([-13, -20]) is None
     assert episodes_to_threshold([]) is None
 

@@ -85,8 +85,9 @@ def episodes_to_threshold(returns: Sequence[float], threshold: float = CLIFF_OPT
     -------
     int or None
         The 1-based episode ``e`` such that ``returns[e-1:]`` are all ``>= threshold`` (a lone spike does not
-        count), or ``None`` if the last return is below it (or there are none): :func:`mpc_bridge.metrics.first_hold`
-        over the episode numbers.
+        count) over at least SPEC 8's span (the last 3, or 10% of the returns), or ``None`` if the last return is
+        below it, the final stretch is shorter (reached at the end) or there are none:
+        :func:`mpc_bridge.metrics.first_hold` over the episode numbers.
     """
     values = np.asarray(returns, dtype=float)
     if values.ndim != 1:
