@@ -317,11 +317,21 @@ def breakdown(name: str, steps: int, rounds: int) -> list[str]:
     """
     perf = _clock[0]
     xs = closed_loop_states(name, steps)
+    empty = []
+    for _ in range(1000):  # the clock's own cost inside an interval (4 µs for the CPU clock on this VM), subtracted
+        t0 = perf()
+        empty.append(perf() - t0)
+    zero = float(np.median(empty)) * 1e6
     rows = ["| backend | piece | median µs |", "|---|---|---:|"]
     for solver in ("daqp", "osqp"):
         step, calls = [], {"update": _Timed(), "solve": _Timed()}
-        floor, rest, upd, sol = [], [], [], []
+        floor, rest, upd, sol, plain = [], [], [], [], []
         for _ in range(rounds):
+            mpc = make_mpc(name, solver)  # the step without instrumentation (the wrappers cost a few µs)
+            for x in xs:
+                t0 = perf()
+                mpc.control(x)
+                plain.append(perf() - t0)
             mpc = make_mpc(name, solver)
             be = mpc.backend
             if solver == "daqp":
@@ -350,14 +360,18 @@ def breakdown(name: str, steps: int, rounds: int) -> list[str]:
                 t0 = perf()
                 empty()
                 floor.append(perf() - t0)
-        c, u, v, r = (float(np.median(a)) * 1e6 for a in (step, upd, sol, rest))
+        c, u, v, p = (float(np.median(a)) * 1e6 - zero for a in (step, upd, sol, plain))
+        r = float(np.median(rest)) * 1e6 + zero  # step - update - solve: three intervals
         names = (("`Model.update`", "`Model.solve`", "`Model.update()` with nothing to update") if solver == "daqp"
                  else ("`update_data_vec(l, u)`", "`OSQP.solve()`", "`update_data_vec()` with nothing to update"))
-        rows += [f"| {solver} | `control()` (whole step) | {c:.1f} |", f"| {solver} | {names[0]} | {u:.1f} |",
-                 f"| {solver} | {names[1]} | {v:.1f} |",
-                 f"| {solver} | rest: this package's Python (step - update - solve, per step) | {r:.1f} |",
-                 f"| {solver} | binding floor: {names[2]} | {float(np.median(floor)) * 1e6:.2f} |",
-                 f"| {solver} | step / solve; step / (update + solve) | {c / v:.2f}; {c / (u + v):.2f} |"]
+        rows += [f"| {solver} | `control()`, no instrumentation | {p:.1f} |",
+                 f"| {solver} | `control()` with the two calls timed inside | {c:.1f} |",
+                 f"| {solver} | {names[0]} | {u:.1f} |", f"| {solver} | {names[1]} | {v:.1f} |",
+                 f"| {solver} | rest, per instrumented step (step - update - solve) | {r:.1f} |",
+                 f"| {solver} | rest without the instrumentation (plain step - update - solve) | {p - u - v:.1f} |",
+                 f"| {solver} | binding floor: {names[2]} | {float(np.median(floor)) * 1e6 - zero:.2f} |",
+                 f"| {solver} | plain step / solve; plain step / (update + solve) | {p / v:.2f}; {p / (u + v):.2f} |"]
+    rows.append(f"| | (the clock's own {zero:.2f} µs per interval subtracted) | |")
     return rows
 
 

@@ -46,6 +46,10 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                    "eps_dual_inf": 1e-11, "max_iter": 200000, "polishing": True, "polish_refine_iter": 10},
     },
     "daqp": {
+        # DAQP's own primal tolerance 1e-6. Not 1e-9, although 1e-6 left a row of the cart-pole's invariant set
+        # violated by 6.2e-7 and u_0 2.2e-3 from Clarabel's (tests/test_solver_edges.py, 200 starts) and 1e-9 costs
+        # the same per step: at 1e-9 the safety filter riding its bounds (benchmarks/safety_filter.py, push
+        # scenario) was declared infeasible where a relaxed problem meets every bound to 1e-6
         "default": {},
         "strict": {"primal_tol": 1e-9, "iter_limit": 100000},
     },
