@@ -618,8 +618,9 @@ def _budget(run: dict) -> str:
 
 
 def _plot_hold(runs: list[dict], env: str, path: Path, x: str) -> None:
-    """First hold per configuration: the median as a point, the range over the seeds that held as a bar, never as
-    a red arrow at the end of the configuration's budget (named in its label when the budgets differ)."""
+    """First hold per configuration: the median as a point, each seed that held as a tick and their range as a bar,
+    a never median as a red arrow at the end of the configuration's budget (named in its label when the budgets
+    differ), the never and reached-at-the-end counts beside it."""
     import matplotlib.pyplot as plt  # the caller\'s backend stays (a notebook keeps its inline figures)
 
     groups = _groups(runs, env)
@@ -632,18 +633,25 @@ def _plot_hold(runs: list[dict], env: str, path: Path, x: str) -> None:
     budget = {key: max((p[x] for r in rs for p in r["_points"]), default=1) for key, rs in groups.items()}
     last = max(budget.values(), default=1)
     for i, key in enumerate(keys):
-        s = seed_summary([r["_m"]["first_hold"] for r in groups[key]])
+        holds = [r["_m"]["first_hold"] for r in groups[key]]
+        s = seed_summary(holds)
         if not math.isnan(s["min"]):
             ax.plot([s["min"], s["max"]], [i, i], color="0.55", lw=2)
+            held = [h for h in holds if not math.isnan(h)]  # each seed that held, so a lone one shows
+            ax.plot(held, [i] * len(held), ls="", marker="|", ms=9, mew=1.5, color="0.3")
         if math.isnan(s["median"]):  # never: at the end of this configuration's own budget
             ax.plot([budget[key]], [i], marker=">", color="tab:red", ls="")
         else:
             ax.plot([s["median"]], [i], marker="o", color="tab:blue", ls="")
-        ax.text(last, i, f"  never {s['n_never']}/{s['n']}" if s["n_never"] else "", va="center", fontsize=7)
+        at_end = sum(r["_m"].get("reached_end") == 1.0 for r in groups[key])
+        note = (f"  never {s['n_never']}/{s['n']}" if s["n_never"] else "") + (f" ({at_end} at the end)" if at_end
+                                                                             else "")
+        ax.text(last, i, note, va="center", fontsize=7)
     ax.set_yticks(range(len(keys)), ticks, fontsize=7)
     ax.invert_yaxis()
-    ax.set_xlim(left=0, right=last * 1.2)
-    ax.set_xlabel(f"first hold ({'env steps' if x == 'step' else 'episodes'}): median (dot, > = never), range (bar)")
+    ax.set_xlim(left=0, right=last * 1.3)
+    ax.set_xlabel(f"first hold ({'env steps' if x == 'step' else 'episodes'}): median (dot, > = never), seeds that "
+                  "held (ticks), their range (bar); 'at the end': above only over a too-short final stretch")
     ax.set_title(f"{env}: threshold {_threshold(env)}", fontsize=9)
     fig.tight_layout()
     atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=110))
