@@ -10,7 +10,7 @@ PYTEST_ARGS ?= -n auto --dist loadfile --durations=25
 # one BLAS/OpenMP thread per process: xdist already puts a worker on every core
 THREADS := OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
 
-.PHONY: demo test lint bench clean install
+.PHONY: demo test lint bench clean install docs
 
 # Install steps say what they do and pip shows its progress (a first install downloads ~1 GB and takes minutes);
 # PIP_PROGRESS=-q makes them quiet again.
@@ -25,8 +25,8 @@ $(BIN)/python:
 $(STAMP): $(BIN)/python pyproject.toml
 	@echo "[install 2/3] $(TORCH) (the largest download: a few minutes on a first install)"
 	$(BIN)/python -m pip install $(PIP_PROGRESS) "$(TORCH)"
-	@echo "[install 3/3] mpc-bridge and its extras rl, dev, cluster, mujoco, bench"
-	$(BIN)/python -m pip install $(PIP_PROGRESS) -e ".[rl,dev,cluster,mujoco,bench]"
+	@echo "[install 3/3] mpc-bridge and its extras rl, dev, cluster, mujoco, bench, docs"
+	$(BIN)/python -m pip install $(PIP_PROGRESS) -e ".[rl,dev,cluster,mujoco,bench,docs]"
 	touch $(STAMP)
 	@echo "[install] done: $(VENV) is ready"
 
@@ -42,8 +42,13 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
+# the documentation site into docs/_build/html: warnings are errors, references nitpicky (docs/conf.py); the
+# notebooks are rendered with their stored outputs, never executed here (the test suite executes them)
+docs: $(STAMP)
+	$(THREADS) MPLBACKEND=Agg $(BIN)/python -m sphinx -b html -W --keep-going -q docs docs/_build/html
+
 bench: $(STAMP)
 	$(BIN)/python benchmarks/mpc_solvers.py
 
 clean:
-	rm -rf $(VENV) runs .pytest_cache
+	rm -rf $(VENV) runs .pytest_cache docs/_build

@@ -17,7 +17,7 @@ __all__ = ["quadcopter", "aircraft", "cartpole", "mpt3_regulation", "oscillating
 def quadcopter() -> dict:
     """The linearised quadcopter of the OSQP documentation's MPC example (12 states, 4 inputs, dt = 0.1 s).
 
-    Inputs are deviations from the hover thrust 10.5916; bounds on roll, pitch (|.| <= pi/6) and the
+    Inputs are deviations from the hover thrust 10.5916; bounds on roll, pitch (``|.| <= pi/6``) and the
     altitude-rate state (>= -1); weights ``Q = diag(0, 0, 10, 10, 10, 10, 0, 0, 0, 5, 5, 5)``, ``R = 0.1 I``,
     ``QN = Q``; reference ``x_ref = e_3`` (state 2 to 1) from ``x0 = 0``.
 
@@ -118,7 +118,7 @@ def aircraft() -> dict:
 def cartpole(dt: float = 0.02) -> dict:
     """The 4-state inverted pendulum on a cart (CartPole-v1 constants), linearised upright, ZOH at ``dt``.
 
-    State ``(x, xdot, theta, thetadot)``, input the force (|F| <= 10 N); masscart 1.0, masspole 0.1,
+    State ``(x, xdot, theta, thetadot)``, input the force (``|F| <= 10 N``); masscart 1.0, masspole 0.1,
     half-length 0.5, g = 9.8; weights ``G = diag(1, 0.1, 10, 0.1)``, ``E = 0.01``; bounds ``|x| <= 2.4``,
     ``|theta| <= 0.21``; initial state ``(0, 0, 0.1, 0)``.
 

@@ -11,8 +11,7 @@ A :class:`Plant` holds the dynamics written once (one array-agnostic ``step(x, u
 - the model in observation coordinates (:meth:`Plant.obs_model`: ``state_to_obs . step . obs_to_state`` unless
   the plant states it directly) and its cost (:meth:`Plant.obs_cost`) for plants planned in those coordinates
   (a swing-up, where an angle's ``(cos, sin)`` embedding makes the cost smooth and periodic);
-- the input each action applies (:meth:`Plant.input_of_action`) and the action of an input
-  (:meth:`Plant.action_of_input`), for discrete actions from ``action_inputs``;
+- the input each action applies (:meth:`Plant.input_of_action`), for discrete actions from ``action_inputs``;
 - the parameters a mismatch scales (:meth:`Plant.scaled_params`, unknown names refused with the declared ones);
 - the dimension checks against an env's spaces (:meth:`Plant.check_spaces`, run when the env is registered).
 
@@ -154,7 +153,7 @@ class Plant:
     controllers : mapping of str to str, optional
         Controllers the generic ones cannot express, by label: ``"module:function"``, called as
         ``function(plant, env)`` (true model) or ``function(plant, env, model)`` (labels ending ``"(LS id.)"``:
-        ``model`` the identified :class:`linear_mpc.identification.LinearModel`). The UAV's keep-out MPC.
+        ``model`` the identified :class:`linear_mpc.identification.AffineModel`). The UAV's keep-out MPC.
     generic : bool, default True
         Whether the generic controllers (LinearMPC, SL-MPC, NMPC, their identified twins) apply; ``False`` when
         only ``controllers`` make sense (the UAV, whose constraint is the moving obstacle).
