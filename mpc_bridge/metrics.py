@@ -257,8 +257,9 @@ def common_grid(steps: Sequence[Sequence[float]]) -> np.ndarray:
     """The env-step grid that every run of a comparison covers, for areas under their curves on equal terms.
 
     Runs evaluated at the same steps keep them. Otherwise (runs budgeted in episodes end at different steps)
-    the grid runs from the latest first evaluation to the earliest last one (the shortest run's end), evenly
-    spaced, with as many points as the run with the most evaluations in that range.
+    the grid runs from the earliest first evaluation to the earliest last one (the shortest run's end), evenly
+    spaced, with as many points as the run with the most evaluations in that range (a run first evaluated later,
+    e.g. after a long first episode, holds its first evaluation back to the grid's start).
 
     Parameters
     ----------
@@ -275,10 +276,7 @@ def common_grid(steps: Sequence[Sequence[float]]) -> np.ndarray:
         raise ValueError("steps: every run needs at least one finite evaluation step")
     if all(r.shape == runs[0].shape and np.array_equal(r, runs[0]) for r in runs):
         return runs[0]
-    start, end = max(r[0] for r in runs), min(r[-1] for r in runs)
-    if end < start:
-        raise ValueError(f"steps: the runs share no step range (latest first evaluation {start:g} after the "
-                         f"earliest last one {end:g})")
+    start, end = min(r[0] for r in runs), min(r[-1] for r in runs)
     points = max(int(np.sum((r >= start) & (r <= end))) for r in runs)
     return np.linspace(start, end, max(points, 1 if start == end else 2))
 

@@ -183,7 +183,7 @@ def common_grid_auc(runs: list[dict]) -> dict[str, str]:
 
     The done runs of one env budgeted in episodes (they end at different env steps) are compared with one another
     (the table's rows, the claims), so they share one grid (:func:`mpc_bridge.metrics.common_grid`): their own
-    when they all evaluated at the same steps (the AUC is then unchanged), else from the latest first evaluation
+    when they all evaluated at the same steps (the AUC is then unchanged), else from the earliest first evaluation
     to the shortest run's end. Runs budgeted in steps evaluate at the same steps at one budget and keep their
     area (different step budgets are different experiments), as do runs evaluated once (reference controllers).
     The runs need their metrics under ``"_m"`` (:func:`run_metrics`).
@@ -205,11 +205,7 @@ def common_grid_auc(runs: list[dict]) -> dict[str, str]:
         if not done:
             continue
         curves = [([p["step"] for p in r["_points"]], [p["eval_return"] for p in r["_points"]]) for r in done]
-        try:
-            aucs, grid = common_grid_aucs(curves)
-        except ValueError as exc:  # no step range shared: each run keeps its own area, and the summary says so
-            notes[env] = f"{env}: the episode-budgeted runs share no step range ({exc}): each AUC over its own run."
-            continue
+        aucs, grid = common_grid_aucs(curves)
         for r, a in zip(done, aucs):
             r["_m"]["auc"] = a
         ends = [max(s) for s, _ in curves]

@@ -44,8 +44,10 @@ def test_auc_on_the_grid_every_run_covers():
     np.testing.assert_allclose(grid, [0, 50, 100, 150, 200])
     assert aucs == pytest.approx([10.0, 5.0])  # a's own mean over its 4 points would be 15
     assert common_grid_aucs([a, a])[0] == pytest.approx([15.0, 15.0])
-    with pytest.raises(ValueError, match="share no step range"):
-        common_grid([[0, 10], [20, 30]])
+    # b first evaluated at 100 (a long first episode): the grid starts at a's 0, b holds its first value back to it
+    aucs, grid = common_grid_aucs([([0, 100, 200], [0, 10, 20]), ([100, 200, 300], [6, 6, 9])])
+    np.testing.assert_allclose(grid, [0, 100, 200])
+    assert aucs == pytest.approx([10.0, 6.0])
     with pytest.raises(ValueError, match="at least one"):
         common_grid([[0, 10], []])
 
