@@ -646,8 +646,8 @@ def _plot_hold(runs: list[dict], env: str, path: Path, x: str) -> None:
     ax.set_yticks(range(len(keys)), ticks, fontsize=7)
     ax.invert_yaxis()
     ax.set_xlim(left=0, right=last * 1.3)
-    ax.set_xlabel(f"first hold ({'env steps' if x == 'step' else 'episodes'}): median (dot, > = never), seeds that "
-                  "held (ticks), their range (bar); 'at the end': above only over a too-short final stretch")
+    ax.set_xlabel(f"first hold ({'env steps' if x == 'step' else 'episodes'}): median (dot; > never), seeds that "
+                  "held (ticks), range (bar)", fontsize=8)
     ax.set_title(f"{env}: threshold {_threshold(env)}", fontsize=9)
     fig.tight_layout()
     atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=110))
