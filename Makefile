@@ -45,7 +45,7 @@ lint: $(STAMP)
 # the documentation site into docs/_build/html: warnings are errors, references nitpicky (docs/conf.py); the
 # notebooks are rendered with their stored outputs, never executed here (the test suite executes them)
 docs: $(STAMP)
-	$(THREADS) MPLBACKEND=Agg $(BIN)/python -m sphinx -b html -W --keep-going -q docs docs/_build/html
+	$(THREADS) MPLBACKEND=Agg $(BIN)/python -m sphinx -b html -j auto -W --keep-going -q docs docs/_build/html
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/mpc_solvers.py

@@ -44,6 +44,8 @@ templates_path = ["_templates"]
 html_theme = "furo"
 html_title = "mpc-bridge"
 html_static_path: list[str] = []
+html_copy_source = False  # the sources are in the repository (their copies were 3.2 MB of the 27 MB site)
+html_show_sourcelink = False
 # object descriptions stay out of the page tables of contents: with ~1200 documented objects they made every
 # page's navigation tree (and the build) several times larger
 toc_object_entries = False

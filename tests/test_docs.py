@@ -20,8 +20,9 @@ BLOCK = re.compile(r"^```python\n(.*?)^```", re.S | re.M)
 #: CPU seconds one block may take (the target is under 2 s; twice that fails)
 BLOCK_CPU_LIMIT = 4.0
 #: imported before the blocks are timed: a block's time is its own work, not a first import of the stack
-HEAVY_IMPORTS = ("torch", "casadi", "control", "gymnasium", "pandas", "linear_mpc", "mpc_bridge.envs",
-                 "learned_mpc.planner", "learned_mpc.tabular", "studies.runner")
+#: (torch._dynamo is what torch.optim imports on its first step: 2.8 CPU s here)
+HEAVY_IMPORTS = ("torch", "torch._dynamo", "casadi", "control", "gymnasium", "pandas", "linear_mpc",
+                 "mpc_bridge.envs", "learned_mpc.planner", "learned_mpc.tabular", "studies.runner")
 
 
 def python_blocks(page: Path) -> list[tuple[int, str]]:

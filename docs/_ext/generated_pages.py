@@ -289,19 +289,23 @@ _DEFINED_IN: dict[str, str] = {}
 _MODULES_OF: dict[str, set[str]] = {}
 
 
-def _instance_attribute(cls: Any, name: str) -> bool:
-    """Whether instances of ``cls`` have an attribute ``name`` (annotated, in ``__slots__``, or set on ``self``)."""
+@functools.cache
+def _assigned_on_self(cls: type) -> frozenset[str]:
+    """The names a class's own source assigns or reads on ``self`` (empty for a class without Python source)."""
     import inspect
 
-    for klass in getattr(cls, "__mro__", ()):
-        if name in getattr(klass, "__annotations__", {}) or name in getattr(klass, "__slots__", ()):
-            return True
-        try:
-            if re.search(rf"\bself\.{re.escape(name)}\b", inspect.getsource(klass)):
-                return True
-        except (OSError, TypeError):
-            continue
-    return False
+    try:
+        return frozenset(re.findall(r"\bself\.(\w+)", inspect.getsource(cls)))
+    except (OSError, TypeError):
+        return frozenset()
+
+
+def _instance_attribute(cls: Any, name: str) -> bool:
+    """Whether instances of ``cls`` have an attribute ``name`` (annotated, in ``__slots__``, or set on ``self``)."""
+    mro = [k for k in getattr(cls, "__mro__", ()) if k.__module__.split(".")[0] in PACKAGES]
+    if any(name in getattr(k, "__annotations__", {}) or name in getattr(k, "__slots__", ()) for k in mro):
+        return True
+    return any(name in _assigned_on_self(k) for k in mro)
 
 
 @functools.cache
@@ -386,9 +390,8 @@ def resolve_reference(app: Any, env: Any, node: Any, contnode: Any) -> Any:
     klass = node.get("py:class")
     homes = {_DEFINED_IN.get(context), *(_DEFINED_IN.get(f"{m}.{klass}") for m in _MODULES_OF.get(klass or "", ()))}
     homes = {module, *(h for h in homes if h)}
-    for home in homes:
-        if _importable(target, home):
-            return contnode
-        if klass and "." not in target and _importable(f"{klass}.{target}", home):
-            return contnode
+    if any(_importable(target, home) for home in homes):
+        return contnode
+    if klass and "." not in target and any(_importable(f"{klass}.{target}", home) for home in homes):
+        return contnode
     return None
