@@ -7,11 +7,12 @@ recursively feasible starts near the angle bound (each start's 25 closed-loop st
 DAQP loop from it never fails). Before the recovery, warm-started OSQP stopped there with "solved inaccurate"
 after 40000 iterations (and so did ``solver_options="strict"`` and the CasADi backends); DAQP and Clarabel solve
 every step. Each backend's first input is checked against Clarabel's interior-point solution of the same QP
-(``QPData``), to 1e-5.
+(``QPData``, tolerances 1e-12), to 1e-5.
 """
 
 from __future__ import annotations
 
+import functools
 import os
 
 import numpy as np
@@ -27,8 +28,25 @@ CONFIGS = [("osqp", {}), ("osqp", {"solver_options": "strict"}), ("daqp", {}), (
            ("casadi", {"plugin": "qrqp"})]
 
 
+@functools.lru_cache(maxsize=1)
+def invariant_rows() -> tuple[np.ndarray, np.ndarray]:
+    """``(H, h)`` of the edge problem's ``terminal_set="invariant"`` (the LP iteration runs once per process:
+    it took seconds per controller on a loaded 2-core machine).
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+    """
+    d = cartpole()
+    mpc = L.LinearMPC((d["A"], d["B"]), d["G"], d["E"], 10, "dare", x_min=d["x_min"], x_max=d["x_max"],
+                      u_min=d["u_min"], u_max=d["u_max"], terminal_set="invariant", solver="daqp")
+    H, _, h = mpc.terminal_rows
+    return H, h
+
+
 def cartpole_invariant(solver: str = "daqp", **kw) -> L.LinearMPC:
-    """The edge problem on ``solver``.
+    """The edge problem on ``solver``: its terminal rows are those of ``terminal_set="invariant"``
+    (:func:`invariant_rows`, given as ``(H, h)``: the same QP, row for row).
 
     Parameters
     ----------
@@ -43,7 +61,7 @@ def cartpole_invariant(solver: str = "daqp", **kw) -> L.LinearMPC:
     """
     d = cartpole()
     return L.LinearMPC((d["A"], d["B"]), d["G"], d["E"], 10, "dare", x_min=d["x_min"], x_max=d["x_max"],
-                       u_min=d["u_min"], u_max=d["u_max"], terminal_set="invariant", solver=solver, **kw)
+                       u_min=d["u_min"], u_max=d["u_max"], terminal_set=invariant_rows(), solver=solver, **kw)
 
 
 def feasible_starts(count: int, seed: int = 0) -> np.ndarray:
@@ -81,7 +99,9 @@ def feasible_starts(count: int, seed: int = 0) -> np.ndarray:
 
 
 def clarabel_u0(qp) -> np.ndarray:
-    """The first input of the QP ``qp`` solved by Clarabel (interior point, tolerances 1e-10).
+    """The first input of the QP ``qp`` solved by Clarabel (interior point, tolerances 1e-12: at 1e-10 its answer at
+    start 170, step 15 of the 200 starts was 1.7e-5 from the optimum in u_0, its objective 2.4e-9 above DAQP's
+    feasible point; at 1e-12 it agrees with DAQP to 1e-8).
 
     Parameters
     ----------
@@ -102,7 +122,7 @@ def clarabel_u0(qp) -> np.ndarray:
     cones = [clarabel.ZeroConeT(int(eq.sum())), clarabel.NonnegativeConeT(int(up.sum() + lo.sum()))]
     st = clarabel.DefaultSettings()
     st.verbose = False
-    st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = 1e-10
+    st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = 1e-12
     sol = clarabel.DefaultSolver(sp.triu(qp.H, format="csc"), qp.q, M, b, cones, st).solve()
     assert str(sol.status) == "Solved", sol.status
     return np.array(sol.x)[qp.nX : qp.nX + qp.m]
@@ -179,8 +199,9 @@ def check_every_step(runs: np.ndarray, reference: np.ndarray, solver: str, kw: d
     """
     paths: dict[str, int] = {}
     worst = 0.0
+    mpc = cartpole_invariant(solver, **kw)
     for i, run in enumerate(runs):
-        mpc = cartpole_invariant(solver, **kw)  # warm along each closed loop, as a controller runs
+        mpc.reset()  # warm along each closed loop, as a controller runs episodes (reset: as a fresh controller)
         for k, x in enumerate(run):
             r = mpc.solve(x)  # never a SolverError: a feasible problem is solved
             assert r.status == "optimal"
