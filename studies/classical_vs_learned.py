@@ -1256,8 +1256,8 @@ def _compute_note(table: Sequence[Mapping[str, Any]]) -> str:
     """What the compute column measures, and how far the machines of this report's runs differed in speed."""
     text = ("Compute is the median wall-clock time of `act` per control step, on the machine each run ran on; "
             "`results.csv` also gives it in the machine's speed unit (`compute_ref_median`, over `reference_ms`, "
-            "a fixed workload timed in the same process after the episodes); `return_vs_compute.png` plots that unit "
-            "whenever every nominal run timed it, else ms (its axis label says which).")
+            "a fixed workload timed in the same process after the episodes); `return_vs_compute.png` plots ms, with "
+            "that unit's median and range over the nominal episodes in its caption.")
     refs = [float(r["reference_ms"]) for r in table if r.get("reference_ms") not in ("", None)]
     missing = sum(r.get("reference_ms") in ("", None) for r in table)
     if refs:
