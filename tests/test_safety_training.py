@@ -19,7 +19,7 @@ from linear_mpc.safety import select_discrete
 from mpc_bridge.action_filter import SafetyMonitor
 from mpc_bridge.envs import from_control
 from mpc_bridge.io import read_csv
-from mpc_bridge.runs import RunKilled, TORCH, read_checkpoint
+from mpc_bridge.runs import TORCH, RunKilled, read_checkpoint
 from studies.cli import main
 from studies.safety import safety_monitor, train_with_safety_filter
 
