@@ -87,3 +87,15 @@ def test_relink_and_headings() -> None:
     assert "![f](paper-humanoid/a.png)" in out
     shifted = gen._shift_headings("# title\n## a\n```\n# not a heading\n```\n### b\n", 1, True)
     assert shifted == "### a\n```\n# not a heading\n```\n#### b\n"
+
+
+def test_readme_is_a_front_page() -> None:
+    """README stays a front page (at most 150 lines) whose relative links all exist, pointing into the docs."""
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert len(text.splitlines()) <= 150
+    targets = [t for t in re.findall(r"\]\(([^)\s]+)\)", text) if not re.match(r"^[a-z]+:", t)]
+    missing = [t for t in targets if not (ROOT / t.split("#")[0]).exists()]
+    assert not missing, f"README links to missing files: {missing}"
+    readings = {Path(t).stem for t in targets if t.startswith("docs/results/readings/")}
+    assert readings and all((ROOT / "results" / name).is_dir() for name in readings)
+    assert "docs/guide/classical_mpc.md" in targets and "docs/getting_started.md" in targets
