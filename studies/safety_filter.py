@@ -454,5 +454,8 @@ STUDY = register_study(Study(
     x_axis="step",
     baselines=_baselines(),
     report=report,
-    cpu_hours="not measured yet",
+    cpu_hours="about 38 CPU h, estimated from timed 2000-step runs of the full configuration (process CPU time, "
+              "loaded 2-core AMD EPYC AVX2, 2026-12-25): per seed and setting the four arms of the continuous CartPole "
+              "~4300 CPU s (DDPG 620, DDPG-MPC + filter 1520; filtered evaluations fly all 500 steps), of the mass "
+              "~1450 CPU s; 25 + 20 such groups; `--seeds 3` about 23 CPU h",
 ))
