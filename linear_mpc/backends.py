@@ -195,6 +195,7 @@ class ActiveSetFallback:
     def __init__(self, qp: QPData) -> None:
         self.qp = qp
         self._daqp: DAQPBackend | None = None
+        self._loose: DAQPBackend | None = None  # DAQP at its own tolerance, second opinion on an "infeasible"
         self._structure = -1
 
     def fits(self) -> bool:
@@ -230,8 +231,18 @@ class ActiveSetFallback:
                 # primal tolerance 1e-9 (DAQP's default 1e-6 let a row of the cart-pole's invariant set be violated
                 # by 6e-7, which moved u_0 by 2e-3 from Clarabel's point on tests/test_solver_edges.py's problem)
                 self._daqp = DAQPBackend(qp, {"warm_start": False, "primal_tol": 1e-9})
+                self._loose = None
                 self._structure = qp.structure_version
             out = self._daqp.solve()
+            if out.kind == "infeasible":
+                # at 1e-9 DAQP calls a problem whose rows can be met to 1e-6 but not to 1e-9 infeasible (a safety
+                # filter riding its tightened bounds, benchmarks/safety_filter.py's cart-pole push on OSQP with
+                # retry=None): its own tolerance 1e-6 answers then, as the DAQP backend would
+                if self._loose is None:
+                    self._loose = DAQPBackend(qp, {"warm_start": False})
+                loose = self._loose.solve()
+                if loose.kind == "optimal":
+                    out = loose
         except (ValueError, np.linalg.LinAlgError):  # e.g. a singular condensed Hessian: no second opinion
             return failed
         if out.kind == "optimal":
