@@ -154,14 +154,19 @@ class Outcome:
         The first planned input (a read-only view where it is one; None unless optimal).
     path : str
         Which path answered (``"warm"``, ``"cold"``, or a recovery of :data:`RECOVERIES`).
+    inputs : numpy.ndarray or None
+        The planned inputs ``u_0 .. u_{N-1}`` stacked, where the backend has them without expanding ``z`` (DAQP
+        without pre-stabilisation); else None (read them from ``z``).
     """
 
-    __slots__ = ("_z", "_expand", "kind", "status", "iterations", "u0", "path")
+    __slots__ = ("_z", "_expand", "kind", "status", "iterations", "u0", "path", "inputs")
 
     def __init__(self, z: np.ndarray | None, kind: str, status: str, iterations: int | None,
-                 u0: np.ndarray | None = None, expand: Any = None, path: str = "warm") -> None:
+                 u0: np.ndarray | None = None, expand: Any = None, path: str = "warm",
+                 inputs: np.ndarray | None = None) -> None:
         self._z, self._expand = z, expand
         self.kind, self.status, self.iterations, self.u0, self.path = kind, status, iterations, u0, path
+        self.inputs = inputs
 
     @property
     def z(self) -> np.ndarray | None:
@@ -675,7 +680,8 @@ class DAQPBackend:
             K = self.K
             u0 = w[: qp.m] if K is None else w[: qp.m] - x0 @ K.T  # x_0 = x0 exactly (T's first rows: identity)
             return Outcome(None, "optimal", _DAQP_FLAGS[flag], info["iterations"], u0,
-                           (self._expand_z, self.T0, self.Tc, self.M, K, x0.copy(), c, w), path)
+                           (self._expand_z, self.T0, self.Tc, self.M, K, x0.copy(), c, w), path,
+                           w[: qp.nU] if K is None else None)
         self._model = None  # start cold after a failure
         kind = "infeasible" if flag == -1 else "iteration limit" if flag == -4 else "failed"
         if kind != "infeasible" and path == "warm" and self.warm:

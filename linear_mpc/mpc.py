@@ -914,7 +914,10 @@ class LinearMPC:
         src = self._plan_src
         if src is not None and not isinstance(src, np.ndarray):
             qp = self.qp
-            src = self._plan_src = src.z[qp.nX : qp.nX + qp.nU].reshape(self.N, self.m)
+            U = getattr(src, "inputs", None)  # the inputs without expanding the states (DAQP has them so)
+            if U is None:
+                U = src.z[qp.nX : qp.nX + qp.nU]
+            src = self._plan_src = U.reshape(self.N, self.m)
         return src
 
     @_plan.setter
