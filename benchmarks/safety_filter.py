@@ -148,12 +148,23 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=400, help="closed-loop steps per problem and scenario")
     ap.add_argument("--no-write", action="store_true", help="print the table only")
+    ap.add_argument("--backends", default=None,
+                    help="comma-separated labels of BACKENDS to run (default all; implies --no-write)")
     args = ap.parse_args(argv)
+    labels = [b[0] for b in BACKENDS]
+    chosen = labels if args.backends is None else [b.strip() for b in args.backends.split(",")]
+    bad = [b for b in chosen if b not in labels]
+    if bad:
+        ap.error(f"--backends takes labels from {labels}, got {bad}")
+    if args.backends is not None:
+        args.no_write = True
     rows = []
     for name, d in problems().items():
         for scenario in SCENARIOS:
             xs, uLs, u_ref, terminal = trajectory(d, scenario, args.steps)
             for label, backend, options in BACKENDS:
+                if label not in chosen:
+                    continue
                 r = time_pair(d, backend, xs, uLs, terminal, **options)
                 med = {k: np.median(r[k]) * 1e3 for k in ("t_ctl", "t_mpc", "t_sf")}
                 p95 = {k: np.percentile(r[k], 95) * 1e3 for k in ("t_ctl", "t_mpc", "t_sf")}
@@ -176,6 +187,8 @@ def main(argv: list[str] | None = None) -> int:
     per_label = []
     for label, _, _ in BACKENDS:
         mine = [r for r in rows if r[2] == label]
+        if not mine:
+            continue
         ratios = [r[10] for r in mine]
         daqp_share = [r[13] for r in mine]
         per_label.append(f"`{label}` {sum(x <= TARGET for x in ratios)} of {len(mine)} (filter / solve().u "
