@@ -645,7 +645,7 @@ def _plot_hold(runs: list[dict], env: str, path: Path, x: str) -> None:
         ax.text(last, i, note, va="center", fontsize=7)
     ax.set_yticks(range(len(keys)), ticks, fontsize=7)
     ax.invert_yaxis()
-    ax.set_xlim(left=0, right=last * 1.3)
+    ax.set_xlim(left=0, right=last * 1.45)  # room for "never k/n (j at the end)"
     ax.set_xlabel(f"first hold ({'env steps' if x == 'step' else 'episodes'}): median (dot; > never), seeds that "
                   "held (ticks), range (bar)", fontsize=8)
     ax.set_title(f"{env}: threshold {_threshold(env)}", fontsize=9)
