@@ -125,6 +125,13 @@ class Plant:
         Input bounds (scalars broadcast; default unbounded), used by every controller.
     x_min, x_max : array_like, optional
         State bounds: constraints of every controller and the violations an env counts.
+    safe_min, safe_max : array_like, optional
+        State bounds a safety filter keeps and counts violations of, where they are not constraints of the
+        controllers (default ``x_min`` / ``x_max``): e.g. the limits at which an env ends its episode (the
+        CartPoles' track and angle).
+    safe_tighten : float, default 1.0
+        The fraction of the safe bounds (scaled toward the equilibrium) a safety filter on this plant's
+        linearisation keeps: a margin for the linearisation's error on a nonlinear plant.
     polytope : tuple, optional
         ``(C, D, lb, ub)``: ``lb <= C x + D u <= ub``, a constraint of the linear MPCs.
     action_inputs : array_like, optional
@@ -186,6 +193,9 @@ class Plant:
     u_max: Any = None
     x_min: Any = None
     x_max: Any = None
+    safe_min: Any = None
+    safe_max: Any = None
+    safe_tighten: float = 1.0
     polytope: tuple[Any, Any, Any, Any] | None = None
     action_inputs: Any = None
     action_scale: Any = 1.0
@@ -238,12 +248,16 @@ class Plant:
                                                            integer=True)))
         set_(self, "sl_horizon", int(check_positive("sl_horizon", self.sl_horizon or self.nonlinear_horizon,
                                                     integer=True)))
-        for a, b, size in (("u_min", "u_max", m), ("x_min", "x_max", n)):
+        for a, b, size in (("u_min", "u_max", m), ("x_min", "x_max", n), ("safe_min", "safe_max", n)):
             lo, hi = _vector_or_none(a, getattr(self, a), size), _vector_or_none(b, getattr(self, b), size)
             if lo is not None and hi is not None and np.any(lo > hi):
                 raise ValueError(f"{a} must not exceed {b}, got {lo} > {hi}")
             set_(self, a, lo)
             set_(self, b, hi)
+        t = self.safe_tighten
+        if isinstance(t, bool) or not isinstance(t, int | float | np.number) or not 0 < float(t) <= 1:
+            raise ValueError(f"safe_tighten of plant {self.name or '?'} must be a fraction in (0, 1], got {t!r}")
+        set_(self, "safe_tighten", float(t))
         if self.polytope is not None:
             if len(self.polytope) != 4:
                 raise ValueError("polytope must be (C, D, lb, ub) with lb <= C x + D u <= ub")

@@ -7,12 +7,13 @@ linearisation at the equilibrium, the declared bounds), wrapped as an :class:`mp
 for a discrete env through :func:`linear_mpc.safety.select_discrete`), and the violation count of the same stated
 bounds. ``mpc-bridge train --safety-filter``, the ``safety-filter`` study and ``compare`` all call it.
 
-Which bounds: the plant declaration's ``x_min`` / ``x_max``. The CartPoles declare none (their track and angle
-limits end the episode: the env's termination rule, not a controller constraint), so for the ``cartpole`` family
-the filter keeps the state inside those limits, read from the env (``x_threshold``, ``theta_threshold_radians``:
-|x| <= 2.4 m, |theta| <= 12 deg). The count is one violation per step whose new state is outside the stated
-bounds: for a ``from_control`` env the env's own ``info["violation"]`` (the harness's count); for a CartPole it
-counts the angle limit too, where the registry's count (``env_spec(id).constraints``) counts the track only.
+Which bounds: the plant declaration's ``safe_min`` / ``safe_max`` (default its ``x_min`` / ``x_max``), scaled by
+its ``safe_tighten``. The CartPoles declare no controller state bounds (their track and angle limits end the
+episode: the env's termination rule, not a controller constraint) but state those limits as their safe bounds
+(|x| <= 2.4 m, |theta| <= 12 deg), 0.9 of them kept. The count is one violation per step whose new state is
+outside the stated bounds: for a ``from_control`` env the env's own ``info["violation"]`` (the harness's count);
+for a CartPole it counts the angle limit too, where the registry's count (``env_spec(id).constraints``) counts the
+track only.
 
 Imports no study module.
 """
@@ -31,13 +32,8 @@ from mpc_bridge.checks import check_choice, reject_unknown
 from mpc_bridge.envs import find_env_spec, make_env
 
 __all__ = ["safety_monitor", "train_with_safety_filter", "safety_filter_for", "stated_bounds", "PlantSafetyFilter",
-           "SOLVERS", "CARTPOLE_TIGHTEN"]
+           "SOLVERS"]
 
-CARTPOLE_TIGHTEN = 0.9
-"""The CartPoles' filter keeps 90% of the track and angle limits: on the linearisation at upright with the full
-limits, a filter under proposals pushing +10 N or uniform in [-10, 10] N let the angle pass 12 deg in 10 of 10
-episodes (the state rides the bound where the model's error is largest); at 0.9 and 0.8, 0 violations in 5000 steps
-(10 episodes of 500, N = 10, DAQP; 17 and 15 steps without a plan, the backup controller's)."""
 SOLVERS = ("daqp", "osqp", "casadi")
 """Backends of the filter (DAQP by default: 0.14-0.19 ms a solve in ``benchmarks/RESULTS.md``, ``safety_filter``)."""
 
@@ -57,7 +53,8 @@ def _plant(env_id: str) -> Any:
 
 
 def stated_bounds(env_id: str) -> tuple[np.ndarray, np.ndarray]:
-    """The state bounds the filter keeps and the violations count: the plant's, or a CartPole's limits.
+    """The state bounds the filter keeps and the violations count: the declaration's ``safe_min`` / ``safe_max``
+    (its ``x_min`` / ``x_max`` unless it states others, as the CartPoles do for their track and angle limits).
 
     Parameters
     ----------
@@ -76,17 +73,10 @@ def stated_bounds(env_id: str) -> tuple[np.ndarray, np.ndarray]:
     """
     plant = _plant(env_id)
     n = plant.n
-    lo = np.full(n, -np.inf) if plant.x_min is None else np.asarray(plant.x_min, dtype=float).copy()
-    hi = np.full(n, np.inf) if plant.x_max is None else np.asarray(plant.x_max, dtype=float).copy()
-    spec = find_env_spec(env_id)
-    if plant.x_min is None and plant.x_max is None and spec is not None and spec.family == "cartpole":
-        env = make_env(env_id)
-        try:
-            base = env.unwrapped
-            x_lim, th_lim = float(base.x_threshold), float(base.theta_threshold_radians)
-        finally:
-            env.close()
-        lo[0], hi[0], lo[2], hi[2] = -x_lim, x_lim, -th_lim, th_lim
+    stated = plant.safe_min is not None or plant.safe_max is not None
+    lo_d, hi_d = (plant.safe_min, plant.safe_max) if stated else (plant.x_min, plant.x_max)
+    lo = np.full(n, -np.inf) if lo_d is None else np.asarray(lo_d, dtype=float).copy()
+    hi = np.full(n, np.inf) if hi_d is None else np.asarray(hi_d, dtype=float).copy()
     if not (np.any(np.isfinite(lo)) or np.any(np.isfinite(hi))):
         raise ValueError(f"--safety-filter needs state bounds to keep, and the plant of env {env_id!r} declares none "
                          "(x_min= / x_max= of its declaration or of from_control); train without --safety-filter")
@@ -208,8 +198,7 @@ class PlantSafetyFilter:
 
 def _tighten(env_id: str, tighten: float | None) -> float:
     if tighten is None:
-        spec = find_env_spec(env_id)
-        return CARTPOLE_TIGHTEN if spec is not None and spec.family == "cartpole" else 1.0
+        return _plant(env_id).safe_tighten
     if isinstance(tighten, bool) or not isinstance(tighten, int | float) or not 0 < float(tighten) <= 1:
         raise ValueError(f"tighten must be a fraction in (0, 1] of the stated bounds, got {tighten!r}")
     return float(tighten)
@@ -234,8 +223,8 @@ def safety_filter_for(env_id: str, *, horizon: int | None = None, solver: str = 
         As :class:`linear_mpc.SafetyFilter`.
     tighten : float, optional
         The filter keeps ``tighten * [x_min, x_max]`` (the bounds scaled toward the origin, the equilibrium), a
-        margin for the linearisation's error on a nonlinear plant; default :data:`CARTPOLE_TIGHTEN` for the
-        CartPoles, 1 otherwise.
+        margin for the linearisation's error on a nonlinear plant; default the declaration's ``safe_tighten``
+        (0.9 for the CartPoles, 1 otherwise).
     e_scale : float, default 1
         The invariant terminal set is that of the LQR of ``(G, e_scale * E)`` (the plant's weights): a larger
         ``e_scale`` is a gentler backup controller, whose set under the input bounds is larger, so that the

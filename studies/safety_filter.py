@@ -6,7 +6,7 @@ learning from the applied action), nominal and under model mismatch (the filter 
 mismatch it is only as safe as that model, which is what the study measures), on:
 
 - ``mpc_bridge/CartPoleContinuous-v0``: the cart and angle limits (|x| <= 2.4 m, |theta| <= 12 deg; the filter
-  keeps 0.9 of them on the linearisation at upright, :data:`studies.safety.CARTPOLE_TIGHTEN`), at the mismatch
+  keeps 0.9 of them on the linearisation at upright, the declaration's ``safe_tighten``), at the mismatch
   settings of classical-vs-learned (pole length x2.5, x3, actuator gain x0.3, velocity noise 0.1);
 - ``safety/BoundedMass-v0``: a python-control plant through ``from_control``, a mass pushed by a bounded force
   (``x'' = u / m``, dt 0.1 s, |u| <= 1) whose speed bound |v| <= 0.5 the reward ``-(x'Gx + u'Eu)`` pushes against

@@ -268,11 +268,18 @@ PLANT = Plant(
     G=np.diag([1.0, 1.0, 10.0, 1.0]), E=np.array([[0.1]]), horizon=20,
     u_min=-FORCE_MAG, u_max=FORCE_MAG, action_inputs=[[-FORCE_MAG], [FORCE_MAG]],
     sindy={"angles": (2,)}, noise_index=(1, 3), name="cartpole",
+    safe_min=[-X_THRESHOLD, -np.inf, -THETA_THRESHOLD, -np.inf],
+    safe_max=[X_THRESHOLD, np.inf, THETA_THRESHOLD, np.inf], safe_tighten=0.9,
     notes="CartPole-v1 / v0: action 0 pushes -10 N, action 1 +10 N. The track (|x| <= 2.4) and angle (|theta| <= "
-          "12 deg) limits terminate the episode: the env's termination rule, not controller constraints.",
+          "12 deg) limits terminate the episode: the env's termination rule, not controller constraints (a safety "
+          "filter keeps them: safe_min / safe_max, 0.9 of them on the linearisation at upright).",
 )
 """The declaration of gymnasium's CartPole (discrete pushes of +-10 N): upright regulation, G = diag(1, 1, 10, 1) on
-(x, x_dot, theta, theta_dot), E = 0.1, N = 20; SINDy with sin/cos of the pole angle."""
+(x, x_dot, theta, theta_dot), E = 0.1, N = 20; SINDy with sin/cos of the pole angle. A safety filter keeps 0.9 of the
+track and angle limits (``safe_tighten``): on the linearisation at upright with the full limits, a filter under
+proposals pushing +10 N or uniform in [-10, 10] N let the angle pass 12 deg in 10 of 10 episodes (the state rides the
+bound where the model's error is largest); at 0.9 and 0.8, 0 violations in 5000 steps (10 episodes of 500, N = 10,
+DAQP; 17 and 15 steps without a plan, the backup controller's)."""
 
 PLANT_CONTINUOUS = dataclasses.replace(PLANT, action_inputs=None, name="cartpole-continuous",
                                        notes="mpc_bridge/CartPoleContinuous-v0: the force in [-10, 10] N is the "
