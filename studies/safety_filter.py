@@ -160,9 +160,7 @@ def _run(options: dict[str, Any], folder: Path) -> dict[str, Any]:
     from studies.safety import safety_monitor
 
     torch.set_num_threads(1)
-    base = options["base_env"]
-    if base == MASS:
-        register_mass()
+    base = options["base_env"]  # the mass is registered when this module is imported, in every worker too
     if options["train"]["env_id"] != base:
         cvl.register_setting_env(base)
     # the filter and the count are the base env's: its nominal declaration, whatever the training env's setting
