@@ -46,9 +46,10 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                    "eps_dual_inf": 1e-11, "max_iter": 200000, "polishing": True, "polish_refine_iter": 10},
     },
     "daqp": {
-        # DAQP's own primal tolerance 1e-6. Not 1e-9, although 1e-6 left a row of the cart-pole's invariant set
-        # violated by 6.2e-7 and u_0 2.2e-3 from Clarabel's (tests/test_solver_edges.py, 200 starts) and 1e-9 costs
-        # the same per step: at 1e-9 the safety filter riding its bounds (benchmarks/safety_filter.py, push
+        # DAQP's own primal tolerance 1e-6, on condensed rows scaled to unit norm (DAQPBackend): a distance of 1e-6
+        # in the inputs on every row. On the unscaled rows it left a row of the cart-pole's invariant set violated by
+        # 6.2e-7 and u_0 2.1e-3 from Clarabel's (tests/test_solver_edges.py, 200 starts; scaled: 0 of 5000 steps
+        # beyond 1e-5). Not 1e-9: at 1e-9 the safety filter riding its bounds (benchmarks/safety_filter.py, push
         # scenario) was declared infeasible where a relaxed problem meets every bound to 1e-6
         "default": {},
         "strict": {"primal_tol": 1e-9, "iter_limit": 100000},
@@ -233,20 +234,21 @@ class ActiveSetFallback:
             return failed
         try:
             if self._daqp is None or self._structure != qp.structure_version:
-                # primal tolerance 1e-9 (DAQP's default 1e-6 let a row of the cart-pole's invariant set be violated
-                # by 6e-7, which moved u_0 by 2e-3 from Clarabel's point on tests/test_solver_edges.py's problem)
+                # primal tolerance 1e-9 on the unit-norm rows of the condensed problem (the DAQP backend's default
+                # is 1e-6 on the same rows)
                 self._daqp = DAQPBackend(qp, {"warm_start": False, "primal_tol": 1e-9})
                 self._loose = None
                 self._structure = qp.structure_version
             out = self._daqp.solve()
-            if out.kind == "infeasible":
-                # at 1e-9 DAQP calls a problem whose rows can be met to 1e-6 but not to 1e-9 infeasible (a safety
-                # filter riding its tightened bounds, benchmarks/safety_filter.py's cart-pole push on OSQP with
-                # retry=None): its own tolerance 1e-6 answers then, as the DAQP backend would
+            if out.kind != "optimal":
+                # at 1e-9 DAQP can call a problem whose rows can be met to 1e-6 but not to 1e-9 infeasible, or stop
+                # with an undocumented exit flag 4 (a safety filter riding its tightened bounds,
+                # benchmarks/safety_filter.py's cart-pole push on OSQP with retry=None): its own tolerance 1e-6
+                # answers then, as the DAQP backend would; its verdict stands when it is infeasible too
                 if self._loose is None:
                     self._loose = DAQPBackend(qp, {"warm_start": False})
                 loose = self._loose.solve()
-                if loose.kind == "optimal":
+                if loose.kind in ("optimal", "infeasible"):
                     out = loose
         except (ValueError, np.linalg.LinAlgError):  # e.g. a singular condensed Hessian: no second opinion
             return failed
@@ -564,8 +566,15 @@ class DAQPBackend:
         self.Kx = np.ascontiguousarray(self.Mt @ HXX + HXW.T)
         Hc = self.Kx @ M + self.Mt @ HXW + HWW
         self.Hc = np.ascontiguousarray(0.5 * (Hc + Hc.T))
-        self.Ac = np.ascontiguousarray(AgX @ M + AgW)
-        O = AgX @ T
+        Ac = AgX @ M + AgW
+        # each general row scaled to unit norm in w (its bounds with it: the same constraint): DAQP's primal
+        # tolerance is then a distance in w on every row. Unscaled, a state row at stage 1 of a fast-sampled model
+        # has a norm of ~B (2e-4 on the cart-pole at 0.02 s), so a violation within the tolerance 1e-6 was a
+        # distance of 5e-3 (u_0 2.1e-3 from Clarabel's on tests/test_solver_edges.py's invariant-set problem)
+        norms = np.linalg.norm(Ac, axis=1)
+        self.row_scale = np.where(norms > 1e-12, 1.0 / np.where(norms > 1e-12, norms, 1.0), 1.0)
+        self.Ac = np.ascontiguousarray(Ac * self.row_scale[:, None])
+        O = (AgX @ T) * self.row_scale[:, None]
         self.O0, self.Oc = np.ascontiguousarray(O[:, :n]), np.ascontiguousarray(O[:, n:])
         self.F0, self.Fc = self.Kx @ self.T0, self.Kx @ self.Tc
         # the step's data [f | bupper | blower] is affine in x0 (and c, u_prev): one product with W0 (x0), Wc (c)
@@ -614,8 +623,8 @@ class DAQPBackend:
             f_const = f_const - self.Wp[self._sl_f] @ qp.u_prev  # q holds the current u_prev term: kept apart
         if qp.ulin_on:
             f_const = f_const - self._f_of_ulin(qp.u_lin)  # and the per-solve linear term
-        g = self.g_rows
-        self._const = np.concatenate((f_const, self.uw, qp.u[g], self.lw, qp.l[g]))
+        g, sc = self.g_rows, self.row_scale
+        self._const = np.concatenate((f_const, self.uw, sc * qp.u[g], self.lw, sc * qp.l[g]))
         self._cache_key = (qp.q_version - qp.uprev_version - qp.ulin_version, qp.bounds_version, self._version)
 
     def _f_of_ulin(self, l: np.ndarray) -> np.ndarray:

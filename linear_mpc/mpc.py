@@ -49,6 +49,12 @@ class MPCResult:
     status : str
         ``"optimal"`` on every backend for a returned solution (the vocabulary of
         :data:`linear_mpc.backends.STATUSES`); a fallback plan keeps the failure's kind (``"infeasible"``, ...).
+        It says *what* came back, not *how*: a plan recovered by a cold retry or the active-set fallback is the
+        same optimum (checked against Clarabel to 1e-5 in ``tests/test_solver_edges.py``), so it is
+        ``"optimal"`` too, and callers that test ``status == "optimal"`` (the safety filter, the benchmarks, the
+        tests) keep working. Which path answered is :attr:`path`; the solvers' own words are in
+        :attr:`solver_status` (after a recovery, e.g. ``"solved inaccurate (40000 iterations), then DAQP:
+        optimal"``).
     solve_time : float
         Wall-clock seconds of the ``solve`` call (data update and solve; the plan is read out when first read).
     iterations : int or None
