@@ -35,7 +35,9 @@ bootstrap of the pairwise win rate, on counts of the values drawn (:func:`rule_i
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from contextvars import ContextVar
 from typing import Any
 
 import numpy as np
@@ -64,6 +66,10 @@ __all__ = [
     "seeds_needed",
     "overlap_false_positive_rate",
     "SEED_GRID",
+    "DEFAULT_REPS",
+    "QUICK_REPS",
+    "current_reps",
+    "bootstrap_reps",
 ]
 
 NEVER = math.nan
@@ -71,7 +77,56 @@ NEVER = math.nan
 
 DEFAULT_REPS = 2000
 """Bootstrap replications of the intervals (rliable's default is 50 000; 2000 keeps reports fast and the
-interval ends stable to about 0.01 on five seeds)."""
+interval ends stable to about 0.01 on five seeds). :func:`bootstrap_reps` changes it for a block of code."""
+
+QUICK_REPS = 200
+"""Bootstrap replications of a quick preset's report (a smoke test of the pipeline, never results: its interval
+ends move by about 0.03 from one bootstrap seed to the next; the report's first line says so)."""
+
+_REPS: ContextVar[int] = ContextVar("bootstrap_reps", default=DEFAULT_REPS)
+
+
+def current_reps() -> int:
+    """The bootstrap replications that an interval of this module computes when its ``reps`` is not given:
+    :data:`DEFAULT_REPS`, or what the innermost :func:`bootstrap_reps` block set.
+
+    Returns
+    -------
+    int
+        The replications.
+    """
+    return _REPS.get()
+
+
+@contextmanager
+def bootstrap_reps(reps: int) -> Iterator[int]:
+    """Within the block, every interval of this module whose ``reps`` is not given uses ``reps`` replications
+    (a study's quick preset reports with :data:`QUICK_REPS`).
+
+    Parameters
+    ----------
+    reps : int
+        Bootstrap replications (positive).
+
+    Yields
+    ------
+    int
+        ``reps``.
+
+    Examples
+    --------
+    >>> from mpc_bridge.metrics import bootstrap_reps, current_reps
+    >>> with bootstrap_reps(200):
+    ...     current_reps()
+    200
+    >>> current_reps()
+    2000
+    """
+    token = _REPS.set(int(check_positive("reps", reps, integer=True)))
+    try:
+        yield int(reps)
+    finally:
+        _REPS.reset(token)
 
 
 def _curve(steps: Sequence[float], returns: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
@@ -371,12 +426,13 @@ def _rng(seed: int) -> np.random.RandomState:
     return np.random.RandomState(int(seed))
 
 
-def _bootstrap(data: Mapping[str, Any], func: Any, reps: int, seed: int) -> tuple[dict, dict]:
+def _bootstrap(data: Mapping[str, Any], func: Any, reps: int | None, seed: int) -> tuple[dict, dict]:
     """rliable's stratified bootstrap (percentile, 95%), quiet about its ``arch`` back end's deprecations."""
     import warnings
 
     from rliable import library as rly
 
+    reps = current_reps() if reps is None else reps
     check_positive("reps", reps, integer=True)
     # rliable's StratifiedBootstrap draws its indices from the process-wide numpy generator (it ignores
     # random_state), so seed that generator for the call and give its state back afterwards.
@@ -399,7 +455,7 @@ def _iqm(x: np.ndarray) -> float:
 
 
 def iqm_interval(
-    scores: Mapping[str, Any], *, reps: int = DEFAULT_REPS, seed: int = 0
+    scores: Mapping[str, Any], *, reps: int | None = None, seed: int = 0
 ) -> dict[str, tuple[float, float, float]]:
     """Interquartile mean per method with a 95% stratified bootstrap interval (rliable).
 
@@ -407,8 +463,9 @@ def iqm_interval(
     ----------
     scores : mapping
         ``method -> (runs,)`` or ``(runs, tasks)`` array of finite scores (e.g. :func:`normalised_auc`).
-    reps : int, default 2000
-        Bootstrap replications.
+    reps : int, optional
+        Bootstrap replications (default :func:`current_reps`: :data:`DEFAULT_REPS` = 2000 unless a
+        :func:`bootstrap_reps` block says otherwise).
     seed : int, default 0
         Seed of the bootstrap (same seed, same interval). Each method is resampled in its own bootstrap from
         this seed, so a method's interval depends on its scores only, never on the other methods of the call.
@@ -441,7 +498,7 @@ def _win_rate(x: np.ndarray, y: np.ndarray) -> float:
 
 
 def probability_of_improvement(
-    x: Any, y: Any, *, reps: int = DEFAULT_REPS, seed: int = 0
+    x: Any, y: Any, *, reps: int | None = None, seed: int = 0
 ) -> tuple[float, float, float]:
     """P(X > Y) of one method's runs over another's, with a 95% stratified bootstrap interval (rliable).
 
@@ -449,8 +506,9 @@ def probability_of_improvement(
     ----------
     x, y : array_like
         ``(runs,)`` or ``(runs, tasks)`` finite scores of methods X and Y (same number of tasks).
-    reps : int, default 2000
-        Bootstrap replications.
+    reps : int, optional
+        Bootstrap replications (default :func:`current_reps`: :data:`DEFAULT_REPS` = 2000 unless a
+        :func:`bootstrap_reps` block says otherwise).
     seed : int, default 0
         Seed of the bootstrap.
 
@@ -523,7 +581,7 @@ def _resample(rng: np.random.Generator, counts: np.ndarray, reps: int) -> np.nda
     return out
 
 
-def rule_intervals(wins: np.ndarray, x_counts: np.ndarray, y_counts: np.ndarray, *, reps: int = DEFAULT_REPS,
+def rule_intervals(wins: np.ndarray, x_counts: np.ndarray, y_counts: np.ndarray, *, reps: int | None = None,
                    seed: int = 0) -> np.ndarray:
     """The 95% percentile-bootstrap interval of P(X > Y) (the :func:`probability_of_improvement` rule) of many
     data sets at once, each given as counts of runs on a few values.
@@ -539,8 +597,9 @@ def rule_intervals(wins: np.ndarray, x_counts: np.ndarray, y_counts: np.ndarray,
         ``(sims, kx, ky)`` or ``(kx, ky)`` (shared by every data set).
     x_counts, y_counts : numpy.ndarray
         ``(sims, kx)`` and ``(sims, ky)`` non-negative integer counts, each row summing to its side's run count.
-    reps : int, default 2000
-        Bootstrap replications.
+    reps : int, optional
+        Bootstrap replications (default :func:`current_reps`: :data:`DEFAULT_REPS` = 2000 unless a
+        :func:`bootstrap_reps` block says otherwise).
     seed : int, default 0
         Seed of the resampling.
 
@@ -549,6 +608,7 @@ def rule_intervals(wins: np.ndarray, x_counts: np.ndarray, y_counts: np.ndarray,
     numpy.ndarray
         ``(sims, 2)``: low and high per data set.
     """
+    reps = current_reps() if reps is None else reps
     check_positive("reps", reps, integer=True)
     cx, cy = np.asarray(x_counts), np.asarray(y_counts)
     w = np.asarray(wins, dtype=float)
@@ -586,7 +646,7 @@ _FPR_CACHE: dict[tuple, float] = {}
 _NEEDED_CACHE: dict[tuple, float] = {}
 
 
-def false_positive_rate(x: Any, y: Any, *, sims: int = 1000, reps: int = DEFAULT_REPS, seed: int = 0) -> float:
+def false_positive_rate(x: Any, y: Any, *, sims: int = 1000, reps: int | None = None, seed: int = 0) -> float:
     """How often the verdict rule detects a difference (its interval excludes 0.5) where there is none, at this
     comparison's seed counts: both arms drawn from one distribution, the comparison's pooled per-seed values
     permuted between the arms (``len(x)`` and ``len(y)`` runs), the rule replayed on each draw.
@@ -600,8 +660,8 @@ def false_positive_rate(x: Any, y: Any, *, sims: int = 1000, reps: int = DEFAULT
         ``(runs,)`` per-seed values of the two arms (finite).
     sims : int, default 1000
         Simulated data sets (the rate's standard error is about ``sqrt(rate / sims)``).
-    reps : int, default 2000
-        Bootstrap replications of each interval (the rule's own, :data:`DEFAULT_REPS`).
+    reps : int, optional
+        Bootstrap replications of each interval (the rule's own, :func:`current_reps`).
     seed : int, default 0
         Seed of the simulation.
 
@@ -612,6 +672,7 @@ def false_positive_rate(x: Any, y: Any, *, sims: int = 1000, reps: int = DEFAULT
     """
     a, b = _sides(x, y)
     check_positive("sims", sims, integer=True)
+    reps = current_reps() if reps is None else reps
     pooled = np.concatenate([a, b])
     _, ties = np.unique(pooled, return_counts=True)  # the permutation null depends on the tie pattern only
     key = (a.size, b.size, tuple(ties), int(sims), int(reps), int(seed))
@@ -627,7 +688,7 @@ def false_positive_rate(x: Any, y: Any, *, sims: int = 1000, reps: int = DEFAULT
     return _FPR_CACHE[key]
 
 
-def seeds_needed(x: Any, y: Any, *, power: float = 0.8, sims: int = 200, reps: int = 1000,
+def seeds_needed(x: Any, y: Any, *, power: float = 0.8, sims: int = 200, reps: int | None = None,
                  seed: int = 0, grid: Sequence[int] = SEED_GRID) -> float:
     """Seeds a side at which the verdict rule would separate two arms with ``power``, if each arm's runs were
     like its observed ones: both arms resampled from their own per-seed values at ``n`` seeds each, the rule
@@ -642,9 +703,10 @@ def seeds_needed(x: Any, y: Any, *, power: float = 0.8, sims: int = 200, reps: i
         The fraction of draws that must separate.
     sims : int, default 200
         Simulated data sets per seed count (the power's standard error near 0.8 is then about 0.03).
-    reps : int, default 1000
-        Bootstrap replications of each interval (half the rule's 2000: its ends move by about 0.01, the seed
-        count found rarely by one step of ``grid``; the simulation stays a few seconds a comparison).
+    reps : int, optional
+        Bootstrap replications of each interval (default half of :func:`current_reps`, 1000 of the rule's 2000:
+        its ends move by about 0.01, the seed count found rarely by one step of ``grid``; the simulation stays a
+        few seconds a comparison).
     seed : int, default 0
         Seed of the simulation.
     grid : sequence of int, default :data:`SEED_GRID`
@@ -660,6 +722,7 @@ def seeds_needed(x: Any, y: Any, *, power: float = 0.8, sims: int = 200, reps: i
     if not 0.0 < float(power) < 1.0:
         raise ValueError(f"power must be in (0, 1), got {power}")
     check_positive("sims", sims, integer=True)
+    reps = max(1, current_reps() // 2) if reps is None else reps
     counts = sorted({int(check_positive("grid", n, integer=True)) for n in grid})
     if not counts:
         raise ValueError("grid must name at least one seed count")
@@ -701,7 +764,8 @@ def seeds_needed(x: Any, y: Any, *, power: float = 0.8, sims: int = 200, reps: i
     return _NEEDED_CACHE[key]
 
 
-def overlap_false_positive_rate(x: Any, y: Any, *, sims: int = 1000, reps: int = DEFAULT_REPS, seed: int = 0) -> float:
+def overlap_false_positive_rate(x: Any, y: Any, *, sims: int = 1000, reps: int | None = None,
+                                seed: int = 0) -> float:
     """How often "one method ahead of another" (their 95% IQM intervals, :func:`iqm_interval`, do not overlap)
     reads a difference where there is none, at this comparison's seed counts: the pooled per-seed values permuted
     between the arms, each arm's interval replayed (percentile bootstrap of the 25% trimmed mean over its runs).
@@ -712,8 +776,8 @@ def overlap_false_positive_rate(x: Any, y: Any, *, sims: int = 1000, reps: int =
         ``(runs,)`` per-seed values of the two arms (finite).
     sims : int, default 1000
         Simulated data sets.
-    reps : int, default 2000
-        Bootstrap replications of each interval.
+    reps : int, optional
+        Bootstrap replications of each interval (default :func:`current_reps`).
     seed : int, default 0
         Seed of the simulation.
 
@@ -724,6 +788,7 @@ def overlap_false_positive_rate(x: Any, y: Any, *, sims: int = 1000, reps: int =
     """
     a, b = _sides(x, y)
     check_positive("sims", sims, integer=True)
+    reps = current_reps() if reps is None else reps
     check_positive("reps", reps, integer=True)
     pooled = np.concatenate([a, b])
     _, ties = np.unique(pooled, return_counts=True)

@@ -695,11 +695,13 @@ FULL = {"envs": ENVS, "seeds": 3, "budgets": (1000, 5000, 20_000), "episodes": 1
 env's declaration supports it (CartPole-v1 and the continuous CartPole; 126 "+ safety filter" evaluations)."""
 QUICK = {"envs": (CARTPOLE, PENDULUM), "seeds": 1, "budgets": (300, 600), "episodes": 2, "settings": QUICK_SETTINGS,
          "mismatch_budgets": (600,), "id_budgets": (600,), "quick": True,
-         "skip": {(PENDULUM, "NMPC (true)"), (PENDULUM, "NMPC (SINDy id.)"), (CARTPOLE, "NMPC (true)")},
+         "skip": {(PENDULUM, "NMPC (true)"), (PENDULUM, "NMPC (SINDy id.)"), (CARTPOLE, "NMPC (true)"),
+                  (CARTPOLE, "NMPC (SINDy id.)")},
          "planner": {"iterations": 2, "grad_steps": 0}, "safety_filter": False}
 """The ``--quick`` preset (minutes): CartPole-v1 and Pendulum-v1, nominal and the strongest level, budgets of 300 and
 600 steps with the quick networks (the identifiers at 600 only), 2 episodes, one seed; the slow NMPCs on the true
-model and Pendulum's SINDy NMPC are left out, the planner runs 2 CEM iterations without the gradient refinement, and
+and on the SINDy models are left out (a third of the preset's time; ``tests/test_plant.py`` runs a SINDy NMPC through
+the same plant-declaration path), the planner runs 2 CEM iterations without the gradient refinement, and
 no "+ safety filter" row is run (``tests/test_safety_rows.py`` runs them on a 2-state plant)."""
 
 
@@ -791,13 +793,13 @@ def grid(preset: Mapping[str, Any], seeds: int | None = None, first_seed: int | 
 
 # ------------------------------------------------------------------------------------------------ the report
 def _interval(values: Sequence[float]) -> tuple[float, float, float]:
-    from mpc_bridge.metrics import iqm_interval
+    from mpc_bridge.metrics import current_reps, iqm_interval
 
     v = np.asarray(values, dtype=float)
     if v.size < 2:
         x = float(v.mean()) if v.size else float("nan")
         return x, x, x
-    return iqm_interval({"x": v}, reps=500)["x"]
+    return iqm_interval({"x": v}, reps=min(500, current_reps()))["x"]
 
 
 def _rows(runs: list[dict[str, Any]]) -> tuple[list[dict], list[dict]]:

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from mpc_bridge.io import atomic_write, atomic_write_text, read_csv, write_csv
-from mpc_bridge.metrics import DEFAULT_REPS, first_hold, probability_of_improvement, seed_summary, verdict
+from mpc_bridge.metrics import first_hold, probability_of_improvement, seed_summary, verdict
 
 __all__ = ["report", "PANELS", "CLAIMS", "hold_by_run", "claim_rows"]
 
@@ -103,7 +103,7 @@ def _scores(holds: dict[int, float], never: float) -> np.ndarray:
 
 
 def claim_rows(rows: Sequence[dict[str, Any]], claims: Sequence[tuple[str, str, str]] = CLAIMS, *,
-               reps: int = DEFAULT_REPS) -> list[dict[str, Any]]:
+               reps: int | None = None) -> list[dict[str, Any]]:
     """Each claim's medians, P(method holds earlier than baseline) with its interval, and the verdict.
 
     Parameters
@@ -112,8 +112,8 @@ def claim_rows(rows: Sequence[dict[str, Any]], claims: Sequence[tuple[str, str, 
         ``results.csv`` rows.
     claims : sequence of (claim, method, baseline)
         Default :data:`CLAIMS`.
-    reps : int, default 2000
-        Bootstrap replications of each interval (the report's: :data:`mpc_bridge.metrics.DEFAULT_REPS`).
+    reps : int, optional
+        Bootstrap replications of each interval (default :func:`mpc_bridge.metrics.current_reps`).
 
     Returns
     -------

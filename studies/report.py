@@ -20,6 +20,7 @@ import numpy as np
 from mpc_bridge.io import atomic_write, atomic_write_text, read_csv, write_csv
 from mpc_bridge.metrics import (
     common_grid_aucs,
+    current_reps,
     curve_metrics,
     excludes_half,
     false_positive_rate,
@@ -265,7 +266,8 @@ def chance_note(comparisons: Sequence[tuple[Any, Any, Sequence[float]]], what: s
              sorted(rates.items())]
     return (f"Chance: with no difference at all, the rule (95% interval of P off 0.5) reads agrees or disagrees in "
             f"{'; '.join(parts)}, simulated on each comparison's own per-seed values permuted between its arms "
-            f"(1000 draws, the rule's 2000-replicate bootstrap; `mpc_bridge.metrics.false_positive_rate`). Among "
+            f"(1000 draws, the rule's {current_reps()}-replicate bootstrap; "
+            "`mpc_bridge.metrics.false_positive_rate`). Among "
             f"these {len(comparisons)} {what} that predicts {expected:.1f} chance verdicts; {found} read a "
             "difference. 'Seeds to settle' (inconclusive ones): the seeds a side at which the observed per-seed "
             "values, resampled, would separate with 80% power (`mpc_bridge.metrics.seeds_needed`); 'null at any "
@@ -714,7 +716,8 @@ def write_report(study: Study, entries: Sequence[StoredRun], store: RunStore, fo
     table = summary_rows(runs, x=x, baselines=dict(study.baselines))
     seeds = sorted({r["seed"] for r in runs if isinstance(r["seed"], int)})
     development = bool(development) or any(s < REPORT_SEED_MIN for s in seeds)
-    head = [f"# {study.name}" + (" (QUICK PRESET: a smoke test of the pipeline, not results)" if quick else ""), "",
+    head = [f"# {study.name}" + (f" (QUICK PRESET: a smoke test of the pipeline, not results; intervals from "
+                                  f"{current_reps()} bootstrap replications)" if quick else ""), "",
             study.description, ""]
     if development:
         head += [f"**DEVELOPMENT: seeds below {REPORT_SEED_MIN} ({format_number(seeds[0])}..); this is no results "

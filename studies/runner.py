@@ -34,6 +34,7 @@ from typing import Any
 
 from mpc_bridge.checks import check_choice, check_positive
 from mpc_bridge.io import write_json
+from mpc_bridge.metrics import DEFAULT_REPS, QUICK_REPS, bootstrap_reps
 from studies.jobs import job_kind
 from studies.spec import REPORT_SEED_MIN, STUDIES, RunSpec, Study
 from studies.store import LOCK_FILE, STATES, SUMMARY_FILE, RunStore, StoredRun
@@ -789,7 +790,8 @@ def run_study(
         execute_runs([s for s, e in zip(specs, entries) if chosen(e)], store, workers=workers or os.cpu_count() or 1,
                      backend=backend, address=address, log=log, replace_unreproducible=replace_unreproducible)
         _verify_all(store, entries, log, "not run in this call (--envs): left out of this report")
-    failed = write_report(study, entries, store, folder, development=development, quick=quick)
+    with bootstrap_reps(QUICK_REPS if quick else DEFAULT_REPS):  # a quick report's line 1 says it
+        failed = write_report(study, entries, store, folder, development=development, quick=quick)
     log(f"report written to {folder / 'summary.md'}")
     if failed:
         raise RunsFailed(folder, failed)

@@ -131,6 +131,9 @@ def test_quick_preset_end_to_end(quick):
         assert (folder / name).is_file()
     text = (folder / "summary.md").read_text()
     assert "QUICK PRESET" in text and "### CartPole-v1" in text
+    # a quick report bootstraps with fewer replications (it is a smoke test) and its first line says so
+    first = text.splitlines()[0]
+    assert "QUICK PRESET" in first and "intervals from 200 bootstrap replications" in first
     # every run timed the machine's speed unit after its episodes, and the normalised compute is its quotient
     for r in rows:
         assert float(r["reference_ms"]) > 0

@@ -7,12 +7,16 @@ import numpy as np
 import pytest
 
 from mpc_bridge.metrics import (
+    DEFAULT_REPS,
+    bootstrap_reps,
     common_grid,
     common_grid_aucs,
+    current_reps,
     excludes_half,
     false_positive_rate,
     first_hold,
     hold_span,
+    iqm_interval,
     probability_of_improvement,
     reached_at_end,
     rule_intervals,
@@ -100,3 +104,22 @@ def test_overlap_rule_false_positive_rate_by_hand():
     # two seeds a side: an interval over two runs is their range (each end drawn with probability 1/4 > 2.5%), so
     # the intervals are disjoint when one arm holds the two highest values: 2 of the 6 equally likely splits
     assert overlap_false_positive_rate([0.0, 1.0], [2.0, 3.0], sims=600, reps=400) == pytest.approx(1 / 3, abs=0.06)
+
+
+def test_a_bootstrap_reps_block_sets_the_replications_of_every_interval_inside_it_only():
+    x, y = np.array([3.0, 1.0, 4.0, 1.5, 5.0]), np.array([0.5, 2.0, 0.7, 1.2, 0.1])
+    assert current_reps() == DEFAULT_REPS == 2000
+    with bootstrap_reps(200) as n:
+        assert n == current_reps() == 200
+        inside = (probability_of_improvement(x, y), iqm_interval({"x": x})["x"],
+                  false_positive_rate(x, y, sims=50), seeds_needed(x, y, sims=20))
+    assert current_reps() == 2000  # restored, also after the block
+    assert inside[0] == probability_of_improvement(x, y, reps=200)
+    assert inside[1] == iqm_interval({"x": x}, reps=200)["x"]
+    assert inside[2] == false_positive_rate(x, y, sims=50, reps=200)
+    assert inside[3] == seeds_needed(x, y, sims=20, reps=100)  # half the block's replications
+    assert probability_of_improvement(x, y) == probability_of_improvement(x, y, reps=2000)
+    assert iqm_interval({"x": x})["x"][1:] != inside[1][1:]  # the replications reach the interval
+    with pytest.raises(ValueError, match="reps"):
+        with bootstrap_reps(0):
+            pass

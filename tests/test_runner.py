@@ -197,16 +197,40 @@ def test_paper_cliffwalking_quick_study(tmp_path):
     assert len(paper) == 11 and len(fair) == 26 and paper <= fair
 
 
-@pytest.mark.ray
-def test_ray_backend_matches_local(tmp_path):
+@pytest.fixture(scope="class")
+def ray_session():
+    """One in-process local Ray (2 CPUs) for the tests of :class:`TestRayInProcess`: a Ray start costs 20-40 s on
+    two cores. The runner finds Ray started and leaves it running; the tests' own job kinds (``test-probe``) are
+    importable by its workers through PYTHONPATH. Shut down when the class ends, before the cluster test below,
+    which must reach its own cluster."""
     ray = pytest.importorskip("ray")
-    _study("test-cliff-ray", episodes=10, seeds=1)
-    try:
+    from pathlib import Path
+
+    here = str(Path(__file__).resolve().parent)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {"PYTHONPATH": os.pathsep.join([here, *sys.path])}})
+    yield ray
+    ray.shutdown()
+
+
+@pytest.mark.ray
+class TestRayInProcess:
+    def test_ray_backend_matches_local(self, ray_session, tmp_path):
+        _study("test-cliff-ray", episodes=10, seeds=1)
         ray_folder = run_study("test-cliff-ray", out=tmp_path / "ray", workers=2, backend="ray")
-    finally:
-        ray.shutdown()
-    local_folder = run_study("test-cliff-ray", out=tmp_path / "local", workers=1)
-    assert (ray_folder / "results.csv").read_bytes() == (local_folder / "results.csv").read_bytes()
+        assert ray_session.is_initialized()  # the runner did not end a Ray it did not start
+        local_folder = run_study("test-cliff-ray", out=tmp_path / "local", workers=1)
+        assert (ray_folder / "results.csv").read_bytes() == (local_folder / "results.csv").read_bytes()
+
+    def test_ray_backend_orders_runs_by_their_needs(self, ray_session, tmp_path):
+        # Ray tasks of one CPU each, two at a time; the evaluations come first in the list, yet start after their
+        # trainings (in list order they would start at once, before their trainings' out.txt, and fail).
+        log = tmp_path / "log.txt"
+        t1, t2 = _p(log, "t1", sleep=1.0), _p(log, "t2", sleep=1.0)
+        specs = [_p(log, "e1", needs=[dict(t1.options)]), _p(log, "e2", needs=[dict(t2.options)]), t1, t2]
+        assert execute_runs(specs, tmp_path / "runs", workers=2, backend="ray", log=lambda s: None) == {}
+        order = _order(log)
+        assert order.index("end t1") < order.index("start e1") and order.index("end t2") < order.index("start e2")
 
 
 def test_sb3_peer_is_a_job_kind_with_the_same_evaluation(tmp_path):
@@ -236,7 +260,8 @@ def test_ray_backend_on_a_cluster_at_an_address(tmp_path):
     import time
     from pathlib import Path
 
-    pytest.importorskip("ray")
+    ray = pytest.importorskip("ray")
+    assert not ray.is_initialized()  # else the runner would use that Ray, not the cluster at the address
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]
@@ -471,24 +496,3 @@ def test_a_needed_run_not_asked_for_runs_first_and_a_failed_one_stops_its_users(
     order = _order(log)
     assert order.index("end absent") < order.index("start uses-absent")
     assert all(store.state(store.entry(s)) == "done" for s in (absent, *specs[2:]))
-
-
-@pytest.mark.ray
-def test_ray_backend_orders_runs_by_their_needs(tmp_path):
-    # Ray tasks of one CPU each, two at a time; the evaluations come first in the list, yet start after their
-    # trainings (in list order they would start at once, before their trainings' out.txt, and fail).
-    ray = pytest.importorskip("ray")
-    from pathlib import Path
-
-    here = str(Path(__file__).resolve().parent)
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
-             runtime_env={"env_vars": {"PYTHONPATH": os.pathsep.join([here, *sys.path])}})
-    try:
-        log = tmp_path / "log.txt"
-        t1, t2 = _p(log, "t1", sleep=1.0), _p(log, "t2", sleep=1.0)
-        specs = [_p(log, "e1", needs=[dict(t1.options)]), _p(log, "e2", needs=[dict(t2.options)]), t1, t2]
-        assert execute_runs(specs, tmp_path / "runs", workers=2, backend="ray", log=lambda s: None) == {}
-    finally:
-        ray.shutdown()
-    order = _order(log)
-    assert order.index("end t1") < order.index("start e1") and order.index("end t2") < order.index("start e2")
