@@ -588,7 +588,12 @@ class DAQPBackend:
             Z = np.zeros((nW, F.shape[1]))
             return np.ascontiguousarray(np.vstack([F, Z, -O, Z, -O]))
 
-        self.W0 = stack(self.F0, self.O0)
+        # W0's last column holds the constant part (written by _refresh_constants) and multiplies the 1 after x0 in
+        # _xa: one product forms the step's data, no separate sum (the sum is a numpy call of its own, ~0.3 us)
+        self.W0 = np.ascontiguousarray(np.hstack([stack(self.F0, self.O0), np.zeros((nW + 2 * nb, 1))]))
+        self._xa = np.zeros(n + 1)
+        self._xa[n] = 1.0
+        self._xn = self._xa[:n]
         self.Wc = stack(self.Fc, self.Oc)
         self.Wp = None
         if qp.rate is not None:
@@ -624,7 +629,7 @@ class DAQPBackend:
         if qp.ulin_on:
             f_const = f_const - self._f_of_ulin(qp.u_lin)  # and the per-solve linear term
         g, sc = self.g_rows, self.row_scale
-        self._const = np.concatenate((f_const, self.uw, sc * qp.u[g], self.lw, sc * qp.l[g]))
+        self.W0[:, -1] = np.concatenate((f_const, self.uw, sc * qp.u[g], self.lw, sc * qp.l[g]))
         self._cache_key = (qp.q_version - qp.uprev_version - qp.ulin_version, qp.bounds_version, self._version)
 
     def _f_of_ulin(self, l: np.ndarray) -> np.ndarray:
@@ -647,9 +652,10 @@ class DAQPBackend:
             self._condense()
         if (qp.q_version - qp.uprev_version - qp.ulin_version, qp.bounds_version, self._version) != self._cache_key:
             self._refresh_constants()
-        x0 = qp.l0
+        x0 = self._xn
+        x0[...] = qp.l0
         buf = self._buf
-        np.dot(self.W0, x0, out=buf)
+        np.dot(self.W0, self._xa, out=buf)
         c = None
         if qp.c_nonzero:
             c = qp.l[qp.n : qp.n_eq].copy()
@@ -662,7 +668,6 @@ class DAQPBackend:
             else:
                 self._f_of_ulin(qp.u_lin)  # forms F once
                 self._f += self._Fl @ qp.u_lin
-        buf += self._const
         if self._model is None or not self.warm:
             self._model = self._daqp.Model()
             if self.options:
@@ -673,7 +678,7 @@ class DAQPBackend:
         elif _DAQP_IN_PLACE[0]:
             # the workspace reads f and the bounds from this backend's buffers (set up with them, no copy): f and
             # bupper name what changed (blower shares bupper's flag); keeps the last active set
-            pre = self._model.update(f=self._f, bupper=self._bu)
+            pre = self._model.update(None, self._f, None, self._bu)  # (H, f, A, bupper): positional, a little faster
             path = "warm"
         else:
             pre = self._model.update(f=self._f, bupper=self._bu, blower=self._bl)
