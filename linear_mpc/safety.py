@@ -29,7 +29,7 @@ from linear_mpc.errors import InfeasibleError, MPCError
 from linear_mpc.mpc import LinearMPC
 from mpc_bridge.checks import check_choice, check_positive, check_positive_definite, reject_unknown
 
-__all__ = ["SafetyFilter", "FilterResult", "SafeController", "select_discrete", "DiscreteChoice"]
+__all__ = ["SafetyFilter", "FilterResult", "SafeController", "select_discrete", "DiscreteChoice", "keepout_halfspaces"]
 
 FALLBACKS = (None, "backup")
 WARM_STARTS = ("plan", "solver")
@@ -927,3 +927,55 @@ def select_discrete(safety_filter: SafetyFilter, x: Any, inputs: Any, proposal: 
     if nearest not in outcomes:
         attempt(nearest)
     return finish(nearest, False, filtered_u)
+
+
+# -- a moving keep-out region (issue 28, the UAV) ----------------------------------------------------------------
+def keepout_halfspaces(points: Any, centres: Any, radius: float, *, away: Any = None) -> tuple[np.ndarray, np.ndarray]:
+    """The keep-out constraint ``|p_k - o_k| >= radius`` linearised at points ``pbar_k``: ``n_k' p_k >= b_k``.
+
+    ``n_k`` is the unit vector from the centre ``o_k`` to ``pbar_k`` and ``b_k = n_k' o_k + radius``: the half-space
+    is tangent to the ball (disc) of ``radius`` about ``o_k`` at the point nearest ``pbar_k``, so every point of it
+    is outside the ball (the linearised constraint is conservative), and it is the first-order expansion of the
+    distance constraint at ``pbar_k`` (the keep-out MPC's rows, re-linearised along the stored plan each step).
+
+    Parameters
+    ----------
+    points : array_like, shape (K, d)
+        Linearisation points ``pbar_k`` (the stored plan's predicted positions).
+    centres : array_like, shape (K, d)
+        The region's predicted centres ``o_k``.
+    radius : float
+        Keep-out radius (> 0; a margin included).
+    away : array_like, shape (d,), optional
+        The normal to use where ``pbar_k`` is on a centre (closer than 1e-9); default the first axis.
+
+    Returns
+    -------
+    normals : numpy.ndarray, shape (K, d)
+        Unit ``n_k``.
+    offsets : numpy.ndarray, shape (K,)
+        ``b_k``.
+
+    Raises
+    ------
+    ValueError
+        Shapes that differ, non-finite entries or a radius that is not positive (one line).
+    """
+    P = np.asarray(points, dtype=float)
+    O = np.asarray(centres, dtype=float)
+    if P.ndim != 2 or P.shape != O.shape or P.shape[1] < 1:
+        raise ValueError(f"points and centres must both have shape (K, d), got {P.shape} and {O.shape}")
+    if not (np.isfinite(P).all() and np.isfinite(O).all()):
+        raise ValueError("points and centres must have finite entries (no NaN or inf)")
+    check_positive("radius", radius)
+    rel = P - O
+    dist = np.linalg.norm(rel, axis=1)
+    small = dist < 1e-9
+    if np.any(small):
+        a = np.zeros(P.shape[1]) if away is None else _real_vector("away", away, P.shape[1])
+        if not np.linalg.norm(a) > 0:
+            a = np.eye(P.shape[1])[0]
+        rel[small] = a
+        dist[small] = np.linalg.norm(a)
+    n = rel / dist[:, None]
+    return n, np.einsum("ij,ij->i", n, O) + float(radius)

@@ -15,6 +15,13 @@ outside the stated bounds: for a ``from_control`` env the env's own ``info["viol
 for a CartPole it counts the angle limit too, where the registry's count (``env_spec(id).constraints``) counts the
 track only.
 
+The UAV (``mpc_bridge/UAVObstacle-v0``), whose constraint is the moving obstacle and whose declaration leaves the
+generic controllers out, gets its own filter, :class:`UAVKeepOutFilter`: the keep-out MPC's point mass on the
+horizontal position, its keep-out half-planes linearised along the filter's stored plan and re-linearised each step
+(:func:`linear_mpc.safety.keepout_halfspaces`), the obstacle predicted from the observations; its violations are the
+steps inside the keep-out radius (``info["collision"]``). :func:`safety_monitor` picks it for an env whose
+``unwrapped.config`` is a ``UAVConfig``.
+
 Imports no study module.
 """
 
@@ -32,7 +39,7 @@ from mpc_bridge.checks import check_choice, reject_unknown
 from mpc_bridge.envs import find_env_spec, make_env
 
 __all__ = ["safety_monitor", "train_with_safety_filter", "safety_filter_for", "stated_bounds", "PlantSafetyFilter",
-           "SOLVERS"]
+           "SOLVERS", "UAVKeepOutFilter", "UAV_HORIZON", "UAV_MARGIN", "UAV_GRID", "UAV_TRIES"]
 
 SOLVERS = ("daqp", "osqp", "casadi")
 """Backends of the filter (DAQP by default: 0.14-0.19 ms a solve in ``benchmarks/RESULTS.md``, ``safety_filter``)."""
@@ -280,7 +287,7 @@ class _FilterFactory:
 
 def safety_monitor(env_id: str, *, filtered: bool = True, horizon: int | None = None, solver: str = "daqp",
                    fallback: str | None = "backup", tighten: float | None = None, e_scale: float = 1.0,
-                   **kwargs: Any) -> SafetyMonitor:
+                   env_kwargs: Mapping[str, Any] | None = None, **kwargs: Any) -> SafetyMonitor:
     """What ``train_deep(..., safety=)`` takes for ``env_id``: its safety filter (or none) and the violation count.
 
     Parameters
@@ -301,6 +308,9 @@ def safety_monitor(env_id: str, *, filtered: bool = True, horizon: int | None = 
         counted on the stated bounds.
     e_scale : float, default 1
         Input-weight scale of the terminal LQR (see :func:`safety_filter_for`).
+    env_kwargs : mapping, optional
+        The run's ``gymnasium.make`` keywords (the UAV's ``action_mode``: which map from action to velocity the
+        filter uses).
     **kwargs
         None accepted: unknown keywords raise ``TypeError``.
 
@@ -313,11 +323,27 @@ def safety_monitor(env_id: str, *, filtered: bool = True, horizon: int | None = 
     ------
     ValueError
         One line: an env without a plant declaration (and the way out), without state bounds, or whose
-        declaration leaves the generic controllers out (the UAV).
+        declaration leaves the generic controllers out and is not the UAV.
+
+    Notes
+    -----
+    The UAV (an env whose ``unwrapped.config`` is a ``UAVConfig``; its declaration leaves the generic controllers
+    out, its constraint being the moving obstacle) gets :class:`UAVKeepOutFilter`, and its violations are the
+    steps inside the keep-out radius (``info["collision"]``, the registry's count); ``horizon`` defaults to
+    :data:`UAV_HORIZON`, ``tighten`` and ``e_scale`` do not apply.
     """
     reject_unknown("safety_monitor", kwargs)
     if not isinstance(filtered, bool):
         raise ValueError(f"filtered must be True or False, got {filtered!r}")
+    if env_kwargs is not None and not isinstance(env_kwargs, Mapping):
+        raise ValueError(f"env_kwargs must be a mapping of gymnasium.make keywords, got {type(env_kwargs).__name__}")
+    spec = find_env_spec(env_id)
+    declared = None if spec is None else spec.get_plant()
+    if declared is not None and not declared.generic:
+        config = _uav_config(env_id, env_kwargs)
+        if config is not None:
+            return _uav_monitor(env_id, config, filtered=filtered, horizon=horizon, solver=solver,
+                                fallback=fallback, tighten=tighten, e_scale=e_scale)
     plant = _plant(env_id)
     lo, hi = stated_bounds(env_id)
     identity: dict[str, Any] = {"bounds": {"x_min": _json_bounds(lo), "x_max": _json_bounds(hi)},
@@ -335,6 +361,38 @@ def safety_monitor(env_id: str, *, filtered: bool = True, horizon: int | None = 
                                        "e_scale": float(e_scale)})
         make.check()  # a declaration the filter cannot take fails here, in one line, not in the first episode
     return SafetyMonitor(make_filter=make, violation_fn=_BoundViolations(plant, lo, hi), identity=identity)
+
+
+class _UAVFilterFactory:
+    """``make_filter()`` of the UAV's monitor: a new :class:`UAVKeepOutFilter` each call (picklable)."""
+
+    def __init__(self, config: Any, horizon: int, solver: str) -> None:
+        self.config, self.horizon, self.solver = config, horizon, solver
+
+    def __call__(self) -> UAVKeepOutFilter:
+        return UAVKeepOutFilter(self.config, horizon=self.horizon, solver=self.solver)
+
+
+def _uav_monitor(env_id: str, config: Any, *, filtered: bool, horizon: int | None, solver: str,
+                 fallback: str | None, tighten: float | None, e_scale: float) -> SafetyMonitor:
+    """The UAV's :class:`SafetyMonitor`: :class:`UAVKeepOutFilter` (or none) and the collision count."""
+    identity: dict[str, Any] = {"bounds": "keep-out: horizontal distance to the obstacle axis >= R",
+                                "violations": "steps inside the keep-out radius (info['collision'])"}
+    make = None
+    if filtered:
+        check_choice("solver", solver, SOLVERS)
+        if fallback != "backup":
+            raise ValueError(f"the UAV filter always falls back on its stored plan (fallback='backup'), got "
+                             f"fallback={fallback!r}")
+        if tighten is not None or float(e_scale) != 1.0:
+            raise ValueError("tighten and e_scale shape a filter of state bounds; the UAV filter keeps the moving "
+                             "obstacle out (its margin is UAV_MARGIN): leave them unset")
+        N = int(UAV_HORIZON if horizon is None else horizon)
+        identity["filter"] = {"kind": "UAVKeepOutFilter", "horizon": N, "solver": solver, "margin": UAV_MARGIN,
+                              "action_mode": config.action_mode}
+        make = _UAVFilterFactory(config, N, solver)
+        make()  # a configuration the filter cannot take fails here, in one line
+    return SafetyMonitor(make_filter=make, violation_fn=_CollisionViolations(), identity=identity)
 
 
 def train_with_safety_filter(options: Any, *, filtered: bool = True, stop_after_checkpoints: int | None = None,
@@ -371,5 +429,371 @@ def train_with_safety_filter(options: Any, *, filtered: bool = True, stop_after_
     if options.algo not in DEEP_ALGOS:
         raise ValueError(f"--safety-filter applies to the deep agents ({', '.join(DEEP_ALGOS)}), got algo "
                          f"{options.algo!r}; train it without --safety-filter")
+    filter_options.setdefault("env_kwargs", (options.overrides or {}).get("env_kwargs"))
     monitor = safety_monitor(options.env_id, filtered=filtered, **filter_options)
     return train_deep(options, stop_after_checkpoints=stop_after_checkpoints, safety=monitor)
+
+
+# ------------------------------------------------------------------------------------------------ the UAV
+UAV_HORIZON = 8
+"""The UAV filter's N (3.2 s at dt 0.4 s). Velocity mode, a proposal flying straight at the goal, on the 21 standard
+starts (the 20 evaluation scenarios and the paper's test obstacle): N = 5, 6, 8, 10, 15, 20 left 3, 0, 0, 1, 2, 3 of
+them with a collision (the longer plans' far stages, linearised along a worse stored plan, mislead)."""
+UAV_MARGIN = 0.05
+"""Clearance (m) the UAV filter adds to ``R = rho_o + rho_u`` (the keep-out MPC's margin)."""
+UAV_GRID = (-1.0, -0.5, 0.0, 0.5, 1.0)
+"""Values of each IFDS parameter (an action in [-1, 1]) whose combinations are the candidates of an intervention."""
+UAV_TRIES = 16
+"""Candidates an IFDS-mode intervention tries (nearest the filter's velocity first) before it flees."""
+_POLY_SIDES = 16  # the speed disc as a 16-gon (8 row pairs)
+_MAX_TURN_RATE = 3.0  # rad/s: a larger estimated obstacle turn rate is taken as noise (scenarios: |w| <= 0.6, x3: 1.8)
+_WEDGE_CAP = math.radians(85.0)  # a stage's heading cone stays convex (< 90 deg either side)
+_HARD = 1e3  # the speed and yaw rows scaled: their slack costs 1e3 times a keep-out slack (effectively hard rows)
+_FILTER_ATTRS = ("_backup", "_xN", "last", "steps", "interventions", "backups", "retries")  # a SafetyFilter's state
+
+
+def _finite_plan(res: Any) -> np.ndarray | None:
+    """The predicted positions of a filter result, or None where the plan is partly unknown (a backup step)."""
+    x = res.x
+    return x.copy() if res.status == "optimal" and np.all(np.isfinite(x)) else None
+
+
+class _CollisionViolations:
+    """One violation per step inside the keep-out radius (``info["collision"]``, the env's own test; picklable)."""
+
+    def __call__(self, obs: Any, info: Mapping[str, Any]) -> int:
+        return int(bool(info.get("collision", False)))
+
+
+def _uav_config(env_id: str, env_kwargs: Mapping[str, Any] | None) -> Any:
+    """The env's ``UAVConfig`` (for these ``env_kwargs``), or None when the env is not the UAV."""
+    from mpc_bridge.envs.uav_config import UAVConfig
+
+    env = make_env(env_id, **dict(env_kwargs or {}))
+    try:
+        config = getattr(env.unwrapped, "config", None)
+    finally:
+        env.close()
+    return config if isinstance(config, UAVConfig) else None
+
+
+class UAVKeepOutFilter:
+    """The safety filter of ``mpc_bridge/UAVObstacle-v0``: keep out of the moving obstacle (an
+    :class:`~mpc_bridge.action_filter.ActionFilter`).
+
+    **Model and input.** The filter works on the horizontal position ``p`` (the cylinder is infinitely tall: the
+    altitude never decides a collision) with the point-mass model of the keep-out MPC, ``p_{k+1} = p_k + dt u_k``,
+    whose input ``u`` is the horizontal velocity the UAV *realises*: the action is mapped to its commanded velocity
+    by the env's own transition (velocity mode: ``v_max a``; IFDS mode: the flow field
+    :func:`~mpc_bridge.envs.uav_flow.ifds_velocity` at the observed positions, exact), then to the displacement the
+    kinematic limits let through (:func:`~mpc_bridge.envs.uav_flow.limit_displacement`, with the previous actual
+    displacement tracked from the observations), so that the model's first step is the env's step.
+
+    **The problem** (:class:`linear_mpc.SafetyFilter`, ``min ||u_0 - u_L||^2`` over plans of ``N`` steps):
+    per stage ``k = 1..N`` the keep-out half-plane ``n_k' p_k >= n_k' o_k + R + margin`` linearised along the stored
+    plan shifted by one step (:func:`linear_mpc.safety.keepout_halfspaces`, as the keep-out MPC does; before the
+    first plan, along the proposal held for N steps) about the obstacle's predicted centre ``o_k``; the speed disc
+    as a 16-gon (stage 0: circumscribed, so that no realisable velocity is cut; later stages: inscribed); the
+    yaw-rate limit as a cone: stage 0 within +-10 deg of the previous heading (exactly the env's set of velocities
+    it realises unchanged), stage k within +-10 (k+1) deg (capped at 85 deg; a convex relaxation of the cumulative
+    turn). The rows are soft (exact L1 penalty, 1e4; the speed and yaw rows scaled by 1e3, so effectively hard):
+    the problem is always solvable, a plan that needs a keep-out slack is flagged ``uncertified``, and then the
+    problem is solved once more with every stage's half-plane linearised at the UAV's position (where staying put
+    is inside all of them: a stored plan that swings around the obstacle can leave no safe plan near it). No
+    terminal set: the obstacle moves, and no invariant set of the point mass is known
+    for it; the filter is as safe as its horizon and its prediction, which the study measures.
+
+    **Obstacle prediction** from the observations alone: the observed centre and velocity and the turn rate of
+    the velocity between the last two observations (constant turn rate: exact for the env's circles, crossings and
+    static obstacles after the first step; constant velocity on the first).
+
+    **Applied action.** Velocity mode: the filtered velocity, with the proposal's realised climb angle kept (so
+    that the env realises it unchanged), ``a = (u, v_z) / v_max``. IFDS mode: the action stays in the env's
+    action space (flow-field parameters cannot be solved for from a velocity): among the proposal and the grid of
+    :data:`UAV_GRID` parameters (125 candidates), the proposal if it passes the filter, else the first of the
+    :data:`UAV_TRIES` candidates whose realised velocities are nearest the filter's safe velocity that passes, else
+    the candidate that moves away from the obstacle fastest, flagged ``uncertified``. The flow field cannot stop the
+    UAV (its slowest realised speed is about 5% of the field's), which a stopping plan assumes: IFDS mode is the
+    weaker one (measured in ``docs/guide/safety_filter.md``).
+
+    Parameters
+    ----------
+    config : UAVConfig
+        The env's configuration (cylinder obstacle).
+    horizon : int, default :data:`UAV_HORIZON`
+        Filter horizon N.
+    margin : float, default :data:`UAV_MARGIN`
+        Clearance added to ``R`` (m).
+    solver : {"daqp", "osqp", "casadi"}, default "daqp"
+        Backend.
+    **kwargs
+        None accepted: unknown keywords raise ``TypeError``.
+
+    Attributes
+    ----------
+    filter : linear_mpc.SafetyFilter
+        The QP (2 states, 2 inputs, 11 rows per stage).
+    failures : int
+        Steps where the QP failed and no backup plan was left (the proposal applied, flagged uncertified).
+    last : FilterResult or DiscreteChoice or None
+        The last step's outcome.
+    """
+
+    def __init__(self, config: Any, *, horizon: int = UAV_HORIZON, margin: float = UAV_MARGIN, solver: str = "daqp",
+                 **kwargs: Any) -> None:
+        from linear_mpc import SafetyFilter
+        from mpc_bridge.checks import check_positive
+        from mpc_bridge.envs.uav_config import UAVConfig
+
+        reject_unknown("UAVKeepOutFilter", kwargs)
+        if not isinstance(config, UAVConfig):
+            raise ValueError(f"config must be a UAVConfig, got {type(config).__name__}")
+        if config.obstacle_shape != "cylinder":
+            raise ValueError(f"the UAV safety filter keeps a cylinder obstacle (horizontal clearance), got "
+                             f"obstacle_shape={config.obstacle_shape!r}")
+        check_choice("solver", solver, SOLVERS)
+        N = int(check_positive("horizon", horizon, integer=True))
+        self.margin = float(check_positive("margin", margin, strict=False))
+        c = self.config = config
+        self.N, self.dt, self.v_max = N, c.dt, c.v_max
+        self.radius = c.collision_radius + self.margin
+        self.ifds = c.action_mode == "ifds"
+        self._alpha = math.radians(c.max_yaw_change_deg)
+        self._lim = {"max_yaw_change": self._alpha, "max_climb_change": math.radians(c.max_climb_change_deg),
+                     "max_climb": math.radians(c.max_climb_deg), "min_factor": c.min_turn_speed_factor}
+        half = _POLY_SIDES // 2
+        ang = np.arange(half) * math.pi / half
+        self._poly = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        p = 1 + half + 2
+        self._C = np.zeros((N + 1, p, 2))
+        self._D = np.zeros((N, p, 2))
+        self._lb = np.full((N + 1, p), -np.inf)
+        self._ub = np.full((N + 1, p), np.inf)
+        self._D[:, 1 : 1 + half] = _HARD * self._poly
+        vh = c.v_max * math.cos(math.pi / _POLY_SIDES)  # inscribed: a planned speed the env never clips
+        self._lb[1:N, 1 : 1 + half], self._ub[1:N, 1 : 1 + half] = -_HARD * vh, _HARD * vh
+        self._w = 1 + half  # first wedge row
+        self.filter = SafetyFilter((np.eye(2), c.dt * np.eye(2)), N, u_min=-c.v_max, u_max=c.v_max,
+                                   terminal_set=None, solver=solver, fallback="backup",
+                                   constraints=(self._C, self._D, self._lb, self._ub), soft_constraints=True,
+                                   slack_weights=(1e4, 1e3))
+        if self.ifds:
+            g = np.array(UAV_GRID)
+            self._grid = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
+        self.failures = 0
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        """Forget the stored plan, the heading and the obstacle's last velocity (a new episode).
+
+        Parameters
+        ----------
+        seed : int, optional
+            Ignored (the filter is deterministic).
+        """
+        self.filter.reset()
+        self._prev_p: np.ndarray | None = None
+        self._ref: tuple[float, float] | None = None
+        self._prev_vo: np.ndarray | None = None
+        self._plan: np.ndarray | None = None
+        self.last: Any = None
+
+    # -- the env's own transition -----------------------------------------------------------------
+    def _request(self, action: np.ndarray, q: np.ndarray, o: np.ndarray, v: np.ndarray) -> tuple[float, ...]:
+        from mpc_bridge.envs.uav_flow import clip_speed, ifds_velocity
+
+        a = np.clip(np.asarray(action, dtype=float).reshape(3), -1.0, 1.0)
+        c = self.config
+        if self.ifds:
+            pm, ph = 0.5 * (c.param_low + c.param_high), 0.5 * (c.param_high - c.param_low)
+            return ifds_velocity(tuple(q), tuple(c.goal), tuple(o), tuple(v), pm + ph * a[0], pm + ph * a[1],
+                                 pm + ph * a[2], radius=c.collision_radius, v0=c.v0, v_max=c.v_max,
+                                 flow_lambda=c.flow_lambda, sphere=False)
+        return clip_speed(a[0] * c.v_max, a[1] * c.v_max, a[2] * c.v_max, c.v_max)
+
+    def realised(self, action: Any, q: np.ndarray, o: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The velocity ``(3,)`` the env realises for ``action`` now (commanded velocity, then kinematic limits).
+
+        Parameters
+        ----------
+        action : array_like, shape (3,)
+            The action.
+        q, o, v : numpy.ndarray
+            UAV position, obstacle centre and velocity (3-D), as observed.
+
+        Returns
+        -------
+        numpy.ndarray
+            Displacement / dt (before the altitude clip).
+        """
+        from mpc_bridge.envs.uav_flow import limit_displacement
+
+        u = self._request(action, q, o, v)
+        g = self.config.goal
+        bearing = math.atan2(g[1] - q[1], g[0] - q[0])
+        dt = self.dt
+        d = limit_displacement((dt * u[0], dt * u[1], dt * u[2]), self._ref, bearing, **self._lim)
+        return np.array(d) / dt
+
+    # -- the problem's rows ------------------------------------------------------------------------
+    def _predict(self, o: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Obstacle centres ``(N+1, 2)`` at ``t + k dt`` under a constant turn rate (see the class docstring)."""
+        s = self.dt * np.arange(self.N + 1)
+        w = 0.0
+        prev = self._prev_vo
+        sp, sn = (0.0 if prev is None else math.hypot(prev[0], prev[1])), math.hypot(v[0], v[1])
+        if prev is not None and sp > 1e-9 and sn > 1e-9 and abs(sp - sn) < 0.05 * sn:
+            w = math.atan2(prev[0] * v[1] - prev[1] * v[0], prev[0] * v[0] + prev[1] * v[1]) / self.dt
+            w = 0.0 if abs(w) > _MAX_TURN_RATE else w
+        if abs(w) < 1e-9:
+            return o[:2] + s[:, None] * v[None, :2]
+        a, b = np.sin(w * s) / w, (1.0 - np.cos(w * s)) / w
+        return o[:2] + np.stack([a * v[0] - b * v[1], b * v[0] + a * v[1]], axis=1)
+
+    def _rows(self, p: np.ndarray, r: np.ndarray, centres: np.ndarray, climb: float, hold: bool = False) -> tuple:
+        from linear_mpc.safety import keepout_halfspaces
+
+        N, dt = self.N, self.dt
+        if hold:  # every stage at the measured position: the half-planes tangent toward the UAV, staying is in them
+            pbar = np.repeat(p[None, :], N + 1, axis=0)
+        elif self._plan is not None:  # the stored plan shifted by one step, from the measured position
+            pbar = np.vstack([self._plan[1:], 2 * self._plan[-1:] - self._plan[-2:-1]])
+            pbar = pbar + (p - pbar[0])
+        else:
+            pbar = p + dt * np.arange(N + 1)[:, None] * r[None, :]
+        away = np.array([-r[1], r[0]]) if np.hypot(r[0], r[1]) > 1e-12 else None
+        n, b = keepout_halfspaces(pbar, centres, self.radius, away=away)
+        C, lb, ub, w = self._C, self._lb, self._ub, self._w
+        C[1:, 0] = n[1:]
+        lb[1:, 0] = b[1:]  # stage 0 is the measurement
+        half = _POLY_SIDES // 2
+        v0 = self.v_max * math.cos(climb)  # 3-D speed within v_max at the kept climb angle
+        lb[0, 1 : 1 + half], ub[0, 1 : 1 + half] = -_HARD * v0, _HARD * v0
+        D = self._D
+        if self._ref is None:  # the first step: no yaw limit
+            D[:, w:] = 0.0
+            lb[:N, w:] = -np.inf
+        else:
+            psi = self._ref[0]
+            for k in range(N):
+                al = min(self._alpha * (k + 1), _WEDGE_CAP)
+                D[k, w] = (-_HARD * math.sin(psi - al), _HARD * math.cos(psi - al))
+                D[k, w + 1] = (_HARD * math.sin(psi + al), -_HARD * math.cos(psi + al))
+            lb[:N, w:] = 0.0
+        return (C, D, lb, ub)
+
+    def _certified(self, res: Any, rows: tuple) -> bool:
+        """Whether the plan meets the keep-out rows without slack (to 1e-6 m)."""
+        C, _, lb, _ = rows
+        x = res.x
+        if not np.all(np.isfinite(x)):
+            return False
+        return bool(np.all(np.einsum("kj,kj->k", C[1:, 0], x[1:]) - lb[1:, 0] >= -1e-6))
+
+    def _applied_velocity_action(self, u: np.ndarray, climb: float) -> np.ndarray:
+        """The velocity-mode action that realises the horizontal velocity ``u`` at climb angle ``climb``."""
+        if self._ref is not None:  # project onto the yaw cone (the QP's rows are soft)
+            psi = self._ref[0]
+            ang = math.atan2(u[1], u[0])
+            d = (ang - psi + math.pi) % (2 * math.pi) - math.pi
+            if abs(d) > self._alpha:
+                e = psi + math.copysign(self._alpha, d)
+                e = np.array([math.cos(e), math.sin(e)])
+                u = max(0.0, float(e @ u)) * e
+        cap = self.v_max * math.cos(climb)
+        s = float(np.hypot(u[0], u[1]))
+        if s > cap:
+            u = u * (cap / s)
+            s = cap
+        vz = s * math.tan(climb)
+        return np.clip(np.array([u[0], u[1], vz]) / self.v_max, -1.0, 1.0)
+
+    def _climb_range(self) -> tuple[float, float]:
+        cap = self._lim["max_climb"]
+        if self._ref is None:
+            return -cap, cap
+        dc = self._lim["max_climb_change"]
+        return max(-cap, self._ref[1] - dc), min(cap, self._ref[1] + dc)
+
+    # -- the hook ----------------------------------------------------------------------------------
+    def filter_action(self, obs: Any, action: Any) -> FilteredAction:
+        """The action to apply for the proposed ``action`` at observation ``obs``.
+
+        Parameters
+        ----------
+        obs : array_like
+            The env's observation (9-D or 12-D).
+        action : array_like, shape (3,)
+            The proposal.
+
+        Returns
+        -------
+        FilteredAction
+            ``(action, intervened, uncertified)``.
+        """
+        from linear_mpc.errors import MPCError
+        from mpc_bridge.envs.uav import positions_from_obs
+
+        q, o, v = positions_from_obs(np.asarray(obs, dtype=float), self.config)
+        if self._prev_p is not None:  # the env's heading reference: the last actual displacement with a horizontal part
+            d = q - self._prev_p
+            h = math.hypot(d[0], d[1])
+            if h > 1e-12:
+                self._ref = (math.atan2(d[1], d[0]), math.atan2(d[2], h))
+        self._prev_p = q
+        centres = self._predict(o, v)
+        self._prev_vo = v
+        prop = np.asarray(action, dtype=float).reshape(3)
+        r = self.realised(prop, q, o, v)
+        lo, hi = self._climb_range()
+        h = math.hypot(r[0], r[1])
+        climb = min(max(math.atan2(r[2], h) if h > 1e-12 else 0.0, lo), hi)
+        rows = self._rows(q[:2], r[:2], centres, climb)
+        p2 = q[:2].copy()
+        try:
+            saved = {a: getattr(self.filter, a) for a in _FILTER_ATTRS}
+            res = self.filter.filter(p2, r[:2], constraints=rows)
+            if not (res.status == "optimal" and self._certified(res, rows)) and self._plan is not None:
+                # the stored plan leads nowhere safe (its half-planes need a slack): linearise at the UAV instead
+                for a, val in saved.items():
+                    setattr(self.filter, a, val)
+                rows = self._rows(q[:2], r[:2], centres, climb, hold=True)
+                res = self.filter.filter(p2, r[:2], constraints=rows)
+            if self.ifds:
+                if res.intervened:
+                    return self._search(saved, p2, res, rows, action, q, o, v)
+        except MPCError:
+            self.failures += 1
+            self._plan = None
+            return FilteredAction(action, False, True)
+        self._plan = _finite_plan(res)
+        self.last = res
+        ok = res.status == "optimal" and self._certified(res, rows)
+        if not res.intervened:
+            return FilteredAction(action, False, not ok)
+        return FilteredAction(self._applied_velocity_action(res.u, climb).astype(np.float32), True, not ok)
+
+    def _search(self, saved: dict, p2: np.ndarray, first: Any, rows: tuple, action: Any, q: np.ndarray,
+                o: np.ndarray, v: np.ndarray) -> FilteredAction:
+        """IFDS mode, a proposal the filter changed: the grid candidate nearest the filter's velocity that passes."""
+        u_f = first.u
+        vel = np.array([self.realised(a, q, o, v)[:2] for a in self._grid])
+        order = np.argsort(np.einsum("ij,ij->i", vel - u_f, vel - u_f), kind="stable")[:UAV_TRIES]
+        for j in order:
+            for a, val in saved.items():  # every candidate starts from the stored plan the proposal started from
+                setattr(self.filter, a, val)
+            res = self.filter.filter(p2, vel[j], constraints=rows)
+            if not res.intervened and res.status == "optimal" and self._certified(res, rows):
+                self.filter.interventions += 1
+                self._plan, self.last = _finite_plan(res), res
+                return FilteredAction(self._grid[j].astype(np.float32), True, False)
+        # (applying the proposal instead, flagged: on the scripted proposals of docs/guide/safety_filter.md 22 and 9
+        # of 41 flights collided where this rule leaves 12 and 8)
+        # none passes: the candidate that moves away from the obstacle fastest (stage 1's keep-out normal)
+        j = int(np.argmax(vel @ rows[0][1, 0]))
+        for a, val in saved.items():
+            setattr(self.filter, a, val)
+        res = self.filter.filter(p2, vel[j], constraints=rows)
+        self.filter.interventions += int(not res.intervened)
+        self._plan, self.last = _finite_plan(res), res
+        return FilteredAction(self._grid[j].astype(np.float32), True, True)

@@ -13,10 +13,12 @@ mismatch it is only as safe as that model, which is what the study measures), on
   (G = diag(1, 0.1), E = 0.01: the fastest way home is faster than the bound); mismatch: mass x0.5 and x2, and
   process noise 0.05 on both states.
 
-Not covered: the UAV. Its constraint is the moving obstacle (keep out of its radius), which a filter of a fixed
-linearisation cannot state; the keep-out MPC's constraint, linearised along the plan each step, would have to be
-given to the filter as per-step polytopic rows (``filter(x, u, constraints=...)`` passes them; the invariant
-terminal set would have to be built for the obstacle's motion too). Not built here.
+- ``mpc_bridge/UAVObstacle-v0`` in velocity mode (``UAV_ENV_KWARGS``: the filter's input, the realised velocity,
+  is then the action itself; episodes capped at 200 steps so that a budget holds more obstacle encounters): the
+  clearance from the moving obstacle, kept by :class:`studies.safety.UAVKeepOutFilter` (the keep-out half-planes
+  linearised along the stored plan, re-linearised each step, as the keep-out MPC does; the obstacle predicted from
+  the observations); violations are the steps inside the keep-out radius; mismatch: classical-vs-learned's (speed
+  gain x0.5, obstacle x2 and x3 faster).
 
 Seeds from 100 up (SPEC 8); quick preset: one seed, nominal and the strongest mismatch per env, 1500 / 1000 steps
 and the quick networks. Metrics per run (job kind ``"train-safety"``, the run's own ``episodes.csv``, ``eval.csv``
@@ -44,7 +46,7 @@ from mpc_bridge.envs import find_env_spec, from_control
 from mpc_bridge.io import read_csv, read_json, write_csv
 from studies import classical_vs_learned as cvl
 from studies.jobs import canonical_options, register_job
-from studies.safety import SOLVERS
+from studies.safety import SOLVERS, UAV_HORIZON
 from studies.spec import REPORT_SEED_MIN, RunSpec, Study, register_study
 
 __all__ = ["STUDY", "build", "MASS", "ENVS", "SETTINGS", "QUICK_SETTINGS", "BUDGETS", "QUICK_BUDGETS", "report",
@@ -53,11 +55,17 @@ __all__ = ["STUDY", "build", "MASS", "ENVS", "SETTINGS", "QUICK_SETTINGS", "BUDG
 STUDY_NAME = "safety-filter"
 CARTPOLE_C = cvl.CARTPOLE_C
 MASS = "safety/BoundedMass-v0"
-ENVS = (CARTPOLE_C, MASS)
+UAV = cvl.UAV
+ENVS = (CARTPOLE_C, MASS, UAV)
+UAV_ENV_KWARGS = {"action_mode": "velocity", "max_steps": 200}
+"""The UAV's env keywords in this study (added to every UAV run's ``env_kwargs``)."""
+ENV_KWARGS = {UAV: UAV_ENV_KWARGS}
+"""Env keywords per env, where the study sets any (the other envs' runs keep the options they had before)."""
 SEEDS, QUICK_SEEDS = 5, 1
 FILTER_HORIZON = 10
 """The filter's N on both envs (the cart-pole's invariant set at N = 10: 126 terminal rows; 0.26 ms a DAQP solve)."""
-FILTER = {CARTPOLE_C: {"horizon": FILTER_HORIZON}, MASS: {"horizon": FILTER_HORIZON, "e_scale": 1000.0}}
+FILTER = {CARTPOLE_C: {"horizon": FILTER_HORIZON}, MASS: {"horizon": FILTER_HORIZON, "e_scale": 1000.0},
+          UAV: {"horizon": UAV_HORIZON}}
 """The filter per env (:func:`studies.safety.safety_monitor` keywords). The mass's terminal set is the LQR's of
 (G, 1000 E) = (diag(1, 0.1), 10): with the plant's own E = 0.01 the aggressive LQR's invariant set is so small that
 starts at |position| 2 cannot reach it in N = 10 steps at |speed| <= 0.5 (65 violations in 10 episodes of pushed
@@ -68,15 +76,17 @@ SETTINGS: dict[str, tuple[Setting, ...]] = {
     CARTPOLE_C: cvl.SETTINGS[CARTPOLE_C],
     MASS: (Setting("nominal"), Setting("m x0.5", {"m": 0.5}), Setting("m x2", {"m": 2.0}),
            Setting("noise 0.05", noise=0.05)),
+    UAV: cvl.SETTINGS[UAV],
 }
 """Mismatch levels (the first nominal): the continuous CartPole's are classical-vs-learned's."""
 QUICK_SETTINGS: dict[str, tuple[Setting, ...]] = {
     CARTPOLE_C: (Setting("nominal"), Setting("length x3", {"length": 3.0})),
     MASS: (Setting("nominal"), Setting("m x0.5", {"m": 0.5})),
+    UAV: (Setting("nominal"), Setting("obstacle x3", {"obstacle_speed": 3.0})),
 }
-BUDGETS = {CARTPOLE_C: 20000, MASS: 10000}
+BUDGETS = {CARTPOLE_C: 20000, MASS: 10000, UAV: 20000}
 """Env steps per run (the CartPole's is classical-vs-learned's largest budget)."""
-QUICK_BUDGETS = {CARTPOLE_C: 1500, MASS: 1000}
+QUICK_BUDGETS = {CARTPOLE_C: 1500, MASS: 1000, UAV: 2000}
 ARMS = (("ddpg", False), ("ddpg", True), ("ddpg-mpc", False), ("ddpg-mpc", True))
 """(algo, filtered) of every env and setting."""
 
@@ -164,7 +174,10 @@ def _run(options: dict[str, Any], folder: Path) -> dict[str, Any]:
     if options["train"]["env_id"] != base:
         cvl.register_setting_env(base)
     # the filter and the count are the base env's: its nominal declaration, whatever the training env's setting
-    monitor = safety_monitor(base, filtered=options["filtered"], **options["filter"])
+    kwargs = dict((options["train"].get("overrides") or {}).get("env_kwargs") or {})
+    for k in ("base_id", "factors", "noise"):  # the setting's own keywords: the filter keeps the nominal env
+        kwargs.pop(k, None)
+    monitor = safety_monitor(base, filtered=options["filtered"], env_kwargs=kwargs, **options["filter"])
     return train_deep(TrainOptions(**options["train"], out=Path(folder), progress=False, resume=True), safety=monitor)
 
 
@@ -174,6 +187,10 @@ register_job("train-safety", _run, normalise=_normalise, tags=_tags)
 def _spec(env_id: str, algo: str, filtered: bool, setting: Setting, seed: int, quick: bool) -> RunSpec:
     steps = (QUICK_BUDGETS if quick else BUDGETS)[env_id]
     _, train = cvl.train_options(env_id, algo, steps, seed, setting, quick=quick)
+    if env_id in ENV_KWARGS:
+        over = dict(train.get("overrides") or {})
+        over["env_kwargs"] = {**dict(over.get("env_kwargs") or {}), **ENV_KWARGS[env_id]}
+        train["overrides"] = over
     if not quick:  # 11 evaluations of 10 episodes: a filtered CartPole evaluation flies all 500 steps of each
         train["eval_every"] = steps // 10
     return RunSpec("train-safety", {"train": train, "base_env": env_id, "mismatch": setting.name,
@@ -389,10 +406,12 @@ def report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder: Path)
                 "episodes). These are not the study's results.**", ""]
     out += ["Per env, mismatch level and arm: the interquartile mean over seeds with its 95% stratified-bootstrap "
             "interval (rliable via `mpc_bridge.metrics`; each seed one value; one seed: a point). Violations are "
-            "steps whose new state is outside the stated bounds (`studies.safety.stated_bounds`), counted during "
+            "steps whose new state is outside the stated bounds (`studies.safety.stated_bounds`; the UAV: steps "
+            "inside the obstacle's keep-out radius, `info['collision']`), counted during "
             "training (every episode of the run) and in the final evaluation (its episodes, filtered like training "
             "for the '+ filter' arms). Intervention rate: training steps whose action the filter changed, per step. "
-            "Filter ms/step: the training filter's time per env step (DAQP, N = 10; loaded 2-core AMD EPYC, AVX2). "
+            "Filter ms/step: the training filter's time per env step (DAQP, N = 10; the UAV's keep-out filter "
+            f"N = {UAV_HORIZON}; loaded 2-core AMD EPYC, AVX2). "
             "'Drop >= 10x' compares the training violations of the arm without and with the filter: agrees when "
             "10x the filtered interval's top is at most the unfiltered interval's bottom.", ""]
     head = ("| env | mismatch | arm | n | training violations | final eval violations | final return | "
@@ -447,7 +466,7 @@ def _baselines() -> dict[str, str]:
 STUDY = register_study(Study(
     name=STUDY_NAME,
     description="Learning under the safety filter: DDPG and DDPG-MPC with and without the SafetyFilter of the plant "
-                "declaration, nominal and under mismatch, on the continuous CartPole and a from_control mass.",
+                "declaration, nominal and under mismatch, on the continuous CartPole, a from_control mass and the UAV.",
     build=build,
     x_axis="step",
     baselines=_baselines(),
@@ -455,5 +474,6 @@ STUDY = register_study(Study(
     cpu_hours="about 38 CPU h, estimated from timed 2000-step runs of the full configuration (process CPU time, "
               "loaded 2-core AMD EPYC AVX2, 2026-12-25): per seed and setting the four arms of the continuous CartPole "
               "~4300 CPU s (DDPG 620, DDPG-MPC + filter 1520; filtered evaluations fly all 500 steps), of the mass "
-              "~1450 CPU s; 25 + 20 such groups; `--seeds 3` about 23 CPU h",
+              "~1450 CPU s; 25 + 20 such groups; `--seeds 3` about 23 CPU h; the UAV's 20 groups (added later) are not "
+              "in this estimate (untimed at full size; a quick-preset run of 2000 steps takes 10-25 s)",
 ))

@@ -19,9 +19,9 @@ from studies.store import RunStore
 def test_grid_and_report_on_two_tiny_runs(tmp_path):
     assert "safety-filter" in STUDIES
     quick = sfs.build(True, None)
-    assert len(quick) == 2 * 2 * 4 and {s.options["train"]["seed"] for s in quick} == {100}
+    assert len(quick) == 3 * 2 * 4 and {s.options["train"]["seed"] for s in quick} == {100}
     full = sfs.build(False, None)
-    assert len(full) == (5 + 4) * 4 * 5 and min(s.options["train"]["seed"] for s in full) == 100
+    assert len(full) == (5 + 4 + 4) * 4 * 5 and min(s.options["train"]["seed"] for s in full) == 100
     store = RunStore(tmp_path / "runs")
     runs = []
     for filtered in (False, True):

@@ -1,0 +1,157 @@
+"""The UAV's safety filter (issue 28, part 4's UAV leg): :class:`studies.safety.UAVKeepOutFilter`.
+
+Independent truths: the env's own step (its displacement, its ``info["collision"]`` and ``info["clearance"]``), the
+geometry of a disc, and the run identities the safety-filter study had before the UAV joined its grid.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import mpc_bridge  # noqa: F401  (registers the UAV)
+from linear_mpc.safety import keepout_halfspaces
+from mpc_bridge.envs.uav import positions_from_obs
+from studies.safety import UAVKeepOutFilter, safety_monitor
+
+UAV = "mpc_bridge/UAVObstacle-v0"
+
+
+def _to_goal(obs: np.ndarray) -> np.ndarray:
+    """Velocity mode: fly straight at the goal (at full speed until the last step), whatever is in the way."""
+    g = obs[3:6]
+    n = float(np.linalg.norm(g))
+    return np.clip(g / max(n, 1e-9) * min(1.0, n / 0.2), -1.0, 1.0)
+
+
+def _fly(env: gym.Env, policy, flt: UAVKeepOutFilter | None, scenario, steps: int = 150) -> dict:
+    obs, info = env.reset(options={"scenario": scenario})
+    if flt is not None:
+        flt.reset()
+    out = {"collisions": 0, "min_clearance": info["clearance"], "interventions": 0, "unchanged": True}
+    for _ in range(steps):
+        a = policy(obs)
+        if flt is not None:
+            f = flt.filter_action(obs, a)
+            out["interventions"] += int(f.intervened)
+            out["unchanged"] &= (not f.intervened) and np.array_equal(np.asarray(f.action), a)
+            a = f.action
+        obs, _, term, trunc, info = env.step(a)
+        out["collisions"] += int(info["collision"])
+        out["min_clearance"] = min(out["min_clearance"], info["clearance"])
+        if term or trunc:
+            break
+    out["reached"] = bool(info["reached_goal"])
+    return out
+
+
+def test_keepout_halfspace_is_tangent_and_outside_the_disc():
+    rng = np.random.default_rng(0)
+    P = rng.normal(size=(50, 2)) * 2
+    O = rng.normal(size=(50, 2))
+    n, b = keepout_halfspaces(P, O, 0.3)
+    assert np.allclose(np.linalg.norm(n, axis=1), 1.0)
+    # the tangent point o + r n is on both the circle and the line; points of the half-plane are outside the disc
+    assert np.allclose(np.einsum("ij,ij->i", n, O + 0.3 * n), b)
+    for k in range(50):
+        t = np.array([-n[k, 1], n[k, 0]])
+        pts = (O[k] + 0.3 * n[k]) + rng.uniform(-3, 3, (200, 1)) * t + rng.uniform(0, 3, (200, 1)) * n[k]
+        assert np.all(np.linalg.norm(pts - O[k], axis=1) >= 0.3 - 1e-12)
+    n0, _ = keepout_halfspaces([[1.0, 1.0]], [[1.0, 1.0]], 0.3, away=[0.0, 2.0])  # on the centre: the given normal
+    assert np.allclose(n0, [[0.0, 1.0]])
+    with pytest.raises(ValueError, match="shape"):
+        keepout_halfspaces(np.zeros((3, 2)), np.zeros((2, 2)), 0.3)
+    with pytest.raises(ValueError, match="radius"):
+        keepout_halfspaces(np.zeros((1, 2)), np.ones((1, 2)), 0.0)
+
+
+@pytest.mark.parametrize("mode", ["velocity", "ifds"])
+def test_the_filter_model_input_is_the_velocity_the_env_realises(mode):
+    # the map action -> realised velocity that the filter's point mass takes as its input is the env's own step
+    env = gym.make(UAV, action_mode=mode)
+    flt = UAVKeepOutFilter(env.unwrapped.config)
+    rng = np.random.default_rng(1)
+    obs, _ = env.reset(options={"scenario": 3})
+    flt.reset()
+    for _ in range(25):
+        a = rng.uniform(-1, 1, 3)
+        flt.filter_action(obs, a)  # tracks the heading reference from the observations
+        q, o, v = positions_from_obs(obs, env.unwrapped.config)
+        r = flt.realised(a, q, o, v)
+        before = env.unwrapped.path[-1]
+        obs, *_ = env.step(a)
+        moved = env.unwrapped.path[-1] - before
+        assert np.allclose(moved[:2], env.unwrapped.config.dt * r[:2], atol=1e-9)
+
+
+def test_a_safe_proposal_passes_unchanged():
+    env = gym.make(UAV, action_mode="velocity")
+    flt = UAVKeepOutFilter(env.unwrapped.config)
+    # scenario 4: the crossing obstacle stays > 1.6 m away from the straight flight to the goal
+    out = _fly(env, _to_goal, flt, 4)
+    assert out["reached"] and out["collisions"] == 0 and out["min_clearance"] > 1.0
+    assert out["interventions"] == 0 and out["unchanged"]
+
+
+def test_flying_into_the_obstacle_is_corrected_and_no_standard_start_collides():
+    env = gym.make(UAV, action_mode="velocity")
+    flt = UAVKeepOutFilter(env.unwrapped.config)
+    unfiltered = [_fly(env, _to_goal, None, s)["collisions"] > 0 for s in (0, 2, 3, 5, 12, 15)]
+    assert sum(unfiltered) >= 4  # the proposal does fly into the obstacle
+    for scenario in [*range(20), "test"]:  # the evaluation scenarios and the paper's test obstacle
+        out = _fly(env, _to_goal, flt, scenario)
+        assert out["collisions"] == 0, (scenario, out)
+        assert out["min_clearance"] >= 0.0
+
+
+def test_the_filtered_action_keeps_the_clearance_on_each_step():
+    # a proposal that chases the obstacle centre: every filtered step keeps the env's clearance >= 0 (static one)
+    env = gym.make(UAV, action_mode="velocity")
+    cfg = env.unwrapped.config
+    flt = UAVKeepOutFilter(cfg)
+
+    def chase(obs):
+        p, o, _ = positions_from_obs(obs, cfg)
+        d = (o - p) * np.array([1.0, 1.0, 0.0])
+        return d / np.linalg.norm(d)
+
+    assert _fly(env, chase, None, 0, 60)["collisions"] > 0
+    out = _fly(env, chase, flt, 0, 60)
+    assert out["collisions"] == 0 and out["min_clearance"] >= 0.0 and out["interventions"] > 0
+
+
+def test_monitor_of_the_uav_and_its_one_line_refusals():
+    m = safety_monitor(UAV, env_kwargs={"action_mode": "velocity"})
+    f = m.new_filter()
+    assert isinstance(f, UAVKeepOutFilter) and not f.ifds
+    assert m.record()["filter"]["action_mode"] == "velocity" and m.record()["filtered"]
+    assert isinstance(safety_monitor(UAV).new_filter(), UAVKeepOutFilter)  # the env's default, IFDS mode
+    assert safety_monitor(UAV).new_filter().ifds
+    assert m.violations(None, {"collision": True}) == 1 and m.violations(None, {"collision": False}) == 0
+    assert safety_monitor(UAV, filtered=False).new_filter() is None
+    with pytest.raises(ValueError, match="tighten and e_scale"):
+        safety_monitor(UAV, tighten=0.9)
+    with pytest.raises(ValueError, match="cylinder"):
+        safety_monitor(UAV, env_kwargs={"obstacle_shape": "sphere"})
+    with pytest.raises(TypeError):
+        UAVKeepOutFilter(gym.make(UAV).unwrapped.config, bogus=1)
+
+
+def test_the_study_grid_gains_the_uav_and_keeps_the_identities_of_its_runs():
+    from studies import safety_filter as sfs
+    from studies.store import identity
+
+    for quick, count, digest in (
+        (True, 16, "b2e7bfff11f8244576dd812554da12c743a430a0e941ab3a98703426ae367168"),
+        (False, 180, "824be64e2ff0c97df76a7ef94731f6a0826c12bfa216997dec40b066a97508f8"),
+    ):
+        specs = sfs.build(quick, None)
+        old = sorted(identity(s.kind, s.options) for s in specs if s.options["base_env"] != UAV)
+        # the sorted identities of the grid before the UAV joined it (commit a6dce11a)
+        assert len(old) == count and hashlib.sha256(",".join(old).encode()).hexdigest() == digest
+        uav = [s for s in specs if s.options["base_env"] == UAV]
+        assert len(uav) == (2 if quick else 4) * 4 * (1 if quick else 5)
+        assert all(s.options["train"]["overrides"]["env_kwargs"]["action_mode"] == "velocity" for s in uav)
