@@ -155,3 +155,20 @@ def test_the_study_grid_gains_the_uav_and_keeps_the_identities_of_its_runs():
         uav = [s for s in specs if s.options["base_env"] == UAV]
         assert len(uav) == (2 if quick else 4) * 4 * (1 if quick else 5)
         assert all(s.options["train"]["overrides"]["env_kwargs"]["action_mode"] == "velocity" for s in uav)
+
+
+def test_training_under_the_filter_records_collisions_and_interventions_per_episode(tmp_path):
+    from learned_mpc.options import TrainOptions
+    from mpc_bridge.io import read_csv, read_json
+    from studies.safety import train_with_safety_filter
+
+    opts = TrainOptions(env_id=UAV, algo="ddpg", out=tmp_path / "run", quick=True, steps=40, eval_every=40,
+                        eval_episodes=1, seed=100, progress=False,
+                        overrides={"learning_starts": 100, "env_kwargs": {"action_mode": "velocity", "max_steps": 20}})
+    summary = train_with_safety_filter(opts)
+    eps = read_csv(tmp_path / "run" / "episodes.csv")
+    assert len(eps) == 2 and all(int(e["length"]) == 20 for e in eps)
+    assert sum(int(e["violations"]) for e in eps) == summary["train_violations"]
+    assert sum(int(e["interventions"]) for e in eps) == summary["train_interventions"]
+    record = read_json(tmp_path / "run" / "config.json")["safety"]
+    assert record["filter"]["kind"] == "UAVKeepOutFilter" and record["filter"]["action_mode"] == "velocity"
