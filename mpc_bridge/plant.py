@@ -161,6 +161,11 @@ class Plant:
         Controllers the generic ones cannot express, by label: ``"module:function"``, called as
         ``function(plant, env)`` (true model) or ``function(plant, env, model)`` (labels ending ``"(LS id.)"``:
         ``model`` the identified :class:`linear_mpc.identification.AffineModel`). The UAV's keep-out MPC.
+    safety_monitor : str, optional
+        ``"module:function"`` building this plant's safety monitor where the generic filter of state bounds
+        cannot (``generic=False``): called as ``function(env_id, env_kwargs, *, filtered, horizon, solver,
+        fallback, tighten, e_scale)`` and returning a :class:`mpc_bridge.action_filter.SafetyMonitor`. The UAV's
+        keep-out filter (``studies.safety:uav_safety_monitor``). Empty: the generic one, from the bounds.
     generic : bool, default True
         Whether the generic controllers (LinearMPC, SL-MPC, NMPC, their identified twins) apply; ``False`` when
         only ``controllers`` make sense (the UAV, whose constraint is the moving obstacle).
@@ -208,6 +213,7 @@ class Plant:
     env_kwargs: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     episode_options: Callable[[int], Any] | None = None
     controllers: Mapping[str, str] = dataclasses.field(default_factory=dict)
+    safety_monitor: str = ""
     generic: bool = True
     learner_preset: str = "tuned"
     name: str = ""
@@ -302,6 +308,9 @@ class Plant:
         for label, entry in dict(self.controllers).items():
             if not isinstance(entry, str) or entry.count(":") != 1:
                 raise ValueError(f"controllers[{label!r}] must be a 'module:function' string, got {entry!r}")
+        if not isinstance(self.safety_monitor, str) or (self.safety_monitor and self.safety_monitor.count(":") != 1):
+            raise ValueError(f"safety_monitor of plant {self.name or '?'} must be a 'module:function' string or "
+                             f"empty, got {self.safety_monitor!r}")
         check_choice("learner_preset", self.learner_preset, ("tuned", "paper"))
         x_next = self.numpy_step()(self.x_eq, self.u_eq)
         if x_next.shape != (n,):

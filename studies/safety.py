@@ -19,14 +19,15 @@ The UAV (``mpc_bridge/UAVObstacle-v0``), whose constraint is the moving obstacle
 generic controllers out, gets its own filter, :class:`UAVKeepOutFilter`: the keep-out MPC's point mass on the
 horizontal position, its keep-out half-planes linearised along the filter's stored plan and re-linearised each step
 (:func:`linear_mpc.safety.keepout_halfspaces`), the obstacle predicted from the observations; its violations are the
-steps inside the keep-out radius (``info["collision"]``). :func:`safety_monitor` picks it for an env whose
-``unwrapped.config`` is a ``UAVConfig``.
+steps inside the keep-out radius (``info["collision"]``). :func:`safety_monitor` builds it through the UAV's
+declaration (``Plant.safety_monitor = "studies.safety:uav_safety_monitor"``), as any plant can name its own.
 
 Imports no study module.
 """
 
 from __future__ import annotations
 
+import importlib
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -39,7 +40,7 @@ from mpc_bridge.checks import check_choice, reject_unknown
 from mpc_bridge.envs import find_env_spec, make_env
 
 __all__ = ["safety_monitor", "train_with_safety_filter", "safety_filter_for", "stated_bounds", "PlantSafetyFilter",
-           "SOLVERS", "UAVKeepOutFilter", "UAV_HORIZON", "UAV_MARGIN", "UAV_GRID", "UAV_TRIES"]
+           "SOLVERS", "UAVKeepOutFilter", "uav_safety_monitor", "UAV_HORIZON", "UAV_MARGIN", "UAV_GRID", "UAV_TRIES"]
 
 SOLVERS = ("daqp", "osqp", "casadi")
 """Backends of the filter (DAQP by default: 0.14-0.19 ms a solve in ``benchmarks/RESULTS.md``, ``safety_filter``)."""
@@ -323,12 +324,13 @@ def safety_monitor(env_id: str, *, filtered: bool = True, horizon: int | None = 
     ------
     ValueError
         One line: an env without a plant declaration (and the way out), without state bounds, or whose
-        declaration leaves the generic controllers out and is not the UAV.
+        declaration leaves the generic controllers out and names no ``safety_monitor``.
 
     Notes
     -----
-    The UAV (an env whose ``unwrapped.config`` is a ``UAVConfig``; its declaration leaves the generic controllers
-    out, its constraint being the moving obstacle) gets :class:`UAVKeepOutFilter`, and its violations are the
+    A declaration that names its own ``safety_monitor`` (``"module:function"``) gets what that function builds.
+    The UAV's (:func:`uav_safety_monitor`; its declaration leaves the generic controllers out, its constraint
+    being the moving obstacle) is :class:`UAVKeepOutFilter`, and its violations are the
     steps inside the keep-out radius (``info["collision"]``, the registry's count); ``horizon`` defaults to
     :data:`UAV_HORIZON`, ``tighten`` and ``e_scale`` do not apply.
     """
@@ -339,11 +341,11 @@ def safety_monitor(env_id: str, *, filtered: bool = True, horizon: int | None = 
         raise ValueError(f"env_kwargs must be a mapping of gymnasium.make keywords, got {type(env_kwargs).__name__}")
     spec = find_env_spec(env_id)
     declared = None if spec is None else spec.get_plant()
-    if declared is not None and not declared.generic:
-        config = _uav_config(env_id, env_kwargs)
-        if config is not None:
-            return _uav_monitor(env_id, config, filtered=filtered, horizon=horizon, solver=solver,
-                                fallback=fallback, tighten=tighten, e_scale=e_scale)
+    if declared is not None and declared.safety_monitor:  # the declaration names its own monitor (the UAV's)
+        module, _, name = declared.safety_monitor.partition(":")
+        build = getattr(importlib.import_module(module), name)
+        return build(env_id, env_kwargs, filtered=filtered, horizon=horizon, solver=solver, fallback=fallback,
+                     tighten=tighten, e_scale=e_scale)
     plant = _plant(env_id)
     lo, hi = stated_bounds(env_id)
     identity: dict[str, Any] = {"bounds": {"x_min": _json_bounds(lo), "x_max": _json_bounds(hi)},
@@ -373,9 +375,35 @@ class _UAVFilterFactory:
         return UAVKeepOutFilter(self.config, horizon=self.horizon, solver=self.solver)
 
 
-def _uav_monitor(env_id: str, config: Any, *, filtered: bool, horizon: int | None, solver: str,
-                 fallback: str | None, tighten: float | None, e_scale: float) -> SafetyMonitor:
-    """The UAV's :class:`SafetyMonitor`: :class:`UAVKeepOutFilter` (or none) and the collision count."""
+def uav_safety_monitor(env_id: str, env_kwargs: Mapping[str, Any] | None, *, filtered: bool, horizon: int | None,
+                       solver: str, fallback: str | None, tighten: float | None, e_scale: float) -> SafetyMonitor:
+    """The UAV's :class:`SafetyMonitor`: :class:`UAVKeepOutFilter` (or none) and the collision count.
+
+    Named by the UAV's declaration (``Plant.safety_monitor``); :func:`safety_monitor` calls it.
+
+    Parameters
+    ----------
+    env_id : str
+        A UAV env (its ``unwrapped.config`` a ``UAVConfig``).
+    env_kwargs : mapping, optional
+        Its keywords (``action_mode`` picks velocity or IFDS actions).
+    filtered, horizon, solver, fallback, tighten, e_scale
+        As :func:`safety_monitor` (``fallback`` must be ``"backup"``; ``tighten`` and ``e_scale`` unset).
+
+    Returns
+    -------
+    SafetyMonitor
+        ``identity`` records the keep-out rule and (when filtered) the filter's settings.
+
+    Raises
+    ------
+    ValueError
+        One line: an env that is not the UAV, or settings the UAV filter does not take.
+    """
+    config = _uav_config(env_id, env_kwargs)
+    if config is None:
+        raise ValueError(f"{env_id}: uav_safety_monitor needs an env whose unwrapped.config is a UAVConfig (the "
+                         f"UAV); declare another safety_monitor for this plant")
     identity: dict[str, Any] = {"bounds": "keep-out: horizontal distance to the obstacle axis >= R",
                                 "violations": "steps inside the keep-out radius (info['collision'])"}
     make = None

@@ -172,3 +172,21 @@ def test_training_under_the_filter_records_collisions_and_interventions_per_epis
     assert sum(int(e["interventions"]) for e in eps) == summary["train_interventions"]
     record = read_json(tmp_path / "run" / "config.json")["safety"]
     assert record["filter"]["kind"] == "UAVKeepOutFilter" and record["filter"]["action_mode"] == "velocity"
+
+
+def test_the_uav_filter_comes_from_its_declaration_and_a_bad_one_is_named():
+    """No per-env branch: the monitor is what the plant declaration names (``Plant.safety_monitor``)."""
+    from dataclasses import replace
+
+    import studies.safety as safety
+    from mpc_bridge.envs.uav import PLANT
+
+    assert PLANT.safety_monitor == "studies.safety:uav_safety_monitor"
+    monitor = safety_monitor(UAV, env_kwargs={"action_mode": "velocity"}, filtered=False)
+    assert monitor.identity["violations"].startswith("steps inside the keep-out radius")
+    with pytest.raises(ValueError, match="safety_monitor of plant uav must be a 'module:function' string"):
+        replace(PLANT, safety_monitor="studies.safety.uav_safety_monitor")
+    with pytest.raises(ValueError, match="CartPole-v1: uav_safety_monitor needs an env whose unwrapped.config is a "
+                                         "UAVConfig"):
+        safety.uav_safety_monitor("CartPole-v1", None, filtered=False, horizon=None, solver="daqp",
+                                  fallback="backup", tighten=None, e_scale=1.0)

@@ -550,6 +550,7 @@ PLANT = Plant(
     generic=False, learner_preset="paper", name="uav",
     controllers={"LinearMPC keep-out (true)": "studies.baselines.uav:keepout_controller",
                  "LinearMPC keep-out (LS id.)": "studies.baselines.uav:identified_keepout_controller"},
+    safety_monitor="studies.safety:uav_safety_monitor",
     notes="the UAV's constraint is the moving obstacle (keep out of it), which the generic MPCs cannot state: its "
           "keep-out LinearMPC (velocity mode, positions as the state) is its own controller, on the true and on a "
           "least-squares model",
