@@ -16,7 +16,7 @@ from round to round so that machine noise hits all methods alike (do-mpc, slow, 
 deviation of the first input from the exact one.
 
 The raw loop is the documented pattern with OSQP's polishing off (its default) at eps_abs = eps_rel = 1e-6; a
-second raw loop runs at our default settings (eps 1e-8, no polishing), so the overhead of the backend shows apart
+second raw loop runs at our default settings (eps 1e-9, no polishing), so the overhead of the backend shows apart
 from the tolerance. do-mpc is not run on the terminal-set and output problems (it has no such rows).
 
 Run by hand (never in tests)::
@@ -317,7 +317,8 @@ def main(argv: list[str] | None = None) -> int:
         "## mpc_solvers: linear MPC backends vs raw OSQP, CVXPY and do-mpc",
         "",
         f"Command: `{cmd}`",
-        f"Machine: {machine_line()}. Our OSQP backend at its defaults (eps_abs = eps_rel = 1e-8, no polishing);",
+        f"Machine: {machine_line()}. Our OSQP backend at its defaults (eps_abs = eps_rel = "
+        f"{OSQP_DEFAULTS['eps_abs']:g}, no polishing);",
         "the raw loop is OSQP's documented set-up-once pattern at eps 1e-6 without polishing, the second raw loop",
         "and CVXPY use our settings. cartpole-invariant: the cart-pole at N = 10 with `terminal_set=\"invariant\"`",
         "(our set-up time includes computing the invariant set by LPs); aircraft-outputs: output tracking with",

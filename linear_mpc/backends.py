@@ -20,13 +20,17 @@ __all__ = ["Outcome", "OSQPBackend", "DAQPBackend", "CasadiBackend", "make_backe
 SOLVERS = ("osqp", "daqp", "casadi")
 
 #: OSQP settings used by default. Without polishing (a second, direct solve per step) and with eps_abs = eps_rel =
-#: 1e-8: the plans agree with an exact solve to 1e-4 on the test suite's problems, including near-degenerate and
+#: 1e-9: the plans agree with an exact solve to 1e-4 on the test suite's problems, including near-degenerate and
 #: successive-linearisation ones where a polished eps = 1e-6 solve falls back on the unpolished ADMM iterate when
-#: polishing fails (1.3e-3 off on python-control's steering example); OSQP's own eps = 1e-3 is far too loose. On the
-#: OSQP documentation's quadcopter the backend costs 0.89-1.12x the documented raw loop (benchmarks/mpc_solvers.py).
+#: polishing fails (1.3e-3 off on python-control's steering example); OSQP's own eps = 1e-3 is far too loose. 1e-9,
+#: not 1e-8: on the gym cart-pole's invariant-set edge problem (tests/test_solver_edges.py, 200 starts x 25 steps)
+#: eps 1e-8 left 34 of 5000 first inputs beyond 1e-5 of Clarabel's (worst 8.6e-5), 1e-9 none (worst 8.5e-6), at
+#: 0.99-1.01x the step's time on the quadcopter, the double integrator and the chain of masses (polishing instead
+#: also met it, at 1.24-1.84x). On the OSQP documentation's quadcopter the backend costs about 0.8x the documented
+#: raw loop (benchmarks/mpc_solvers.py).
 OSQP_DEFAULTS: dict[str, Any] = {
-    "eps_abs": 1e-8,
-    "eps_rel": 1e-8,
+    "eps_abs": 1e-9,
+    "eps_rel": 1e-9,
     "eps_prim_inf": 1e-9,
     "eps_dual_inf": 1e-9,
     "max_iter": 40000,
@@ -770,10 +774,13 @@ class CasadiBackend:
 
     Notes
     -----
-    The osqp plugin runs at eps 1e-9 with polishing and *without* a primal warm start: after a change of the
+    The osqp plugin runs at eps 1e-10 with polishing and *without* a primal warm start: after a change of the
     constraint matrix (LTV, successive linearisation) a warm-started, polished eps 1e-7 solve stopped up to 8e-4
     away from the optimum on python-control's steering example and still reported success
-    (tests/test_linear_mpc_third_party.py). CasADi's osqp plugin does not report iterations (``iterations`` is
+    (tests/test_linear_mpc_third_party.py); at eps 1e-9 the plugin left 3 of 5000 first inputs of the cart-pole's
+    invariant-set edge problem (tests/test_solver_edges.py, 200 starts x 25 steps) up to 2.3e-5 from Clarabel's,
+    at 1e-10 none beyond 5.0e-6, at 0.99-1.18x the step's time (quadcopter, double integrator, chain of masses).
+    CasADi's osqp plugin does not report iterations (``iterations`` is
     None then).
     """
 
@@ -799,8 +806,8 @@ class CasadiBackend:
         defaults: dict[str, Any] = {"error_on_fail": False}
         if plugin == "osqp":
             defaults["osqp"] = {
-                "eps_abs": 1e-9,
-                "eps_rel": 1e-9,
+                "eps_abs": 1e-10,
+                "eps_rel": 1e-10,
                 "eps_prim_inf": 1e-10,
                 "eps_dual_inf": 1e-10,
                 "max_iter": 100000,
@@ -866,7 +873,7 @@ class CasadiBackend:
         if success:
             z = np.asarray(sol["x"]).ravel()
             viol = 0.0
-            if self.plugin != "osqp":  # (the osqp plugin, at eps 1e-9 and polished, is not checked: ~1% of its step)
+            if self.plugin != "osqp":  # (the osqp plugin, at eps 1e-10 and polished, is not checked: ~1% of its step)
                 Az = qp.A @ z
                 viol = max(float(np.max(qp.l - Az, initial=0.0)), float(np.max(Az - qp.u, initial=0.0)))
             if viol <= self.FEAS_TOL:

@@ -179,15 +179,11 @@ def test_daqp_default_meets_a_small_norm_row_as_clarabel_does():
     assert float(np.abs(r.u[0] - clarabel_u0(mpc.qp)).max()) <= 1e-5
 
 
-#: Measured misses of the 1e-5 target over the 200 starts (every step solved, status "optimal"; the first input off):
-#: OSQP at its default eps 1e-8 without polishing stops "solved" up to 8.6e-5 from Clarabel (34 of 5000 steps, start
-#: 68 step 12 cold the worst; with polishing 0 of 5000, worst 4.5e-6, but a step costs 1.24-1.84x on
-#: benchmarks/step_overhead.py's problems); CasADi's osqp plugin (eps 1e-9, polished) up to 2.3e-5 (3 of 5000, start
-#: 170 step 14 cold), where its polish does not take.
-MISSES = {("osqp", ()): "OSQP eps 1e-8 unpolished: 34 of 5000 steps up to 8.6e-5 from Clarabel",
-          ("casadi", ()): "CasADi osqp plugin: 3 of 5000 steps up to 2.3e-5 from Clarabel"}
-SLOW_CONFIGS = [pytest.param(s, k, marks=pytest.mark.xfail(reason=MISSES[(s, tuple(k))], strict=False))
-                if (s, tuple(k)) in MISSES else (s, k) for s, k in CONFIGS]
+#: The 1e-5 target over the 200 starts is met at every backend's defaults: OSQP's eps is 1e-9 (at 1e-8 it stopped
+#: "solved" up to 8.6e-5 from Clarabel on 34 of 5000 steps, start 68 step 12 cold the worst; at 1e-9 none beyond
+#: 8.5e-6) and the CasADi osqp plugin's 1e-10 (at 1e-9, polished, 3 of 5000 up to 2.3e-5, start 170 step 14 cold;
+#: at 1e-10 none beyond 5.0e-6).
+SLOW_CONFIGS = CONFIGS
 
 
 @pytest.mark.slow

@@ -22,6 +22,12 @@ ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = Path(__file__).with_name("step_reference.npz")
 BACKENDS = ("osqp", "daqp", "casadi")
 TOL = {"daqp": 1e-10, "osqp": 1e-6, "casadi": 1e-6}
+#: The settings the reference was made at, where today's defaults differ: OSQP's eps went from 1e-8 to 1e-9 and the
+#: CasADi osqp plugin's from 1e-9 to 1e-10 after the reference (closer answers: OSQP's up to 4.1e-6 from the eps 1e-8
+#: one on the chain's soft polytopic case), so the comparison runs at the reference's own eps: the step's code, not
+#: the tolerance, is under test.
+REFERENCE_SETTINGS = {"osqp": {"solver_options": {"eps_abs": 1e-8, "eps_rel": 1e-8}},
+                      "casadi": {"solver_options": {"osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9}}}}
 STEPS = 12
 
 
@@ -76,7 +82,7 @@ def _states(bench, case: str) -> np.ndarray:
 
 def _plans(bench, case: str, solver: str, xs: np.ndarray, warm: bool) -> dict[str, np.ndarray]:
     name, kw, per, *_ = CASES[case]
-    mpc = bench.make_mpc(name, solver, **kw)
+    mpc = bench.make_mpc(name, solver, **kw, **REFERENCE_SETTINGS.get(solver, {}))
     out: dict[str, list] = {"u": [], "x": [], "cost": [], "slack_x": [], "slack_c": []}
     for x in xs:
         if not warm:
@@ -143,7 +149,7 @@ def test_control_gives_the_previous_first_inputs(ref, bench, case, solver):
     name, kw, per, *_ = CASES[case]
     xs = ref[f"{case}|states"]
     want = ref[f"{case}|{solver}|warm|u"][:, 0]
-    mpc = bench.make_mpc(name, solver, **kw)
+    mpc = bench.make_mpc(name, solver, **kw, **REFERENCE_SETTINGS.get(solver, {}))
     got = np.array([mpc.control(x, **per) for x in xs])
     np.testing.assert_allclose(got, want, atol=TOL[solver], rtol=0)
     # the lazy plan behind control() is the full plan solve() returns
