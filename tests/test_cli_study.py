@@ -176,7 +176,13 @@ def test_killed_study_leaves_no_worker_and_resumes(tmp_path, how):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 130
-    assert "Traceback" not in err and len(err.strip().splitlines()) == 1 and "interrupted" in err, err
+    # Python's multiprocessing resource tracker (in the same process group) can add its own warning about a
+    # semaphore of the pool's queues on a Ctrl-C to the whole group (seen 1 in ~4 runs on a loaded 2-core machine;
+    # never on SIGTERM to the study alone): those lines are Python's, not the study's; every other line counts
+    tracker = [line for line in err.splitlines() if "resource_tracker" in line or line.startswith("  warnings.warn(")]
+    assert not tracker or how != "SIGTERM", err
+    ours = [line for line in err.strip().splitlines() if line not in tracker and line.strip()]
+    assert "Traceback" not in err and len(ours) == 1 and "interrupted" in ours[0], err
     deadline = time.monotonic() + 10
     while any(_alive(pid) for pid in family) and time.monotonic() < deadline:
         time.sleep(0.2)
