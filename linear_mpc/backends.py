@@ -25,9 +25,10 @@ SOLVERS = ("osqp", "daqp", "casadi")
 #: polishing fails (1.3e-3 off on python-control's steering example); OSQP's own eps = 1e-3 is far too loose. 1e-9,
 #: not 1e-8: on the gym cart-pole's invariant-set edge problem (tests/test_solver_edges.py, 200 starts x 25 steps)
 #: eps 1e-8 left 34 of 5000 first inputs beyond 1e-5 of Clarabel's (worst 8.6e-5), 1e-9 none (worst 8.5e-6), at
-#: 0.99-1.01x the step's time on the quadcopter, the double integrator and the chain of masses (polishing instead
-#: also met it, at 1.24-1.84x). On the OSQP documentation's quadcopter the backend costs about 0.8x the documented
-#: raw loop (benchmarks/mpc_solvers.py).
+#: 0.98-1.02x the step's time on the quadcopter, the double integrator and the chain of masses (polishing instead
+#: also met it, at 1.24-1.84x); on the near-degenerate cart-pole with its invariant terminal set the ADMM needs more
+#: iterations (benchmarks/mpc_solvers.py: 7.1 ms a step, 2.5e-7 in u_0, where eps 1e-8 took 2.5 ms for 2.3e-6; DAQP
+#: 0.01 ms exact). On the OSQP documentation's quadcopter the backend costs 0.76-0.90x the documented raw loop.
 OSQP_DEFAULTS: dict[str, Any] = {
     "eps_abs": 1e-9,
     "eps_rel": 1e-9,
