@@ -68,6 +68,7 @@ __all__ = [
     "SEED_GRID",
     "DEFAULT_REPS",
     "QUICK_REPS",
+    "MIN_VERDICT_SEEDS",
     "current_reps",
     "bootstrap_reps",
 ]
@@ -78,6 +79,10 @@ NEVER = math.nan
 DEFAULT_REPS = 2000
 """Bootstrap replications of the intervals (rliable's default is 50 000; 2000 keeps reports fast and the
 interval ends stable to about 0.01 on five seeds). :func:`bootstrap_reps` changes it for a block of code."""
+
+MIN_VERDICT_SEEDS = 3
+"""Fewest seeds a side for a verdict: with one or two, the bootstrap interval of P(X > Y) is degenerate (one seed
+against one: always [0, 0], [0.5, 0.5] or [1, 1], a 100% false-positive rate), so a table says "too few seeds"."""
 
 QUICK_REPS = 200
 """Bootstrap replications of a quick preset's report (a smoke test of the pipeline, never results: its interval

@@ -33,6 +33,7 @@ import numpy as np
 
 from mpc_bridge.checks import check_choice, check_positive
 from mpc_bridge.io import atomic_write, read_csv, read_json, write_csv
+from mpc_bridge.metrics import MIN_VERDICT_SEEDS
 from studies.jobs import EVAL_COLUMNS, register_job
 from studies.report import gate_never_opened
 from studies.spec import REPORT_SEED_MIN, RunSpec, Study, dqn_exploration, register_study
@@ -43,8 +44,9 @@ __all__ = ["Row", "PAPER_STUDIES", "UAV", "gate_fraction", "gate_never_opened", 
 UAV = "mpc_bridge/UAVObstacle-v0"
 MAX_CURVES = 5
 """Curves per figure panel (SPEC section 8)."""
-MIN_VERDICT_RUNS = 3
-"""Fewest runs a side for a verdict: with fewer, a bootstrap interval says nothing."""
+MIN_VERDICT_RUNS = MIN_VERDICT_SEEDS
+"""Fewest runs a side for a verdict (:data:`mpc_bridge.metrics.MIN_VERDICT_SEEDS`): with fewer, a bootstrap interval
+says nothing."""
 BEST_CONSTANT_ACTION = [1.0, 1.0, 1.0]
 """The UAV's best constant action (``results/uav/constant_actions.md``: 20/20 evaluation scenarios, -31.36)."""
 UAV_FLIGHT_COLUMNS = ("stage", "episode", "scenario", "success", "collisions", "return", "steps", "path_length",

@@ -19,6 +19,7 @@ import numpy as np
 
 from mpc_bridge.io import atomic_write, atomic_write_text, read_csv, write_csv
 from mpc_bridge.metrics import (
+    MIN_VERDICT_SEEDS,
     common_grid_aucs,
     current_reps,
     curve_metrics,
@@ -318,9 +319,14 @@ def summary_rows(runs: list[dict], x: str = "step", baselines: dict[str, str] | 
             row["baseline"] = bkey[1] + (f" buffer {bkey[4]}" if several and bkey[4] != "" else "")
             row["hold_ratio"] = row["hold"]["median"] / bhold if bhold and not math.isnan(bhold) else math.nan
             row["p_better"] = probability_of_improvement(aucs[key], aucs[bkey])
-            row["_pair"] = (aucs[key], aucs[bkey], row["p_better"])
-            settled = verdict(row["p_better"][1], row["p_better"][2], 0.5) != "inconclusive"
-            row["seeds_needed"] = seeds_cell(aucs[key], aucs[bkey], settled)
+            sides = (len(aucs[key]), len(aucs[bkey]))
+            if min(sides) < MIN_VERDICT_SEEDS:  # a degenerate interval: no verdict, no chance count
+                row["verdict"] = f"too few seeds ({sides[0]}/{sides[1]}; a verdict needs {MIN_VERDICT_SEEDS} a side)"
+                row["seeds_needed"] = ""
+            else:
+                row["_pair"] = (aucs[key], aucs[bkey], row["p_better"])
+                row["verdict"] = verdict(row["p_better"][1], row["p_better"][2], 0.5)
+                row["seeds_needed"] = seeds_cell(aucs[key], aucs[bkey], row["verdict"] != "inconclusive")
         table.append(row)
     return table
 
@@ -370,10 +376,11 @@ def _markdown(table: list[dict[str, Any]], x: str) -> str:
             if "baseline" in r:
                 p = r["p_better"]
                 cells += [r["baseline"], "—" if math.isnan(r["hold_ratio"]) else f"{r['hold_ratio']:.2f}x",
-                          "{:.2f} [{:.2f}, {:.2f}]".format(*p), verdict(p[1], p[2], 0.5), r["seeds_needed"]]
+                          "{:.2f} [{:.2f}, {:.2f}]".format(*p), r["verdict"], r["seeds_needed"]]
             else:
                 cells += ["", "", "", "", ""]
-        lines.append("| " + " | ".join(c if c != "" else "—" for c in cells) + " |")
+        # a label holding "|" (the safety-filter study's "DDPG | nominal") would split its cell: escaped
+        lines.append("| " + " | ".join(c.replace("|", "\\|") if c != "" else "—" for c in cells) + " |")
     pairs = [r["_pair"] for r in table if "_pair" in r]
     return "\n".join(lines) + "\n" + (f"\n{chance_note(pairs, 'comparisons with a baseline')}\n" if pairs else "")
 

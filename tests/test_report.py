@@ -442,3 +442,27 @@ def test_a_report_names_the_machines_of_its_runs(tmp_path):
     runs.append({"status": "failed", "_run": SimpleNamespace(folder=tmp_path / "missing")})
     text = _machines(runs)
     assert f"{machine_label(machine_info())} (2)" in text and "not recorded" in text and text.endswith("(1).")
+
+
+def test_no_verdict_from_fewer_than_three_seeds_a_side_and_labels_with_a_pipe_keep_their_cell():
+    """One seed against one: P's bootstrap interval is [1, 1] when the one run beats the other (a 100% chance rate),
+    so the table gives no verdict and leaves the pair out of its chance count; with 3 a side it reads one."""
+    from studies.report import _markdown, summary_rows
+
+    def run(method, seed, auc):
+        m = {"first_hold": float("nan"), "reached_end": 0.0, "first_reach": float("nan"), "auc": auc, "final": auc}
+        return {"status": "done", "env": "E", "method": method, "horizon": "", "model": "", "buffer_size": "",
+                "seed": seed, "threshold": None, "_m": m}
+
+    one = [run("base | nominal", 100, 1.0), run("mpc | nominal", 100, 2.0)]
+    table = summary_rows(one, baselines={"mpc | nominal": "base | nominal"})
+    row = [r for r in table if r["method"] == "mpc | nominal"][0]
+    assert row["p_better"] == (1.0, 1.0, 1.0) and "_pair" not in row
+    text = _markdown(table, "step")
+    line = [ln for ln in text.splitlines() if ln.startswith("| E | mpc")][0]
+    assert "| too few seeds (1/1; a verdict needs 3 a side) |" in line and "Chance:" not in text
+    assert line.count(" | ") == text.splitlines()[0].count(" | ")  # "mpc \| nominal" stays one cell
+    three = [run(m, s, a + s) for m, a in (("base | nominal", 0.0), ("mpc | nominal", 10.0)) for s in (0, 1, 2)]
+    row = [r for r in summary_rows(three, baselines={"mpc | nominal": "base | nominal"})
+           if r["method"] == "mpc | nominal"][0]
+    assert row["verdict"] == "agrees" and row["p_better"][0] == 1.0
