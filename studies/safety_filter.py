@@ -44,6 +44,7 @@ import numpy as np
 from mpc_bridge.checks import check_choice, check_positive
 from mpc_bridge.envs import find_env_spec, from_control
 from mpc_bridge.io import read_csv, read_json, write_csv
+from mpc_bridge.metrics import MIN_VERDICT_SEEDS
 from studies import classical_vs_learned as cvl
 from studies.jobs import canonical_options, register_job
 from studies.safety import SOLVERS, UAV_HORIZON
@@ -411,9 +412,10 @@ def report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder: Path)
             "training (every episode of the run) and in the final evaluation (its episodes, filtered like training "
             "for the '+ filter' arms). Intervention rate: training steps whose action the filter changed, per step. "
             "Filter ms/step: the training filter's time per env step (DAQP, N = 10; the UAV's keep-out filter "
-            f"N = {UAV_HORIZON}; loaded 2-core AMD EPYC, AVX2). "
+            f"N = {UAV_HORIZON}; on the machines the Machines line names). "
             "'Drop >= 10x' compares the training violations of the arm without and with the filter: agrees when "
-            "10x the filtered interval's top is at most the unfiltered interval's bottom.", ""]
+            "10x the filtered interval's top is at most the unfiltered interval's bottom; no verdict with fewer than "
+            f"{MIN_VERDICT_SEEDS} seeds a side.", ""]
     head = ("| env | mismatch | arm | n | training violations | final eval violations | final return | "
             "intervention rate | filter ms/step | drop >= 10x |")
     out += [head, "|" + "---|" * 10]
@@ -433,7 +435,9 @@ def report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder: Path)
                 drop = ""
                 if filtered:
                     free = groups.get((env, level, _arm(algo, False, 2)), [])
-                    if free:
+                    if free and min(len(free), len(g)) < MIN_VERDICT_SEEDS:  # a point, not an interval
+                        drop = f"too few seeds ({len(g)}/{len(free)})"
+                    elif free:
                         drop = _drop_verdict(_interval([r["train_violations"] for r in free]), tv)
                     bad = [r for r in g if r["train_violations"] or r["eval_violations_final"]]
                     if bad:
