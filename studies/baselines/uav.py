@@ -26,6 +26,7 @@ import gymnasium as gym
 import numpy as np
 
 from linear_mpc import LinearMPC, MPCError
+from linear_mpc.safety import keepout_halfspaces
 from mpc_bridge.checks import check_choice, check_positive, reject_unknown
 from mpc_bridge.envs.uav import UAVConfig, obstacle_state, positions_from_obs
 
@@ -197,18 +198,13 @@ class UAVKeepOutMPC:
             dist = np.linalg.norm(to_goal)
             step = min(c.v_max * c.dt, dist / N) if dist > 0 else 0.0
             pbar = p_u + np.arange(N + 1)[:, None] * step * (to_goal / max(dist, 1e-12))
-        rel = pbar[:, :2] - obst[:, :2]
-        dist = np.linalg.norm(rel, axis=1)
         # a linearisation point on the axis: push away along the normal to the goal direction
-        small = dist < 1e-9
-        if np.any(small):
-            g = self._goal[:2] - p_u[:2]
-            rel[small] = np.array([-g[1], g[0]]) if np.linalg.norm(g) > 0 else np.array([0.0, 1.0])
-            dist[small] = np.linalg.norm(rel[small], axis=1)
-        n = rel / dist[:, None]
+        g = self._goal[:2] - p_u[:2]
+        away = np.array([-g[1], g[0]]) if np.linalg.norm(g) > 0 else np.array([0.0, 1.0])
+        n, b = keepout_halfspaces(pbar[:, :2], obst[:, :2], self._R, away=away)
         C, lb = self._C, self._lb
         C[:, 0, :2] = n
-        lb[:, 0] = np.einsum("ij,ij->i", n, obst[:, :2]) + self._R
+        lb[:, 0] = b
         lb[0, 0] = -np.inf  # x_0 is the measurement
         try:
             res = self.mpc.solve(p_u, constraints=(C, self._D, lb, self._ub))
