@@ -58,8 +58,9 @@ CARTPOLE_C = cvl.CARTPOLE_C
 MASS = "safety/BoundedMass-v0"
 UAV = cvl.UAV
 ENVS = (CARTPOLE_C, MASS, UAV)
-UAV_ENV_KWARGS = {"action_mode": "velocity", "max_steps": 200}
-"""The UAV's env keywords in this study (added to every UAV run's ``env_kwargs``)."""
+UAV_ENV_KWARGS = {**dict(find_env_spec(UAV).get_plant().env_kwargs), "max_steps": 200}
+"""The UAV's env keywords in this study (added to every UAV run's ``env_kwargs``): its declaration's (velocity mode,
+the mode the classical controllers and the filter's model run in) and 200-step episodes."""
 ENV_KWARGS = {UAV: UAV_ENV_KWARGS}
 """Env keywords per env, where the study sets any (the other envs' runs keep the options they had before)."""
 SEEDS, QUICK_SEEDS = 5, 1

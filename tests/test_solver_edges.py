@@ -179,17 +179,14 @@ def test_daqp_default_meets_a_small_norm_row_as_clarabel_does():
     assert float(np.abs(r.u[0] - clarabel_u0(mpc.qp)).max()) <= 1e-5
 
 
-#: The 1e-5 target over the 200 starts is met at every backend's defaults: OSQP's eps is 1e-9 (at 1e-8 it stopped
-#: "solved" up to 8.6e-5 from Clarabel on 34 of 5000 steps, start 68 step 12 cold the worst; at 1e-9 none beyond
-#: 8.5e-6) and the CasADi osqp plugin's 1e-10 (at 1e-9, polished, 3 of 5000 up to 2.3e-5, start 170 step 14 cold;
-#: at 1e-10 none beyond 5.0e-6).
-SLOW_CONFIGS = CONFIGS
-
-
+# The 1e-5 target over the 200 starts is met at every backend's defaults: OSQP's eps is 1e-9 (at 1e-8 it stopped
+# "solved" up to 8.6e-5 from Clarabel on 34 of 5000 steps, start 68 step 12 cold the worst; at 1e-9 none beyond
+# 8.5e-6) and the CasADi osqp plugin's 1e-10 (at 1e-9, polished, 3 of 5000 up to 2.3e-5, start 170 step 14 cold;
+# at 1e-10 none beyond 5.0e-6).
 @pytest.mark.slow
 @pytest.mark.skipif(not os.environ.get("MPC_BRIDGE_LONG_CHECKS"),
                     reason="a measurement, not a test (~1-10 min a backend): MPC_BRIDGE_LONG_CHECKS=1 runs it")
-@pytest.mark.parametrize(("solver", "kw"), SLOW_CONFIGS, ids=IDS)
+@pytest.mark.parametrize(("solver", "kw"), CONFIGS, ids=IDS)
 def test_cartpole_invariant_set_200_starts(solver, kw):
     """The issue's target: 0 failures over 200 starts x 25 steps (1-10 minutes a backend on 2 loaded cores;
     outside `make test`, whose whole run must stay under 20 minutes on 2 cores)."""
