@@ -32,8 +32,9 @@ the learners (IFDS mode) never see: their data is the same protocol in the class
 **"+ safety filter" rows** (SPEC 13, issue 28): each learned controller again, the same stored agent behind
 the :class:`linear_mpc.SafetyFilter` of the env's declaration (:func:`studies.safety.safety_monitor`:
 ``SafetyFilter.from_plant`` on the nominal model, DAQP, the stored plan as backup; for a discrete env the closest
-safe action): an evaluation-time filter, no retraining. They report return, violations and the filter's
-intervention rate beside the unfiltered row; an env whose declaration cannot support the filter (no plant, no
+safe action; for the UAV the keep-out filter its declaration names, :class:`studies.safety.UAVKeepOutFilter`, in
+the learners' IFDS action mode): an evaluation-time filter, no retraining. They report return, violations and the
+filter's intervention rate beside the unfiltered row; an env whose declaration cannot support the filter (no plant, no
 state bounds, learners in another action space) has none, with the reason in the report (:func:`filter_reason`).
 
 Job kinds registered here: ``"evaluate-controller-mismatch"``, ``"identify-and-evaluate"``, ``"evaluate-learned"``,
@@ -491,8 +492,9 @@ def _run_learned(options: dict[str, Any], folder: Path, safety: Mapping[str, Any
                 uncertified=sum(c["uncertified"] for c in counts), filter=guards[0].identity)
     meta["intervention_rate"] = meta["interventions"] / steps if steps else 0.0
     f = guards[0].identity["filter"]
-    meta["notes"] += (f"; behind SafetyFilter.from_plant (N={f['horizon']}, {f['solver']}, bounds x{f['tighten']:g}): "
-                      f"changed {meta['interventions']} of {steps} actions"
+    what = (f"SafetyFilter.from_plant (N={f['horizon']}, {f['solver']}, bounds x{f['tighten']:g})" if "tighten" in f
+            else f"{f.get('kind', 'its declared filter')} (N={f['horizon']}, {f['solver']})")
+    meta["notes"] += (f"; behind {what}: changed {meta['interventions']} of {steps} actions"
                       + (f", {meta['uncertified']} uncertified (no safe plan: its backup controller acted)"
                          if meta["uncertified"] else ""))
     return _write_eval(folder, res, meta, counts)
@@ -513,11 +515,12 @@ _REASONS: dict[str, str | None] = {}
 def filter_reason(env_id: str) -> str | None:
     """Why an env's learned controllers get no "+ safety filter" row (``None``: they get one).
 
-    The filter is :func:`studies.safety.safety_monitor`'s (``SafetyFilter.from_plant`` of the declaration and its
-    stated bounds, :func:`studies.safety.stated_bounds`); it needs the equilibrium at the origin, a discrete env's
-    ``action_inputs``, and learners that act in the declaration's own action space (not the case where the classical
-    side runs the env with other arguments, ``plant.env_kwargs``). Checked without building the filter (its invariant
-    set takes seconds on the cart-pole).
+    The filter is :func:`studies.safety.safety_monitor`'s. A declaration that names its own ``safety_monitor`` (the
+    UAV's keep-out filter, which takes the learners' action mode itself) always gets one. Otherwise it is
+    ``SafetyFilter.from_plant`` of the declaration and its stated bounds (:func:`studies.safety.stated_bounds`),
+    which needs the equilibrium at the origin, a discrete env's ``action_inputs``, and learners that act in the
+    declaration's own action space (not the case where the classical side runs the env with other arguments,
+    ``plant.env_kwargs``). Checked without building the filter (its invariant set takes seconds on the cart-pole).
 
     Parameters
     ----------
@@ -532,6 +535,10 @@ def filter_reason(env_id: str) -> str | None:
         from studies.safety import stated_bounds
 
         why: str | None = None
+        declared = env_spec(env_id).get_plant()
+        if declared is not None and declared.safety_monitor:  # its own filter, built for the learners' actions
+            _REASONS[env_id] = None
+            return None
         try:
             stated_bounds(env_id)  # a plant with state bounds, generic controllers allowed
         except ValueError as exc:
@@ -692,7 +699,8 @@ FULL = {"envs": ENVS, "seeds": 3, "budgets": (1000, 5000, 20_000), "episodes": 1
         "mismatch_budgets": (20_000,), "quick": False, "safety_filter": True}
 """The full preset: every env and level, 3 seeds from 100, budgets 1k / 5k / 20k (learners at mismatched levels at
 20k only), 10 evaluation episodes per run, and every learned controller also behind the safety filter where the
-env's declaration supports it (CartPole-v1 and the continuous CartPole; 126 "+ safety filter" evaluations)."""
+env's declaration supports it (CartPole-v1 and the continuous CartPole, 126 "+ safety filter" evaluations; the UAV's
+54, behind the keep-out filter its declaration names)."""
 QUICK = {"envs": (CARTPOLE, PENDULUM), "seeds": 1, "budgets": (300, 600), "episodes": 2, "settings": QUICK_SETTINGS,
          "mismatch_budgets": (600,), "id_budgets": (600,), "quick": True,
          "skip": {(PENDULUM, "NMPC (true)"), (PENDULUM, "NMPC (SINDy id.)"), (CARTPOLE, "NMPC (true)"),
@@ -1238,8 +1246,12 @@ def _filter_table(groups: Mapping[tuple, list[dict]]) -> list[str]:
            "where it could not certify the action (no plan from the state met the constraints once its stored plan "
            "was used up, so its backup controller acted; or no safe discrete action). Under mismatch the filter "
            "keeps the nominal model, so it is only as safe as that model (SPEC 13). The CartPoles' filter keeps 0.9 "
-           "of the track and angle limits (`studies.safety`). IQM over seeds [95% interval] of each seed's mean over "
-           "its episodes.", "",
+           "of the track and angle limits (`studies.safety`). The UAV's is the keep-out filter its declaration names "
+           "(`studies.safety.UAVKeepOutFilter`: the keep-out half-planes re-linearised along its plan, the obstacle "
+           "predicted from observations, no terminal set); its learners fly IFDS actions, which cannot stop the UAV, "
+           "so where no IFDS action near the filter's safe velocity passes, the one fleeing the obstacle fastest "
+           "acts (uncertified); its violations are collision steps. IQM over seeds [95% interval] of each seed's "
+           "mean over its episodes.", "",
            "| env | mismatch | samples | controller | return | return + filter | violations / episode | "
            "+ filter | intervention rate | uncertified |", "|---|---|---|---|---|---|---|---|---|---|"]
     for k in keys:

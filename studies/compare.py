@@ -7,8 +7,9 @@ The env is a registered id with a :class:`mpc_bridge.plant.Plant` (a built-in, o
 (:func:`studies.plant_controllers.methods`; the rest are listed with the reason in ``summary.md``), DQN or DDPG, its
 MPC variant (N = 2) and ``LearnedMPC`` at each budget, at the nominal setting and at each ``--mismatch NAME=FACTOR``
 and ``--noise SIGMA`` setting, and each learned controller again behind the plant's safety filter ("+ safety filter"
-rows: the same stored agent wrapped by ``SafetyFilter.from_plant(plant).wrap``, no retraining; left out with the
-reason where the declaration cannot support the filter). The runs are the jobs of ``classical-vs-learned``, so a
+rows: the same stored agent wrapped by ``SafetyFilter.from_plant(plant).wrap``, or by the filter the declaration
+names in ``Plant.safety_monitor``, no retraining; left out with the reason where the declaration cannot support the
+filter). The runs are the jobs of ``classical-vs-learned``, so a
 compare on a built-in env shares its runs with that study, and a stopped compare resumes where it stopped.
 """
 

@@ -78,6 +78,44 @@ def test_a_start_outside_the_filters_feasible_set_gets_the_backup_controller_and
     assert guard.episode_counts()[0]["uncertified"] == 1
 
 
+class _Dive:
+    """The UAV's IFDS parameters all at -1 (the learners' action space): on scenario 6 it flies into the obstacle."""
+
+    def reset(self, seed=None):
+        pass
+
+    def act(self, obs):
+        return -np.ones(3)
+
+
+def _fly(env, ctrl, scenario):
+    obs, _ = env.reset(seed=0, options={"scenario": scenario})
+    ctrl.reset(seed=0)
+    hits = steps = 0
+    while True:
+        obs, _, term, trunc, info = env.step(ctrl.act(obs))
+        hits, steps = hits + int(info["collision"]), steps + 1
+        if term or trunc:
+            return hits, steps
+
+
+def test_the_uav_row_guards_the_learners_ifds_actions_with_its_declared_keepout_filter():
+    """The UAV's row takes the filter its declaration names, in the learners' own (IFDS) action mode: a proposal
+    that collides on 6 steps of evaluation scenario 6 (the env's own collision flag) flies it without one, and the
+    per-episode counts add up to the flight."""
+    import gymnasium as gym
+
+    env = gym.make(cvl.UAV)  # the learners' env: IFDS actions, the env's default
+    assert _fly(env, _Dive(), 6)[0] >= 3
+    guard = cvl.guarded(cvl.UAV, _Dive(), **cvl.FILTER_DEFAULTS)
+    hits, steps = _fly(env, guard, 6)
+    assert hits == 0
+    (counts,) = guard.episode_counts()
+    assert counts["steps"] == steps and 0 < counts["interventions"] <= steps
+    assert guard.identity["filter"]["kind"] == "UAVKeepOutFilter"
+    assert guard.identity["filter"]["action_mode"] == "ifds"
+
+
 def test_reasons_for_envs_without_rows_and_the_full_grid():
     from studies.jobs import canonical_options
 
@@ -85,7 +123,7 @@ def test_reasons_for_envs_without_rows_and_the_full_grid():
     assert cvl.filter_reason("CartPole-v1") is None  # the closest safe action of the two pushes
     assert cvl.filter_reason("mpc_bridge/CartPoleContinuous-v0") is None
     assert cvl.filter_reason("Pendulum-v1").startswith("the safety filter needs state bounds to keep")
-    assert "leaves the generic controllers out" in cvl.filter_reason("mpc_bridge/UAVObstacle-v0")
+    assert cvl.filter_reason(cvl.UAV) is None  # its declaration names its own filter (the keep-out one)
     register_env_spec(EnvSpec(id="test/NoPlantRows-v0"), entry_point="gymnasium.envs.classic_control:PendulumEnv",
                       replace=True)
     assert cvl.filter_reason("test/NoPlantRows-v0").startswith("the safety filter needs a plant declaration")
@@ -98,7 +136,8 @@ def test_reasons_for_envs_without_rows_and_the_full_grid():
 
     plain = {key(s, s.options["method"]) for s in specs if s.kind == "evaluate-learned"}
     guarded = [s for s in specs if s.kind == "evaluate-learned-filtered"]
-    assert len(guarded) == 126 and {s.options["env_id"] for s in guarded} == {"CartPole-v1", cvl.CARTPOLE_C}
+    assert len(guarded) == 126 + 54 and {s.options["env_id"] for s in guarded} == {"CartPole-v1", cvl.CARTPOLE_C,
+                                                                                   cvl.UAV}
     assert {key(s, s.options["method"][: -len(cvl.FILTERED)]) for s in guarded} <= plain
     assert cvl.QUICK["safety_filter"] is False  # the quick preset runs none (this file runs them)
     kind, train = cvl.train_options("Pendulum-v1", "ddpg", 300, 100, cvl.Setting("nominal"), quick=True)
