@@ -6,7 +6,8 @@ closed-loop sequence). Three passes per round, each on a fresh controller:
 
 - ``control()``: ``mpc.control(x)`` timed per step (wall clock, what a closed loop pays);
 - the solver call: the same steps with the backend's own solver call timed inside the step (``OSQP.solve()``,
-  ``daqp.Model.solve()``, the CasADi ``conic`` function's call), by wrapping it for this pass only;
+  ``daqp.Model.solve()``, the CasADi ``conic`` function's evaluation: its ``FunctionBuffer`` call, or at
+  revisions before the buffer its ``Function.__call__``), by wrapping it for this pass only;
 - ``solve()``: ``mpc.solve(x)`` and reading the whole result (``res.x``, ``res.cost``): the trajectory path.
 
 Reported: the median step, the median solver call and their ratio, and the median ``solve()`` + read-out.
@@ -197,6 +198,7 @@ class _Timed:
             times.append(clock() - t0)
             return out
 
+        timed.__wrapped__ = fn
         return timed
 
 
@@ -240,7 +242,21 @@ def _instrument(mpc, timer: _Timed) -> Callable[[], None]:
 
         def undo():
             be._daqp = orig
-    else:
+    elif getattr(mpc.backend, "_eval", None) is not None:  # the conic function evaluated through its buffer
+        be = mpc.backend
+        build = be._build
+
+        def timed_build():
+            build()
+            be._eval = timer.wrap(be._eval)
+
+        be._eval = timer.wrap(be._eval)
+        be._build = timed_build  # (a rebuild makes a new buffer)
+
+        def undo():
+            del be._build
+            be._eval = getattr(be._eval, "__wrapped__", be._eval)
+    else:  # revisions that call the function with a dict of arguments
         import casadi
 
         orig = casadi.Function.__call__

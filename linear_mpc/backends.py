@@ -775,14 +775,19 @@ class CasadiBackend:
 
     Notes
     -----
-    The osqp plugin runs at eps 1e-10 with polishing and *without* a primal warm start: after a change of the
-    constraint matrix (LTV, successive linearisation) a warm-started, polished eps 1e-7 solve stopped up to 8e-4
-    away from the optimum on python-control's steering example and still reported success
-    (tests/test_linear_mpc_third_party.py); at eps 1e-9 the plugin left 3 of 5000 first inputs of the cart-pole's
-    invariant-set edge problem (tests/test_solver_edges.py, 200 starts x 25 steps) up to 2.3e-5 from Clarabel's,
-    at 1e-10 none beyond 5.0e-6, at 0.99-1.18x the step's time (quadcopter, double integrator, chain of masses).
-    CasADi's osqp plugin does not report iterations (``iterations`` is
-    None then).
+    The osqp plugin runs at eps 1e-10 with polishing, started from its previous solution (primal and dual:
+    CasADi's ``x0``, ``lam_x0``, ``lam_a0``; without them the plugin starts every call from zero) while the
+    constraint matrix is unchanged, and from zero after a change of it: after a change of the constraint matrix
+    (LTV, successive linearisation) a warm-started, polished eps 1e-7 solve stopped up to 8e-4 away from the
+    optimum on python-control's steering example and still reported success (tests/test_linear_mpc_third_party.py).
+    At eps 1e-9 the plugin left 3 of 5000 first inputs of the cart-pole's invariant-set edge problem
+    (tests/test_solver_edges.py, 200 starts x 25 steps) up to 2.3e-5 from Clarabel's, at 1e-10 none beyond 1e-5.
+    CasADi's plugin starts each call from its initial rho (0.1) whatever the last call adapted to, so it adapts
+    rho after 50 iterations (not 100) and checks termination every 10 (not 25). The function is evaluated through
+    a ``casadi.FunctionBuffer`` bound to the QP's own arrays (no conversion of the arguments, no result dict).
+    Together, against the cold eps 1e-9 plugin called with a dict of arguments (4a2053d), the step costs
+    0.6-0.95x on the problems of benchmarks/step_overhead.py (benchmarks/RESULTS.md). CasADi's osqp plugin does
+    not report iterations (``iterations`` is None then).
     """
 
     name = "casadi"
@@ -814,7 +819,12 @@ class CasadiBackend:
                 "max_iter": 100000,
                 "polish": True,
                 "verbose": False,
-                "adaptive_rho_interval": 100,  # not OSQP's wall-clock schedule: same input, same plan
+                # a fixed interval, not OSQP's wall-clock schedule: same input, same plan. CasADi's plugin starts
+                # every call from its initial rho (0.1), where the chain of masses of benchmarks/step_overhead.py
+                # wants ~3: adapting after 50 iterations instead of 100, and checking termination every 10 instead
+                # of 25, cut that step by ~10% (quadcopter 6-11%, double integrator +2-4%; class notes)
+                "adaptive_rho_interval": 50,
+                "check_termination": 10,
             }
         elif plugin == "proxqp":
             defaults["proxqp"] = {"eps_abs": 1e-9, "eps_rel": 0.0, "max_iter": 10000}
@@ -831,9 +841,9 @@ class CasadiBackend:
             self.opts[k] = {**self.opts[k], **v} if isinstance(v, dict) and isinstance(self.opts.get(k), dict) else v
         if plugin == "osqp":
             _check_names("casadi osqp-plugin", self.opts["osqp"], osqp_setting_names() + ["polish"])
-        self.H_dm = ca.DM(self.H_sp, qp.H.data)
-        self._build()
+        self._H_nz = np.array(qp.H.data, dtype=float)  # (H_sp's order: qp.H is sorted CSC)
         self._z = None
+        self._build()
         self._exact = ActiveSetFallback(qp)
 
     def _build(self) -> None:
@@ -846,11 +856,36 @@ class CasadiBackend:
                              f"{' '.join(s.strip() for s in msg if s.strip())[:800]}") from exc
         self._structure = self.qp.structure_version
         self._used = False
+        # The function is evaluated through a FunctionBuffer on arrays bound once (casadi evaluates straight on
+        # their memory: no DM conversion of the arguments, no result dict); the buffer holds its own memory
+        # object, hence its own plugin workspace.
+        nz, nc = self.qp.nz, self.qp.n_con
+        self._buf, self._eval = self.solver.buffer()
+        self._x0 = np.zeros(nz)
+        self._lam_x0 = np.zeros(nz)
+        self._lam_a0 = np.zeros(nc)
+        self._x = np.zeros(nz)
+        self._lam_x = np.zeros(nz)
+        self._lam_a = np.zeros(nc)
+        self._cost = np.zeros(1)
+        self._lbx, self._ubx = np.full(nz, -np.inf), np.full(nz, np.inf)
+        self._warm_dual = False  # the osqp plugin: start from the last solution (set after each solve)
+        buf = self._buf
+        for name, arr in (("h", self._H_nz), ("lbx", self._lbx), ("ubx", self._ubx), ("x0", self._x0),
+                          ("lam_x0", self._lam_x0), ("lam_a0", self._lam_a0)):
+            buf.set_arg(self.solver.index_in(name), memoryview(arr))
+        for name, arr in (("x", self._x), ("cost", self._cost), ("lam_x", self._lam_x), ("lam_a", self._lam_a)):
+            buf.set_res(self.solver.index_out(name), memoryview(arr))
+        self._i_a, self._i_g = self.solver.index_in("a"), self.solver.index_in("g")
+        self._i_lba, self._i_uba = self.solver.index_in("lba"), self.solver.index_in("uba")
+        self._bound: tuple = (None, None, None)
         self._set_A()
 
     def _set_A(self) -> None:
-        self.A_dm = self.ca.DM(self.A_sp, self.qp.A.data)
+        self._A_nz = np.ascontiguousarray(self.qp.A.data, dtype=float)  # (the QP's own array: in place updates)
+        self._buf.set_arg(self._i_a, memoryview(self._A_nz))
         self._version = self.qp.matrix_version
+        self._warm_dual = False  # after a change of the constraint matrix the osqp plugin starts cold (class notes)
 
     def solve(self) -> Outcome:
         """Solve with the current data and map the plugin's status."""
@@ -859,26 +894,50 @@ class CasadiBackend:
             self._build()
         elif qp.matrix_version != self._version:
             self._set_A()
-        args = {"h": self.H_dm, "a": self.A_dm, "g": qp.q, "lba": qp.l, "uba": qp.u}
-        if self._z is not None and self.plugin != "osqp":
-            args["x0"] = self._z
-        warm = self._used or self._z is not None
-        sol = self.solver(**args)
+        elif self._A_nz is not qp.A.data:
+            self._set_A()
+        q, lo, hi = qp.q, qp.l, qp.u
+        bound = self._bound
+        if q is not bound[0] or lo is not bound[1] or hi is not bound[2]:
+            buf = self._buf
+            buf.set_arg(self._i_g, memoryview(q))
+            buf.set_arg(self._i_lba, memoryview(lo))
+            buf.set_arg(self._i_uba, memoryview(hi))
+            self._bound = (q, lo, hi)
+        osqp = self.plugin == "osqp"
+        if osqp:
+            if self._warm_dual:
+                self._x0[...] = self._x
+                self._lam_x0[...] = self._lam_x
+                self._lam_a0[...] = self._lam_a
+            else:
+                self._x0.fill(0.0)
+                self._lam_x0.fill(0.0)
+                self._lam_a0.fill(0.0)
+            warm = self._warm_dual
+        else:
+            if self._z is not None:
+                self._x0[...] = self._z
+            else:
+                self._x0.fill(0.0)
+            warm = self._used or self._z is not None
+        self._eval()
         self._used = True
-        st = self.solver.stats()
+        st = self._buf.stats()
         status = str(st.get("return_status", "unknown"))
         it = st.get("iter_count", st.get("n_iter"))
         it = int(it) if it is not None and int(it) >= 0 else None
         path = "warm" if warm else "cold"
         success = bool(st.get("success", False))
         if success:
-            z = np.asarray(sol["x"]).ravel()
+            z = self._x.copy()
             viol = 0.0
-            if self.plugin != "osqp":  # (the osqp plugin, at eps 1e-10 and polished, is not checked: ~1% of its step)
+            if not osqp:  # (the osqp plugin, at eps 1e-10 and polished, is not checked: ~1% of its step)
                 Az = qp.A @ z
                 viol = max(float(np.max(qp.l - Az, initial=0.0)), float(np.max(Az - qp.u, initial=0.0)))
             if viol <= self.FEAS_TOL:
                 self._z = z
+                self._warm_dual = osqp
                 return Outcome(z, "optimal", status, it, z[qp.nX : qp.nX + qp.m], path=path)
             # a plugin that reports success on a point outside the constraints (qrqp on the cart-pole of
             # tests/test_solver_edges.py: 1.1e-5 outside, u_0 3e-3 off) has not solved it
@@ -888,6 +947,7 @@ class CasadiBackend:
         kind = ("failed" if success else "infeasible" if ("infeas" in low and not dual) else
                 "iteration limit" if ("iter" in low and ("max" in low or "limit" in low)) else "failed")
         out = Outcome(None, kind, status, it, path=path)
+        self._warm_dual = False
         if kind == "infeasible":
             return out
         self._z = None
@@ -900,8 +960,8 @@ class CasadiBackend:
         return self._exact.solve(out)
 
     def warm_start(self, z: np.ndarray) -> bool:
-        """Start the next solve from the primal point ``z`` (plugins other than osqp, which CasADi's osqp plugin
-        runs without a primal warm start, see the class notes).
+        """Start the next solve from the primal point ``z`` (plugins other than osqp: the osqp plugin starts from
+        its own previous solution, primal and dual, see the class notes).
 
         Parameters
         ----------

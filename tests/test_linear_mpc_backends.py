@@ -105,6 +105,33 @@ def test_casadi_plugins_agree(plugin):
     np.testing.assert_allclose(mpc.solve(d["x0"]).u, ref.solve(d["x0"]).u, atol=1e-4)
 
 
+def test_casadi_osqp_plugin_starts_from_its_last_solution_and_from_zero_after_a_matrix_change(capfd):
+    """Without x0 / lam_x0 / lam_a0 CasADi's osqp plugin starts every call from zero; the backend hands it its last
+    solution (primal and dual) while the constraint matrix is unchanged, and zero after a change of it (a warm
+    start across a matrix change once stopped 8e-4 off, tests/test_linear_mpc_third_party.py). Seen in OSQP's own
+    iteration report: the same state again is solved at the first termination check (every 10 iterations) from the
+    optimum, where a start from zero takes more; the plans are DAQP's (exact) on every path."""
+    import re
+
+    mpc, d = quad_mpc("casadi", solver_options={"osqp": {"verbose": True}})
+    ref, _ = quad_mpc("daqp")
+    x = d["x0"]
+    A2 = d["A"] * 1.001  # every nonzero changes: new matrix values, same pattern
+    steps = [(x, None, "cold"), (x, None, "warm"), (x, (A2, d["B"]), "cold"), (x, (A2, d["B"]), "warm"),
+             (x, None, "cold")]
+    capfd.readouterr()
+    iters = []
+    for x, dyn, path in steps:
+        r = mpc.solve(x) if dyn is None else mpc.solve(x, dynamics=dyn)
+        out = capfd.readouterr().out
+        assert r.path == path
+        iters.append(int(re.findall(r"number of iterations:\s+(\d+)", out)[-1]))
+        exact = ref.solve(x) if dyn is None else ref.solve(x, dynamics=dyn)
+        np.testing.assert_allclose(r.u, exact.u, atol=1e-6)
+    assert iters[1] <= 10 and iters[3] <= 10, iters
+    assert min(iters[0], iters[2], iters[4]) > 10, iters
+
+
 def hand_built_ltv(As, Bs, cs, G, E, P, x0):
     """Unconstrained LTV affine MPC by explicit condensing: X = Phi x0 + Gam U + w, then one linear solve."""
     N, n, m = Bs.shape[0], Bs.shape[1], Bs.shape[2]
