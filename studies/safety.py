@@ -40,7 +40,7 @@ from mpc_bridge.checks import check_choice, reject_unknown
 from mpc_bridge.envs import find_env_spec, make_env
 
 __all__ = ["safety_monitor", "train_with_safety_filter", "safety_filter_for", "stated_bounds", "PlantSafetyFilter",
-           "SOLVERS", "UAVKeepOutFilter", "uav_safety_monitor", "UAV_HORIZON", "UAV_MARGIN", "UAV_GRID", "UAV_TRIES"]
+           "SOLVERS", "UAVKeepOutFilter", "uav_safety_monitor", "UAV_HORIZON", "UAV_MARGIN", "UAV_GRID"]
 
 SOLVERS = ("daqp", "osqp", "casadi")
 """Backends of the filter (DAQP by default: 0.14-0.19 ms a solve in ``benchmarks/RESULTS.md``, ``safety_filter``)."""
@@ -471,8 +471,6 @@ UAV_MARGIN = 0.05
 """Clearance (m) the UAV filter adds to ``R = rho_o + rho_u`` (the keep-out MPC's margin)."""
 UAV_GRID = (-1.0, -0.5, 0.0, 0.5, 1.0)
 """Values of each IFDS parameter (an action in [-1, 1]) whose combinations are the candidates of an intervention."""
-UAV_TRIES = 16
-"""Candidates an IFDS-mode intervention tries (nearest the filter's velocity first) before it flees."""
 _POLY_SIDES = 16  # the speed disc as a 16-gon (8 row pairs)
 _MAX_TURN_RATE = 3.0  # rad/s: a larger estimated obstacle turn rate is taken as noise (scenarios: |w| <= 0.6, x3: 1.8)
 _WEDGE_CAP = math.radians(85.0)  # a stage's heading cone stays convex (< 90 deg either side)
@@ -505,6 +503,68 @@ def _uav_config(env_id: str, env_kwargs: Mapping[str, Any] | None) -> Any:
     return config if isinstance(config, UAVConfig) else None
 
 
+def _ifds_velocities(q: np.ndarray, goal: np.ndarray, o: np.ndarray, v: np.ndarray, params: np.ndarray, *,
+                     radius: float, v0: float, v_max: float, flow_lambda: float) -> np.ndarray:
+    """:func:`mpc_bridge.envs.uav_flow.ifds_velocity` (cylinder) for ``M`` positions ``q`` ``(M, 3)`` and flow-field
+    parameters ``params`` ``(M, 3)`` at once; the obstacle ``o``, ``v`` ``(3,)`` or ``(M, 3)``. Same formulas."""
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore", under="ignore"):
+        g = q - goal
+        d_g = np.sqrt(np.einsum("ij,ij->i", g, g))
+        u = np.where(d_g[:, None] < 1e-9, 0.0, -v0 * g / np.where(d_g < 1e-9, 1.0, d_g)[:, None])
+        hx, hy = q[:, 0] - o[..., 0], q[:, 1] - o[..., 1]
+        r2 = radius * radius
+        d_o2 = hx * hx + hy * hy
+        gamma = d_o2 / r2
+        axis = gamma < 1e-12  # on the axis: the normal is -u's horizontal part, (1, 0) if that is zero too
+        nx, ny = np.where(axis, -u[:, 0], hx), np.where(axis, -u[:, 1], hy)
+        zero = axis & (nx * nx + ny * ny < 1e-300)
+        nx, ny = np.where(zero, 1.0, nx), np.where(zero, 0.0, ny)
+        nn = np.sqrt(nx * nx + ny * ny)
+        nx, ny = nx / nn, ny / nn
+        prod = d_g * np.sqrt(d_o2)
+        ratio = r2 / np.where(prod > 1e-300, prod, 1.0)
+        expo = np.where((prod > 1e-300) & (ratio < 700.0), np.exp(1.0 - np.minimum(ratio, 700.0)), 0.0)
+        rho = np.maximum(params[:, 0] * expo, 1e-300)
+        sigma = np.maximum(params[:, 1] * expo, 1e-300)
+        lg = np.log(np.maximum(gamma, 1e-300))
+
+        def pow_neg(p: np.ndarray) -> np.ndarray:
+            e = -lg / p
+            e = np.where(np.isnan(e), -700.0, e)
+            return np.exp(np.clip(e, -700.0, 50.0))
+
+        rep, tan = pow_neg(rho), pow_neg(sigma)
+        c, s = np.cos(params[:, 2]), np.sin(params[:, 2])
+        tx, ty, tz = c * ny, -c * nx, -s  # t1 = (n_y, -n_x, 0), t2 = (0, 0, -1) for a horizontal unit normal
+        decay = np.exp(-gamma / flow_lambda)
+        nw = nx * (u[:, 0] - decay * v[..., 0]) + ny * (u[:, 1] - decay * v[..., 1])
+        out = np.stack([u[:, 0] + nw * (tan * tx - rep * nx), u[:, 1] + nw * (tan * ty - rep * ny),
+                        u[:, 2] + nw * (tan * tz)], axis=1)
+        sp = np.sqrt(np.einsum("ij,ij->i", out, out))
+        return out * np.where(sp > v_max, v_max / np.where(sp > 0, sp, 1.0), 1.0)[:, None]
+
+
+def _limit_displacements(d: np.ndarray, ref: np.ndarray, has_ref: np.ndarray, fallback_yaw: np.ndarray, *,
+                         max_yaw_change: float, max_climb_change: float, max_climb: float,
+                         min_factor: float) -> np.ndarray:
+    """:func:`mpc_bridge.envs.uav_flow.limit_displacement` for ``M`` requests ``d`` ``(M, 3)`` at once (``ref``
+    ``(M, 2)`` used where ``has_ref``). Same formulas."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        length = np.sqrt(np.einsum("ij,ij->i", d, d))
+        h = np.hypot(d[:, 0], d[:, 1])
+        climb = np.arctan2(d[:, 2], h)
+        yaw = np.where(h > 1e-12 * length, np.arctan2(d[:, 1], d[:, 0]), np.where(has_ref, ref[:, 0], fallback_yaw))
+        dyaw = np.clip((yaw - ref[:, 0] + math.pi) % (2 * math.pi) - math.pi, -max_yaw_change, max_yaw_change)
+        yaw = np.where(has_ref, ref[:, 0] + dyaw, yaw)
+        climb = np.where(has_ref, np.clip(climb, ref[:, 1] - max_climb_change, ref[:, 1] + max_climb_change), climb)
+        climb = np.clip(climb, -max_climb, max_climb)
+        cc = np.cos(climb)
+        e = np.stack([cc * np.cos(yaw), cc * np.sin(yaw), np.sin(climb)], axis=1)
+        cos_phi = np.einsum("ij,ij->i", e, d) / np.where(length < 1e-12, 1.0, length)
+        scale = length * np.maximum(cos_phi, min_factor)
+        return np.where(length[:, None] < 1e-12, 0.0, scale[:, None] * e)
+
+
 class UAVKeepOutFilter:
     """The safety filter of ``mpc_bridge/UAVObstacle-v0``: keep out of the moving obstacle (an
     :class:`~mpc_bridge.action_filter.ActionFilter`).
@@ -517,7 +577,7 @@ class UAVKeepOutFilter:
     kinematic limits let through (:func:`~mpc_bridge.envs.uav_flow.limit_displacement`, with the previous actual
     displacement tracked from the observations), so that the model's first step is the env's step.
 
-    **The problem** (:class:`linear_mpc.SafetyFilter`, ``min ||u_0 - u_L||^2`` over plans of ``N`` steps):
+    **The problem** (velocity mode; :class:`linear_mpc.SafetyFilter`, ``min ||u_0 - u_L||^2``, plans of ``N`` steps):
     per stage ``k = 1..N`` the keep-out half-plane ``n_k' p_k >= n_k' o_k + R + margin`` linearised along the stored
     plan shifted by one step (:func:`linear_mpc.safety.keepout_halfspaces`, as the keep-out MPC does; before the
     first plan, along the proposal held for N steps) about the obstacle's predicted centre ``o_k``; the speed disc
@@ -536,13 +596,17 @@ class UAVKeepOutFilter:
     static obstacles after the first step; constant velocity on the first).
 
     **Applied action.** Velocity mode: the filtered velocity, with the proposal's realised climb angle kept (so
-    that the env realises it unchanged), ``a = (u, v_z) / v_max``. IFDS mode: the action stays in the env's
-    action space (flow-field parameters cannot be solved for from a velocity): among the proposal and the grid of
-    :data:`UAV_GRID` parameters (125 candidates), the proposal if it passes the filter, else the first of the
-    :data:`UAV_TRIES` candidates whose realised velocities are nearest the filter's safe velocity that passes, else
-    the candidate that moves away from the obstacle fastest, flagged ``uncertified``. The flow field cannot stop the
-    UAV (its slowest realised speed is about 5% of the field's), which a stopping plan assumes: IFDS mode is the
-    weaker one (measured in ``docs/guide/safety_filter.md``).
+    that the env realises it unchanged), ``a = (u, v_z) / v_max``. IFDS mode: the QP is not used: its plans stop
+    or turn the UAV at will, which the flow field cannot do (it cannot stop the UAV; its slowest realised speed is
+    about 5% of the field's), and flow-field parameters cannot be solved for from a velocity. Instead the proposal
+    and the 125 points of the :data:`UAV_GRID` parameter grid are each held for ``N`` steps and flown through the
+    env's own transition against the predicted obstacle (:meth:`rollout_clearance`, vectorised): the proposal is
+    applied unchanged if its smallest predicted clearance exceeds ``margin``; else the grid point nearest the
+    proposal (in parameters) whose clearance exceeds it; else, flagged ``uncertified``, the grid point of the
+    largest smallest clearance (ties: the nearest), or the proposal itself when none beats it. On the scripted
+    proposals of ``docs/guide/safety_filter.md`` this leaves no collision where the earlier rule (the grid point
+    nearest the QP's safe velocity, else fleeing along its keep-out normal) made some flights worse than no filter.
+    A certificate only as good as the prediction and the held-parameter rollouts (no terminal set here either).
 
     Parameters
     ----------
@@ -551,7 +615,7 @@ class UAVKeepOutFilter:
     horizon : int, default :data:`UAV_HORIZON`
         Filter horizon N.
     margin : float, default :data:`UAV_MARGIN`
-        Clearance added to ``R`` (m).
+        Clearance added to ``R`` (m); in IFDS mode, the predicted clearance a rollout must exceed.
     solver : {"daqp", "osqp", "casadi"}, default "daqp"
         Backend.
     **kwargs
@@ -560,11 +624,11 @@ class UAVKeepOutFilter:
     Attributes
     ----------
     filter : linear_mpc.SafetyFilter
-        The QP (2 states, 2 inputs, 11 rows per stage).
+        The QP (2 states, 2 inputs, 11 rows per stage; velocity mode).
     failures : int
         Steps where the QP failed and no backup plan was left (the proposal applied, flagged uncertified).
-    last : FilterResult or DiscreteChoice or None
-        The last step's outcome.
+    last : FilterResult or None
+        The last step's QP outcome (velocity mode; None in IFDS mode).
     """
 
     def __init__(self, config: Any, *, horizon: int = UAV_HORIZON, margin: float = UAV_MARGIN, solver: str = "daqp",
@@ -664,19 +728,82 @@ class UAVKeepOutFilter:
         return np.array(d) / dt
 
     # -- the problem's rows ------------------------------------------------------------------------
-    def _predict(self, o: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Obstacle centres ``(N+1, 2)`` at ``t + k dt`` under a constant turn rate (see the class docstring)."""
-        s = self.dt * np.arange(self.N + 1)
+    def _turn_rate(self, v: np.ndarray) -> float:
+        """The obstacle's turn rate (rad/s) from its last two observed velocities (0: straight or unknown)."""
         w = 0.0
         prev = self._prev_vo
         sp, sn = (0.0 if prev is None else math.hypot(prev[0], prev[1])), math.hypot(v[0], v[1])
         if prev is not None and sp > 1e-9 and sn > 1e-9 and abs(sp - sn) < 0.05 * sn:
             w = math.atan2(prev[0] * v[1] - prev[1] * v[0], prev[0] * v[0] + prev[1] * v[1]) / self.dt
             w = 0.0 if abs(w) > _MAX_TURN_RATE else w
+        return w
+
+    def _obstacle_path(self, o: np.ndarray, v: np.ndarray, w: float, steps: int) -> tuple[np.ndarray, np.ndarray]:
+        """Predicted horizontal centres and velocities ``(steps+1, 2)`` at ``t + k dt``, turn rate ``w``."""
+        s = self.dt * np.arange(steps + 1)
         if abs(w) < 1e-9:
-            return o[:2] + s[:, None] * v[None, :2]
+            return o[:2] + s[:, None] * v[None, :2], np.repeat(v[None, :2], steps + 1, axis=0)
         a, b = np.sin(w * s) / w, (1.0 - np.cos(w * s)) / w
-        return o[:2] + np.stack([a * v[0] - b * v[1], b * v[0] + a * v[1]], axis=1)
+        cs, sn = np.cos(w * s), np.sin(w * s)
+        return (o[:2] + np.stack([a * v[0] - b * v[1], b * v[0] + a * v[1]], axis=1),
+                np.stack([cs * v[0] - sn * v[1], sn * v[0] + cs * v[1]], axis=1))
+
+    def rollout_clearance(self, actions: Any, q: np.ndarray, o: np.ndarray, v: np.ndarray,
+                          steps: int | None = None, turn_rate: float | None = None) -> np.ndarray:
+        """IFDS mode: the smallest predicted clearance of each action held for ``steps`` steps.
+
+        Each action (flow-field parameters) is flown through the env's own transition (the flow field, then the
+        kinematic limits from the current heading reference, then the altitude clip) against the predicted
+        obstacle (constant turn rate, as the QP's rows); the clearance is the horizontal distance to the
+        obstacle's axis minus ``R`` (the env's collision test: negative is a collision) after each step.
+
+        Parameters
+        ----------
+        actions : array_like, shape (M, 3)
+            Actions in [-1, 1] (clipped).
+        q, o, v : numpy.ndarray
+            UAV position, obstacle centre and velocity (3-D), as observed.
+        steps : int, optional
+            Rollout length; by default the filter's horizon ``N``.
+        turn_rate : float, optional
+            The obstacle's turn rate (rad/s); by default estimated from the filter's last observed obstacle
+            velocity and ``v`` (as :meth:`filter_action` does before it stores ``v``).
+
+        Returns
+        -------
+        numpy.ndarray, shape (M,)
+            The minimum over the steps of the predicted clearance (m).
+        """
+        if not self.ifds:
+            raise ValueError("rollout_clearance flies flow-field parameters: it needs action_mode='ifds'")
+        c, dt = self.config, self.dt
+        H = int(self.N if steps is None else steps)
+        acts = np.clip(np.asarray(actions, dtype=float).reshape(-1, 3), -1.0, 1.0)
+        pm, ph = 0.5 * (c.param_low + c.param_high), 0.5 * (c.param_high - c.param_low)
+        params = pm + ph * acts
+        w = self._turn_rate(v) if turn_rate is None else float(turn_rate)
+        cen, vel = self._obstacle_path(o, v, w, H)
+        M = len(acts)
+        Q = np.repeat(np.asarray(q, dtype=float).reshape(1, 3), M, axis=0)
+        ref = np.repeat(np.array([self._ref if self._ref is not None else (0.0, 0.0)], dtype=float), M, axis=0)
+        has = np.full(M, self._ref is not None)
+        goal = np.asarray(c.goal, dtype=float)
+        zo = float(o[2])
+        R = c.collision_radius
+        clear = np.full(M, np.inf)
+        for k in range(H):
+            u = _ifds_velocities(Q, goal, np.array([cen[k, 0], cen[k, 1], zo]), np.array([vel[k, 0], vel[k, 1], 0.0]),
+                                 params, radius=R, v0=c.v0, v_max=c.v_max, flow_lambda=c.flow_lambda)
+            bearing = np.arctan2(goal[1] - Q[:, 1], goal[0] - Q[:, 0])
+            d = _limit_displacements(dt * u, ref, has, bearing, **self._lim)
+            d[:, 2] = np.clip(Q[:, 2] + d[:, 2], c.z_min, c.z_max) - Q[:, 2]
+            Q = Q + d
+            hh = np.hypot(d[:, 0], d[:, 1])
+            moved = hh > 1e-12
+            ref[moved] = np.stack([np.arctan2(d[:, 1], d[:, 0]), np.arctan2(d[:, 2], hh)], axis=1)[moved]
+            has |= moved
+            clear = np.minimum(clear, np.hypot(Q[:, 0] - cen[k + 1, 0], Q[:, 1] - cen[k + 1, 1]) - R)
+        return clear
 
     def _rows(self, p: np.ndarray, r: np.ndarray, centres: np.ndarray, climb: float, hold: bool = False) -> tuple:
         from linear_mpc.safety import keepout_halfspaces
@@ -769,8 +896,11 @@ class UAVKeepOutFilter:
             if h > 1e-12:
                 self._ref = (math.atan2(d[1], d[0]), math.atan2(d[2], h))
         self._prev_p = q
-        centres = self._predict(o, v)
+        w = self._turn_rate(v)
         self._prev_vo = v
+        if self.ifds:  # the flow field cannot realise the QP's plans (it cannot stop): choose by rollouts
+            return self._rollout_choice(action, q, o, v, w)
+        centres = self._obstacle_path(o, v, w, self.N)[0]  # the obstacle's predicted centres at t + k dt
         prop = np.asarray(action, dtype=float).reshape(3)
         r = self.realised(prop, q, o, v)
         lo, hi = self._climb_range()
@@ -787,9 +917,6 @@ class UAVKeepOutFilter:
                     setattr(self.filter, a, val)
                 rows = self._rows(q[:2], r[:2], centres, climb, hold=True)
                 res = self.filter.filter(p2, r[:2], constraints=rows)
-            if self.ifds:
-                if res.intervened:
-                    return self._search(saved, p2, res, rows, action, q, o, v)
         except MPCError:
             self.failures += 1
             self._plan = None
@@ -801,27 +928,21 @@ class UAVKeepOutFilter:
             return FilteredAction(action, False, not ok)
         return FilteredAction(self._applied_velocity_action(res.u, climb).astype(np.float32), True, not ok)
 
-    def _search(self, saved: dict, p2: np.ndarray, first: Any, rows: tuple, action: Any, q: np.ndarray,
-                o: np.ndarray, v: np.ndarray) -> FilteredAction:
-        """IFDS mode, a proposal the filter changed: the grid candidate nearest the filter's velocity that passes."""
-        u_f = first.u
-        vel = np.array([self.realised(a, q, o, v)[:2] for a in self._grid])
-        order = np.argsort(np.einsum("ij,ij->i", vel - u_f, vel - u_f), kind="stable")[:UAV_TRIES]
-        for j in order:
-            for a, val in saved.items():  # every candidate starts from the stored plan the proposal started from
-                setattr(self.filter, a, val)
-            res = self.filter.filter(p2, vel[j], constraints=rows)
-            if not res.intervened and res.status == "optimal" and self._certified(res, rows):
-                self.filter.interventions += 1
-                self._plan, self.last = _finite_plan(res), res
-                return FilteredAction(self._grid[j].astype(np.float32), True, False)
-        # (applying the proposal instead, flagged: on the scripted proposals of docs/guide/safety_filter.md 22 and 9
-        # of 41 flights collided where this rule leaves 12 and 8)
-        # none passes: the candidate that moves away from the obstacle fastest (stage 1's keep-out normal)
-        j = int(np.argmax(vel @ rows[0][1, 0]))
-        for a, val in saved.items():
-            setattr(self.filter, a, val)
-        res = self.filter.filter(p2, vel[j], constraints=rows)
-        self.filter.interventions += int(not res.intervened)
-        self._plan, self.last = _finite_plan(res), res
+    def _rollout_choice(self, action: Any, q: np.ndarray, o: np.ndarray, v: np.ndarray,
+                        w: float) -> FilteredAction:
+        """IFDS mode: the proposal if its rollout stays clear, else the nearest clear grid point, else the clearest."""
+        prop = np.clip(np.asarray(action, dtype=float).reshape(3), -1.0, 1.0)
+        clear = self.rollout_clearance(np.vstack([self._grid, prop[None, :]]), q, o, v, turn_rate=w)
+        cp, cg = clear[-1], clear[:-1]
+        self.last = None
+        if cp > self.margin:
+            return FilteredAction(action, False, False)
+        dist = np.linalg.norm(self._grid - prop, axis=1)
+        ok = cg > self.margin
+        if ok.any():
+            j = int(np.argmin(np.where(ok, dist, np.inf)))
+            return FilteredAction(self._grid[j].astype(np.float32), True, False)
+        j = int(np.lexsort((dist, -cg))[0])  # none stays clear: the largest minimum clearance, then the nearest
+        if cg[j] <= cp:
+            return FilteredAction(action, False, True)
         return FilteredAction(self._grid[j].astype(np.float32), True, True)

@@ -190,3 +190,72 @@ def test_the_uav_filter_comes_from_its_declaration_and_a_bad_one_is_named():
                                          "UAVConfig"):
         safety.uav_safety_monitor("CartPole-v1", None, filtered=False, horizon=None, solver="daqp",
                                   fallback="backup", tighten=None, e_scale=1.0)
+
+
+def _constant(a):
+    return lambda obs: np.array(a, dtype=float)
+
+
+def test_ifds_rollout_clearance_is_the_env_own_clearance_of_the_held_action():
+    # the IFDS filter's lookahead: each candidate held for k steps through the env's transition against the predicted
+    # obstacle; on the evaluation scenarios (circles, crossings, static) it is the env's own info["clearance"]
+    env = gym.make(UAV, action_mode="ifds")
+    cfg = env.unwrapped.config
+    flt = UAVKeepOutFilter(cfg)
+    rng = np.random.default_rng(3)
+    for scenario in range(8):
+        obs, _ = env.reset(options={"scenario": scenario})
+        flt.reset()
+        before = rng.uniform(-1, 1, (10, 3))
+        for a in before:
+            flt.filter_action(obs, a)  # the filter tracks the heading and the obstacle's last velocity
+            obs, *_ = env.step(a)
+        q, o, v = positions_from_obs(obs, cfg)
+        d = q - flt._prev_p  # the heading reference of this observation, as filter_action takes it
+        flt._ref = (np.arctan2(d[1], d[0]), np.arctan2(d[2], np.hypot(d[0], d[1])))
+        held = rng.uniform(-1, 1, (4, 3))
+        predicted = flt.rollout_clearance(held, q, o, v, steps=6)
+        for i, a in enumerate(held):  # the truth: the same flight replayed, then the action held for 6 env steps
+            env.reset(options={"scenario": scenario})
+            for b in before:
+                env.step(b)
+            truth = min(env.step(a)[4]["clearance"] for _ in range(6))
+            assert abs(predicted[i] - truth) < 1e-9, (scenario, i, predicted[i], truth)
+
+
+def test_ifds_mode_a_diving_proposal_no_longer_collides_where_the_old_rule_made_it_worse():
+    # constant -1 (the slowest, most obstacle-bound flow field): the env's own collision flag counts 1, 7 and 4 steps
+    # bare on scenarios 0, 2 and 5; the s33 rule (the grid candidate nearest the QP's stopping plan, else fleeing)
+    # made them 68, 11 and 10; the rollout rule leaves none, and the flights still reach the goal
+    env = gym.make(UAV)  # the default IFDS mode
+    flt = UAVKeepOutFilter(env.unwrapped.config)
+    dive = _constant([-1.0, -1.0, -1.0])
+    for scenario in (0, 2, 5):
+        bare = _fly(env, dive, None, scenario)
+        assert bare["collisions"] > 0
+        out = _fly(env, dive, flt, scenario)
+        assert out["collisions"] == 0 and out["min_clearance"] >= 0.0 and out["reached"], (scenario, out)
+        assert out["interventions"] > 0
+    # a proposal whose own flight stays clear passes unchanged (scenario 4: constant +1 never nears the obstacle)
+    out = _fly(env, _constant([1.0, 1.0, 1.0]), flt, 4)
+    assert out["collisions"] == 0 and out["interventions"] == 0 and out["unchanged"]
+
+
+def test_ifds_filter_is_deterministic():
+    env = gym.make(UAV)
+    flt = UAVKeepOutFilter(env.unwrapped.config)
+    runs = []
+    for _ in range(2):
+        rng = np.random.default_rng(5)
+        obs, _ = env.reset(options={"scenario": 6})
+        flt.reset()
+        acts = []
+        for _ in range(30):
+            a = flt.filter_action(obs, rng.uniform(-1, 1, 3)).action
+            acts.append(np.asarray(a, dtype=float))
+            obs, *_ = env.step(a)
+        runs.append(np.array(acts))
+    assert np.array_equal(runs[0], runs[1])
+    with pytest.raises(ValueError, match="action_mode='ifds'"):
+        UAVKeepOutFilter(gym.make(UAV, action_mode="velocity").unwrapped.config).rollout_clearance(
+            np.zeros((1, 3)), np.zeros(3), np.ones(3), np.zeros(3))
