@@ -826,6 +826,11 @@ class CasadiBackend:
                 # of 25, cut that step by ~10% (quadcopter 6-11%, double integrator +2-4%; class notes)
                 "adaptive_rho_interval": 50,
                 "check_termination": 10,
+                # the plugin also scales the problem again at every call (it hands OSQP the matrices each time):
+                # 3 Ruiz passes instead of 10 cut 5-11% of the step on those problems, and on the cart-pole edge
+                # problem (200 starts x 25 steps) left the worst first input 4.5e-6 from Clarabel's (5.0e-6 at 10)
+                # with 122 recoveries instead of 134
+                "scaling": 3,
             }
         elif plugin == "proxqp":
             defaults["proxqp"] = {"eps_abs": 1e-9, "eps_rel": 0.0, "max_iter": 10000}
