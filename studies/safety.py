@@ -475,6 +475,8 @@ _POLY_SIDES = 16  # the speed disc as a 16-gon (8 row pairs)
 _MAX_TURN_RATE = 3.0  # rad/s: a larger estimated obstacle turn rate is taken as noise (scenarios: |w| <= 0.6, x3: 1.8)
 _WEDGE_CAP = math.radians(85.0)  # a stage's heading cone stays convex (< 90 deg either side)
 _HARD = 1e3  # the speed and yaw rows scaled: their slack costs 1e3 times a keep-out slack (effectively hard rows)
+_ESTIMATE_SPEED = True  # IFDS mode estimates the speed scale (False: nominal speed, for comparisons)
+_SPEEDS = np.round(np.arange(0.05, 2.0001, 0.05), 2)  # candidate speed scales
 _FILTER_ATTRS = ("_backup", "_xN", "last", "steps", "interventions", "backups", "retries")  # a SafetyFilter's state
 
 
@@ -504,12 +506,15 @@ def _uav_config(env_id: str, env_kwargs: Mapping[str, Any] | None) -> Any:
 
 
 def _ifds_velocities(q: np.ndarray, goal: np.ndarray, o: np.ndarray, v: np.ndarray, params: np.ndarray, *,
-                     radius: float, v0: float, v_max: float, flow_lambda: float) -> np.ndarray:
+                     radius: float, v0: Any, v_max: Any, flow_lambda: float) -> np.ndarray:
     """:func:`mpc_bridge.envs.uav_flow.ifds_velocity` (cylinder) for ``M`` positions ``q`` ``(M, 3)`` and flow-field
-    parameters ``params`` ``(M, 3)`` at once; the obstacle ``o``, ``v`` ``(3,)`` or ``(M, 3)``. Same formulas."""
+    parameters ``params`` ``(M, 3)`` at once; the obstacle ``o``, ``v`` ``(3,)`` or ``(M, 3)``; ``v0``, ``v_max``
+    scalars or ``(M,)``. Same formulas."""
     with np.errstate(divide="ignore", invalid="ignore", over="ignore", under="ignore"):
         g = q - goal
         d_g = np.sqrt(np.einsum("ij,ij->i", g, g))
+        v0 = np.asarray(v0, dtype=float).reshape(-1, 1)
+        v_max = np.asarray(v_max, dtype=float).reshape(-1)
         u = np.where(d_g[:, None] < 1e-9, 0.0, -v0 * g / np.where(d_g < 1e-9, 1.0, d_g)[:, None])
         hx, hy = q[:, 0] - o[..., 0], q[:, 1] - o[..., 1]
         r2 = radius * radius
@@ -606,7 +611,10 @@ class UAVKeepOutFilter:
     largest smallest clearance (ties: the nearest), or the proposal itself when none beats it. On the scripted
     proposals of ``docs/guide/safety_filter.md`` this leaves no collision where the earlier rule (the grid point
     nearest the QP's safe velocity, else fleeing along its keep-out normal) made some flights worse than no filter.
-    A certificate only as good as the prediction and the held-parameter rollouts (no terminal set here either).
+    The rollouts fly at the speed scale (``v0`` and ``v_max`` times :attr:`speed`) that explains the last observed
+    displacement among 0.05, 0.1, ..., 2 (kept while it does; 1 on the nominal env; reset each episode): under
+    classical-vs-learned's "gain x0.5" the nominal rollouts overestimate how fast the UAV gets away. A certificate
+    only as good as the prediction and the held-parameter rollouts (no terminal set here either).
 
     Parameters
     ----------
@@ -629,6 +637,8 @@ class UAVKeepOutFilter:
         Steps where the QP failed and no backup plan was left (the proposal applied, flagged uncertified).
     last : FilterResult or None
         The last step's QP outcome (velocity mode; None in IFDS mode).
+    speed : float
+        IFDS mode: the estimated speed scale of the flow field (1 until an observed step says otherwise).
     """
 
     def __init__(self, config: Any, *, horizon: int = UAV_HORIZON, margin: float = UAV_MARGIN, solver: str = "daqp",
@@ -689,6 +699,8 @@ class UAVKeepOutFilter:
         self._prev_vo: np.ndarray | None = None
         self._plan: np.ndarray | None = None
         self.last: Any = None
+        self.speed = 1.0
+        self._last_step: tuple | None = None
 
     # -- the env's own transition -----------------------------------------------------------------
     def _request(self, action: np.ndarray, q: np.ndarray, o: np.ndarray, v: np.ndarray) -> tuple[float, ...]:
@@ -752,10 +764,11 @@ class UAVKeepOutFilter:
                           steps: int | None = None, turn_rate: float | None = None) -> np.ndarray:
         """IFDS mode: the smallest predicted clearance of each action held for ``steps`` steps.
 
-        Each action (flow-field parameters) is flown through the env's own transition (the flow field, then the
-        kinematic limits from the current heading reference, then the altitude clip) against the predicted
-        obstacle (constant turn rate, as the QP's rows); the clearance is the horizontal distance to the
-        obstacle's axis minus ``R`` (the env's collision test: negative is a collision) after each step.
+        Each action (flow-field parameters) is flown through the env's own transition (the flow field at the
+        estimated :attr:`speed` scale, then the kinematic limits from the current heading reference, then the
+        altitude clip) against the predicted obstacle (constant turn rate, as the QP's rows); the clearance is the
+        horizontal distance to the obstacle's axis minus ``R`` (the env's collision test: negative is a
+        collision) after each step.
 
         Parameters
         ----------
@@ -793,7 +806,8 @@ class UAVKeepOutFilter:
         clear = np.full(M, np.inf)
         for k in range(H):
             u = _ifds_velocities(Q, goal, np.array([cen[k, 0], cen[k, 1], zo]), np.array([vel[k, 0], vel[k, 1], 0.0]),
-                                 params, radius=R, v0=c.v0, v_max=c.v_max, flow_lambda=c.flow_lambda)
+                                 params, radius=R, v0=self.speed * c.v0, v_max=self.speed * c.v_max,
+                                 flow_lambda=c.flow_lambda)
             bearing = np.arctan2(goal[1] - Q[:, 1], goal[0] - Q[:, 0])
             d = _limit_displacements(dt * u, ref, has, bearing, **self._lim)
             d[:, 2] = np.clip(Q[:, 2] + d[:, 2], c.z_min, c.z_max) - Q[:, 2]
@@ -899,7 +913,11 @@ class UAVKeepOutFilter:
         w = self._turn_rate(v)
         self._prev_vo = v
         if self.ifds:  # the flow field cannot realise the QP's plans (it cannot stop): choose by rollouts
-            return self._rollout_choice(action, q, o, v, w)
+            if _ESTIMATE_SPEED:
+                self._estimate_speed(q)
+            out = self._rollout_choice(action, q, o, v, w)
+            self._last_step = (q, o, v, self._ref, np.asarray(out.action, dtype=float).reshape(3))
+            return out
         centres = self._obstacle_path(o, v, w, self.N)[0]  # the obstacle's predicted centres at t + k dt
         prop = np.asarray(action, dtype=float).reshape(3)
         r = self.realised(prop, q, o, v)
@@ -946,3 +964,23 @@ class UAVKeepOutFilter:
         if cg[j] <= cp:
             return FilteredAction(action, False, True)
         return FilteredAction(self._grid[j].astype(np.float32), True, True)
+
+    def _estimate_speed(self, q: np.ndarray) -> None:
+        """IFDS mode: the speed scale (``v0`` and ``v_max`` times it) that explains the last observed displacement."""
+        if self._last_step is None:
+            return
+        q0, o0, w0, ref0, a0 = self._last_step  # the last step's UAV, obstacle centre and velocity, heading, action
+        c = self.config
+        pm, ph = 0.5 * (c.param_low + c.param_high), 0.5 * (c.param_high - c.param_low)
+        g = _SPEEDS
+        M = len(g)
+        params = np.repeat((pm + ph * np.clip(a0, -1.0, 1.0)).reshape(1, 3), M, axis=0)
+        u = _ifds_velocities(np.repeat(q0.reshape(1, 3), M, axis=0), np.asarray(c.goal, dtype=float), o0, w0, params,
+                             radius=c.collision_radius, v0=g * c.v0, v_max=g * c.v_max, flow_lambda=c.flow_lambda)
+        ref = np.repeat(np.array([ref0 if ref0 is not None else (0.0, 0.0)], dtype=float), M, axis=0)
+        bearing = np.full(M, math.atan2(c.goal[1] - q0[1], c.goal[0] - q0[0]))
+        d = _limit_displacements(self.dt * u, ref, np.full(M, ref0 is not None), bearing, **self._lim)
+        err = np.hypot(d[:, 0] - (q[0] - q0[0]), d[:, 1] - (q[1] - q0[1]))
+        fit = err < 1e-6  # the scales that explain the step: keep the current one if it does, else the nearest
+        if fit.any() and not fit[np.argmin(np.abs(g - self.speed))]:
+            self.speed = float(g[fit][np.argmin(np.abs(g[fit] - self.speed))])

@@ -259,3 +259,26 @@ def test_ifds_filter_is_deterministic():
     with pytest.raises(ValueError, match="action_mode='ifds'"):
         UAVKeepOutFilter(gym.make(UAV, action_mode="velocity").unwrapped.config).rollout_clearance(
             np.zeros((1, 3)), np.zeros(3), np.ones(3), np.zeros(3))
+
+
+def test_ifds_filter_estimates_a_mismatched_speed_and_keeps_out_under_it():
+    # cvl's "gain x0.5" setting flies v0 and v_max at half the nominal values; the filter, built on the nominal
+    # config, finds the speed scale that explains the observed displacement (1 on the nominal env)
+    from studies.plant_controllers import make_setting_env
+
+    cfg = gym.make(UAV).unwrapped.config
+    slow = make_setting_env(UAV, {"gain": 0.5})
+    flt = UAVKeepOutFilter(cfg)
+    for env, speed in ((gym.make(UAV), 1.0), (slow, 0.5)):
+        obs, _ = env.reset(options={"scenario": 2})
+        flt.reset()
+        for _ in range(3):
+            obs, *_ = env.step(flt.filter_action(obs, np.array([0.3, -0.2, 0.5])).action)
+        flt.filter_action(obs, np.zeros(3))
+        assert flt.speed == speed
+    # the env's own collision flag: constant (-1, -1, 1) on scenario 3 collides bare (5 steps; 2 with the
+    # filter's speed held at the nominal 1), not filtered
+    dive = _constant([-1.0, -1.0, 1.0])
+    assert _fly(slow, dive, None, 3)["collisions"] > 0
+    out = _fly(slow, dive, flt, 3)
+    assert out["collisions"] == 0 and out["min_clearance"] >= 0.0
