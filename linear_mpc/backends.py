@@ -786,9 +786,10 @@ class CasadiBackend:
     rho after 50 iterations (not 100) and checks termination every 10 (not 25). The function is evaluated through
     a ``casadi.FunctionBuffer`` bound to the QP's own arrays (no conversion of the arguments, no result dict).
     Together, against the cold eps 1e-9 plugin called with a dict of arguments (4a2053d), the step costs
-    0.41-0.67x on the quadcopters and the double integrator of benchmarks/step_overhead.py and about the same
-    (0.97-0.98x, median of paired rounds) on its chain of masses (benchmarks/RESULTS.md). CasADi's osqp plugin
-    does not report iterations (``iterations`` is None then).
+    0.39-0.55x on the quadcopters and the double integrator of benchmarks/step_overhead.py and 0.87-0.91x on its
+    chain of masses (medians of paired rounds, benchmarks/RESULTS.md). Scaling: the plugin hands OSQP the matrices
+    at every call, so OSQP scales the problem again each time: 3 Ruiz passes, not 10. CasADi's osqp plugin does
+    not report iterations (``iterations`` is None then).
     """
 
     name = "casadi"
