@@ -1240,18 +1240,20 @@ def _filter_table(groups: Mapping[tuple, list[dict]]) -> list[str]:
         return []
     out = ["### The safety filter rows", "",
            "Each learned controller again, the same stored agent with every action passed through the "
-           "`SafetyFilter.from_plant` of the env's declaration (nominal model; an evaluation-time filter, no "
-           "retraining). Violations are the env's stated constraints counted by the harness, per episode; the "
+           "`SafetyFilter.from_plant` of the env's declaration, or the filter the declaration names (nominal model; "
+           "an evaluation-time filter, no retraining). Violations are the env's stated constraints counted by the "
+           "harness, per episode; the "
            "intervention rate is the share of steps whose action the filter changed; 'uncertified' counts the steps "
            "where it could not certify the action (no plan from the state met the constraints once its stored plan "
            "was used up, so its backup controller acted; or no safe discrete action). Under mismatch the filter "
            "keeps the nominal model, so it is only as safe as that model (SPEC 13). The CartPoles' filter keeps 0.9 "
            "of the track and angle limits (`studies.safety`). The UAV's is the keep-out filter its declaration names "
-           "(`studies.safety.UAVKeepOutFilter`: the keep-out half-planes re-linearised along its plan, the obstacle "
-           "predicted from observations, no terminal set); its learners fly IFDS actions, which cannot stop the UAV, "
-           "so where no IFDS action near the filter's safe velocity passes, the one fleeing the obstacle fastest "
-           "acts (uncertified); its violations are collision steps. IQM over seeds [95% interval] of each seed's "
-           "mean over its episodes.", "",
+           "(`studies.safety.UAVKeepOutFilter`); its learners fly IFDS actions, which cannot stop the UAV, so in that "
+           "mode the filter flies the proposal and a 5^3 grid of IFDS parameters, each held for its horizon, through "
+           "the env's own transition against the obstacle predicted from observations: the proposal if it stays "
+           "clear, else the nearest grid point that does, else the clearest (uncertified); no certificate beyond "
+           "that horizon; it fits the UAV's speed scale to its last observed step (cvl's gain mismatch); its "
+           "violations are collision steps. IQM over seeds [95% interval] of each seed's mean over its episodes.", "",
            "| env | mismatch | samples | controller | return | return + filter | violations / episode | "
            "+ filter | intervention rate | uncertified |", "|---|---|---|---|---|---|---|---|---|---|"]
     for k in keys:
