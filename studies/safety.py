@@ -417,7 +417,10 @@ def uav_safety_monitor(env_id: str, env_kwargs: Mapping[str, Any] | None, *, fil
                              "obstacle out (its margin is UAV_MARGIN): leave them unset")
         N = int(UAV_HORIZON if horizon is None else horizon)
         identity["filter"] = {"kind": "UAVKeepOutFilter", "horizon": N, "solver": solver, "margin": UAV_MARGIN,
-                              "action_mode": config.action_mode}
+                              "action_mode": config.action_mode,
+                              # which rule chose the action (the record of a run; IFDS mode changed rule on 12-25)
+                              "rule": ("rollouts of the proposal and the held IFDS grid, speed scale fitted"
+                                       if config.action_mode == "ifds" else "velocity QP on the keep-out rows")}
         make = _UAVFilterFactory(config, N, solver)
         make()  # a configuration the filter cannot take fails here, in one line
     return SafetyMonitor(make_filter=make, violation_fn=_CollisionViolations(), identity=identity)
