@@ -36,7 +36,7 @@ from studies.store import RunStore, StoredRun
 
 __all__ = ["gather", "write_report", "gate_never_opened", "run_gate_never_opened", "summary_rows", "run_metrics",
            "RESULT_COLUMNS", "RUN_COLUMNS", "GROUP", "panels", "baseline_of", "format_number", "aligned_curves",
-           "common_grid_auc", "chance_note", "seeds_cell", "HOLD_RULE"]
+           "common_grid_auc", "chance_note", "seeds_cell", "HOLD_RULE", "SYMLOG_SPAN", "symlog_threshold"]
 
 TAGS = ("env", "method", "horizon", "model", "buffer_size", "seed")
 RESULT_COLUMNS = ("study", *TAGS, "step", "episode", "eval_return", "eval_return_std")
@@ -552,12 +552,46 @@ def panel_colors(grid: Sequence[Sequence[Any]], keys: Sequence[Any], baselines: 
     return out
 
 
+SYMLOG_SPAN = 50.0
+"""How many times the typical final return's magnitude the curves' bands must reach below zero before a
+learning-curve figure's return axis turns symmetric-log (:func:`symlog_threshold`)."""
+
+
+def symlog_threshold(finals: Sequence[float], lows: Sequence[float]) -> float | None:
+    """The linear range of a symmetric-log return axis, or None for a linear one.
+
+    Parameters
+    ----------
+    finals : sequence of float
+        Each drawn configuration's final median return.
+    lows : sequence of float
+        Each drawn configuration's lowest lower-quartile return.
+
+    Returns
+    -------
+    float or None
+        The typical magnitude ``m`` (median of ``|finals|``, at least 1) when some band reaches below
+        ``-SYMLOG_SPAN * m``; None otherwise (and with nothing drawn).
+    """
+    f = np.abs(np.asarray(finals, dtype=float))
+    f = f[np.isfinite(f)]
+    low = np.asarray(lows, dtype=float)
+    low = low[np.isfinite(low)]
+    if not f.size or not low.size:
+        return None
+    typical = max(float(np.median(f)), 1.0)
+    return typical if float(low.min()) < -SYMLOG_SPAN * typical else None
+
+
 def _plot(runs: list[dict], env: str, path: Path, x: str, baselines: dict[str, str] | None = None) -> None:
     """Learning curves: median and interquartile band per configuration, grouped by baseline (:func:`panels`);
     a configuration drawn in several panels keeps its colour in each, the others take distinct colours; one
     evaluated only once (a reference controller) is a dotted horizontal line at its median; one whose every seed's
     curve equals that of a configuration drawn before it in the panel is dashed and its legend names the twin.
-    Seeds evaluated at different steps (episode budgets) are aligned first (:func:`aligned_curves`)."""
+    Seeds evaluated at different steps (episode budgets) are aligned first (:func:`aligned_curves`). Where the
+    bands reach more than :data:`SYMLOG_SPAN` times below the typical final return (the median over configurations
+    of their final median's magnitude; e.g. a plant whose early policies blow up), the shared return axis is
+    symmetric-log, linear within that typical magnitude (:func:`symlog_threshold`), and its label says so."""
     import matplotlib.pyplot as plt  # the caller\'s backend stays (a notebook keeps its inline figures)
 
     groups = _groups(runs, env)
@@ -569,6 +603,8 @@ def _plot(runs: list[dict], env: str, path: Path, x: str, baselines: dict[str, s
     fig, axes = plt.subplots(nrows, cols, figsize=(5.2 * cols, 3.8 * nrows), squeeze=False, sharey=True)
     cmap = plt.get_cmap("tab10")
     thr = _threshold(env)
+    finals: list[float] = []
+    lows: list[float] = []
     for ax, panel, index in zip(axes.ravel(), grid, panel_colors(grid, keys, baselines, cmap.N)):
         color = {key: "black" if c is None else cmap(c) for key, c in index.items()}
         lowest = math.inf
@@ -593,6 +629,8 @@ def _plot(runs: list[dict], env: str, path: Path, x: str, baselines: dict[str, s
                         f"identical to {twin})")
                 continue
             lo, hi = np.nanpercentile(curves, 25, axis=0), np.nanpercentile(curves, 75, axis=0)
+            finals.append(float(med[-1]))
+            lows.append(float(np.nanmin(lo)))
             ax.plot(xs, med, color=color[key], lw=1.4, label=f"{labels[key]} (n={len(curves)})")
             ax.fill_between(xs, lo, hi, color=color[key], alpha=0.18, lw=0)
         if thr is not None:
@@ -603,8 +641,12 @@ def _plot(runs: list[dict], env: str, path: Path, x: str, baselines: dict[str, s
         ax.legend(fontsize=7)
     for ax in axes.ravel()[len(grid):]:
         ax.set_visible(False)
+    linear = symlog_threshold(finals, lows)
+    if linear is not None:  # shared y: one call scales every panel
+        axes.ravel()[0].set_yscale("symlog", linthresh=linear)
     for ax in axes[:, 0]:
-        ax.set_ylabel("evaluation return (median, IQR)")
+        ax.set_ylabel("evaluation return (median, IQR)" if linear is None else
+                      f"evaluation return (median, IQR;\nsymlog, linear within ±{linear:.3g})")
     fig.suptitle(env, fontsize=10)
     fig.tight_layout()
     atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=110))

@@ -466,3 +466,28 @@ def test_no_verdict_from_fewer_than_three_seeds_a_side_and_labels_with_a_pipe_ke
     row = [r for r in summary_rows(three, baselines={"mpc | nominal": "base | nominal"})
            if r["method"] == "mpc | nominal"][0]
     assert row["verdict"] == "agrees" and row["p_better"][0] == 1.0
+
+
+def test_a_return_axis_turns_symlog_only_when_a_band_reaches_far_below_the_typical_final_return(tmp_path,
+                                                                                              monkeypatch):
+    """Hand values: finals -30 and -20 (typical 25): a lower quartile of -200000 (8000x) makes the shared axis
+    symlog, linear within 25, and says so in its label; a lower quartile of -1000 (40x < 50x) keeps it linear."""
+    from studies.report import SYMLOG_SPAN, symlog_threshold
+
+    assert SYMLOG_SPAN == 50.0
+    assert symlog_threshold([-30.0, -20.0], [-200000.0, -25.0]) == 25.0
+    assert symlog_threshold([-30.0, -20.0], [-1000.0, -25.0]) is None
+    assert symlog_threshold([0.2, 0.1], [-60.0]) == 1.0  # the linear range is never below 1
+    assert symlog_threshold([], []) is None and symlog_threshold([float("nan")], [-1e9]) is None
+
+    for name, dip in (("wide", -200000.0), ("narrow", -1000.0)):
+        store = RunStore(tmp_path / name / "runs")
+        specs = [_spec("base", "", s) for s in (100, 101)]
+        for spec in specs:
+            _write(store, spec, [-50, dip, -40, -30, -30])
+        figs = _capture_figures(monkeypatch)
+        write_report(Study(f"axis-{name}", "a blow-up", lambda q, n, f, specs=specs: specs),
+                     [store.entry(s) for s in specs], store, tmp_path / name / "study")
+        (ax,) = [a for a in figs[0].axes if a.get_visible()]
+        assert ax.get_yscale() == ("symlog" if name == "wide" else "linear")
+        assert ("symlog, linear within ±30" in ax.get_ylabel()) == (name == "wide")
