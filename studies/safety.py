@@ -38,6 +38,7 @@ import numpy as np
 from mpc_bridge.action_filter import FilteredAction, SafetyMonitor
 from mpc_bridge.checks import check_choice, reject_unknown
 from mpc_bridge.envs import find_env_spec, make_env
+from mpc_bridge.envs.uav_flow import ifds_velocities, limit_displacements
 
 __all__ = ["safety_monitor", "train_with_safety_filter", "safety_filter_for", "stated_bounds", "PlantSafetyFilter",
            "SOLVERS", "UAVKeepOutFilter", "uav_safety_monitor", "UAV_HORIZON", "UAV_MARGIN", "UAV_GRID"]
@@ -508,71 +509,6 @@ def _uav_config(env_id: str, env_kwargs: Mapping[str, Any] | None) -> Any:
     return config if isinstance(config, UAVConfig) else None
 
 
-def _ifds_velocities(q: np.ndarray, goal: np.ndarray, o: np.ndarray, v: np.ndarray, params: np.ndarray, *,
-                     radius: float, v0: Any, v_max: Any, flow_lambda: float) -> np.ndarray:
-    """:func:`mpc_bridge.envs.uav_flow.ifds_velocity` (cylinder) for ``M`` positions ``q`` ``(M, 3)`` and flow-field
-    parameters ``params`` ``(M, 3)`` at once; the obstacle ``o``, ``v`` ``(3,)`` or ``(M, 3)``; ``v0``, ``v_max``
-    scalars or ``(M,)``. Same formulas."""
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore", under="ignore"):
-        g = q - goal
-        d_g = np.sqrt(np.einsum("ij,ij->i", g, g))
-        v0 = np.asarray(v0, dtype=float).reshape(-1, 1)
-        v_max = np.asarray(v_max, dtype=float).reshape(-1)
-        u = np.where(d_g[:, None] < 1e-9, 0.0, -v0 * g / np.where(d_g < 1e-9, 1.0, d_g)[:, None])
-        hx, hy = q[:, 0] - o[..., 0], q[:, 1] - o[..., 1]
-        r2 = radius * radius
-        d_o2 = hx * hx + hy * hy
-        gamma = d_o2 / r2
-        axis = gamma < 1e-12  # on the axis: the normal is -u's horizontal part, (1, 0) if that is zero too
-        nx, ny = np.where(axis, -u[:, 0], hx), np.where(axis, -u[:, 1], hy)
-        zero = axis & (nx * nx + ny * ny < 1e-300)
-        nx, ny = np.where(zero, 1.0, nx), np.where(zero, 0.0, ny)
-        nn = np.sqrt(nx * nx + ny * ny)
-        nx, ny = nx / nn, ny / nn
-        prod = d_g * np.sqrt(d_o2)
-        ratio = r2 / np.where(prod > 1e-300, prod, 1.0)
-        expo = np.where((prod > 1e-300) & (ratio < 700.0), np.exp(1.0 - np.minimum(ratio, 700.0)), 0.0)
-        rho = np.maximum(params[:, 0] * expo, 1e-300)
-        sigma = np.maximum(params[:, 1] * expo, 1e-300)
-        lg = np.log(np.maximum(gamma, 1e-300))
-
-        def pow_neg(p: np.ndarray) -> np.ndarray:
-            e = -lg / p
-            e = np.where(np.isnan(e), -700.0, e)
-            return np.exp(np.clip(e, -700.0, 50.0))
-
-        rep, tan = pow_neg(rho), pow_neg(sigma)
-        c, s = np.cos(params[:, 2]), np.sin(params[:, 2])
-        tx, ty, tz = c * ny, -c * nx, -s  # t1 = (n_y, -n_x, 0), t2 = (0, 0, -1) for a horizontal unit normal
-        decay = np.exp(-gamma / flow_lambda)
-        nw = nx * (u[:, 0] - decay * v[..., 0]) + ny * (u[:, 1] - decay * v[..., 1])
-        out = np.stack([u[:, 0] + nw * (tan * tx - rep * nx), u[:, 1] + nw * (tan * ty - rep * ny),
-                        u[:, 2] + nw * (tan * tz)], axis=1)
-        sp = np.sqrt(np.einsum("ij,ij->i", out, out))
-        return out * np.where(sp > v_max, v_max / np.where(sp > 0, sp, 1.0), 1.0)[:, None]
-
-
-def _limit_displacements(d: np.ndarray, ref: np.ndarray, has_ref: np.ndarray, fallback_yaw: np.ndarray, *,
-                         max_yaw_change: float, max_climb_change: float, max_climb: float,
-                         min_factor: float) -> np.ndarray:
-    """:func:`mpc_bridge.envs.uav_flow.limit_displacement` for ``M`` requests ``d`` ``(M, 3)`` at once (``ref``
-    ``(M, 2)`` used where ``has_ref``). Same formulas."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        length = np.sqrt(np.einsum("ij,ij->i", d, d))
-        h = np.hypot(d[:, 0], d[:, 1])
-        climb = np.arctan2(d[:, 2], h)
-        yaw = np.where(h > 1e-12 * length, np.arctan2(d[:, 1], d[:, 0]), np.where(has_ref, ref[:, 0], fallback_yaw))
-        dyaw = np.clip((yaw - ref[:, 0] + math.pi) % (2 * math.pi) - math.pi, -max_yaw_change, max_yaw_change)
-        yaw = np.where(has_ref, ref[:, 0] + dyaw, yaw)
-        climb = np.where(has_ref, np.clip(climb, ref[:, 1] - max_climb_change, ref[:, 1] + max_climb_change), climb)
-        climb = np.clip(climb, -max_climb, max_climb)
-        cc = np.cos(climb)
-        e = np.stack([cc * np.cos(yaw), cc * np.sin(yaw), np.sin(climb)], axis=1)
-        cos_phi = np.einsum("ij,ij->i", e, d) / np.where(length < 1e-12, 1.0, length)
-        scale = length * np.maximum(cos_phi, min_factor)
-        return np.where(length[:, None] < 1e-12, 0.0, scale[:, None] * e)
-
-
 class UAVKeepOutFilter:
     """The safety filter of ``mpc_bridge/UAVObstacle-v0``: keep out of the moving obstacle (an
     :class:`~mpc_bridge.action_filter.ActionFilter`).
@@ -808,11 +744,11 @@ class UAVKeepOutFilter:
         R = c.collision_radius
         clear = np.full(M, np.inf)
         for k in range(H):
-            u = _ifds_velocities(Q, goal, np.array([cen[k, 0], cen[k, 1], zo]), np.array([vel[k, 0], vel[k, 1], 0.0]),
+            u = ifds_velocities(Q, goal, np.array([cen[k, 0], cen[k, 1], zo]), np.array([vel[k, 0], vel[k, 1], 0.0]),
                                  params, radius=R, v0=self.speed * c.v0, v_max=self.speed * c.v_max,
                                  flow_lambda=c.flow_lambda)
             bearing = np.arctan2(goal[1] - Q[:, 1], goal[0] - Q[:, 0])
-            d = _limit_displacements(dt * u, ref, has, bearing, **self._lim)
+            d = limit_displacements(dt * u, ref, has, bearing, **self._lim)
             d[:, 2] = np.clip(Q[:, 2] + d[:, 2], c.z_min, c.z_max) - Q[:, 2]
             Q = Q + d
             hh = np.hypot(d[:, 0], d[:, 1])
@@ -978,11 +914,11 @@ class UAVKeepOutFilter:
         g = _SPEEDS
         M = len(g)
         params = np.repeat((pm + ph * np.clip(a0, -1.0, 1.0)).reshape(1, 3), M, axis=0)
-        u = _ifds_velocities(np.repeat(q0.reshape(1, 3), M, axis=0), np.asarray(c.goal, dtype=float), o0, w0, params,
+        u = ifds_velocities(np.repeat(q0.reshape(1, 3), M, axis=0), np.asarray(c.goal, dtype=float), o0, w0, params,
                              radius=c.collision_radius, v0=g * c.v0, v_max=g * c.v_max, flow_lambda=c.flow_lambda)
         ref = np.repeat(np.array([ref0 if ref0 is not None else (0.0, 0.0)], dtype=float), M, axis=0)
         bearing = np.full(M, math.atan2(c.goal[1] - q0[1], c.goal[0] - q0[0]))
-        d = _limit_displacements(self.dt * u, ref, np.full(M, ref0 is not None), bearing, **self._lim)
+        d = limit_displacements(self.dt * u, ref, np.full(M, ref0 is not None), bearing, **self._lim)
         err = np.hypot(d[:, 0] - (q[0] - q0[0]), d[:, 1] - (q[1] - q0[1]))
         fit = err < 1e-6  # the scales that explain the step: keep the current one if it does, else the nearest
         if fit.any() and not fit[np.argmin(np.abs(g - self.speed))]:

@@ -136,3 +136,39 @@ def test_limits_hand_computed():
     out = np.array(limit_displacement((L, 0.0, 0.0), (0.0, math.radians(20)), 0.0, **LIM))
     assert math.isclose(math.degrees(math.atan2(out[2], math.hypot(out[0], out[1]))), 10.0)
     assert limit_displacement((0.0, 0.0, 0.0), (0.0, 0.0), 0.0, **LIM) == (0.0, 0.0, 0.0)
+
+
+def test_the_vectorised_maps_equal_the_scalar_ones_the_env_steps_with():
+    """ifds_velocities / limit_displacements (many rows at once, the UAV safety filter's rollouts) against the
+    scalar ifds_velocity / limit_displacement on random states, parameters and references, the edge rows included
+    (on the obstacle axis, at the goal, no horizontal request, no reference)."""
+    from mpc_bridge.envs.uav_flow import ifds_velocities, limit_displacements
+
+    rng = np.random.default_rng(0)
+    M = 400
+    goal = np.array([2.0, 2.0, 1.0])
+    q = rng.uniform(-1.0, 3.0, (M, 3))
+    o = rng.uniform(0.0, 2.0, (M, 3))
+    v = rng.uniform(-0.2, 0.2, (M, 3))
+    q[0, :2] = o[0, :2]  # on the obstacle's axis
+    q[1] = goal  # at the goal
+    params = np.column_stack([rng.uniform(0.1, 2.0, M), rng.uniform(0.1, 2.0, M), rng.uniform(-np.pi, np.pi, M)])
+    v0, vmax = rng.uniform(0.1, 0.3, M), rng.uniform(0.3, 0.6, M)
+    got = ifds_velocities(q, goal, o, v, params, radius=R, v0=v0, v_max=vmax, flow_lambda=8.0)
+    want = np.array([ifds_velocity(tuple(q[i]), tuple(goal), tuple(o[i]), tuple(v[i]), *params[i], radius=R,
+                                   v0=v0[i], v_max=vmax[i], flow_lambda=8.0) for i in range(M)])
+    assert np.allclose(got, want, rtol=1e-12, atol=1e-14)
+
+    lim = {"max_yaw_change": math.radians(10), "max_climb_change": math.radians(5), "max_climb": math.radians(30),
+           "min_factor": 0.2}
+    d = rng.uniform(-0.1, 0.1, (M, 3))
+    d[2, :2] = 0.0  # a purely vertical request
+    d[3] = 0.0  # no request
+    ref = np.column_stack([rng.uniform(-np.pi, np.pi, M), rng.uniform(-0.3, 0.3, M)])
+    has = rng.uniform(size=M) < 0.8
+    has[2] = False
+    yaw0 = rng.uniform(-np.pi, np.pi, M)
+    got = limit_displacements(d, ref, has, yaw0, **lim)
+    want = np.array([limit_displacement(tuple(d[i]), tuple(ref[i]) if has[i] else None, yaw0[i], **lim)
+                     for i in range(M)])
+    assert np.allclose(got, want, rtol=1e-12, atol=1e-15)

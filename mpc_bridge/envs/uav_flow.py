@@ -1,6 +1,8 @@
 """Transition of the UAV environment: the interfered fluid flow field (IFDS) and the kinematic limits.
 
-Plain ``math`` on floats (no numpy on 3-vectors): these run once per environment step.
+Plain ``math`` on floats (no numpy on 3-vectors): these run once per environment step. :func:`ifds_velocities`
+and :func:`limit_displacements` are the same two maps for many rows at once (numpy), for callers that fly many
+candidates (the UAV safety filter's rollouts); the tests hold them equal to the scalar ones.
 
 The flow field (SPEC section 6), with ``d_o`` the distance to the obstacle axis (cylinder) or centre
 (sphere) and ``d_g`` the 3-D distance to the goal:
@@ -17,8 +19,11 @@ The flow field (SPEC section 6), with ``d_o`` the distance to the obstacle axis 
 from __future__ import annotations
 
 import math
+from typing import Any
 
-__all__ = ["ifds_velocity", "limit_displacement", "clip_speed"]
+import numpy as np
+
+__all__ = ["ifds_velocity", "limit_displacement", "clip_speed", "ifds_velocities", "limit_displacements"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -210,3 +215,106 @@ def limit_displacement(
     cos_phi = (ex * dx + ey * dy + ez * dz) / length
     scale = length * (cos_phi if cos_phi > min_factor else min_factor)
     return scale * ex, scale * ey, scale * ez
+
+
+def ifds_velocities(q: np.ndarray, goal: np.ndarray, o: np.ndarray, v: np.ndarray, params: np.ndarray, *,
+                    radius: float, v0: Any, v_max: Any, flow_lambda: float = 8.0) -> np.ndarray:
+    """:func:`ifds_velocity` (cylinder) for ``M`` positions and flow-field parameters at once (numpy).
+
+    The same formulas and guards as the scalar function, which the env steps with (``tests/test_uav_flow.py``
+    holds the two equal); for callers that fly many candidates, e.g. the UAV safety filter's rollouts.
+
+    Parameters
+    ----------
+    q : numpy.ndarray, shape (M, 3)
+        Positions.
+    goal : numpy.ndarray, shape (3,)
+        Goal.
+    o, v : numpy.ndarray, shape (3,) or (M, 3)
+        Obstacle centre and velocity.
+    params : numpy.ndarray, shape (M, 3)
+        ``(rho0, sigma0, theta)`` per row.
+    radius, flow_lambda : float
+        As :func:`ifds_velocity`.
+    v0, v_max : float or numpy.ndarray of shape (M,)
+        As :func:`ifds_velocity`, per row if arrays.
+
+    Returns
+    -------
+    numpy.ndarray, shape (M, 3)
+    """
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore", under="ignore"):
+        g = q - goal
+        d_g = np.sqrt(np.einsum("ij,ij->i", g, g))
+        v0 = np.asarray(v0, dtype=float).reshape(-1, 1)
+        v_max = np.asarray(v_max, dtype=float).reshape(-1)
+        u = np.where(d_g[:, None] < 1e-9, 0.0, -v0 * g / np.where(d_g < 1e-9, 1.0, d_g)[:, None])
+        hx, hy = q[:, 0] - o[..., 0], q[:, 1] - o[..., 1]
+        r2 = radius * radius
+        d_o2 = hx * hx + hy * hy
+        gamma = d_o2 / r2
+        axis = gamma < 1e-12  # on the axis: the normal is -u's horizontal part, (1, 0) if that is zero too
+        nx, ny = np.where(axis, -u[:, 0], hx), np.where(axis, -u[:, 1], hy)
+        zero = axis & (nx * nx + ny * ny < 1e-300)
+        nx, ny = np.where(zero, 1.0, nx), np.where(zero, 0.0, ny)
+        nn = np.sqrt(nx * nx + ny * ny)
+        nx, ny = nx / nn, ny / nn
+        prod = d_g * np.sqrt(d_o2)
+        ratio = r2 / np.where(prod > 1e-300, prod, 1.0)
+        expo = np.where((prod > 1e-300) & (ratio < 700.0), np.exp(1.0 - np.minimum(ratio, 700.0)), 0.0)
+        rho = np.maximum(params[:, 0] * expo, 1e-300)
+        sigma = np.maximum(params[:, 1] * expo, 1e-300)
+        lg = np.log(np.maximum(gamma, 1e-300))
+
+        def pow_neg(p: np.ndarray) -> np.ndarray:
+            e = -lg / p
+            e = np.where(np.isnan(e), -700.0, e)
+            return np.exp(np.clip(e, -700.0, 50.0))
+
+        rep, tan = pow_neg(rho), pow_neg(sigma)
+        c, s = np.cos(params[:, 2]), np.sin(params[:, 2])
+        tx, ty, tz = c * ny, -c * nx, -s  # t1 = (n_y, -n_x, 0), t2 = (0, 0, -1) for a horizontal unit normal
+        decay = np.exp(-gamma / flow_lambda)
+        nw = nx * (u[:, 0] - decay * v[..., 0]) + ny * (u[:, 1] - decay * v[..., 1])
+        out = np.stack([u[:, 0] + nw * (tan * tx - rep * nx), u[:, 1] + nw * (tan * ty - rep * ny),
+                        u[:, 2] + nw * (tan * tz)], axis=1)
+        sp = np.sqrt(np.einsum("ij,ij->i", out, out))
+        return out * np.where(sp > v_max, v_max / np.where(sp > 0, sp, 1.0), 1.0)[:, None]
+
+
+def limit_displacements(d: np.ndarray, ref: np.ndarray, has_ref: np.ndarray, fallback_yaw: np.ndarray, *,
+                        max_yaw_change: float, max_climb_change: float, max_climb: float,
+                        min_factor: float) -> np.ndarray:
+    """:func:`limit_displacement` for ``M`` requests at once (numpy; the same formulas, held equal in the tests).
+
+    Parameters
+    ----------
+    d : numpy.ndarray, shape (M, 3)
+        Requested displacements (m).
+    ref : numpy.ndarray, shape (M, 2)
+        ``(yaw, climb)`` references, used where ``has_ref``.
+    has_ref : numpy.ndarray of bool, shape (M,)
+        Rows with a reference (the scalar function's ``ref is not None``).
+    fallback_yaw : numpy.ndarray, shape (M,)
+        As :func:`limit_displacement`.
+    max_yaw_change, max_climb_change, max_climb, min_factor : float
+        As :func:`limit_displacement`.
+
+    Returns
+    -------
+    numpy.ndarray, shape (M, 3)
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        length = np.sqrt(np.einsum("ij,ij->i", d, d))
+        h = np.hypot(d[:, 0], d[:, 1])
+        climb = np.arctan2(d[:, 2], h)
+        yaw = np.where(h > 1e-12 * length, np.arctan2(d[:, 1], d[:, 0]), np.where(has_ref, ref[:, 0], fallback_yaw))
+        dyaw = np.clip((yaw - ref[:, 0] + math.pi) % (2 * math.pi) - math.pi, -max_yaw_change, max_yaw_change)
+        yaw = np.where(has_ref, ref[:, 0] + dyaw, yaw)
+        climb = np.where(has_ref, np.clip(climb, ref[:, 1] - max_climb_change, ref[:, 1] + max_climb_change), climb)
+        climb = np.clip(climb, -max_climb, max_climb)
+        cc = np.cos(climb)
+        e = np.stack([cc * np.cos(yaw), cc * np.sin(yaw), np.sin(climb)], axis=1)
+        cos_phi = np.einsum("ij,ij->i", e, d) / np.where(length < 1e-12, 1.0, length)
+        scale = length * np.maximum(cos_phi, min_factor)
+        return np.where(length[:, None] < 1e-12, 0.0, scale[:, None] * e)
