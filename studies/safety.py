@@ -479,7 +479,6 @@ _POLY_SIDES = 16  # the speed disc as a 16-gon (8 row pairs)
 _MAX_TURN_RATE = 3.0  # rad/s: a larger estimated obstacle turn rate is taken as noise (scenarios: |w| <= 0.6, x3: 1.8)
 _WEDGE_CAP = math.radians(85.0)  # a stage's heading cone stays convex (< 90 deg either side)
 _HARD = 1e3  # the speed and yaw rows scaled: their slack costs 1e3 times a keep-out slack (effectively hard rows)
-_ESTIMATE_SPEED = True  # IFDS mode estimates the speed scale (False: nominal speed, for comparisons)
 _SPEEDS = np.round(np.arange(0.05, 2.0001, 0.05), 2)  # candidate speed scales
 _FILTER_ATTRS = ("_backup", "_xN", "last", "steps", "interventions", "backups", "retries")  # a SafetyFilter's state
 
@@ -618,6 +617,7 @@ class UAVKeepOutFilter:
                                    terminal_set=None, solver=solver, fallback="backup",
                                    constraints=(self._C, self._D, self._lb, self._ub), soft_constraints=True,
                                    slack_weights=(1e4, 1e3))
+        self._pm, self._ph = 0.5 * (c.param_low + c.param_high), 0.5 * (c.param_high - c.param_low)
         if self.ifds:
             g = np.array(UAV_GRID)
             self._grid = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
@@ -648,11 +648,25 @@ class UAVKeepOutFilter:
         a = np.clip(np.asarray(action, dtype=float).reshape(3), -1.0, 1.0)
         c = self.config
         if self.ifds:
-            pm, ph = 0.5 * (c.param_low + c.param_high), 0.5 * (c.param_high - c.param_low)
-            return ifds_velocity(tuple(q), tuple(c.goal), tuple(o), tuple(v), pm + ph * a[0], pm + ph * a[1],
-                                 pm + ph * a[2], radius=c.collision_radius, v0=c.v0, v_max=c.v_max,
-                                 flow_lambda=c.flow_lambda, sphere=False)
+            return ifds_velocity(tuple(q), tuple(c.goal), tuple(o), tuple(v), *self._flow_params(a),
+                                 radius=c.collision_radius, v0=c.v0, v_max=c.v_max, flow_lambda=c.flow_lambda,
+                                 sphere=False)
         return clip_speed(a[0] * c.v_max, a[1] * c.v_max, a[2] * c.v_max, c.v_max)
+
+    def _flow_params(self, actions: Any) -> np.ndarray:
+        """Flow-field parameters ``(rho0, sigma0, theta)`` of actions in [-1, 1] (clipped), as the env maps them."""
+        return self._pm + self._ph * np.clip(np.asarray(actions, dtype=float), -1.0, 1.0)
+
+    def _fly(self, Q: np.ndarray, o: np.ndarray, vo: np.ndarray, params: np.ndarray, ref: np.ndarray,
+             has: np.ndarray, scale: Any) -> np.ndarray:
+        """One env step's displacements of ``M`` UAVs at ``Q`` flying ``params`` (the flow field at speed ``scale``,
+        then the kinematic limits from the references ``ref`` where ``has``; no altitude clip)."""
+        c = self.config
+        goal = np.asarray(c.goal, dtype=float)
+        u = ifds_velocities(Q, goal, o, vo, params, radius=c.collision_radius, v0=scale * c.v0,
+                            v_max=scale * c.v_max, flow_lambda=c.flow_lambda)
+        bearing = np.arctan2(goal[1] - Q[:, 1], goal[0] - Q[:, 0])
+        return limit_displacements(self.dt * u, ref, has, bearing, **self._lim)
 
     def realised(self, action: Any, q: np.ndarray, o: np.ndarray, v: np.ndarray) -> np.ndarray:
         """The velocity ``(3,)`` the env realises for ``action`` now (commanded velocity, then kinematic limits).
@@ -728,27 +742,21 @@ class UAVKeepOutFilter:
         """
         if not self.ifds:
             raise ValueError("rollout_clearance flies flow-field parameters: it needs action_mode='ifds'")
-        c, dt = self.config, self.dt
+        c = self.config
         H = int(self.N if steps is None else steps)
-        acts = np.clip(np.asarray(actions, dtype=float).reshape(-1, 3), -1.0, 1.0)
-        pm, ph = 0.5 * (c.param_low + c.param_high), 0.5 * (c.param_high - c.param_low)
-        params = pm + ph * acts
+        params = self._flow_params(np.asarray(actions, dtype=float).reshape(-1, 3))
         w = self._turn_rate(v) if turn_rate is None else float(turn_rate)
         cen, vel = self._obstacle_path(o, v, w, H)
-        M = len(acts)
+        M = len(params)
         Q = np.repeat(np.asarray(q, dtype=float).reshape(1, 3), M, axis=0)
         ref = np.repeat(np.array([self._ref if self._ref is not None else (0.0, 0.0)], dtype=float), M, axis=0)
         has = np.full(M, self._ref is not None)
-        goal = np.asarray(c.goal, dtype=float)
         zo = float(o[2])
         R = c.collision_radius
         clear = np.full(M, np.inf)
         for k in range(H):
-            u = ifds_velocities(Q, goal, np.array([cen[k, 0], cen[k, 1], zo]), np.array([vel[k, 0], vel[k, 1], 0.0]),
-                                 params, radius=R, v0=self.speed * c.v0, v_max=self.speed * c.v_max,
-                                 flow_lambda=c.flow_lambda)
-            bearing = np.arctan2(goal[1] - Q[:, 1], goal[0] - Q[:, 0])
-            d = limit_displacements(dt * u, ref, has, bearing, **self._lim)
+            d = self._fly(Q, np.array([cen[k, 0], cen[k, 1], zo]), np.array([vel[k, 0], vel[k, 1], 0.0]), params,
+                          ref, has, self.speed)
             d[:, 2] = np.clip(Q[:, 2] + d[:, 2], c.z_min, c.z_max) - Q[:, 2]
             Q = Q + d
             hh = np.hypot(d[:, 0], d[:, 1])
@@ -852,8 +860,7 @@ class UAVKeepOutFilter:
         w = self._turn_rate(v)
         self._prev_vo = v
         if self.ifds:  # the flow field cannot realise the QP's plans (it cannot stop): choose by rollouts
-            if _ESTIMATE_SPEED:
-                self._estimate_speed(q)
+            self._estimate_speed(q)
             out = self._rollout_choice(action, q, o, v, w)
             self._last_step = (q, o, v, self._ref, np.asarray(out.action, dtype=float).reshape(3))
             return out
@@ -909,16 +916,11 @@ class UAVKeepOutFilter:
         if self._last_step is None:
             return
         q0, o0, w0, ref0, a0 = self._last_step  # the last step's UAV, obstacle centre and velocity, heading, action
-        c = self.config
-        pm, ph = 0.5 * (c.param_low + c.param_high), 0.5 * (c.param_high - c.param_low)
         g = _SPEEDS
         M = len(g)
-        params = np.repeat((pm + ph * np.clip(a0, -1.0, 1.0)).reshape(1, 3), M, axis=0)
-        u = ifds_velocities(np.repeat(q0.reshape(1, 3), M, axis=0), np.asarray(c.goal, dtype=float), o0, w0, params,
-                             radius=c.collision_radius, v0=g * c.v0, v_max=g * c.v_max, flow_lambda=c.flow_lambda)
+        params = np.repeat(self._flow_params(a0).reshape(1, 3), M, axis=0)
         ref = np.repeat(np.array([ref0 if ref0 is not None else (0.0, 0.0)], dtype=float), M, axis=0)
-        bearing = np.full(M, math.atan2(c.goal[1] - q0[1], c.goal[0] - q0[0]))
-        d = limit_displacements(self.dt * u, ref, np.full(M, ref0 is not None), bearing, **self._lim)
+        d = self._fly(np.repeat(q0.reshape(1, 3), M, axis=0), o0, w0, params, ref, np.full(M, ref0 is not None), g)
         err = np.hypot(d[:, 0] - (q[0] - q0[0]), d[:, 1] - (q[1] - q0[1]))
         fit = err < 1e-6  # the scales that explain the step: keep the current one if it does, else the nearest
         if fit.any() and not fit[np.argmin(np.abs(g - self.speed))]:
