@@ -76,6 +76,15 @@ STATUSES = ("optimal", "infeasible", "iteration limit", "failed")
 #: are "warm" and "cold".
 RECOVERIES = ("cold retry", "active-set fallback")
 
+#: With the exact fallback at hand (:meth:`ActiveSetFallback.fits`), an ADMM solve (OSQP, CasADi's osqp plugin) gets
+#: at most this many iterations (or its own ``max_iter`` when lower), and a warm-started solve that stops goes to the
+#: fallback first (the cold retry only if DAQP does not answer). ADMM that needs thousands of iterations is crawling
+#: on an ill-conditioned problem, where the active set answers exactly in a few dense solves. On the cart-pole's
+#: invariant-set edge problem (tests/test_solver_edges.py, 40 starts x 25 steps; wall clock, loaded 2-core machine,
+#: 2026-12-25) the stalled steps had run to the limit twice (warm, then cold) before DAQP answered: OSQP p99 474 ms,
+#: worst step 672 ms; CasADi p99 772 ms, worst 1578 ms.
+ADMM_ITERATIONS_WITH_FALLBACK = 5000
+
 
 def resolve_options(backend: str, options: Any) -> dict[str, Any]:
     """The settings for ``backend`` from ``solver_options``: None, a preset name or a dict over the default.
@@ -289,6 +298,7 @@ class OSQPBackend:
         self.settings = resolve_options("osqp", options)
         _check_names("osqp", self.settings, osqp_setting_names())
         self._osqp = osqp
+        self._exact = ActiveSetFallback(qp)
         self._setup()
         self._solved = osqp.SolverStatus.OSQP_SOLVED
         self._infeasible = (
@@ -296,13 +306,17 @@ class OSQPBackend:
             osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE,
         )
         self._max_iter = osqp.SolverStatus.OSQP_MAX_ITER_REACHED
-        self._exact = ActiveSetFallback(qp)
         self._slow = int(self.settings.get("max_iter", 4000)) // 4
 
     def _setup(self) -> None:
         qp = self.qp
         self.prob = self._osqp.OSQP()
-        self.prob.setup(qp.H_triu, qp.q, qp.A, qp.l, qp.u, **self.settings)
+        settings = self.settings
+        self._fallback_first = self._exact.fits()  # (the problem's size: again at each set-up)
+        if self._fallback_first:
+            limit = int(settings.get("max_iter", 4000))
+            settings = {**settings, "max_iter": min(limit, ADMM_ITERATIONS_WITH_FALLBACK)}
+        self.prob.setup(qp.H_triu, qp.q, qp.A, qp.l, qp.u, **settings)
         self._version = qp.matrix_version
         self._structure = qp.structure_version
         self._q_version = qp.q_version
@@ -366,7 +380,14 @@ class OSQPBackend:
         res, iters = self._run()
         path = "warm" if warm else "cold"
         sv = res.info.status_val
-        if sv != self._solved and sv not in self._infeasible and warm:
+        stalled = sv != self._solved and sv not in self._infeasible
+        if stalled and warm and self._fallback_first:  # the exact answer first (ADMM_ITERATIONS_WITH_FALLBACK)
+            kind = "iteration limit" if sv == self._max_iter else "failed"
+            out = self._exact.solve(Outcome(None, kind, res.info.status, iters, path=path))
+            if out.kind in ("optimal", "infeasible"):
+                self._stale = True  # the workspace holds the stalled iterate: the next solve starts afresh
+                return out
+        if stalled and warm:
             # A warm start (iterates and rho adapted on earlier data) can stall ADMM where a fresh set-up on the
             # same data converges (OSQP 1.1.3, the soft-bounded double integrator of
             # tests/test_linear_mpc_errors.py at x0 = [0.726, 1.166] after 8 other solves: max_iter warm,
@@ -850,13 +871,18 @@ class CasadiBackend:
             _check_names("casadi osqp-plugin", self.opts["osqp"], osqp_setting_names() + ["polish"])
         self._H_nz = np.array(qp.H.data, dtype=float)  # (H_sp's order: qp.H is sorted CSC)
         self._z = None
-        self._build()
         self._exact = ActiveSetFallback(qp)
+        self._build()
 
     def _build(self) -> None:
         self.A_sp = _casadi_sparsity(self.qp.A)
+        opts = self.opts
+        self._fallback_first = self.plugin == "osqp" and self._exact.fits()  # (the size: again at each build)
+        if self._fallback_first:
+            limit = int(opts["osqp"].get("max_iter", 4000))
+            opts = {**opts, "osqp": {**opts["osqp"], "max_iter": min(limit, ADMM_ITERATIONS_WITH_FALLBACK)}}
         try:
-            self.solver = self.ca.conic("linear_mpc", self.plugin, {"h": self.H_sp, "a": self.A_sp}, self.opts)
+            self.solver = self.ca.conic("linear_mpc", self.plugin, {"h": self.H_sp, "a": self.A_sp}, opts)
         except RuntimeError as exc:
             msg = str(exc).split("\n")
             raise ValueError(f"solver_options for casadi's {self.plugin!r} conic plugin were refused: "
@@ -959,6 +985,10 @@ class CasadiBackend:
             return out
         self._z = None
         self._build()  # the plugin's workspace holds the stalled iterate: the retry (and the next solve) start afresh
+        if warm and self._fallback_first:  # the exact answer first (ADMM_ITERATIONS_WITH_FALLBACK)
+            exact = self._exact.solve(out)
+            if exact.kind in ("optimal", "infeasible"):
+                return exact
         if warm:
             retry = self.solve()  # cold; it falls back on the active set itself when it fails too
             if retry.path == "cold":

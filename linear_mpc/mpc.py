@@ -783,7 +783,18 @@ class LinearMPC:
         if u_linear is not None or self.qp.ulin_on:
             self._set_u_linear(u_linear)
         x0 = self._prepare(x0, x_ref, u_ref, y_ref, u_prev, dynamics, constraints)
-        out = self.backend.solve()
+        return self._answer(self.backend.solve(), x0, t0)
+
+    def _solve_linear_term(self, x0: Any, lin: np.ndarray) -> MPCResult:
+        """:meth:`solve` from ``x0`` with the model's dynamics and the per-solve linear term ``lin``, an (N, m) float64
+        array with finite entries that the caller made (the safety filter's cost): not validated again."""
+        t0 = time.perf_counter()
+        self.qp.set_u_linear(lin.ravel())
+        x0 = self._prepare(x0, None, None, None, None, None, None)
+        return self._answer(self.backend.solve(), x0, t0)
+
+    def _answer(self, out: Any, x0: np.ndarray, t0: float) -> MPCResult:
+        """The result of the backend's outcome ``out`` (the typed error or the fallback when it failed)."""
         if out.kind != "optimal":
             return self._fail(out, x0, t0)
         self._plan_src = out

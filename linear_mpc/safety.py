@@ -530,7 +530,7 @@ class SafetyFilter:
             backend.retried = False
         try:
             if dynamics is None and constraints is None:
-                res = self.mpc.solve(x, u_linear=lin)  # LinearMPC's plain step (no keyword checks)
+                res = self.mpc._solve_linear_term(x, lin)  # LinearMPC's plain step (lin is the filter's own)
             else:
                 res = self.mpc.solve(x, dynamics=dynamics, constraints=constraints, u_linear=lin)
         except MPCError as exc:

@@ -235,6 +235,43 @@ def test_recoveries_are_named_and_the_next_solve_starts_afresh():
     assert isinstance(mpc.backend._exact.solve(Outcome(None, "failed", "x", 0)), Outcome)
 
 
+def test_a_crawling_admm_hands_over_to_the_active_set_within_its_budget(runs, reference, monkeypatch):
+    """With DAQP's exact fallback at hand, OSQP stops at ADMM_ITERATIONS_WITH_FALLBACK and a stalled warm solve goes
+    to DAQP directly: before, the stalled steps of these starts ran 40000 iterations warm, then 40000 cold
+    (0.4-0.7 s a step); the answers stay within 1e-5 of Clarabel's. Without the fallback (a problem too large to
+    condense) the limit stays OSQP's max_iter."""
+    from linear_mpc.backends import ADMM_ITERATIONS_WITH_FALLBACK, OSQP_DEFAULTS, ActiveSetFallback
+
+    mpc = cartpole_invariant("osqp")
+    assert mpc.backend.prob.settings.max_iter == ADMM_ITERATIONS_WITH_FALLBACK < OSQP_DEFAULTS["max_iter"]
+    handed = []
+    for i, run in enumerate(runs):
+        mpc.reset()
+        for k, x in enumerate(run):
+            r = mpc.solve(x)
+            if r.path == "active-set fallback":
+                handed.append(int(r.solver_status.split("(")[1].split(" iterations")[0]))
+                assert float(np.abs(r.u[0] - reference[i, k]).max()) <= 1e-5
+    assert handed and max(handed) <= ADMM_ITERATIONS_WITH_FALLBACK, handed  # no cold retry added to a stall
+    monkeypatch.setattr(ActiveSetFallback, "MAX_ENTRIES", 0)
+    assert cartpole_invariant("osqp").backend.prob.settings.max_iter == OSQP_DEFAULTS["max_iter"]
+
+
+def test_casadi_osqp_plugin_gets_the_budget_only_with_the_fallback_at_hand(monkeypatch):
+    import casadi
+
+    from linear_mpc.backends import ADMM_ITERATIONS_WITH_FALLBACK, ActiveSetFallback
+
+    given = []
+    conic = casadi.conic
+    monkeypatch.setattr(casadi, "conic", lambda *a: given.append(a[3]["osqp"]["max_iter"]) or conic(*a))
+    cartpole_invariant("casadi")
+    monkeypatch.setattr(ActiveSetFallback, "MAX_ENTRIES", 0)
+    cartpole_invariant("casadi")
+    cartpole_invariant("casadi", solver_options={"osqp": {"max_iter": 700}})
+    assert given == [ADMM_ITERATIONS_WITH_FALLBACK, 100000, 700]
+
+
 def test_fallback_asks_daqp_at_its_own_tolerance_when_the_strict_solve_stops():
     from linear_mpc.backends import Outcome
 
