@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 import time
 
@@ -149,10 +150,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=400, help="closed-loop steps per problem and scenario")
     ap.add_argument("--no-write", action="store_true", help="print the table only")
     ap.add_argument("--backends", default=None,
-                    help="comma-separated labels of BACKENDS to run (default all; implies --no-write)")
+                    help="comma-separated labels of BACKENDS to run, e.g. 'daqp,osqp, retry=None' (default all; "
+                         "implies --no-write)")
     args = ap.parse_args(argv)
     labels = [b[0] for b in BACKENDS]
-    chosen = labels if args.backends is None else [b.strip() for b in args.backends.split(",")]
+    # a label's own ", retry=None" is not a separator
+    chosen = labels if args.backends is None else [b.strip() for b in re.split(r",(?!\s*retry=)", args.backends)]
     bad = [b for b in chosen if b not in labels]
     if bad:
         ap.error(f"--backends takes labels from {labels}, got {bad}")
