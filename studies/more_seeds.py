@@ -81,7 +81,9 @@ STUDY = register_study(Study(
     x_axis="step",
     baselines={"DQN-MPC N=2 P/R (tuned)": "DQN (tuned)", "DQN-MPC N=2 P/R (paper)": "DQN (paper)",
                "DQN-MPC N=2 P/R equal buffer (paper)": "DQN (paper)", "DDPG-MPC N=6": "DDPG-MPC N=2"},
-    cpu_hours="about 12 CPU h for the new seeds (estimated from the source runs' wall times: CartPole-v1 30 runs x "
-              "~2 min, CartPole-v0 45 runs x ~3.5 min, Pendulum 50 runs x ~8 min); the first 5 seeds of every "
-              "block are the source studies' committed runs",
+    cpu_hours="about 18 CPU h for the new seeds: CartPole-v1 30 runs x ~2 min, CartPole-v0 45 runs x ~3.5 min "
+              "(the source runs' wall times), Pendulum 50 runs: N=2 8-21 min (median 11), N=6 19-26 min (median 23) "
+              "a run, measured on seeds 105-110 (run wall time, 1-2 workers on a loaded 2-core AMD EPYC, "
+              "2026-12-25; the first estimate, ~8 min, was the source runs' and left out the load); the first 5 "
+              "seeds of every block are the source studies' committed runs",
 ))
