@@ -122,12 +122,13 @@ def _tighten(lo: Any, hi: Any, margin: float) -> tuple[Any, Any]:
     return lo_a, hi_a
 
 
-def _real_vector(name: str, value: Any, size: int) -> np.ndarray:
-    """A finite real vector of ``size`` entries (any shape with that many entries, or a scalar when size is 1)."""
+def _real_vector(name: str, value: Any, size: int, copy: bool = True) -> np.ndarray:
+    """A finite real vector of ``size`` entries (any shape with that many entries, or a scalar when size is 1);
+    ``copy=False`` may return ``value`` itself (for a vector that is read and not kept)."""
     if value.__class__ is np.ndarray and value.dtype == np.float64 and value.shape == (size,):
         s = value.dot(value)
         if s - s == 0.0:  # finite (NaN, inf and an overflowing square fall through to the full check)
-            return value.copy()
+            return value.copy() if copy else value
     arr = np.asarray(value)
     if arr.dtype == object or np.iscomplexobj(arr) or not np.issubdtype(arr.dtype, np.number) and arr.dtype != bool:
         raise ValueError(f"{name} must be a real array of shape ({size},), got {type(value).__name__} {value!r}")
@@ -421,6 +422,7 @@ class SafetyFilter:
             self.mpc.backend = _RetryBackend(self.mpc.backend, qp, N)
         self.setup_time = self.mpc.setup_time
         self._lin = np.zeros((N, self.m))  # the linear term of the cost, -2 R u_L and -2 w R ubar_k
+        self._lin_0, self._lin_rest = self._lin[0], self._lin[1:]  # (views, written in place)
         self._m2R = -2.0 * self.R
         self._m2wR = -2.0 * self.plan_weight * self.R  # symmetric: ubar @ R == (R ubar')'
         self._zero_ref = np.zeros((N - 1, self.m))
@@ -466,11 +468,10 @@ class SafetyFilter:
     def _set_cost(self, u_L: np.ndarray, ubar: np.ndarray) -> np.ndarray:
         """The linear term of the cost, LinearMPC's ``u_linear``: ``-2 R u_L`` at stage 0, ``-2 w R ubar_k`` at
         stages 1..N-1 (the constant of the cost is left out: the filter reports the correction, not the cost)."""
-        lin = self._lin
-        np.dot(self._m2R, u_L, out=lin[0])
+        np.dot(self._m2R, u_L, out=self._lin_0)
         if self.N > 1:
-            np.dot(ubar, self._m2wR, out=lin[1:])
-        return lin
+            np.dot(ubar, self._m2wR, out=self._lin_rest)
+        return self._lin
 
     def _warm_start(self, x: np.ndarray, ubar: np.ndarray, u_L: np.ndarray) -> None:
         """OSQP only: start from the shifted plan (u_L first) and its predicted states on the nominal model (the
@@ -517,14 +518,15 @@ class SafetyFilter:
             Bad shapes or non-finite entries (one line naming the argument and the expected shape).
         """
         t0 = time.perf_counter()
-        x = _real_vector("x", x, self.n)
+        x = _real_vector("x", x, self.n, copy=False)  # (read, never kept: the plan's states are computed from it)
         u_L = _real_vector("u", u, self.m)
         ubar = self._reference()
         lin = self._set_cost(u_L, ubar)
         self._custom_dynamics = dynamics is not None
         if constraints is not None:
             constraints = self._tighten_rows(constraints)
-        self._warm_start(x, ubar, u_L)
+        if self.solver == "osqp":
+            self._warm_start(x, ubar, u_L)
         backend = self.mpc.backend
         if isinstance(backend, _RetryBackend):
             backend.retried = False
