@@ -217,6 +217,8 @@ class ActiveSetFallback:
         self._daqp: DAQPBackend | None = None
         self._loose: DAQPBackend | None = None  # DAQP at its own tolerance, second opinion on an "infeasible"
         self._structure = -1
+        self._left = 0  # solves still handed over to DAQP (see hand_over)
+        self._armed_at: tuple[int, int] = (-1, -1)
 
     def fits(self) -> bool:
         """Whether the condensed dense problem is small enough for the fallback (:attr:`MAX_ENTRIES`).
@@ -229,8 +231,60 @@ class ActiveSetFallback:
         nW = qp.nz - qp.nX
         return nW * (nW + qp.n_con - qp.n_eq) + qp.nX * (qp.nX + qp.nz) <= self.MAX_ENTRIES
 
+    def hand_over(self) -> Outcome | None:
+        """DAQP's answer while a hand-over lasts, else None (the backend solves).
+
+        After the fallback answered a stalled (or crawling) ADMM solve, the next ``N - 1`` solves go to DAQP
+        directly while the QP's matrices stay the same (an LTV or structure change ends it): where ADMM stalled once
+        its next solves, started cold, tend to stall too, each after its full iteration budget (the cart-pole's
+        invariant-set edge problem), while DAQP answers them exactly in microseconds. Then ADMM solves again.
+
+        Returns
+        -------
+        Outcome or None
+        """
+        if not self._left:
+            return None
+        qp = self.qp
+        if self._armed_at != (qp.matrix_version, qp.structure_version):
+            self._left = 0
+            return None
+        self._left -= 1
+        out = self._answer(Outcome(None, "iteration limit", "handed over: ADMM stalled on an earlier solve", 0,
+                                   path="active-set fallback"))
+        if out.kind not in ("optimal", "infeasible"):
+            self._left = 0  # DAQP did not answer: back to the backend
+            return None
+        return out
+
+    def cancel(self) -> None:
+        """End a hand-over (a reset controller starts as a fresh one)."""
+        self._left = 0
+
     def solve(self, failed: Outcome) -> Outcome:
-        """Solve the current QP with DAQP; ``failed`` is the first solver's outcome.
+        """Solve the current QP with DAQP; ``failed`` is the first solver's outcome. An optimal answer starts a
+        hand-over (:meth:`hand_over`).
+
+        Parameters
+        ----------
+        failed : Outcome
+            The failed outcome (its status and iterations are kept in the answer's status text).
+
+        Returns
+        -------
+        Outcome
+            DAQP's optimal answer with ``path="active-set fallback"``; DAQP's infeasible verdict; or ``failed``
+            when DAQP does not solve it either.
+        """
+        out = self._answer(failed)
+        if out.kind == "optimal":
+            qp = self.qp
+            self._left = max(0, qp.N - 1)
+            self._armed_at = (qp.matrix_version, qp.structure_version)
+        return out
+
+    def _answer(self, failed: Outcome) -> Outcome:
+        """DAQP on the current QP (:meth:`solve` without starting a hand-over).
 
         Parameters
         ----------
@@ -366,6 +420,9 @@ class OSQPBackend:
         size as it solves. So the first solve after a set-up or a :meth:`reset` sets OSQP up on the data it
         solves: a reset controller then repeats a fresh one bit for bit (same input, same plan).
         """
+        handed = self._exact.hand_over()
+        if handed is not None:
+            return handed
         qp = self.qp
         changed = qp.matrix_version != self._version or qp.q_version != self._q_version
         if self._stale or (self._pristine and changed) or qp.structure_version != self._structure:
@@ -421,8 +478,10 @@ class OSQPBackend:
         return out
 
     def reset(self) -> None:
-        """Forget what earlier solves left (warm start, adapted rho, scaling): the next solve starts afresh."""
+        """Forget what earlier solves left (warm start, adapted rho, scaling, a hand-over to DAQP): the next solve
+        starts afresh."""
         self._stale = not self._pristine
+        self._exact.cancel()
 
     def warm_start(self, z: np.ndarray) -> bool:
         """Start the next solve from the primal point ``z`` (OSQP's ``warm_start(x=z)``).
@@ -922,6 +981,9 @@ class CasadiBackend:
 
     def solve(self) -> Outcome:
         """Solve with the current data and map the plugin's status."""
+        handed = self._exact.hand_over()
+        if handed is not None:
+            return handed
         qp = self.qp
         if qp.structure_version != self._structure:
             self._build()
@@ -1019,6 +1081,7 @@ class CasadiBackend:
         """Forget the warm start, and the plugin's own solver state (the osqp plugin keeps its workspace, scaling
         and adapted rho between calls): a rebuilt function repeats a fresh controller bit for bit."""
         self._z = None
+        self._exact.cancel()
         if self._used:
             self._build()
 

@@ -250,11 +250,48 @@ def test_a_crawling_admm_hands_over_to_the_active_set_within_its_budget(runs, re
         for k, x in enumerate(run):
             r = mpc.solve(x)
             if r.path == "active-set fallback":
-                handed.append(int(r.solver_status.split("(")[1].split(" iterations")[0]))
                 assert float(np.abs(r.u[0] - reference[i, k]).max()) <= 1e-5
+                if not r.solver_status.startswith("handed over"):
+                    handed.append(int(r.solver_status.split("(")[1].split(" iterations")[0]))
     assert handed and max(handed) <= ADMM_ITERATIONS_WITH_FALLBACK, handed  # no cold retry added to a stall
     monkeypatch.setattr(ActiveSetFallback, "MAX_ENTRIES", 0)
     assert cartpole_invariant("osqp").backend.prob.settings.max_iter == OSQP_DEFAULTS["max_iter"]
+
+
+@pytest.mark.parametrize("solver", ["osqp", "casadi"])
+def test_after_a_stall_daqp_answers_the_next_n_minus_1_solves_then_admm_again(runs, solver):
+    """A stall answered by DAQP hands the next N - 1 = 9 solves to DAQP (each equal to the DAQP backend's own
+    answer); the N-th is the ADMM backend's again; a reset, or a change of the QP's matrices, ends a hand-over."""
+    mpc = cartpole_invariant(solver)
+    exact = cartpole_invariant("daqp", solver_options={"primal_tol": 1e-9})
+    steps = [(i, k, x) for i, run in enumerate(runs) for k, x in enumerate(run)]
+    kinds = []
+    for i, k, x in steps:
+        if k == 0:
+            mpc.reset()
+        r = mpc.solve(x)
+        over = r.solver_status.startswith("handed over")
+        kinds.append((i, k, "over" if over else r.path))
+        if over:
+            exact.reset()
+            np.testing.assert_allclose(r.u, exact.solve(x).u, atol=1e-9)
+    stall = next(n for n, (i, k, p) in enumerate(kinds) if p == "active-set fallback" and k <= 25 - 11)
+    assert [p for _, _, p in kinds[stall + 1 : stall + 10]] == ["over"] * 9
+    assert kinds[stall + 10][2] != "over"  # ADMM's turn (it may stall again: a fallback with its iterations)
+    i0, k0, _ = kinds[stall]
+
+    def to_the_stall():
+        mpc.reset()  # (a reset controller repeats a fresh one: the same stall)
+        for x in runs[i0][: k0 + 1]:
+            mpc.solve(x)
+        assert mpc.backend._exact._left == 9
+
+    to_the_stall()
+    mpc.reset()
+    assert mpc.backend._exact.hand_over() is None
+    to_the_stall()
+    mpc.qp.matrix_version += 1  # as an LTV step's new matrices do (QPData.set_dynamics)
+    assert mpc.backend._exact.hand_over() is None
 
 
 def test_casadi_osqp_plugin_gets_the_budget_only_with_the_fallback_at_hand(monkeypatch):
