@@ -69,7 +69,8 @@ def _child(root: str, starts: int, backends: list[str]) -> dict[str, dict]:
     with tempfile.NamedTemporaryFile("r", suffix=".json") as fh:
         subprocess.run([sys.executable, str(ROOT / "benchmarks" / "edge_tail.py"), "--child", fh.name, "--code", root,
                         "--starts", str(starts), "--backends", ",".join(backends)], check=True)
-        return json.load(open(fh.name))
+        with open(fh.name) as result:
+            return json.load(result)
 
 
 def _merge(into: dict, new: dict) -> None:

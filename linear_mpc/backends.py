@@ -284,19 +284,7 @@ class ActiveSetFallback:
         return out
 
     def _answer(self, failed: Outcome) -> Outcome:
-        """DAQP on the current QP (:meth:`solve` without starting a hand-over).
-
-        Parameters
-        ----------
-        failed : Outcome
-            The failed outcome (its status and iterations are kept in the answer's status text).
-
-        Returns
-        -------
-        Outcome
-            DAQP's optimal answer with ``path="active-set fallback"``; DAQP's infeasible verdict; or ``failed``
-            when DAQP does not solve it either.
-        """
+        """:meth:`solve` without starting a hand-over (its parameters and result)."""
         qp = self.qp
         if not self.fits():
             return failed
