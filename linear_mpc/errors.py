@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["MPCError", "InfeasibleError", "SolverError"]
+__all__ = ["MPCError", "InfeasibleError", "SolverError", "ErrorText"]
 
 
 class MPCError(RuntimeError):
@@ -60,3 +60,27 @@ class InfeasibleError(MPCError):
 
 class SolverError(MPCError):
     """The solver stopped without a usable solution (iteration/time limit, numerical trouble)."""
+
+
+class ErrorText:
+    """A result's ``error`` attribute: the text of the failure, formed when first read.
+
+    Stores what it is given in the owner's slot ``_<name>``: a string, None, or an exception whose ``str()`` is
+    taken (and kept) on the first read, so that an infeasibility's diagnosis (:mod:`linear_mpc.diagnose`) runs
+    only for a caller that reads it.
+    """
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.slot = "_" + name
+
+    def __get__(self, obj: object, owner: type | None = None) -> str | None:
+        if obj is None:
+            return self  # type: ignore[return-value]
+        e = getattr(obj, self.slot)
+        if e is not None and e.__class__ is not str:
+            e = str(e)
+            setattr(obj, self.slot, e)
+        return e
+
+    def __set__(self, obj: object, value: str | BaseException | None) -> None:
+        setattr(obj, self.slot, value)

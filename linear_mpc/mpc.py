@@ -9,8 +9,8 @@ from typing import Any
 import numpy as np
 
 from linear_mpc.backends import SOLVERS, make_backend
-from linear_mpc.diagnose import diagnose_infeasibility
-from linear_mpc.errors import InfeasibleError, MPCError, SolverError
+from linear_mpc.diagnose import defer_diagnosis, diagnose_infeasibility
+from linear_mpc.errors import ErrorText, InfeasibleError, MPCError, SolverError
 from linear_mpc.models import as_discrete_model, discretize
 from linear_mpc.qp import QPData
 from mpc_bridge.checks import (
@@ -69,7 +69,8 @@ class MPCResult:
     fallback : str or None
         ``"hold"`` or ``"shift"`` when the solve failed and the opt-in fallback produced this plan, else None.
     error : str or None
-        The failure message when ``fallback`` is set.
+        The failure message when ``fallback`` is set (an infeasibility's diagnosis, the linear program of
+        :mod:`linear_mpc.diagnose`, runs when this is first read).
     solver_status : str
         The backend's own status text (``"solved"`` for OSQP, ``"optimal"`` for DAQP, CasADi's return status).
     path : str
@@ -78,16 +79,18 @@ class MPCResult:
     """
 
     __slots__ = ("_u", "_x", "_cost", "_slack_x", "_slack_c", "_expand", "status", "solve_time", "iterations",
-                 "solver", "fallback", "error", "solver_status", "path")
+                 "solver", "fallback", "_error", "solver_status", "path")
 
     def __init__(self, u: np.ndarray, x: np.ndarray, cost: float, status: str, solve_time: float,
                  iterations: int | None, slack_x: np.ndarray | None = None, slack_c: np.ndarray | None = None,
-                 solver: str = "", fallback: str | None = None, error: str | None = None, solver_status: str = "",
-                 path: str = "") -> None:
+                 solver: str = "", fallback: str | None = None, error: str | BaseException | None = None,
+                 solver_status: str = "", path: str = "") -> None:
         self._u, self._x, self._cost, self._slack_x, self._slack_c = u, x, cost, slack_x, slack_c
         self._expand = None
         self.status, self.solve_time, self.iterations, self.solver = status, solve_time, iterations, solver
-        self.fallback, self.error, self.solver_status, self.path = fallback, error, solver_status, path
+        self.fallback, self._error, self.solver_status, self.path = fallback, error, solver_status, path
+
+    error = ErrorText()
 
     @classmethod
     def _lazy(cls, expand: Any, status: str, solve_time: float, iterations: int | None, solver: str,
@@ -96,7 +99,7 @@ class MPCResult:
         r = cls.__new__(cls)
         r._expand = expand
         r.status, r.solve_time, r.iterations, r.solver = status, solve_time, iterations, solver
-        r.fallback = r.error = None
+        r.fallback = r._error = None
         r.solver_status, r.path = solver_status, path
         return r
 
@@ -916,8 +919,12 @@ class LinearMPC:
     def _fail(self, out: Any, x0: np.ndarray, t0: float) -> MPCResult:
         """The typed error of a failed solve (or the fallback plan, when one is on)."""
         exc: MPCError
+        if out.kind == "infeasible":
+            # diagnosed when read: a caller that catches the error (a fallback, the safety filter's backup, a
+            # training loop counting failures) skips the linear program, 20-50x the failed solve
+            return self._fallback(defer_diagnosis(self.qp, out.status), x0, out, t0)
         diag = diagnose_infeasibility(self.qp, out.status)
-        if out.kind == "infeasible" or diag.bound is not None:
+        if diag.bound is not None:
             # a solver that stops early on a problem the relaxed diagnosis proves infeasible is reported
             # as infeasible (OSQP can hit its iteration limit instead of detecting infeasibility)
             exc = diag
@@ -964,7 +971,7 @@ class LinearMPC:
         # infeasible is "infeasible", as the InfeasibleError raised without a fallback)
         kind = "infeasible" if isinstance(exc, InfeasibleError) else out.kind
         return MPCResult(u, x, cost, kind, time.perf_counter() - t0, out.iterations, None, None, self.solver,
-                         fallback=self.fallback, error=str(exc), solver_status=out.status, path=out.path)
+                         fallback=self.fallback, error=exc, solver_status=out.status, path=out.path)
 
     def control(self, x0: Any, **kwargs: Any) -> np.ndarray:
         """The first planned input ``u_0`` for state ``x0`` (keywords as :meth:`solve`).

@@ -25,7 +25,8 @@ from typing import Any
 import numpy as np
 
 from linear_mpc.backends import make_backend
-from linear_mpc.errors import InfeasibleError, MPCError
+from linear_mpc.diagnose import DeferredInfeasibleError
+from linear_mpc.errors import ErrorText, InfeasibleError, MPCError
 from linear_mpc.mpc import LinearMPC
 from mpc_bridge.checks import check_choice, check_positive, check_positive_definite, reject_unknown
 
@@ -65,7 +66,8 @@ class FilterResult:
     backup_left : int
         How many inputs of the stored backup plan remain after this step.
     error : str or None
-        The failure message when ``status == "backup"`` (or of the first solver, when ``retried``).
+        The failure message when ``status == "backup"`` (or of the first solver, when ``retried``); an
+        infeasibility's diagnosis (:mod:`linear_mpc.diagnose`) runs when it is first read.
     iterations : int or None
         Solver iterations (None for a backup step and where the solver does not report them).
     retried : bool
@@ -73,14 +75,16 @@ class FilterResult:
     """
 
     __slots__ = ("u", "intervened", "correction", "plan", "_x", "status", "solve_time", "proposal", "backup_left",
-                 "error", "iterations", "retried")
+                 "_error", "iterations", "retried")
 
     def __init__(self, u: np.ndarray, intervened: bool, correction: float, plan: np.ndarray, x: Any, status: str,
-                 solve_time: float, proposal: np.ndarray, backup_left: int, error: str | None = None,
+                 solve_time: float, proposal: np.ndarray, backup_left: int, error: str | BaseException | None = None,
                  iterations: int | None = None, retried: bool = False) -> None:
         self.u, self.intervened, self.correction, self.plan, self._x = u, intervened, correction, plan, x
         self.status, self.solve_time, self.proposal, self.backup_left = status, solve_time, proposal, backup_left
-        self.error, self.iterations, self.retried = error, iterations, retried
+        self._error, self.iterations, self.retried = error, iterations, retried
+
+    error = ErrorText()
 
     @property
     def x(self) -> np.ndarray:
@@ -574,9 +578,12 @@ class SafetyFilter:
         if self.fallback != "backup":
             raise exc
         if self._backup is None or len(self._backup) == 0:
+            suffix = (f"; and no backup plan is left (fallback='backup' applies the stored plan for at most N-1 = "
+                      f"{self.N - 1} steps)")
+            if isinstance(exc, DeferredInfeasibleError):
+                raise exc.extended(suffix) from exc  # still diagnosed only when read
             if isinstance(exc, InfeasibleError) or self._backup is not None:
-                raise InfeasibleError(f"{exc}; and no backup plan is left (fallback='backup' applies the stored plan "
-                                      f"for at most N-1 = {self.N - 1} steps)", exc.status,
+                raise InfeasibleError(f"{exc}{suffix}", exc.status,
                                       bound=getattr(exc, "bound", None), step=getattr(exc, "step", None),
                                       component=getattr(exc, "component", None),
                                       violation=getattr(exc, "violation", None)) from exc
@@ -597,7 +604,7 @@ class SafetyFilter:
         self.interventions += intervened
         self.backups += 1
         out = FilterResult(applied, intervened, float(np.linalg.norm(applied - u_L)), plan, xs, "backup",
-                           time.perf_counter() - t0, u_L, len(rest), error=str(exc))
+                           time.perf_counter() - t0, u_L, len(rest), error=exc)
         self.last = out
         return out
 

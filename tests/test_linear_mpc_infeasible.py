@@ -94,3 +94,62 @@ def test_infeasible_output_bound_is_named(solver):
         mpc.solve([3.0, 0.0])
     assert (info.value.bound, info.value.step, info.value.component) == ("y_max", 1, 0)
     assert info.value.violation == pytest.approx(0.5, abs=1e-5)
+
+
+# ------------------------------------------------------------------------------------------------ deferred diagnosis
+def _count_diagnoses(monkeypatch):
+    import linear_mpc.diagnose as D
+
+    calls = []
+    real = D._diagnose
+
+    def counted(*args):
+        calls.append(1)
+        return real(*args)
+
+    monkeypatch.setattr(D, "_diagnose", counted)
+    return calls
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_a_caught_infeasibility_is_diagnosed_only_when_read_and_from_the_failed_problem(solver, monkeypatch):
+    # the elastic LP costs 20-50 solves: an error caught and dropped must not run it; read later (after a feasible
+    # solve changed x0 in the QP) it still names the failed problem's bound: ub[0] at step 1, violation 1.5 (hand
+    # computation of test_infeasible_polytopic_row_raises_on_every_backend_warm_or_cold)
+    calls = _count_diagnoses(monkeypatch)
+    mpc = poly(solver)
+    mpc.solve([0.5, 0.0])
+    with pytest.raises(L.InfeasibleError) as info:
+        mpc.solve([3.0, 0.0])
+    kind_known = len(calls)  # 0 where the backend itself reports infeasibility (DAQP; OSQP and CasADi may not)
+    assert mpc.solve([0.5, 0.0]).status == "optimal"
+    err = info.value
+    assert err.status is not None
+    assert (err.bound, err.step, err.component) == ("ub", 1, 0)
+    assert err.violation == pytest.approx(1.5, abs=1e-5)
+    assert "ub[0]" in str(err) and "step 1" in str(err)
+    assert len(calls) == (1 if kind_known == 0 else kind_known)  # one diagnosis in all, however often read
+    if solver == "daqp":
+        assert kind_known == 0
+
+
+def test_a_deferred_infeasibility_pickles_as_a_plain_infeasible_error(monkeypatch):
+    import pickle
+
+    mpc = poly("daqp")
+    with pytest.raises(L.InfeasibleError) as info:
+        mpc.solve([3.0, 0.0])
+    back = pickle.loads(pickle.dumps(info.value))
+    assert type(back) is L.InfeasibleError
+    assert (back.bound, back.step, back.component, str(back)) == ("ub", 1, 0, str(info.value))
+    assert back.violation == pytest.approx(1.5, abs=1e-5) and back.status == info.value.status
+
+
+def test_the_fallback_plan_forms_its_error_text_only_when_read(monkeypatch):
+    calls = _count_diagnoses(monkeypatch)
+    mpc = poly("daqp", fallback="shift")
+    mpc.solve([0.5, 0.0])
+    res = mpc.solve([3.0, 0.0])
+    assert res.fallback == "shift" and res.status == "infeasible" and not calls
+    assert "ub[0]" in res.error and "step 1" in res.error and len(calls) == 1
+    assert res.error is res.error and len(calls) == 1

@@ -318,6 +318,26 @@ def test_backup_applies_the_stored_plan_then_raises_once_used_up(solver):
     assert sf.filter([0.0, 0.0], [0.0]).status == "optimal" and len(sf.backup_plan) == N - 1
 
 
+def test_backup_steps_run_no_diagnosis_until_their_error_is_read(monkeypatch):
+    # the diagnosis (an LP, 20-50x a solve) is for a reader: a backup step and the error raised once the backup is
+    # used up run none of it; read, each names the bound of its own failed problem (x_max of the position or speed)
+    import linear_mpc.diagnose as D
+
+    calls = []
+    real = D._diagnose
+    monkeypatch.setattr(D, "_diagnose", lambda *a: calls.append(1) or real(*a))
+    N = 4
+    sf = _double_integrator("daqp", N=N, fallback="backup")
+    sf.filter([0.5, 0.6], [1.0])
+    backups = [sf.filter([0.95, 0.95], [0.0]) for _ in range(N - 1)]
+    with pytest.raises(InfeasibleError) as exc:  # (no match=: it would read the message)
+        sf.filter([0.95, 0.95], [0.0])
+    assert not calls and all(r.status == "backup" for r in backups)
+    assert exc.value.bound == "x_max" and len(calls) == 1
+    assert "x_max" in backups[0].error and len(calls) == 2
+    assert "no backup plan is left" in str(exc.value) and str(exc.value).endswith(f"at most N-1 = {N - 1} steps)")
+
+
 def test_backup_without_a_stored_plan_raises():
     sf = _double_integrator(fallback="backup")
     with pytest.raises(InfeasibleError):
