@@ -211,7 +211,9 @@ def main(argv: list[str] | None = None) -> int:
         + f"\nTarget filter / LinearMPC <= {TARGET} (medians): against `solve().u` (the plan read out, as the "
         f"filter reads its plan) met on {met} of {len(rows)} rows; against `control()` (u_0 only) on {met_ctl} of "
         f"{len(rows)}.\n\nPer backend: " + "; ".join(per_label) + ". Where DAQP answered most steps the row "
-        "times DAQP, not the named backend: the `retry=None` rows are what that backend costs on its own.\n"
+        "times DAQP, not the named backend. `retry=None` takes the filter's own retry away, not the backend's "
+        "active-set fallback: a stalled OSQP or CasADi solve still goes to DAQP, and the next N - 1 solves with it "
+        "(LinearMPC's hand-over); the LinearMPC columns are the same backend under the same rules.\n"
     )
     print(md)
     if not args.no_write:
