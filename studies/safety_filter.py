@@ -476,14 +476,12 @@ STUDY = register_study(Study(
     x_axis="step",
     baselines=_baselines(),
     report=report,
-    cpu_hours="about 45 CPU h, estimated from timed runs of the full configuration (process CPU time, loaded 2-core"
-              " AMD EPYC AVX2, 2026-12-25): per seed and setting the four arms of the continuous CartPole ~4300 CPU"
-              " s (DDPG 620, DDPG-MPC + filter 1520; filtered evaluations fly all 500 steps; 2000-step runs), of "
-              "the mass ~1450 CPU s, of the UAV ~1220 CPU s (DDPG 104, + filter 339, DDPG-MPC 234, + filter 545: "
-              "the 2000-step run plus 9 times the difference to a 4000-step one, updates starting at step 1000); 25"
-              " + 20 + 20 such groups; `--seeds 3` about 27 CPU h. Since the deferred diagnosis (2026-12-25) an "
-              "infeasible filter step no longer diagnoses its bound unless the message is read: the cart-pole's "
-              "filtered arms 1.36-1.64x cheaper in 2000-step runs (DDPG-MPC + filter nominal 43.6 -> 26.6 CPU s, "
-              "DDPG + filter length x3 17.7 -> 13.0; the UAV's unchanged), so the CartPole leg's ~30 CPU h is an "
-              "upper bound",
+    cpu_hours="about 22 CPU h in all, from timed runs of the full configuration (process CPU, loaded 2-core AMD "
+              "EPYC AVX2, 2026-12-25; each arm the 2000-step run plus 9 times the difference to a 4000-step one, "
+              "updates starting at step 1000): per seed and setting the four arms of the continuous CartPole ~1080 "
+              "CPU s (DDPG 197, + filter 208, DDPG-MPC 343, + filter 330; 14:05-14:16, at the study's evaluation "
+              "interval, after the deferred infeasibility diagnosis of ec1cd1ef, before which the filtered arms "
+              "cost 1.36-1.64x more in 2000-step runs), of the mass ~1450 CPU s, of the UAV at most ~1220 CPU s "
+              "(DDPG 104, + filter 339, DDPG-MPC 234, + filter 545, timed with twice the study's evaluations); 25 +"
+              " 20 + 20 such groups (CartPole ~7.5, mass ~8, UAV ~7 CPU h)",
 ))
