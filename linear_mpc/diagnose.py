@@ -130,7 +130,9 @@ class DeferredInfeasibleError(InfeasibleError):
     def _diagnosis(self) -> InfeasibleError:
         if self._cell[0] is None:
             self._cell[0] = _diagnose(*self._data, self.status)
+        if self._data is not None:
             self._data = None
+            self.args = (str(self._cell[0]) + self._suffix,)  # as a plain InfeasibleError's, once read
         return self._cell[0]
 
     def extended(self, suffix: str) -> DeferredInfeasibleError:
@@ -140,6 +142,9 @@ class DeferredInfeasibleError(InfeasibleError):
 
     def __str__(self) -> str:
         return str(self._diagnosis()) + self._suffix
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({str(self)!r})"
 
     def __reduce__(self):
         d = self._diagnosis()

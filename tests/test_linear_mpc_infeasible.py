@@ -128,6 +128,7 @@ def test_a_caught_infeasibility_is_diagnosed_only_when_read_and_from_the_failed_
     assert (err.bound, err.step, err.component) == ("ub", 1, 0)
     assert err.violation == pytest.approx(1.5, abs=1e-5)
     assert "ub[0]" in str(err) and "step 1" in str(err)
+    assert err.args == (str(err),) and str(err) in repr(err)  # as a plain InfeasibleError's, once read
     assert len(calls) == (1 if kind_known == 0 else kind_known)  # one diagnosis in all, however often read
     if solver == "daqp":
         assert kind_known == 0
