@@ -146,6 +146,15 @@ class DeferredInfeasibleError(InfeasibleError):
     def __repr__(self) -> str:
         return f"{type(self).__name__}({str(self)!r})"
 
+    @property
+    def args(self) -> tuple:  # (BaseException's own, read after the diagnosis: `err.args[0]` is the message)
+        self._diagnosis()
+        return BaseException.args.__get__(self)
+
+    @args.setter
+    def args(self, value: tuple) -> None:
+        BaseException.args.__set__(self, value)
+
     def __reduce__(self):
         d = self._diagnosis()
         return (_rebuild, (str(self), self.status, d.bound, d.step, d.component, d.violation))

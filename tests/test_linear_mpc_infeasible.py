@@ -124,6 +124,7 @@ def test_a_caught_infeasibility_is_diagnosed_only_when_read_and_from_the_failed_
     kind_known = len(calls)  # 0 where the backend itself reports infeasibility (DAQP; OSQP and CasADi may not)
     assert mpc.solve([0.5, 0.0]).status == "optimal"
     err = info.value
+    assert "ub[0]" in err.args[0]  # the message, whichever is read first
     assert err.status is not None
     assert (err.bound, err.step, err.component) == ("ub", 1, 0)
     assert err.violation == pytest.approx(1.5, abs=1e-5)
