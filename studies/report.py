@@ -275,6 +275,28 @@ def chance_note(comparisons: Sequence[tuple[Any, Any, Sequence[float]]], what: s
             "budget': the observed effect is nil or needs more than 1000.")
 
 
+INTERIM_RULE = ("Interim: a comparison whose arms have fewer done seeds than the study plans reads its verdict "
+                "as of now, marked 'interim'; the verdict is the one at the planned seeds (read before, and "
+                "again as seeds come in, a difference is found by chance more often than the stated rate).")
+"""The summary line under a table with an interim verdict (SPEC 8: reports that cannot overstate)."""
+
+
+def interim_note(done: tuple[int, int], planned: tuple[int, int]) -> str:
+    """The mark of a verdict read before its arms reach their planned seeds, e.g. ``"interim: 18/17 of 30/30
+    seeds"``.
+
+    Parameters
+    ----------
+    done, planned : tuple of int
+        Done and planned seeds of (the row, its baseline).
+
+    Returns
+    -------
+    str
+    """
+    return f"interim: {done[0]}/{done[1]} of {planned[0]}/{planned[1]} seeds"
+
+
 def _key(r: dict) -> tuple:
     return tuple(r[k] for k in GROUP)
 
@@ -299,7 +321,9 @@ def summary_rows(runs: list[dict], x: str = "step", baselines: dict[str, str] | 
         ``hold_ratio``, ``p_better`` (p, low, high).
     """
     groups: dict[tuple, list[dict]] = {}
+    planned: dict[tuple, int] = {}
     for r in runs:
+        planned[_key(r)] = planned.get(_key(r), 0) + 1
         if r["status"] == "done":
             groups.setdefault(_key(r), []).append(r)
     aucs = {key: np.array([r["_m"]["auc"] for r in rs]) for key, rs in groups.items()}
@@ -327,6 +351,8 @@ def summary_rows(runs: list[dict], x: str = "step", baselines: dict[str, str] | 
                 row["_pair"] = (aucs[key], aucs[bkey], row["p_better"])
                 row["verdict"] = verdict(row["p_better"][1], row["p_better"][2], 0.5)
                 row["seeds_needed"] = seeds_cell(aucs[key], aucs[bkey], row["verdict"] != "inconclusive")
+                if sides != (planned[key], planned[bkey]):
+                    row["interim"] = interim_note(sides, (planned[key], planned[bkey]))
         table.append(row)
     return table
 
@@ -376,13 +402,16 @@ def _markdown(table: list[dict[str, Any]], x: str) -> str:
             if "baseline" in r:
                 p = r["p_better"]
                 cells += [r["baseline"], "—" if math.isnan(r["hold_ratio"]) else f"{r['hold_ratio']:.2f}x",
-                          "{:.2f} [{:.2f}, {:.2f}]".format(*p), r["verdict"], r["seeds_needed"]]
+                          "{:.2f} [{:.2f}, {:.2f}]".format(*p),
+                          r["verdict"] + (f" ({r['interim']})" if "interim" in r else ""), r["seeds_needed"]]
             else:
                 cells += ["", "", "", "", ""]
         # a label holding "|" (the safety-filter study's "DDPG | nominal") would split its cell: escaped
         lines.append("| " + " | ".join(c.replace("|", "\\|") if c != "" else "—" for c in cells) + " |")
     pairs = [r["_pair"] for r in table if "_pair" in r]
-    return "\n".join(lines) + "\n" + (f"\n{chance_note(pairs, 'comparisons with a baseline')}\n" if pairs else "")
+    interim = sum("interim" in r for r in table)
+    return ("\n".join(lines) + "\n" + (f"\n{chance_note(pairs, 'comparisons with a baseline')}\n" if pairs else "")
+            + (f"\n{INTERIM_RULE} {interim} of {len(pairs)} comparisons are interim.\n" if interim else ""))
 
 
 def _labels(keys: list[tuple]) -> dict[tuple, str]:

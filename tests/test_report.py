@@ -199,7 +199,9 @@ def test_summary_table_matches_hand_computation(step_report):
     row = _row(table, ENV, "mpc", "preset")
     assert row["baseline"] == "base"
     assert row["first hold / baseline's"] == "—"  # medians 1000 (0, 1000, never) / never (never, never, 1000)
-    assert row["P(AUC > baseline) [95% CI]"] == "1.00 [1.00, 1.00]" and row["AUC better?"] == "agrees"
+    # the failed (103) and unfinished (104) mpc runs are planned seeds: the verdict is interim until they are done
+    assert row["P(AUC > baseline) [95% CI]"] == "1.00 [1.00, 1.00]"
+    assert row["AUC better?"] == "agrees (interim: 3/3 of 5/3 seeds)"
     # mpc at 5000 against base at 5000 (same buffer first), not base at the preset buffer (which gives 8/9)
     row = _row(table, ENV, "mpc", "5000")
     assert row["baseline"] == "base buffer 5000"
@@ -466,6 +468,32 @@ def test_no_verdict_from_fewer_than_three_seeds_a_side_and_labels_with_a_pipe_ke
     row = [r for r in summary_rows(three, baselines={"mpc | nominal": "base | nominal"})
            if r["method"] == "mpc | nominal"][0]
     assert row["verdict"] == "agrees" and row["p_better"][0] == 1.0
+
+
+def test_a_verdict_read_before_the_planned_seeds_is_marked_interim_and_the_summary_says_why():
+    """4 of 6 planned seeds done against 5 of 5: the verdict (agrees: every mpc run beats every base run) is
+    marked 'interim: 4/5 of 6/5 seeds' in its cell and the rule is stated under the table; once the sixth seed is
+    done the same verdict stands unmarked. Unfinished runs (status 'not finished') are what the plan counts."""
+    from studies.report import INTERIM_RULE, _markdown, summary_rows
+
+    def run(method, seed, auc, status="done"):
+        m = {"first_hold": float("nan"), "reached_end": 0.0, "first_reach": float("nan"), "auc": auc, "final": auc}
+        return {"status": status, "env": "E", "method": method, "horizon": "", "model": "", "buffer_size": "",
+                "seed": seed, "threshold": None, "_m": m if status == "done" else {}}
+
+    base = [run("base", s, float(s)) for s in range(5)]
+    mpc = [run("mpc", s, 10.0 + s, "done" if s < 4 else "not finished") for s in range(6)]
+    table = summary_rows(base + mpc, baselines={"mpc": "base"})
+    row = [r for r in table if r["method"] == "mpc"][0]
+    assert row["verdict"] == "agrees" and row["interim"] == "interim: 4/5 of 6/5 seeds" and row["seeds"] == 4
+    text = _markdown(table, "step")
+    assert "| agrees (interim: 4/5 of 6/5 seeds) |" in text
+    assert INTERIM_RULE in text and "1 of 1 comparisons are interim." in text
+    done = base + [run("mpc", s, 10.0 + s) for s in range(6)]
+    table = summary_rows(done, baselines={"mpc": "base"})
+    row = [r for r in table if r["method"] == "mpc"][0]
+    assert row["verdict"] == "agrees" and "interim" not in row
+    assert "interim" not in _markdown(table, "step")
 
 
 def test_a_return_axis_turns_symlog_only_when_a_band_reaches_far_below_the_typical_final_return(tmp_path,
