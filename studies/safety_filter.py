@@ -380,9 +380,15 @@ def report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder: Path)
     str
         Markdown appended to ``summary.md``.
     """
+    from studies.report import INTERIM_RULE, interim_note
+
     folder = Path(folder)
     table, groups, curves, order = [], {}, {}, {}
+    planned: dict[tuple, int] = {}
     for run in runs:
+        if all(k in run for k in ("env", "mismatch", "arm")):
+            planned[(run["env"], run["mismatch"], run["arm"])] = planned.get((run["env"], run["mismatch"],
+                                                                              run["arm"]), 0) + 1
         if run.get("status") != "done":
             continue
         row, curve = _run_row(run)
@@ -420,7 +426,7 @@ def report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder: Path)
     head = ("| env | mismatch | arm | n | training violations | final eval violations | final return | "
             "intervention rate | filter ms/step | drop >= 10x |")
     out += [head, "|" + "---|" * 10]
-    failures = []
+    failures, interim = [], 0
     for env in ENVS:
         for level in order.get(env, []):
             for algo, filtered in ARMS:
@@ -440,6 +446,11 @@ def report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder: Path)
                         drop = f"too few seeds ({len(g)}/{len(free)})"
                     elif free:
                         drop = _drop_verdict(_interval([r["train_violations"] for r in free]), tv)
+                        plan = (planned.get((env, level, arm), len(g)),
+                                planned.get((env, level, _arm(algo, False, 2)), len(free)))
+                        if (len(g), len(free)) != plan:
+                            drop += f" ({interim_note((len(g), len(free)), plan)})"
+                            interim += 1
                     bad = [r for r in g if r["train_violations"] or r["eval_violations_final"]]
                     if bad:
                         failures.append(f"- {env}, {level}, {arm}: {len(bad)} of {len(g)} seeds violated (training "
@@ -449,6 +460,8 @@ def report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder: Path)
                                         "certified action)")
                 out.append(f"| {env} | {level} | {arm} | {len(g)} | {_fmt(tv)} | {_fmt(evv)} | {_fmt(ret)} | "
                            f"{rate:.3f} | {ms:.2f} | {drop} |")
+    if interim:
+        out += ["", f"{INTERIM_RULE} {interim} 'drop >= 10x' verdicts are interim."]
     out += ["", "### Where the filter fails", ""]
     out += failures or ["- no filtered run violated a stated bound, in training or in its final evaluation"]
     closed = [f"- {r['env']}, {r['mismatch']}, {r['arm']}, seed {r['seed']}" for r in table if r["gate_never_opened"]]

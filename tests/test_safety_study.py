@@ -46,3 +46,21 @@ def test_grid_and_report_on_two_tiny_runs(tmp_path):
     assert "| safety/BoundedMass-v0 | nominal | DDPG + filter | 1 |" in text
     for png in ("violations_vs_steps.png", "return_vs_violations.png"):
         assert (tmp_path / png).stat().st_size > 10_000
+    # three seeds a side (copies of the two runs, each its own folder) and two planned seeds still to come: the
+    # 'drop >= 10x' verdict is read as of now and marked interim; with nothing to come it stands unmarked
+    import shutil
+
+    copies, planned = [], []
+    for run in runs:
+        for seed in (100, 101, 102):
+            folder = tmp_path / "copies" / f"{run['arm']}-{seed}".replace(" ", "_")
+            shutil.copytree(run["folder"], folder)
+            copies.append({**run, "seed": seed, "folder": str(folder)})
+        planned += [{**run, "seed": seed, "status": "not finished"} for seed in (103, 104)]
+    tv = [int(r["train_violations"]) for r in rows]
+    text = sfs.report([], copies + planned, tmp_path / "interim")
+    line = next(ln for ln in text.splitlines() if ln.startswith("| safety/BoundedMass-v0 | nominal | DDPG + filter"))
+    assert tv[0] > 0  # the unfiltered run violated (the reward pushes against the bound): a verdict is read
+    assert "(interim: 3/3 of 5/5 seeds) |" in line and "1 'drop >= 10x' verdicts are interim." in text
+    done = sfs.report([], copies, tmp_path / "final")
+    assert "interim" not in done
