@@ -776,11 +776,14 @@ def _auc_by_method(runs: Sequence[Mapping[str, Any]], env: str | None = None) ->
 def _verdicts(runs: Sequence[Mapping[str, Any]], claims: Sequence[Claim], score: dict[str, np.ndarray],
               what: str) -> str:
     from mpc_bridge.metrics import probability_of_improvement, verdict
-    from studies.report import chance_note, seeds_cell
+    from studies.report import INTERIM_RULE, chance_note, interim_note, seeds_cell
 
     lines = [f"| claim | P({what} of x > y) [95% CI] | runs x / y | verdict | seeds to settle |",
              "|---|---|---|---|---|"]
-    n = 0
+    planned: dict[str, int] = {}
+    for r in runs:  # every run of the grid, whatever its state: the seeds the study plans per method
+        planned[str(r.get("method"))] = planned.get(str(r.get("method")), 0) + 1
+    n = interim = 0
     tested: list[tuple[np.ndarray, np.ndarray, tuple[float, float, float]]] = []
     for c in claims:
         if c.x not in score or c.y not in score:
@@ -794,12 +797,18 @@ def _verdicts(runs: Sequence[Mapping[str, Any]], claims: Sequence[Claim], score:
         tested.append((score[c.x], score[c.y], p))
         v = verdict(p[1], p[2], 0.5, greater=c.greater)
         need = seeds_cell(score[c.x], score[c.y], v != "inconclusive") or "—"
-        lines.append(f"| {c.text} | {p[0]:.2f} [{p[1]:.2f}, {p[2]:.2f}] | {score[c.x].size} / {score[c.y].size} | "
-                     f"{v} | {need} |")
+        done = (score[c.x].size, score[c.y].size)
+        plan = (planned.get(c.x, done[0]), planned.get(c.y, done[1]))
+        if done != plan:
+            v += f" ({interim_note(done, plan)})"
+            interim += 1
+        lines.append(f"| {c.text} | {p[0]:.2f} [{p[1]:.2f}, {p[2]:.2f}] | {done[0]} / {done[1]} | {v} | {need} |")
     if not n:
         return "_no claim has finished runs on both sides yet_\n"
     if tested:  # many intervals at 95%: some land off 0.5 by chance alone, and more on few seeds
         lines += ["", chance_note(tested, "claims") + " A lone agreement is a lead, not a confirmation."]
+    if interim:
+        lines += ["", f"{INTERIM_RULE} {interim} of {len(tested)} claims are interim."]
     return "\n".join(lines) + "\n"
 
 

@@ -232,3 +232,11 @@ def test_verdicts_count_the_claims_tested_and_say_what_chance_gives():
     assert "too few runs" in text and f"{100 * rate:.1f}% at 3/3 seeds (2 claims)" in text
     assert f"Among these 2 claims that predicts {2 * rate:.1f} chance verdicts; 2 read a difference" in text
     assert "Chance" not in pd._verdicts([], claims[2:], score, "AUC")  # no claim tested: no chance line
+    # the grid plans 5 runs of a (2 not finished) and 3 of b: both claims on a are read as of now, marked interim
+    grid = [{"method": "a", "status": "done"}] * 3 + [{"method": "a", "status": "not finished"}] * 2 + \
+        [{"method": "b", "status": "done"}] * 3
+    text = pd._verdicts(grid, claims[:2], score, "AUC")
+    assert "| a beats b | 1.00 [1.00, 1.00] | 3 / 3 | agrees (interim: 3/3 of 5/3 seeds) |" in text
+    assert "| b beats a | 0.00 [0.00, 0.00] | 3 / 3 | disagrees (interim: 3/3 of 3/5 seeds) |" in text
+    assert "2 of 2 claims are interim." in text
+    assert "interim" not in pd._verdicts(grid[:3] + grid[5:], claims[:2], score, "AUC")
