@@ -19,7 +19,7 @@ later than any run that holds; ties count one half) and :func:`mpc_bridge.metric
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -103,7 +103,7 @@ def _scores(holds: dict[int, float], never: float) -> np.ndarray:
 
 
 def claim_rows(rows: Sequence[dict[str, Any]], claims: Sequence[tuple[str, str, str]] = CLAIMS, *,
-               reps: int | None = None) -> list[dict[str, Any]]:
+               reps: int | None = None, planned: Mapping[str, int] | None = None) -> list[dict[str, Any]]:
     """Each claim's medians, P(method holds earlier than baseline) with its interval, and the verdict.
 
     Parameters
@@ -114,14 +114,19 @@ def claim_rows(rows: Sequence[dict[str, Any]], claims: Sequence[tuple[str, str, 
         Default :data:`CLAIMS`.
     reps : int, optional
         Bootstrap replications of each interval (default :func:`mpc_bridge.metrics.current_reps`).
+    planned : mapping, optional
+        ``method -> runs the study plans`` (every state): a claim whose arms have fewer done seeds gets
+        ``interim`` (:func:`studies.report.interim_note`), its verdict read as of now.
 
     Returns
     -------
     list of dict
         ``claim``, ``method``, ``baseline``, ``method_hold`` / ``baseline_hold`` (:func:`seed_summary`), ``p``,
-        ``low``, ``high``, ``verdict``, ``scores`` (the two arms' per-seed scores); a claim whose method or
-        baseline has no done run gets verdict ``"not run"``.
+        ``low``, ``high``, ``verdict``, ``scores`` (the two arms' per-seed scores), and ``interim`` where marked;
+        a claim whose method or baseline has no done run gets verdict ``"not run"``.
     """
+    from studies.report import interim_note
+
     holds = hold_by_run(rows)
     never = 1.0 + max((int(r["episode"]) for r in rows), default=0)
     out = []
@@ -135,6 +140,10 @@ def claim_rows(rows: Sequence[dict[str, Any]], claims: Sequence[tuple[str, str, 
         out.append({**row, "method_hold": seed_summary(list(holds[method].values())),
                     "baseline_hold": seed_summary(list(holds[base].values())), "p": p, "low": lo, "high": hi,
                     "verdict": verdict(lo, hi, 0.5), "scores": (x, y)})
+        done = (x.size, y.size)
+        plan = (int((planned or {}).get(method, done[0])), int((planned or {}).get(base, done[1])))
+        if done != plan:
+            out[-1]["interim"] = interim_note(done, plan)
     return out
 
 
@@ -145,7 +154,7 @@ def _fmt_hold(s: dict[str, Any]) -> str:
 
 
 def _claims_markdown(title: str, table: list[dict[str, Any]]) -> list[str]:
-    from studies.report import chance_note, seeds_cell
+    from studies.report import INTERIM_RULE, chance_note, seeds_cell
 
     lines = [f"## {title}", "", "| claim | method: first hold median [range] | baseline | baseline: first hold "
              "| P(method holds earlier) [95% CI] | verdict | seeds to settle |", "|---|---|---|---|---|---|---|"]
@@ -156,10 +165,13 @@ def _claims_markdown(title: str, table: list[dict[str, Any]]) -> list[str]:
         need = seeds_cell(*c["scores"], c["verdict"] != "inconclusive") or "—"
         lines.append(f"| {c['claim']} | {c['method']}: {_fmt_hold(c['method_hold'])} | {c['baseline']} "
                      f"| {_fmt_hold(c['baseline_hold'])} | {c['p']:.2f} [{c['low']:.2f}, {c['high']:.2f}] "
-                     f"| **{c['verdict']}** | {need} |")
+                     f"| **{c['verdict']}**" + (f" ({c['interim']})" if "interim" in c else "") + f" | {need} |")
     tested = [(*c["scores"], (c["p"], c["low"], c["high"])) for c in table if c["verdict"] != "not run"]
     if tested:
         lines += ["", chance_note(tested, "claims")]
+    interim = sum("interim" in c for c in table)
+    if interim:
+        lines += ["", f"{INTERIM_RULE} {interim} of {len(tested)} claims are interim."]
     return lines
 
 
@@ -287,10 +299,15 @@ def report(rows: list[dict[str, Any]], *rest: Any) -> str:
              "against 0.5: agrees when the whole interval is above, disagrees when it is at or below, "
              "inconclusive when it straddles. Figures: `fig4a.png` (curves, small multiples), "
              "`CliffWalking-v1_first_hold.png` (first hold as points with ranges).", ""]
-    lines += _claims_markdown("Paper claims (Fig. 4a text)", claim_rows(rows, CLAIMS))[2:]
+    planned: dict[str, int] = {}
+    for r in runs:  # the grid's runs in every state: the seeds the study plans per method
+        planned[str(r.get("method"))] = planned.get(str(r.get("method")), 0) + 1
+    plan = planned or None  # (called with rows alone: nothing known beyond the done runs)
+    lines += _claims_markdown("Paper claims (Fig. 4a text)", claim_rows(rows, CLAIMS, planned=plan))[2:]
     lines += [""] + _claims_markdown("Ablation: Dyna-MPC's update form (not a paper claim)",
-                                     claim_rows(rows, ABLATIONS))
-    lines += [""] + _claims_markdown("Compute-matched (not a paper claim)", claim_rows(rows, COMPUTE_MATCHED))
+                                     claim_rows(rows, ABLATIONS, planned=plan))
+    lines += [""] + _claims_markdown("Compute-matched (not a paper claim)",
+                                     claim_rows(rows, COMPUTE_MATCHED, planned=plan))
     compute = _compute_lines(runs)
     if compute:
         lines += [""] + compute

@@ -538,3 +538,11 @@ def test_report_claims_read_first_hold_with_rliable_intervals():
     assert out["mixed before slow"]["low"] <= 0.75 <= out["mixed before slow"]["high"]
     assert out["fast before absent"]["verdict"] == "not run"
     assert out["fast before slow"]["method_hold"]["median"] == 2.0
+    assert "interim" not in out["fast before slow"]
+    # 10 of 12 planned "fast" seeds done: the verdict stands as of now, marked; the table says so under it
+    from studies.cliffwalking_report import _claims_markdown
+
+    table = claim_rows(rows, claims[:1], reps=100, planned={"fast": 12, "slow": 10})
+    assert table[0]["verdict"] == "agrees" and table[0]["interim"] == "interim: 10/10 of 12/10 seeds"
+    text = "\n".join(_claims_markdown("t", table))
+    assert "| **agrees** (interim: 10/10 of 12/10 seeds) |" in text and "1 of 1 claims are interim." in text
