@@ -35,7 +35,7 @@ import numpy as np
 from mpc_bridge.metrics import verdict
 from studies.jobs import job_kind, register_job
 from studies.paper_deep import UAV_GATE_FIX
-from studies.report import chance_note, run_gate_never_opened, seeds_cell
+from studies.report import INTERIM_RULE, chance_note, interim_note, run_gate_never_opened, seeds_cell
 from studies.spec import REPORT_SEED_MIN, RunSpec, Study, register_study
 
 __all__ = ["STUDY", "build", "FULL", "QUICK", "HORIZONS", "BOUND_COLUMNS", "TABULAR_KIND", "bound_table",
@@ -294,7 +294,11 @@ def bound_table(runs: list[dict[str, Any]], points: list[dict[str, Any]]) -> tup
         iqm = iqm_interval(auc) if auc else {}
         hold_values = {str(n): [_f(r.get("first_hold")) for r in done if r["horizon"] == n] for n in labels}
         holds = {k: seed_summary(v) for k, v in hold_values.items()}
-        d.update(iqm=iqm, holds=holds, auc=auc, hold_values=hold_values)
+        planned = {}
+        for r in runs:  # every run of the env in the grid, whatever its state: the seeds planned per N
+            if r["env"] == env:
+                planned[str(r["horizon"])] = planned.get(str(r["horizon"]), 0) + 1
+        d.update(iqm=iqm, holds=holds, auc=auc, hold_values=hold_values, planned=planned)
         fixed_iqm = {k: v for k, v in iqm.items() if k != "auto"}
         if fixed_iqm:
             order = sorted(fixed_iqm, key=lambda k: -fixed_iqm[k][0])
@@ -428,6 +432,13 @@ def _settle(x: np.ndarray, y: np.ndarray, v: str) -> str:
     return f", seeds to settle: {cell}" if cell else ""
 
 
+def _interim(d: Mapping[str, Any], a: str, b: str) -> str:
+    """``", interim: ..."`` when N = ``a`` or N = ``b`` has fewer done runs with an AUC than the grid plans."""
+    done = (d["auc"][a].size, d["auc"][b].size)
+    plan = (d.get("planned", {}).get(a, done[0]), d.get("planned", {}).get(b, done[1]))
+    return f", {interim_note(done, plan)}" if done != plan else ""
+
+
 def _comparisons(digest: Mapping[str, Mapping[str, Any]]) -> list[tuple[np.ndarray, np.ndarray, Any]]:
     """Every P(improvement) the summary reads a verdict on: best vs runner-up, auto vs best, best vs the paper's N*."""
     out = []
@@ -472,7 +483,8 @@ def _verdicts(env: str, d: dict[str, Any]) -> list[str]:
             v = verdict(lo, hi, 0.5)
             word = {"agrees": "disagrees", "disagrees": "agrees", "inconclusive": "inconclusive"}[v]
             out.append(f"- paper claim 'N* = {star} learns best' (AUC): **{word}** (P(N={best} > N={star}) = {p:.2f} "
-                       f"[{lo:.2f}, {hi:.2f}]{_settle(d['auc'][best], d['auc'][str(star)], v)})")
+                       f"[{lo:.2f}, {hi:.2f}]{_settle(d['auc'][best], d['auc'][str(star)], v)}"
+                       f"{_interim(d, best, str(star))})")
     return out
 
 
@@ -511,7 +523,7 @@ def _env_text(env: str, d: dict[str, Any]) -> str:
             beats = {"agrees": "beats the runner-up", "inconclusive": "inconclusive against the runner-up",
                      "disagrees": "does not beat the runner-up"}[v]
             text += f"; P(N={d['best_auc']} > N={nxt}) = {p:.2f} [{plo:.2f}, {phi:.2f}] ({beats}"
-            text += _settle(d["auc"][d["best_auc"]], d["auc"][nxt], v) + ")"
+            text += _settle(d["auc"][d["best_auc"]], d["auc"][nxt], v) + _interim(d, d["best_auc"], nxt) + ")"
         lines.append(text)
     bh = d.get("best_hold")
     if _all_shut(d):
@@ -542,7 +554,8 @@ def _env_text(env: str, d: dict[str, Any]) -> str:
             p, plo, phi = d["p_auto_vs_best"]
             text += f"; P(auto > best fixed N={d['best_auc']}) = {p:.2f} [{plo:.2f}, {phi:.2f}]"
             v = verdict(plo, phi, 0.5)
-            text += f" ({v}{_settle(d['auc']['auto'], d['auc'][d['best_auc']], v)})"
+            text += (f" ({v}{_settle(d['auc']['auto'], d['auc'][d['best_auc']], v)}"
+                     f"{_interim(d, 'auto', d['best_auc'])})")
         fixed_walls = [w for k, w in d["wall"].items() if k != "auto" and math.isfinite(w)]
         if fixed_walls and math.isfinite(d["wall"].get("auto", math.nan)):
             # the like-for-like cost: auto against the fixed N it chose most often (a median over every fixed N
@@ -606,7 +619,7 @@ def report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder: Path)
         n = sum(r.get("status") != "done" for r in runs)
         parts.append(f"**Pending:** {n} runs not finished, on {', '.join(pending)}; no number above comes from them. "
                      "The full study: `mpc-bridge study horizon-bound --workers 2 --out results` (finished runs in "
-                     "the store are reused).\n")
+                     "the store are reused). " + INTERIM_RULE + "\n")
     return "\n".join(parts)
 
 

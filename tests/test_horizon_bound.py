@@ -141,3 +141,24 @@ def test_an_env_whose_gate_never_opened_measures_no_best_n(tmp_path):
     text = _env_text(env, digest[env])
     assert "stayed shut in all 4 runs" in text and "no best N is measured" in text
     assert "measured best N" not in text and f"'N* = {PAPER_N_STAR[env]} learns best': **untestable here**" in text
+
+
+def test_a_best_n_read_before_its_planned_seeds_is_marked_interim(tmp_path):
+    # N = 1 and 2 with 3 done seeds each (N = 2 better on every seed: 'beats the runner-up' with P = 1), N = 2's
+    # fourth and fifth seeds not finished: the comparison is read as of now and marked; without them, unmarked
+    from studies.horizon_bound import _env_text, bound_table
+
+    runs = []
+    for n in (1, 2):
+        for seed in range(100, 103):
+            folder = tmp_path / f"n{n}-s{seed}"
+            folder.mkdir()
+            runs.append({"env": "E", "horizon": n, "seed": seed, "status": "done", "folder": str(folder),
+                         "auc": float(10 * n + seed - 100), "first_hold": float("nan")})
+    todo = [{"env": "E", "horizon": 2, "seed": s, "status": "not finished", "folder": str(tmp_path / f"t{s}")}
+            for s in (103, 104)]
+    _, digest = bound_table(runs + todo, [])
+    text = _env_text("E", digest["E"])
+    assert "P(N=2 > N=1) = 1.00 [1.00, 1.00] (beats the runner-up, interim: 3/3 of 5/3 seeds)" in text
+    _, digest = bound_table(runs, [])
+    assert "interim" not in _env_text("E", digest["E"])
