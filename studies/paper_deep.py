@@ -997,8 +997,13 @@ _COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown")
 
 def _uav_section(result_rows: Sequence[Mapping[str, Any]], runs: Sequence[Mapping[str, Any]], folder: Path) -> str:
     from mpc_bridge.metrics import iqm_interval, verdict
+    from studies.report import INTERIM_RULE
 
     groups = _groups(runs)
+    planned: dict[str, int] = {}
+    for r in runs:  # the grid's runs in every state
+        planned[str(r.get("method"))] = planned.get(str(r.get("method")), 0) + 1
+    interim = 0
     const = [r for m, rs in groups.items() if m.startswith("constant action") for r in rs]
     bar = math.nan
     if const:
@@ -1034,6 +1039,9 @@ def _uav_section(result_rows: Sequence[Mapping[str, Any]], runs: Sequence[Mappin
             iq = iqm_interval({"m": ret})["m"]
             iqs = f"{iq[0]:.4g} [{iq[1]:.4g}, {iq[2]:.4g}]"
             beats = verdict(iq[1], iq[2], bar)
+            if ret.size != planned.get(method, ret.size):
+                beats += f" (interim: {ret.size} of {planned[method]} seeds)"
+                interim += 1
         else:
             iqs, beats = "—", "—"
             if math.isfinite(bar):
@@ -1042,6 +1050,8 @@ def _uav_section(result_rows: Sequence[Mapping[str, Any]], runs: Sequence[Mappin
         lines.append(f"| {method} | {len(per)} | {med('eval_success')} | {med('eval_collision_flights')} | "
                      f"{sum(p['test_success'] for p in per)}/{len(per)} | {med('eval_return_mean', 4)} | {iqs} | "
                      f"{beats} | {med('path_length_mean')} | {med('time_to_goal_mean')} |")
+    if interim:
+        lines += ["", f"{INTERIM_RULE} {interim} rows are interim."]
     if math.isfinite(bar):
         lines += ["", _uav_threshold(result_rows, bar)]
     refs = {}

@@ -240,3 +240,27 @@ def test_verdicts_count_the_claims_tested_and_say_what_chance_gives():
     assert "| b beats a | 0.00 [0.00, 0.00] | 3 / 3 | disagrees (interim: 3/3 of 3/5 seeds) |" in text
     assert "2 of 2 claims are interim." in text
     assert "interim" not in pd._verdicts(grid[:3] + grid[5:], claims[:2], score, "AUC")
+
+
+def test_uav_flights_table_marks_a_verdict_on_fewer_seeds_than_planned_interim(tmp_path):
+    """3 of 5 planned DDPG runs flew (returns -10, -11, -12 against a constant action's -30 on every scenario):
+    'beats the constant action?' reads agrees as of now, marked interim; with the 2 unfinished runs gone, unmarked."""
+    from mpc_bridge.io import write_csv
+
+    def flights(folder, ret):
+        folder.mkdir(parents=True)
+        rows = [{"stage": "final", "scenario": s, "success": 1, "collisions": 0, "return": ret, "path_length": 10.0,
+                 "time_to_goal": 5.0} for s in (*range(20), "test")]
+        write_csv(folder / "flights.csv", rows, list(rows[0]))
+        return str(folder)
+
+    const = {"method": "constant action [1.0, 1.0, 1.0]", "status": "done", "seed": "",
+             "folder": flights(tmp_path / "const", -30.0)}
+    done = [{"method": "DDPG (paper)", "status": "done", "seed": 100 + i, "folder": flights(tmp_path / f"d{i}", r)}
+            for i, r in enumerate((-10.0, -11.0, -12.0))]
+    todo = [{"method": "DDPG (paper)", "status": "not finished", "seed": s, "folder": str(tmp_path / f"t{s}")}
+            for s in (103, 104)]
+    text = pd._uav_section([], [const, *done, *todo], tmp_path)
+    line = next(ln for ln in text.splitlines() if ln.startswith("| DDPG (paper) |"))
+    assert "| agrees (interim: 3 of 5 seeds) |" in line and "1 rows are interim." in text
+    assert "interim" not in pd._uav_section([], [const, *done], tmp_path)
