@@ -299,10 +299,9 @@ def report(rows: list[dict[str, Any]], *rest: Any) -> str:
              "against 0.5: agrees when the whole interval is above, disagrees when it is at or below, "
              "inconclusive when it straddles. Figures: `fig4a.png` (curves, small multiples), "
              "`CliffWalking-v1_first_hold.png` (first hold as points with ranges).", ""]
-    planned: dict[str, int] = {}
-    for r in runs:  # the grid's runs in every state: the seeds the study plans per method
-        planned[str(r.get("method"))] = planned.get(str(r.get("method")), 0) + 1
-    plan = planned or None  # (called with rows alone: nothing known beyond the done runs)
+    from studies.report import planned_counts
+
+    plan = planned_counts(runs) or None  # (called with rows alone: nothing known beyond the done runs)
     lines += _claims_markdown("Paper claims (Fig. 4a text)", claim_rows(rows, CLAIMS, planned=plan))[2:]
     lines += [""] + _claims_markdown("Ablation: Dyna-MPC's update form (not a paper claim)",
                                      claim_rows(rows, ABLATIONS, planned=plan))

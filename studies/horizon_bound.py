@@ -35,7 +35,7 @@ import numpy as np
 from mpc_bridge.metrics import verdict
 from studies.jobs import job_kind, register_job
 from studies.paper_deep import UAV_GATE_FIX
-from studies.report import INTERIM_RULE, chance_note, interim_note, run_gate_never_opened, seeds_cell
+from studies.report import INTERIM_RULE, chance_note, interim_note, planned_counts, run_gate_never_opened, seeds_cell
 from studies.spec import REPORT_SEED_MIN, RunSpec, Study, register_study
 
 __all__ = ["STUDY", "build", "FULL", "QUICK", "HORIZONS", "BOUND_COLUMNS", "TABULAR_KIND", "bound_table",
@@ -294,10 +294,7 @@ def bound_table(runs: list[dict[str, Any]], points: list[dict[str, Any]]) -> tup
         iqm = iqm_interval(auc) if auc else {}
         hold_values = {str(n): [_f(r.get("first_hold")) for r in done if r["horizon"] == n] for n in labels}
         holds = {k: seed_summary(v) for k, v in hold_values.items()}
-        planned = {}
-        for r in runs:  # every run of the env in the grid, whatever its state: the seeds planned per N
-            if r["env"] == env:
-                planned[str(r["horizon"])] = planned.get(str(r["horizon"]), 0) + 1
+        planned = planned_counts([r for r in runs if r["env"] == env], lambda r: str(r["horizon"]))
         d.update(iqm=iqm, holds=holds, auc=auc, hold_values=hold_values, planned=planned)
         fixed_iqm = {k: v for k, v in iqm.items() if k != "auto"}
         if fixed_iqm:

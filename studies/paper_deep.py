@@ -776,13 +776,11 @@ def _auc_by_method(runs: Sequence[Mapping[str, Any]], env: str | None = None) ->
 def _verdicts(runs: Sequence[Mapping[str, Any]], claims: Sequence[Claim], score: dict[str, np.ndarray],
               what: str) -> str:
     from mpc_bridge.metrics import probability_of_improvement, verdict
-    from studies.report import INTERIM_RULE, chance_note, interim_note, seeds_cell
+    from studies.report import INTERIM_RULE, chance_note, interim_note, planned_counts, seeds_cell
 
     lines = [f"| claim | P({what} of x > y) [95% CI] | runs x / y | verdict | seeds to settle |",
              "|---|---|---|---|---|"]
-    planned: dict[str, int] = {}
-    for r in runs:  # every run of the grid, whatever its state: the seeds the study plans per method
-        planned[str(r.get("method"))] = planned.get(str(r.get("method")), 0) + 1
+    planned = planned_counts(runs)
     n = interim = 0
     tested: list[tuple[np.ndarray, np.ndarray, tuple[float, float, float]]] = []
     for c in claims:
@@ -997,12 +995,10 @@ _COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown")
 
 def _uav_section(result_rows: Sequence[Mapping[str, Any]], runs: Sequence[Mapping[str, Any]], folder: Path) -> str:
     from mpc_bridge.metrics import iqm_interval, verdict
-    from studies.report import INTERIM_RULE
+    from studies.report import INTERIM_RULE, planned_counts
 
     groups = _groups(runs)
-    planned: dict[str, int] = {}
-    for r in runs:  # the grid's runs in every state
-        planned[str(r.get("method"))] = planned.get(str(r.get("method")), 0) + 1
+    planned = planned_counts(runs)
     interim = 0
     const = [r for m, rs in groups.items() if m.startswith("constant action") for r in rs]
     bar = math.nan

@@ -11,7 +11,8 @@ probability of improvement over the study's baseline (``rliable``).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections import Counter
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -281,6 +282,26 @@ INTERIM_RULE = ("Interim: a comparison whose arms have fewer done seeds than the
 """The summary line under a table with an interim verdict (SPEC 8: reports that cannot overstate)."""
 
 
+def planned_counts(runs: Sequence[Mapping[str, Any]], key: Callable[[Mapping[str, Any]], Any] | None = None
+                   ) -> dict[Any, int]:
+    """How many runs of each configuration the study's grid plans: its runs counted in every state (done, failed,
+    not finished), by ``key`` (default the ``method`` tag, as a string).
+
+    Parameters
+    ----------
+    runs : sequence of dict
+        The report's per-run dicts, all states.
+    key : callable, optional
+        ``run -> configuration``.
+
+    Returns
+    -------
+    dict
+        ``configuration -> planned runs``.
+    """
+    return dict(Counter((key or (lambda r: str(r.get("method"))))(r) for r in runs))
+
+
 def interim_note(done: tuple[int, int], planned: tuple[int, int]) -> str:
     """The mark of a verdict read before its arms reach their planned seeds, e.g. ``"interim: 18/17 of 30/30
     seeds"``.
@@ -321,9 +342,8 @@ def summary_rows(runs: list[dict], x: str = "step", baselines: dict[str, str] | 
         ``hold_ratio``, ``p_better`` (p, low, high).
     """
     groups: dict[tuple, list[dict]] = {}
-    planned: dict[tuple, int] = {}
+    planned = planned_counts(runs, _key)
     for r in runs:
-        planned[_key(r)] = planned.get(_key(r), 0) + 1
         if r["status"] == "done":
             groups.setdefault(_key(r), []).append(r)
     aucs = {key: np.array([r["_m"]["auc"] for r in rs]) for key, rs in groups.items()}

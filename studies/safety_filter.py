@@ -380,15 +380,13 @@ def report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder: Path)
     str
         Markdown appended to ``summary.md``.
     """
-    from studies.report import INTERIM_RULE, interim_note
+    from studies.report import INTERIM_RULE, interim_note, planned_counts
 
     folder = Path(folder)
     table, groups, curves, order = [], {}, {}, {}
-    planned: dict[tuple, int] = {}
+    planned = planned_counts([r for r in runs if all(k in r for k in ("env", "mismatch", "arm"))],
+                             lambda r: (r["env"], r["mismatch"], r["arm"]))
     for run in runs:
-        if all(k in run for k in ("env", "mismatch", "arm")):
-            planned[(run["env"], run["mismatch"], run["arm"])] = planned.get((run["env"], run["mismatch"],
-                                                                              run["arm"]), 0) + 1
         if run.get("status") != "done":
             continue
         row, curve = _run_row(run)
