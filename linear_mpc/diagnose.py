@@ -7,8 +7,8 @@ bounds stay hard (they are physics and actuator limits), and the total slack is 
 earliest step is reported, with its largest violation. The k = 0 rule of :mod:`linear_mpc.qp` is already in the
 data: a state-only row at k = 0 is inactive, so a measured state outside a state constraint is never blamed.
 
-The linear program costs 5-15 ms (HiGHS through scipy, the cart-pole filter's N = 10 problem), 20-50 times the
-solve that failed. :func:`defer_diagnosis` therefore returns an :class:`InfeasibleError` that copies the problem's
+The linear program costs 4-14 ms (HiGHS through scipy; the guide's double integrator and the safety filter's
+cart-pole, N = 10), 5-100 times the solve that failed (``benchmarks/infeasible_cost.py``). :func:`defer_diagnosis` therefore returns an :class:`InfeasibleError` that copies the problem's
 data at the failure and runs the program only when its message or one of ``bound``, ``step``, ``component``,
 ``violation`` is first read: a caller that catches the error and goes on (a fallback, a safety filter's backup,
 an RL step that counts the failure) never pays for it.
@@ -137,8 +137,7 @@ class DeferredInfeasibleError(InfeasibleError):
 
     def extended(self, suffix: str) -> DeferredInfeasibleError:
         """The same deferred error with ``suffix`` appended to its message (one diagnosis for both)."""
-        out = DeferredInfeasibleError(self._data, self.status, self._suffix + suffix, self._cell)
-        return out
+        return DeferredInfeasibleError(self._data, self.status, self._suffix + suffix, self._cell)
 
     def __str__(self) -> str:
         return str(self._diagnosis()) + self._suffix
