@@ -8,10 +8,11 @@ earliest step is reported, with its largest violation. The k = 0 rule of :mod:`l
 data: a state-only row at k = 0 is inactive, so a measured state outside a state constraint is never blamed.
 
 The linear program costs 4-14 ms (HiGHS through scipy; the guide's double integrator and the safety filter's
-cart-pole, N = 10), 5-100 times the solve that failed (``benchmarks/infeasible_cost.py``). :func:`defer_diagnosis` therefore returns an :class:`InfeasibleError` that copies the problem's
-data at the failure and runs the program only when its message or one of ``bound``, ``step``, ``component``,
-``violation`` is first read: a caller that catches the error and goes on (a fallback, a safety filter's backup,
-an RL step that counts the failure) never pays for it.
+cart-pole, N = 10), 5-100 times the solve that failed (``benchmarks/infeasible_cost.py``).
+:func:`defer_diagnosis` therefore returns an :class:`InfeasibleError` that copies the problem's data at the failure
+and runs the program only when its message or one of ``bound``, ``step``, ``component``, ``violation`` is first
+read: a caller that catches the error and goes on (a fallback, a safety filter's backup, an RL step that counts
+the failure) never pays for it.
 """
 
 from __future__ import annotations
