@@ -921,7 +921,8 @@ class LinearMPC:
         exc: MPCError
         if out.kind == "infeasible":
             # diagnosed when read: a caller that catches the error (a fallback, the safety filter's backup, a
-            # training loop counting failures) skips the linear program, 20-50x the failed solve
+            # training loop counting failures) skips the linear program, 5-100x the failed solve
+            # (benchmarks/infeasible_cost.py)
             return self._fallback(defer_diagnosis(self.qp, out.status), x0, out, t0)
         diag = diagnose_infeasibility(self.qp, out.status)
         if diag.bound is not None:

@@ -154,7 +154,7 @@ def _fmt_hold(s: dict[str, Any]) -> str:
 
 
 def _claims_markdown(title: str, table: list[dict[str, Any]]) -> list[str]:
-    from studies.report import INTERIM_RULE, chance_note, seeds_cell
+    from studies.report import chance_note, interim_line, seeds_cell
 
     lines = [f"## {title}", "", "| claim | method: first hold median [range] | baseline | baseline: first hold "
              "| P(method holds earlier) [95% CI] | verdict | seeds to settle |", "|---|---|---|---|---|---|---|"]
@@ -171,7 +171,7 @@ def _claims_markdown(title: str, table: list[dict[str, Any]]) -> list[str]:
         lines += ["", chance_note(tested, "claims")]
     interim = sum("interim" in c for c in table)
     if interim:
-        lines += ["", f"{INTERIM_RULE} {interim} of {len(tested)} claims are interim."]
+        lines += ["", interim_line(interim, "claims", len(tested))]
     return lines
 
 

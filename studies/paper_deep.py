@@ -776,7 +776,7 @@ def _auc_by_method(runs: Sequence[Mapping[str, Any]], env: str | None = None) ->
 def _verdicts(runs: Sequence[Mapping[str, Any]], claims: Sequence[Claim], score: dict[str, np.ndarray],
               what: str) -> str:
     from mpc_bridge.metrics import probability_of_improvement, verdict
-    from studies.report import INTERIM_RULE, chance_note, interim_note, planned_counts, seeds_cell
+    from studies.report import chance_note, interim_line, interim_note, planned_counts, seeds_cell
 
     lines = [f"| claim | P({what} of x > y) [95% CI] | runs x / y | verdict | seeds to settle |",
              "|---|---|---|---|---|"]
@@ -806,7 +806,7 @@ def _verdicts(runs: Sequence[Mapping[str, Any]], claims: Sequence[Claim], score:
     if tested:  # many intervals at 95%: some land off 0.5 by chance alone, and more on few seeds
         lines += ["", chance_note(tested, "claims") + " A lone agreement is a lead, not a confirmation."]
     if interim:
-        lines += ["", f"{INTERIM_RULE} {interim} of {len(tested)} claims are interim."]
+        lines += ["", interim_line(interim, "claims", len(tested))]
     return "\n".join(lines) + "\n"
 
 
@@ -995,7 +995,7 @@ _COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown")
 
 def _uav_section(result_rows: Sequence[Mapping[str, Any]], runs: Sequence[Mapping[str, Any]], folder: Path) -> str:
     from mpc_bridge.metrics import iqm_interval, verdict
-    from studies.report import INTERIM_RULE, planned_counts
+    from studies.report import interim_line, planned_counts
 
     groups = _groups(runs)
     planned = planned_counts(runs)
@@ -1047,7 +1047,7 @@ def _uav_section(result_rows: Sequence[Mapping[str, Any]], runs: Sequence[Mappin
                      f"{sum(p['test_success'] for p in per)}/{len(per)} | {med('eval_return_mean', 4)} | {iqs} | "
                      f"{beats} | {med('path_length_mean')} | {med('time_to_goal_mean')} |")
     if interim:
-        lines += ["", f"{INTERIM_RULE} {interim} rows are interim."]
+        lines += ["", interim_line(interim, "rows")]
     if math.isfinite(bar):
         lines += ["", _uav_threshold(result_rows, bar)]
     refs = {}

@@ -302,6 +302,26 @@ def planned_counts(runs: Sequence[Mapping[str, Any]], key: Callable[[Mapping[str
     return dict(Counter((key or (lambda r: str(r.get("method"))))(r) for r in runs))
 
 
+def interim_line(count: int, what: str, total: int | None = None) -> str:
+    """The line under a table with ``count`` interim verdicts: :data:`INTERIM_RULE` and the count, e.g.
+    ``"... 1 of 4 comparisons are interim."``.
+
+    Parameters
+    ----------
+    count : int
+        Interim verdicts in the table.
+    what : str
+        What they are (``"comparisons"``, ``"claims"``, ...).
+    total : int, optional
+        Verdicts in the table.
+
+    Returns
+    -------
+    str
+    """
+    return f"{INTERIM_RULE} {count}{'' if total is None else f' of {total}'} {what} are interim."
+
+
 def interim_note(done: tuple[int, int], planned: tuple[int, int]) -> str:
     """The mark of a verdict read before its arms reach their planned seeds, e.g. ``"interim: 18/17 of 30/30
     seeds"``.
@@ -431,7 +451,7 @@ def _markdown(table: list[dict[str, Any]], x: str) -> str:
     pairs = [r["_pair"] for r in table if "_pair" in r]
     interim = sum("interim" in r for r in table)
     return ("\n".join(lines) + "\n" + (f"\n{chance_note(pairs, 'comparisons with a baseline')}\n" if pairs else "")
-            + (f"\n{INTERIM_RULE} {interim} of {len(pairs)} comparisons are interim.\n" if interim else ""))
+            + (f"\n{interim_line(interim, 'comparisons', len(pairs))}\n" if interim else ""))
 
 
 def _labels(keys: list[tuple]) -> dict[tuple, str]:

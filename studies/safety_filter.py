@@ -380,7 +380,7 @@ def report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder: Path)
     str
         Markdown appended to ``summary.md``.
     """
-    from studies.report import INTERIM_RULE, interim_note, planned_counts
+    from studies.report import interim_line, interim_note, planned_counts
 
     folder = Path(folder)
     table, groups, curves, order = [], {}, {}, {}
@@ -459,7 +459,7 @@ def report(rows: list[dict[str, Any]], runs: list[dict[str, Any]], folder: Path)
                 out.append(f"| {env} | {level} | {arm} | {len(g)} | {_fmt(tv)} | {_fmt(evv)} | {_fmt(ret)} | "
                            f"{rate:.3f} | {ms:.2f} | {drop} |")
     if interim:
-        out += ["", f"{INTERIM_RULE} {interim} 'drop >= 10x' verdicts are interim."]
+        out += ["", interim_line(interim, "'drop >= 10x' verdicts")]
     out += ["", "### Where the filter fails", ""]
     out += failures or ["- no filtered run violated a stated bound, in training or in its final evaluation"]
     closed = [f"- {r['env']}, {r['mismatch']}, {r['arm']}, seed {r['seed']}" for r in table if r["gate_never_opened"]]
